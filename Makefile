@@ -1,0 +1,23 @@
+# The workspace's commands. `make demo` and `make test` set everything up first when needed.
+SHELL := /bin/bash
+ENV := source env.sh &&
+
+.PHONY: setup demo test lint bench clean
+
+setup:
+	bash scripts/setup_workspace.sh
+
+demo: setup
+	$(ENV) xy_tune online --fast
+
+test: setup
+	$(ENV) python -m pytest test
+
+lint: setup
+	$(ENV) python -m flake8 src test scripts
+
+bench: setup
+	$(ENV) python scripts/bench_axis.py
+
+clean:
+	rm -rf build install log

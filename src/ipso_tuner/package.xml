@@ -1,0 +1,24 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>ipso_tuner</name>
+  <version>0.1.0</version>
+  <description>Improved particle swarm optimizer (IPSO) and standard PSO that tune the X-Y servo gains online, the tuner node, and the xy_tune command.</description>
+  <maintainer email="dev@xy-servo-tune.invalid">xy-servo-tune developers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>interfaces_msgs</exec_depend>
+  <exec_depend>servo_axis_sim</exec_depend>
+  <exec_depend>contour_eval</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

@@ -1,0 +1,39 @@
+"""Test-session set-up shared by the whole suite.
+
+Every test session gets its own ``ROS_DOMAIN_ID`` (from ``XY_TEST_ROS_DOMAIN_ID`` if set, else
+derived from the process id) and loopback-only discovery, before any test creates an rclpy
+context, so concurrent test runs cannot hear each other and no DDS packet leaves the machine.
+"""
+
+import os
+
+import pytest
+
+
+def _domain_id() -> int:
+    if 'XY_TEST_ROS_DOMAIN_ID' in os.environ:
+        return int(os.environ['XY_TEST_ROS_DOMAIN_ID'])
+    # Domains 1..99 keep the DDS ports in the range Linux does not hand out as ephemeral.
+    return 1 + os.getpid() % 99
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Isolate DDS for this session before anything initialises rclpy."""
+    os.environ['ROS_DOMAIN_ID'] = str(_domain_id())
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    os.environ.setdefault('ROS_LOG_DIR', os.path.join(
+        os.path.dirname(os.path.dirname(os.path.abspath(__file__))), 'log', 'ros'))
+
+
+@pytest.fixture
+def ros_context():
+    """Yield an initialised rclpy ``Context`` of this test alone, shut down afterwards."""
+    import rclpy
+    from rclpy.context import Context
+
+    context = Context()
+    rclpy.init(context=context)
+    try:
+        yield context
+    finally:
+        context.try_shutdown()
