@@ -1,0 +1,1 @@
+"""Tracking and contour error evaluation of the X-Y circle test."""

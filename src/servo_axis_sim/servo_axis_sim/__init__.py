@@ -1,0 +1,1 @@
+"""servo_axis_sim package."""
