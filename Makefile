@@ -17,7 +17,9 @@ lint: setup
 	$(ENV) python -m flake8 src test scripts
 
 bench: setup
+	$(ENV) python -m pip install --quiet --disable-pip-version-check -r requirements-bench.txt
 	$(ENV) python scripts/bench_axis.py
+	$(ENV) python scripts/run_benchmarks.py
 
 clean:
 	rm -rf build install log

@@ -1,0 +1,170 @@
+"""
+The evaluator of the graph: tracking and contour error of every circle period.
+
+Node ``contour_evaluator`` (class :class:`ContourEvaluatorNode`). It feeds every
+``PathSetpoint`` block and both axes' ``AxisFeedback`` blocks into a
+:class:`contour_eval.window_assembler.WindowAssembler`, which aligns the samples by index, and
+publishes a ``ContourResult`` for every window the assembler completes: one per circle period
+(``window_id`` 0, unless ``publish_periodic`` is false) and one per window requested through
+the ``~/request_window`` service. The circle geometry comes from the setpoint messages
+themselves, so the node has no geometry parameter that could disagree with the trajectory.
+Its parameters (all read-only) are the fields of
+:class:`contour_eval.window_assembler.AssemblerConfig` and of :class:`EvaluatorTopics`.
+See ``docs/contour_eval.md``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import rclpy
+from builtin_interfaces.msg import Time
+from interfaces_msgs.msg import AxisFeedback, AxisGains, ContourResult, PathSetpoint
+from interfaces_msgs.srv import RequestWindow
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
+from contour_eval.window_assembler import (AssemblerConfig, CircleGeometry, GainTriple,
+                                           RequestRefused, WindowAssembler, WindowResult)
+from servo_axis_sim.param_spec import from_mapping, spec
+from servo_axis_sim.ros_parameters import (declare_dataclass_parameters,
+                                           read_dataclass_parameters)
+from servo_axis_sim.trajectory_node import DATA_QOS
+
+
+@dataclass(frozen=True)
+class EvaluatorTopics:
+    """Topics the evaluator connects to; the field names are read-only ROS parameters."""
+
+    setpoint_topic: str = field(default='/path_setpoint', metadata=spec(
+        'PathSetpoint topic of the trajectory (commanded circle and its geometry)', '',
+        read_only=True))
+    x_feedback_topic: str = field(default='/x/axis_feedback', metadata=spec(
+        'AxisFeedback topic of the X axis', '', read_only=True))
+    y_feedback_topic: str = field(default='/y/axis_feedback', metadata=spec(
+        'AxisFeedback topic of the Y axis', '', read_only=True))
+    result_topic: str = field(default='/contour_result', metadata=spec(
+        'ContourResult topic the evaluations are published on', '', read_only=True))
+
+
+def gain_triple(gains: AxisGains) -> GainTriple:
+    """Return an ``AxisGains`` message as ``(kpp, kvp, kvi)``."""
+    return (gains.kpp, gains.kvp, gains.kvi)
+
+
+def gains_message(gains: GainTriple) -> AxisGains:
+    """Return ``(kpp, kvp, kvi)`` as an ``AxisGains`` message."""
+    return AxisGains(kpp=gains[0], kvp=gains[1], kvi=gains[2])
+
+
+def result_message(result: WindowResult) -> ContourResult:
+    """Return a window's evaluation as a ``ContourResult`` message."""
+    nanoseconds = round(result.last_sample_time * 1e9)
+    message = ContourResult(
+        window_id=result.window_id, period_index=result.period_index,
+        first_seq=result.first_seq, last_seq=result.last_seq,
+        sample_count=result.sample_count, valid=result.valid, reason=result.reason,
+        gains_x=gains_message(result.gains_x), gains_y=gains_message(result.gains_y),
+        gains_constant=result.gains_constant,
+        **{name: float(value) for name, value in result.metrics.as_dict().items()})
+    message.header.stamp = Time(sec=nanoseconds // 1_000_000_000,
+                                nanosec=nanoseconds % 1_000_000_000)
+    message.header.frame_id = 'table'
+    return message
+
+
+class ContourEvaluatorNode(Node):
+    """Evaluate circle periods and requested windows from setpoints and axis feedback."""
+
+    def __init__(self, **kwargs) -> None:
+        """Declare the parameters, the subscriptions, the publisher and the service."""
+        super().__init__('contour_evaluator', **kwargs)
+        declare_dataclass_parameters(self, AssemblerConfig())
+        declare_dataclass_parameters(self, EvaluatorTopics())
+        config = from_mapping(AssemblerConfig, read_dataclass_parameters(self, AssemblerConfig))
+        topics = from_mapping(EvaluatorTopics, read_dataclass_parameters(self, EvaluatorTopics))
+        self._assembler = WindowAssembler(config)
+        self._publisher = self.create_publisher(ContourResult, topics.result_topic, DATA_QOS)
+        self._subscriptions = [
+            self.create_subscription(PathSetpoint, topics.setpoint_topic, self._on_setpoint,
+                                     DATA_QOS),
+            self.create_subscription(AxisFeedback, topics.x_feedback_topic,
+                                     lambda message: self._on_feedback('x', message), DATA_QOS),
+            self.create_subscription(AxisFeedback, topics.y_feedback_topic,
+                                     lambda message: self._on_feedback('y', message), DATA_QOS),
+        ]
+        self._service = self.create_service(RequestWindow, '~/request_window',
+                                            self._on_request_window)
+
+    @property
+    def assembler(self) -> WindowAssembler:
+        """The window assembler the node feeds."""
+        return self._assembler
+
+    def _on_setpoint(self, message: PathSetpoint) -> None:
+        try:
+            geometry = CircleGeometry(
+                center_x=message.center_x, center_y=message.center_y, radius=message.radius,
+                sample_period=message.sample_period, circle_start_seq=message.circle_start_seq,
+                samples_per_period=message.samples_per_period)
+            if self._assembler.geometry not in (None, geometry):
+                self.get_logger().warning(
+                    f'the circle geometry changed to {geometry}: every pending window is '
+                    'reported invalid')
+            results = self._assembler.add_setpoint(
+                message.first_seq, np.asarray(message.x), np.asarray(message.y), geometry)
+        except ValueError as error:
+            self.get_logger().error(f'setpoint block {message.first_seq} dropped: {error}',
+                                    throttle_duration_sec=5.0)
+            return
+        self._publish(results)
+
+    def _on_feedback(self, axis: str, message: AxisFeedback) -> None:
+        if message.axis and message.axis != axis:
+            self.get_logger().warning(
+                f'feedback of axis {message.axis!r} arrived on the {axis} feedback topic; it '
+                f'is taken as the {axis} axis', throttle_duration_sec=5.0)
+        try:
+            results = self._assembler.add_feedback(
+                axis, message.first_seq, np.asarray(message.feedback_position),
+                gain_triple(message.gains), message.gain_revision,
+                message.status == AxisFeedback.STATUS_TRIPPED, message.trip_reason)
+        except ValueError as error:
+            self.get_logger().error(f'{axis} feedback block {message.first_seq} dropped: '
+                                    f'{error}', throttle_duration_sec=5.0)
+            return
+        self._publish(results)
+
+    def _on_request_window(self, request: RequestWindow.Request,
+                           response: RequestWindow.Response) -> RequestWindow.Response:
+        try:
+            response.window_id = self._assembler.request_window(
+                gain_triple(request.gains_x), gain_triple(request.gains_y),
+                request.settle_samples)
+            response.accepted = True
+        except RequestRefused as refusal:
+            response.accepted = False
+            response.message = str(refusal)
+        return response
+
+    def _publish(self, results: list[WindowResult]) -> None:
+        for result in results:
+            if not result.valid:
+                self.get_logger().info(
+                    f'window {result.window_id} (period {result.period_index}, samples '
+                    f'{result.first_seq}..{result.last_seq}) is invalid: {result.reason}')
+            self._publisher.publish(result_message(result))
+
+
+def main(args: list[str] | None = None) -> None:
+    """Run the contour evaluator node until shutdown."""
+    rclpy.init(args=args)
+    node = ContourEvaluatorNode()
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()

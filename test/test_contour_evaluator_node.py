@@ -1,0 +1,183 @@
+"""ContourEvaluatorNode in-process: synthetic setpoints and feedback through real topics."""
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+interfaces = pytest.importorskip('interfaces_msgs.msg')
+
+from interfaces_msgs.srv import RequestWindow  # noqa: E402
+from rcl_interfaces.msg import ParameterType  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+
+from contour_eval.contour_evaluator_node import ContourEvaluatorNode  # noqa: E402
+from servo_axis_sim.trajectory_node import DATA_QOS  # noqa: E402
+
+SAMPLES_PER_PERIOD = 40
+CIRCLE_START = 20
+BLOCK = 10
+RADIUS = 10.0
+CENTER = (1.0, -2.0)
+SAMPLE_PERIOD = 0.001
+OFFSET = 0.01  # radial offset of the feedback [mm]
+GAINS = (30.0, 0.02, 0.5)
+NEW_GAINS = (35.0, 0.025, 0.6)
+# Bounds the spin loops so a broken graph fails the test instead of hanging it.
+MAX_SPINS = 2000
+
+
+def circle(first_seq, radius):
+    """Return (x, y) of one block of the test circle (40 samples per period)."""
+    angle = 2.0 * np.pi * (np.arange(first_seq, first_seq + BLOCK) - CIRCLE_START) \
+        / SAMPLES_PER_PERIOD
+    return CENTER[0] + radius * np.cos(angle), CENTER[1] + radius * np.sin(angle)
+
+
+def setpoint_message(first_seq):
+    """Return the PathSetpoint block starting at ``first_seq``."""
+    x, y = circle(first_seq, RADIUS)
+    return interfaces.PathSetpoint(
+        first_seq=first_seq, sample_period=SAMPLE_PERIOD, center_x=CENTER[0],
+        center_y=CENTER[1], radius=RADIUS, feed=600.0, direction=1,
+        circle_start_seq=CIRCLE_START, samples_per_period=SAMPLES_PER_PERIOD,
+        period_index=-1 if first_seq < CIRCLE_START
+        else (first_seq - CIRCLE_START) // SAMPLES_PER_PERIOD,
+        x=x.tolist(), y=y.tolist())
+
+
+def feedback_message(axis, first_seq, gains=GAINS, tripped=False):
+    """Return the AxisFeedback block of one axis, on a circle OFFSET mm too large."""
+    position = circle(first_seq, RADIUS + OFFSET)['xy'.index(axis)]
+    return interfaces.AxisFeedback(
+        axis=axis, first_seq=first_seq, sample_period=SAMPLE_PERIOD,
+        feedback_position=position.tolist(),
+        gains=interfaces.AxisGains(kpp=gains[0], kvp=gains[1], kvi=gains[2]),
+        gain_revision=0 if gains == GAINS else 1,
+        status=interfaces.AxisFeedback.STATUS_TRIPPED if tripped
+        else interfaces.AxisFeedback.STATUS_OK,
+        trip_reason='following error too large' if tripped else '')
+
+
+class Graph:
+    """The evaluator and a driver node that publishes its inputs and collects its results."""
+
+    def __init__(self, context, overrides=()):
+        self.executor = SingleThreadedExecutor(context=context)
+        self.evaluator = ContourEvaluatorNode(
+            context=context, parameter_overrides=[Parameter('lateness_samples', value=15),
+                                                  *overrides])
+        self.driver = rclpy.create_node('evaluator_test_driver', context=context)
+        self.publishers = {
+            'setpoint': self.driver.create_publisher(interfaces.PathSetpoint, '/path_setpoint',
+                                                     DATA_QOS),
+            'x': self.driver.create_publisher(interfaces.AxisFeedback, '/x/axis_feedback',
+                                              DATA_QOS),
+            'y': self.driver.create_publisher(interfaces.AxisFeedback, '/y/axis_feedback',
+                                              DATA_QOS)}
+        self.results = []
+        self.driver.create_subscription(interfaces.ContourResult, '/contour_result',
+                                        self.results.append, DATA_QOS)
+        self.client = self.driver.create_client(RequestWindow,
+                                                '/contour_evaluator/request_window')
+        self.executor.add_node(self.evaluator)
+        self.executor.add_node(self.driver)
+        self.spin_until(lambda: all(p.get_subscription_count() > 0
+                                    for p in self.publishers.values())
+                        and self.evaluator.count_subscribers('/contour_result') > 0
+                        and self.client.service_is_ready())
+
+    def spin_until(self, condition):
+        """Spin until ``condition()`` holds; fail after MAX_SPINS spins."""
+        for _ in range(MAX_SPINS):
+            if condition():
+                return
+            self.executor.spin_once(timeout_sec=0.01)
+        raise AssertionError('the graph did not reach the expected state')
+
+    def publish_run(self, first_seq, end_seq, gains=lambda first: GAINS,
+                    skip=(), trip=()):
+        """Publish all three streams' blocks from first_seq up to end_seq."""
+        for first in range(first_seq, end_seq, BLOCK):
+            self.publishers['setpoint'].publish(setpoint_message(first))
+            for axis in 'xy':
+                if (axis, first) not in skip:
+                    self.publishers[axis].publish(feedback_message(
+                        axis, first, gains(first), (axis, first) in trip))
+
+    def request(self, gains_x, gains_y, settle_samples):
+        """Call the request_window service and return its response."""
+        future = self.client.call_async(RequestWindow.Request(
+            gains_x=interfaces.AxisGains(kpp=gains_x[0], kvp=gains_x[1], kvi=gains_x[2]),
+            gains_y=interfaces.AxisGains(kpp=gains_y[0], kvp=gains_y[1], kvi=gains_y[2]),
+            settle_samples=settle_samples))
+        self.spin_until(future.done)
+        return future.result()
+
+    def destroy(self):
+        """Destroy the nodes and the executor."""
+        self.executor.shutdown()
+        self.evaluator.destroy_node()
+        self.driver.destroy_node()
+
+
+@pytest.fixture
+def graph(ros_context):
+    """Yield a connected evaluator graph, destroyed afterwards."""
+    built = Graph(ros_context)
+    try:
+        yield built
+    finally:
+        built.destroy()
+
+
+def test_one_result_per_period_invalid_when_a_sample_is_missing_or_an_axis_trips(graph):
+    period_start = [CIRCLE_START + p * SAMPLES_PER_PERIOD for p in range(3)]
+    graph.publish_run(0, period_start[2] + SAMPLES_PER_PERIOD,
+                      skip={('x', period_start[1] + 10)}, trip={('y', period_start[2] + 20)})
+    graph.spin_until(lambda: len(graph.results) >= 3)
+    results = sorted(graph.results, key=lambda r: r.period_index)
+    assert [r.period_index for r in results] == [0, 1, 2]
+    assert all(r.window_id == 0 for r in results)
+
+    valid = results[0]
+    assert valid.valid and valid.reason == '' and valid.gains_constant
+    assert (valid.first_seq, valid.last_seq, valid.sample_count) == (20, 59, 40)
+    assert (valid.gains_x.kpp, valid.gains_x.kvp, valid.gains_x.kvi) == GAINS
+    np.testing.assert_allclose(valid.fitness, OFFSET)
+    np.testing.assert_allclose(valid.contour_error_max, OFFSET)
+    assert valid.header.stamp.sec == 0 and valid.header.stamp.nanosec == 59_000_000
+
+    assert not results[1].valid and results[1].reason == f'samples missing: {BLOCK} x'
+    assert np.isnan(results[1].fitness)
+    assert not results[2].valid
+    assert results[2].reason == 'y axis tripped: following error too large'
+
+
+def test_requested_window_starts_after_the_new_gains_plus_settle(graph):
+    graph.publish_run(0, 60)
+    graph.spin_until(lambda: len(graph.results) >= 1)  # period 0: samples 0..59 are in
+    response = graph.request(NEW_GAINS, NEW_GAINS, settle_samples=5)
+    assert response.accepted and response.window_id == 1 and response.message == ''
+    switch = 80
+    graph.publish_run(60, 180, gains=lambda first: NEW_GAINS if first >= switch else GAINS)
+    graph.spin_until(lambda: any(r.window_id == response.window_id for r in graph.results))
+    result, = [r for r in graph.results if r.window_id == response.window_id]
+    assert result.valid, result.reason
+    assert (result.first_seq, result.last_seq) == (switch + 5, switch + 5 + 39)
+    assert (result.gains_y.kpp, result.gains_y.kvp, result.gains_y.kvi) == NEW_GAINS
+    np.testing.assert_allclose(result.fitness, OFFSET)
+
+
+def test_requests_beyond_the_limit_are_refused_with_a_reason(ros_context):
+    graph = Graph(ros_context, [Parameter('max_pending_requests', value=1)])
+    try:
+        assert graph.request(GAINS, GAINS, 0).accepted
+        refused = graph.request(GAINS, GAINS, 0)
+        assert not refused.accepted and 'max_pending_requests' in refused.message
+        described = graph.evaluator.describe_parameter('lateness_samples')
+        assert described.type == ParameterType.PARAMETER_INTEGER and described.read_only
+        assert described.integer_range[0].to_value == 1_000_000
+        assert '[samples]' in described.description
+    finally:
+        graph.destroy()

@@ -1,0 +1,255 @@
+"""Tests of contour_eval.window_assembler: alignment by index, validity rules, memory bound."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from contour_eval.window_assembler import (AssemblerConfig, CircleGeometry, RequestRefused,
+                                           WindowAssembler)
+
+SAMPLES_PER_PERIOD = 40
+CIRCLE_START = 20
+BLOCK = 10
+RADIUS = 10.0
+GEOMETRY = CircleGeometry(center_x=1.0, center_y=2.0, radius=RADIUS, sample_period=0.001,
+                          circle_start_seq=CIRCLE_START, samples_per_period=SAMPLES_PER_PERIOD)
+GAINS = (30.0, 0.02, 0.5)
+NEW_GAINS = (35.0, 0.025, 0.6)
+OFFSET = 0.01  # radial offset of the feedback [mm]
+CONFIG = AssemblerConfig(lateness_samples=15)
+
+
+def circle(first_seq, radius=RADIUS):
+    """Return (x, y) of one block of samples on the test circle, one period per 40 samples."""
+    angle = 2.0 * np.pi * (np.arange(first_seq, first_seq + BLOCK) - CIRCLE_START) \
+        / SAMPLES_PER_PERIOD
+    return (GEOMETRY.center_x + radius * np.cos(angle),
+            GEOMETRY.center_y + radius * np.sin(angle))
+
+
+def blocks(periods, streams=('setpoint', 'x', 'y')):
+    """Return the (stream, first_seq) of every block of a run up to the end of ``periods``."""
+    end = CIRCLE_START + periods * SAMPLES_PER_PERIOD
+    return [(stream, first) for first in range(0, end, BLOCK) for stream in streams]
+
+
+def deliver(assembler, events, gains=lambda axis, first: GAINS, tripped=lambda a, f: False):
+    """Feed blocks to the assembler; return every result it reported."""
+    results = []
+    for stream, first in events:
+        if stream == 'setpoint':
+            x, y = circle(first)
+            results += assembler.add_setpoint(first, x, y, GEOMETRY)
+        else:
+            position = circle(first, RADIUS + OFFSET)['xy'.index(stream)]
+            axis_gains = gains(stream, first)
+            results += assembler.add_feedback(
+                stream, first, position, axis_gains, 1 if axis_gains == GAINS else 2,
+                tripped(stream, first), 'following error too large')
+    return results
+
+
+def by_period(results):
+    """Return the periodic results keyed by period index."""
+    return {r.period_index: r for r in results if r.window_id == 0}
+
+
+def test_in_order_run_gives_one_valid_result_per_period():
+    results = deliver(WindowAssembler(CONFIG), blocks(4))
+    assert [r.period_index for r in results] == [0, 1, 2, 3]
+    for period, result in enumerate(results):
+        assert result.valid and result.reason == ''
+        assert result.first_seq == CIRCLE_START + period * SAMPLES_PER_PERIOD
+        assert result.last_seq == result.first_seq + SAMPLES_PER_PERIOD - 1
+        assert result.sample_count == SAMPLES_PER_PERIOD
+        assert result.gains_x == GAINS and result.gains_y == GAINS and result.gains_constant
+        np.testing.assert_allclose(result.metrics.fitness, OFFSET)
+        np.testing.assert_allclose(result.metrics.contour_error_max, OFFSET)
+        np.testing.assert_allclose(result.last_sample_time, result.last_seq * 0.001)
+
+
+def locally_reordered(events, chunk, order):
+    """Return the events with every run of ``chunk`` consecutive events put in a new order."""
+    return [e for start in range(0, len(events), chunk)
+            for e in order(events[start:start + chunk])]
+
+
+def test_reordered_and_duplicated_blocks_give_the_same_results():
+    events = blocks(4)
+    reference = by_period(deliver(WindowAssembler(CONFIG), events))
+    rng = np.random.default_rng(4)
+    chunk = 9  # three blocks of each stream: reordered by up to 30 samples
+    shuffled = locally_reordered(events, chunk, lambda part: [part[i] for i in
+                                                              rng.permutation(len(part))])
+    reversed_ = locally_reordered(events, chunk, lambda part: part[::-1])
+    doubled = [event for event in events for _ in range(2)]
+    config = dataclasses.replace(CONFIG, lateness_samples=3 * BLOCK)
+    for order in (shuffled, reversed_, doubled):
+        results = by_period(deliver(WindowAssembler(config), order))
+        assert sorted(results) == sorted(reference)
+        for period, result in results.items():
+            assert result.valid, result.reason
+            np.testing.assert_allclose(result.metrics.fitness, reference[period].metrics.fitness)
+
+
+def test_missing_block_invalidates_its_period_once_later_samples_arrived():
+    lost = ('x', CIRCLE_START + SAMPLES_PER_PERIOD + 10)  # inside period 1
+    results = deliver(WindowAssembler(CONFIG), [e for e in blocks(4) if e != lost])
+    periods = by_period(results)
+    assert [r.period_index for r in results] == [0, 1, 2, 3]
+    assert not periods[1].valid
+    assert periods[1].reason == f'samples missing: {BLOCK} x'
+    assert periods[1].sample_count == SAMPLES_PER_PERIOD - BLOCK
+    assert np.isnan(periods[1].metrics.fitness)
+    assert all(periods[p].valid for p in (0, 2, 3))
+
+
+def test_last_period_waits_for_lateness_before_declaring_samples_lost():
+    lost = ('y', CIRCLE_START + SAMPLES_PER_PERIOD - BLOCK)  # last block of period 0
+    assembler = WindowAssembler(CONFIG)
+    events = [e for e in blocks(1) if e != lost]
+    assert deliver(assembler, events) == []
+    # One more block (10 samples) is within the lateness of 15 samples, the second is not.
+    assert deliver(assembler, blocks(2)[len(blocks(1)):][:3]) == []
+    late = deliver(assembler, blocks(2)[len(blocks(1)) + 3:][:3])
+    assert [(r.period_index, r.valid, r.reason) for r in late] == [
+        (0, False, f'samples missing: {BLOCK} y')]
+
+
+def test_tripped_axis_invalidates_the_period():
+    trip_seq = CIRCLE_START + 2 * SAMPLES_PER_PERIOD
+    results = by_period(deliver(WindowAssembler(CONFIG), blocks(3),
+                                tripped=lambda axis, first: axis == 'y' and first == trip_seq))
+    assert results[0].valid and results[1].valid
+    assert not results[2].valid
+    assert results[2].reason == 'y axis tripped: following error too large'
+
+
+def test_gain_change_inside_the_period_invalidates_it():
+    switch = CIRCLE_START + SAMPLES_PER_PERIOD + 20  # in the middle of period 1
+    results = by_period(deliver(WindowAssembler(CONFIG), blocks(3),
+                                gains=lambda axis, first: NEW_GAINS
+                                if axis == 'x' and first >= switch else GAINS))
+    assert results[0].valid
+    assert not results[1].valid and not results[1].gains_constant
+    assert results[1].reason == 'the x gains changed inside the window'
+    assert results[1].gains_x == GAINS
+    assert results[2].valid and results[2].gains_x == NEW_GAINS and results[2].gains_y == GAINS
+
+
+def test_requested_window_starts_after_the_gains_appear_plus_settle():
+    assembler = WindowAssembler(CONFIG)
+    events = blocks(4)
+    first_part = events[:3 * 6]  # samples 0..59 of every stream
+    assert [r.period_index for r in deliver(assembler, first_part)] == [0]
+    window_id = assembler.request_window(NEW_GAINS, NEW_GAINS, settle_samples=5)
+    assert window_id == 1
+    switch = 80  # the axes apply the new gains from this block on
+    results = deliver(assembler, events[len(first_part):],
+                      gains=lambda axis, first: NEW_GAINS if first >= switch else GAINS)
+    requested = [r for r in results if r.window_id == window_id]
+    assert len(requested) == 1
+    result = requested[0]
+    assert result.valid, result.reason
+    assert (result.first_seq, result.last_seq) == (switch + 5, switch + 5 + SAMPLES_PER_PERIOD - 1)
+    assert result.gains_x == NEW_GAINS and result.gains_y == NEW_GAINS
+    assert result.period_index == 1
+    np.testing.assert_allclose(result.metrics.fitness, OFFSET)
+    assert assembler.pending_requests == 0
+
+
+def test_requested_window_never_starts_at_or_before_the_newest_index_seen():
+    assembler = WindowAssembler(CONFIG)
+    events = blocks(4)
+    deliver(assembler, events[:3 * 6])  # gains already in effect on samples 0..59
+    window_id = assembler.request_window(GAINS, GAINS, settle_samples=0)
+    result, = [r for r in deliver(assembler, events[3 * 6:]) if r.window_id == window_id]
+    assert result.valid and result.first_seq == 60
+
+
+def test_requested_window_in_the_lead_in_is_invalid():
+    assembler = WindowAssembler(CONFIG)
+    window_id = assembler.request_window(GAINS, GAINS, settle_samples=3)
+    result, = [r for r in deliver(assembler, blocks(2)) if r.window_id == window_id]
+    assert result.first_seq == 3 and result.period_index == -1
+    assert not result.valid
+    assert result.reason == 'the window starts in the lead-in (first_seq 3 < circle_start_seq 20)'
+
+
+def test_request_whose_gains_never_appear_is_reported_invalid():
+    config = dataclasses.replace(CONFIG, max_gain_search_samples=100)
+    assembler = WindowAssembler(config)
+    window_id = assembler.request_window(NEW_GAINS, NEW_GAINS, settle_samples=0)
+    requested = [r for r in deliver(assembler, blocks(4)) if r.window_id == window_id]
+    assert len(requested) == 1 and not requested[0].valid
+    assert 'did not appear' in requested[0].reason
+    assert np.isnan(requested[0].metrics.fitness)
+
+
+def test_requests_beyond_the_limit_are_refused():
+    assembler = WindowAssembler(dataclasses.replace(CONFIG, max_pending_requests=2))
+    assert [assembler.request_window(GAINS, GAINS, 0) for _ in range(2)] == [1, 2]
+    with pytest.raises(RequestRefused):
+        assembler.request_window(GAINS, GAINS, 0)
+    with pytest.raises(RequestRefused):
+        WindowAssembler(CONFIG).request_window(GAINS, GAINS, -1)
+
+
+def test_feedback_before_the_first_setpoint_is_kept():
+    events = blocks(2)
+    early = [e for e in events[:6] if e[0] != 'setpoint']
+    rest = [e for e in events if e not in early]
+    results = by_period(deliver(WindowAssembler(CONFIG), early + rest))
+    assert results[0].valid and results[1].valid
+
+
+def test_geometry_change_invalidates_pending_windows():
+    assembler = WindowAssembler(CONFIG)
+    deliver(assembler, blocks(1)[:-3])  # period 0 is incomplete
+    window_id = assembler.request_window(NEW_GAINS, NEW_GAINS, 0)
+    x, y = circle(0)
+    results = assembler.add_setpoint(0, x, y, dataclasses.replace(GEOMETRY, radius=5.0))
+    assert sorted(r.window_id for r in results) == [0, window_id]
+    assert all(not r.valid and 'geometry changed' in r.reason for r in results)
+    assert assembler.geometry.radius == 5.0 and assembler.pending_windows == 0
+
+
+def test_memory_stays_bounded_over_a_long_run_with_a_dead_axis():
+    assembler = WindowAssembler(CONFIG)
+    capacity = 2 * SAMPLES_PER_PERIOD + CONFIG.lateness_samples
+    periods = 300
+    # The Y axis stops answering after period 2: every later period must still be reported.
+    events = [e for e in blocks(periods)
+              if e[0] != 'y' or e[1] < CIRCLE_START + 3 * SAMPLES_PER_PERIOD]
+    most_pending = 0
+    results = []
+    for event in events:
+        results += deliver(assembler, [event])
+        most_pending = max(most_pending, assembler.pending_windows)
+        assert assembler.capacity == capacity
+    assert most_pending <= 4
+    periods_reported = by_period(results)
+    assert all(periods_reported[p].valid for p in range(3))
+    assert all(not periods_reported[p].valid for p in range(3, periods - 2))
+    assert periods_reported[10].reason == f'samples missing: {SAMPLES_PER_PERIOD} y'
+
+
+def test_joining_a_running_circle_reports_the_period_in_progress_as_invalid():
+    join = CIRCLE_START + 2 * SAMPLES_PER_PERIOD + 20  # in the middle of period 2
+    results = by_period(deliver(WindowAssembler(CONFIG), [e for e in blocks(5) if e[1] >= join]))
+    assert sorted(results) == [2, 3, 4]
+    assert results[2].reason == 'samples missing: 20 setpoint, 20 x, 20 y'
+    assert results[3].valid and results[4].valid
+
+
+def test_requested_window_waits_for_a_late_sample_that_may_carry_the_gains():
+    assembler = WindowAssembler(dataclasses.replace(CONFIG, lateness_samples=3 * BLOCK))
+    deliver(assembler, blocks(1)[:3 * 6])  # samples 0..59
+    window_id = assembler.request_window(NEW_GAINS, NEW_GAINS, settle_samples=0)
+    late = ('y', 60)
+    rest = [e for e in blocks(4)[3 * 6:] if e != late]
+    results = deliver(assembler, rest[:3 * 2] + [late] + rest[3 * 2:],
+                      gains=lambda axis, first: NEW_GAINS if first >= 60 else GAINS)
+    result, = [r for r in results if r.window_id == window_id]
+    assert result.valid and result.first_seq == 60
