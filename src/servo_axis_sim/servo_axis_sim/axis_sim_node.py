@@ -1,0 +1,254 @@
+"""One simulated feed axis of the X-Y table as a ROS node.
+
+Node ``axis_sim`` (class :class:`AxisSimNode`), started once per axis in the namespace ``/x``
+or ``/y`` with the parameter ``axis``. It steps a
+:class:`servo_axis_sim.axis_model.AxisSimulator` over each ``/path_setpoint`` block and answers
+it with one ``axis_feedback`` message carrying the same ``first_seq``. Its parameters are the
+fields of :class:`servo_axis_sim.axis_model.AxisParameters` and of :class:`AxisNodeSettings`.
+See ``docs/servo_axis_sim_nodes.md``.
+
+Parameter changes:
+
+* ``kpp``, ``kvp``, ``kvi``: accepted at any time inside their ranges (the machine's hard
+  safety limits); they take effect from the next block, and ``gain_revision`` increments once
+  on the first block that runs with gains different from the previous block's (so the three
+  gains set in one request are one revision).
+* every other field of ``AxisParameters`` (plant, drive, feedforward, ...): accepted only
+  before the first setpoint block arrives; once the axis runs a change is refused with a
+  reason, because rebuilding the simulator would drop the moving table to rest.
+* a set that is out of range, non-finite or of the wrong type is refused with a reason and
+  changes nothing.
+
+Setpoint blocks are handled in ``first_seq`` order. A block that starts after the expected
+index (setpoints were lost) is logged as a warning and stepped as the continuation of the last
+one (the drive's setpoint interpolation bridges the gap); an older block is a duplicate and is
+dropped with a warning; a block with ``first_seq`` 0 after others starts a new run (the axis is
+reset at rest at its first setpoint).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import rclpy
+from interfaces_msgs.msg import AxisFeedback, AxisGains, PathSetpoint
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from std_srvs.srv import Trigger
+
+from servo_axis_sim.axis_model import AxisParameters, AxisSimulator, AxisTrace
+from servo_axis_sim.param_spec import field_specs, from_mapping, spec
+from servo_axis_sim.ros_parameters import (check_parameters, declare_dataclass_parameters,
+                                           read_dataclass_parameters)
+from servo_axis_sim.trajectory_node import DATA_QOS, float64_array
+
+GAIN_NAMES = ('kpp', 'kvp', 'kvi')
+"""The feedback gains, changeable while the axis runs."""
+
+
+@dataclass(frozen=True)
+class AxisNodeSettings:
+    """Node-level settings of an axis node; the field names are ROS parameters."""
+
+    axis: str = field(default='x', metadata=spec(
+        'Which axis of the table this node simulates (selects the setpoint fields)', '',
+        choices=('x', 'y'), read_only=True))
+    feedback_reliability: str = field(default='reliable', metadata=spec(
+        'Reliability QoS of the axis_feedback publisher', '',
+        choices=('reliable', 'best_effort'), read_only=True))
+    fault_drop_fraction: float = field(default=0.0, metadata=spec(
+        'Test fault: fraction of feedback messages silently not published', '-', 0.0, 1.0))
+    fault_seed: int = field(default=0, metadata=spec(
+        'Seed of the random generator that picks the dropped feedback messages', '-',
+        0, 2 ** 31 - 1, read_only=True))
+
+
+class AxisSimNode(Node):
+    """Simulate one feed axis: step the model on each setpoint block, publish the feedback."""
+
+    def __init__(self, **kwargs) -> None:
+        """Declare the parameters, the subscription, the publisher and the reset service."""
+        super().__init__('axis_sim', **kwargs)
+        declare_dataclass_parameters(self, AxisParameters())
+        declare_dataclass_parameters(self, AxisNodeSettings())
+        self._params = from_mapping(AxisParameters,
+                                    read_dataclass_parameters(self, AxisParameters))
+        self._settings = from_mapping(AxisNodeSettings,
+                                      read_dataclass_parameters(self, AxisNodeSettings))
+        self.add_on_set_parameters_callback(self._check_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+
+        axis = self._settings.axis
+        self._command_fields = (axis, 'v' + axis, 'a' + axis)
+        self._fault_rng = np.random.default_rng(self._settings.fault_seed)
+        self._simulator: AxisSimulator | None = None
+        self._sample_period = 0.0
+        self._expected_seq: int | None = None
+        self._last_command = 0.0
+        self._gain_revision = 0
+        self._applied_gains = self._gains_of(self._params)
+        self._was_tripped = False
+
+        reliability = (ReliabilityPolicy.RELIABLE
+                       if self._settings.feedback_reliability == 'reliable'
+                       else ReliabilityPolicy.BEST_EFFORT)
+        feedback_qos = QoSProfile(history=DATA_QOS.history, depth=DATA_QOS.depth,
+                                  reliability=reliability)
+        self._feedback = AxisFeedback(axis=axis)
+        self._feedback.header.frame_id = axis
+        self._publisher = self.create_publisher(AxisFeedback, 'axis_feedback', feedback_qos)
+        self.create_subscription(PathSetpoint, '/path_setpoint', self._on_setpoint, DATA_QOS)
+        self.create_service(Trigger, '~/reset_trip', self._on_reset_trip)
+
+    @property
+    def gain_revision(self) -> int:
+        """Number of accepted gain changes applied so far."""
+        return self._gain_revision
+
+    @property
+    def next_seq(self) -> int:
+        """Index of the next setpoint sample expected (0 before the run starts)."""
+        return self._expected_seq or 0
+
+    @property
+    def running(self) -> bool:
+        """Whether a setpoint block has been simulated (plant constants are then fixed)."""
+        return self._simulator is not None
+
+    def _check_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        if self.running:
+            plant = set(field_specs(AxisParameters)) - set(GAIN_NAMES)
+            for parameter in parameters:
+                if parameter.name in plant:
+                    return SetParametersResult(
+                        successful=False,
+                        reason=f'{parameter.name} is a plant/drive constant and the axis is '
+                               'running; only kpp, kvp and kvi can change now (restart the '
+                               'node to change the plant)')
+        for cls, current in ((AxisParameters, self._params), (AxisNodeSettings, self._settings)):
+            result = check_parameters(parameters, cls, current)
+            if not result.successful:
+                return result
+            # Cross-field checks of the dataclass (its construction) on the candidate values.
+            changes = {parameter.name: parameter.value for parameter in parameters
+                       if parameter.name in field_specs(cls)}
+            try:
+                from_mapping(cls, changes, base=current)
+            except ValueError as error:
+                return SetParametersResult(successful=False, reason=str(error))
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, parameters: list[Parameter]) -> None:
+        # Accepted values only; the simulator picks up new gains at the start of the next
+        # block (_on_setpoint), so gains set in one request apply together.
+        self._settings = from_mapping(AxisNodeSettings,
+                                      read_dataclass_parameters(self, AxisNodeSettings))
+        if any(parameter.name in field_specs(AxisParameters) for parameter in parameters):
+            self._params = from_mapping(AxisParameters,
+                                        read_dataclass_parameters(self, AxisParameters))
+
+    @staticmethod
+    def _gains_of(params: AxisParameters) -> tuple[float, float, float]:
+        return (params.kpp, params.kvp, params.kvi)
+
+    def _on_setpoint(self, message: PathSetpoint) -> None:
+        first_seq = message.first_seq
+        position, velocity, acceleration = (
+            np.frombuffer(getattr(message, name), dtype=np.float64)
+            for name in self._command_fields)
+        if position.size == 0:
+            return
+        if self._simulator is None or (first_seq == 0 and self._expected_seq != 0):
+            self._start(message, position[0])
+        elif first_seq < self._expected_seq:
+            self.get_logger().warning(
+                f'dropping setpoint block {first_seq} (expected {self._expected_seq}): '
+                'duplicate or out of order', throttle_duration_sec=1.0)
+            return
+        elif first_seq > self._expected_seq:
+            self.get_logger().warning(
+                f'setpoint samples {self._expected_seq}..{first_seq - 1} lost; continuing '
+                f'from sample {first_seq}', throttle_duration_sec=1.0)
+        self._apply_new_gains()
+        trace = self._simulator.run(position, velocity, acceleration)
+        self._expected_seq = first_seq + position.size
+        self._last_command = float(position[-1])
+        self._publish_feedback(message, trace)
+
+    def _apply_new_gains(self) -> None:
+        gains = self._gains_of(self._params)
+        if gains == self._applied_gains:
+            return
+        self._simulator.set_gains(gains)
+        self._applied_gains = gains
+        self._gain_revision += 1
+        self.get_logger().info(
+            f'gains kpp={gains[0]:.6g} kvp={gains[1]:.6g} kvi={gains[2]:.6g} '
+            f'(revision {self._gain_revision}) from sample {self.next_seq}')
+
+    def _start(self, message: PathSetpoint, position: float) -> None:
+        if self._simulator is None or message.sample_period != self._sample_period:
+            self._sample_period = message.sample_period
+            self._simulator = AxisSimulator(self._params, 1, sample_period=self._sample_period,
+                                            rng=np.random.default_rng(self._params.seed))
+            self._applied_gains = self._gains_of(self._params)
+        self._simulator.reset(position)
+        self._was_tripped = False
+        self.get_logger().info(
+            f'run starts at sample {message.first_seq}, at rest at {position:.6g} mm')
+
+    def _publish_feedback(self, message: PathSetpoint, trace: AxisTrace) -> None:
+        tripped = bool(trace.tripped[0])
+        if tripped and not self._was_tripped:
+            self.get_logger().error(f'axis tripped: {trace.trip_reason[0]}')
+        self._was_tripped = tripped
+        fraction = self._settings.fault_drop_fraction
+        if fraction > 0.0 and self._fault_rng.random() < fraction:
+            return
+        feedback = self._feedback
+        feedback.header.stamp = message.header.stamp
+        feedback.first_seq = message.first_seq
+        feedback.sample_period = message.sample_period
+        feedback.command_position = float64_array(trace.command_position[0])
+        feedback.feedback_position = float64_array(trace.feedback_position[0])
+        feedback.following_error = float64_array(trace.following_error[0])
+        feedback.velocity = float64_array(trace.velocity[0])
+        feedback.drive_output = float64_array(trace.drive_output[0])
+        kpp, kvp, kvi = self._simulator.gains[0]
+        feedback.gains = AxisGains(kpp=float(kpp), kvp=float(kvp), kvi=float(kvi))
+        feedback.gain_revision = self._gain_revision
+        feedback.status = AxisFeedback.STATUS_TRIPPED if tripped else AxisFeedback.STATUS_OK
+        feedback.trip_reason = trace.trip_reason[0] if tripped else ''
+        self._publisher.publish(feedback)
+
+    def _on_reset_trip(self, request: Trigger.Request,
+                       response: Trigger.Response) -> Trigger.Response:
+        if self._simulator is None or not self._simulator.tripped[0]:
+            response.success = True
+            response.message = 'not tripped; nothing to reset'
+            return response
+        reason = self._simulator.trip_reasons[0]
+        self._simulator.reset(self._last_command)
+        self._was_tripped = False
+        response.success = True
+        response.message = (f'trip reset ({reason}); at rest at the current setpoint '
+                            f'{self._last_command:.6g} mm')
+        self.get_logger().info(response.message)
+        return response
+
+
+def main(args: list[str] | None = None) -> None:
+    """Run one axis node until shutdown."""
+    rclpy.init(args=args)
+    node = AxisSimNode()
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()

@@ -1,0 +1,293 @@
+"""The CNC interpolator and time master of the graph: publishes the circle's path setpoints.
+
+Node ``trajectory`` (class :class:`TrajectoryNode`). Its parameters are the fields of
+:class:`servo_axis_sim.trajectory.CircleTrajectory` (the geometry; fixed once the node runs, a
+set is refused with a reason) and of :class:`PublishingSettings` (pacing; may change while
+running), plus the read-only ``axis_feedback_topics``. See ``docs/servo_axis_sim_nodes.md``.
+
+Sample 0 is published once every axis listed in ``axis_feedback_topics`` subscribes to
+``/path_setpoint`` and publishes its feedback topic. Pacing:
+
+* ``real_time_factor > 0``: a steady-clock timer publishes every block that is due, where the
+  number of samples due is computed from the monotonic time elapsed since an anchor, so the
+  stream never drifts and catches up after a late tick.
+* ``real_time_factor == 0``: as fast as the axes keep up. A block is published only while fewer
+  than ``max_blocks_in_flight`` published blocks are unanswered by the slowest axis (an axis
+  answers a block by publishing ``AxisFeedback`` with the same ``first_seq``; a later answer
+  also answers every earlier block, so a lost feedback message does not stall the stream).
+"""
+
+from __future__ import annotations
+
+import array
+import collections
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import rclpy
+from builtin_interfaces.msg import Time
+from interfaces_msgs.msg import AxisFeedback, PathSetpoint
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock as ClockMsg
+
+from servo_axis_sim.param_spec import field_specs, spec
+from servo_axis_sim.ros_parameters import (check_parameters, declare_dataclass_parameters,
+                                           read_dataclass_parameters)
+from servo_axis_sim.trajectory import CircleTrajectory
+
+DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                      reliability=ReliabilityPolicy.RELIABLE)
+"""QoS of every data topic of the graph (docs/architecture.md)."""
+
+FEEDBACK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                          reliability=ReliabilityPolicy.BEST_EFFORT)
+"""QoS of the flow-control subscriptions: best effort matches an axis publishing either
+reliable or best-effort feedback, and flow control needs only the newest answer."""
+
+MIN_TIMER_PERIOD = 1e-3
+"""Shortest pacing-timer period [s]; faster rates publish several blocks per tick instead."""
+
+MAX_BLOCKS_PER_TICK = 1000
+"""Most blocks published in one callback, so a long stall cannot starve the executor."""
+
+MONITOR_PERIOD = 0.05
+"""Period of the timer that starts the run and watches the flow control [s]."""
+
+
+@dataclass(frozen=True)
+class PublishingSettings:
+    """How the setpoint stream is paced; the field names are ROS parameters of the node."""
+
+    real_time_factor: float = field(default=1.0, metadata=spec(
+        'Simulated time per wall-clock time: 1 = 1 kHz in real time, > 1 faster, 0 = as fast '
+        'as the axes answer (flow control)', '-', 0.0, 1000.0))
+    samples_per_message: int = field(default=1, metadata=spec(
+        'Consecutive samples carried by one PathSetpoint message', 'samples', 1, 10000))
+    max_blocks_in_flight: int = field(default=4, metadata=spec(
+        'With real_time_factor 0: most published blocks not yet answered by the slowest axis',
+        'blocks', 1, 1000))
+    flow_control_timeout: float = field(default=2.0, metadata=spec(
+        'With real_time_factor 0: publish the next block anyway (with a warning) after this '
+        'long without any answer', 's', 0.1, 3600.0))
+    publish_clock: bool = field(default=False, metadata=spec(
+        'Publish /clock (rosgraph_msgs/Clock) with the simulated time of the newest sample', ''))
+
+
+def float64_array(values: np.ndarray) -> array.array:
+    """Return a float64 numpy array as the ``array('d')`` a message's float64[] field holds."""
+    # The fastest assignment to a float64[] field (measured: 0.4 us for 100 samples, against
+    # 2.4 us for .tolist() and 6.7 us for the numpy array itself).
+    return array.array('d', values.tobytes())
+
+
+class TrajectoryNode(Node):
+    """Publish the circle's samples on ``/path_setpoint`` in order, paced in time or by flow."""
+
+    def __init__(self, **kwargs) -> None:
+        """Declare the parameters, publishers and subscriptions; start pacing."""
+        super().__init__('trajectory', **kwargs)
+        declare_dataclass_parameters(self, CircleTrajectory())
+        declare_dataclass_parameters(self, PublishingSettings())
+        self.declare_parameter(
+            'axis_feedback_topics', ['/x/axis_feedback', '/y/axis_feedback'],
+            ParameterDescriptor(
+                description='AxisFeedback topics of the axes whose answers pace the stream '
+                            'with real_time_factor 0 (read only)', read_only=True))
+        self._trajectory = CircleTrajectory(
+            **read_dataclass_parameters(self, CircleTrajectory))
+        self._settings = PublishingSettings(
+            **read_dataclass_parameters(self, PublishingSettings))
+        self.add_on_set_parameters_callback(self._check_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+
+        self._steady_clock = Clock(clock_type=ClockType.STEADY_TIME)
+        self._sample_period_ns = round(self._trajectory.sample_period * 1e9)
+        self._message = self._message_template()
+        self._publisher = self.create_publisher(PathSetpoint, '/path_setpoint', DATA_QOS)
+        self._clock_publisher = self.create_publisher(ClockMsg, '/clock', 10)
+        self._feedback_topics = list(self.get_parameter('axis_feedback_topics').value)
+        self._feedback_subscriptions = [
+            self.create_subscription(AxisFeedback, topic,
+                                     lambda msg, index=index: self._on_feedback(index, msg),
+                                     FEEDBACK_QOS)
+            for index, topic in enumerate(self._feedback_topics)]
+
+        self._next_seq = 0
+        self._started = False
+        # Flow control: first_seq of published blocks not answered by every axis, and the
+        # newest first_seq each axis answered.
+        self._unanswered: collections.deque[int] = collections.deque()
+        self._answered = [-1] * len(self._feedback_topics)
+        self._last_progress_ns = 0
+        self._anchor_ns = 0
+        self._anchor_seq = 0
+        self._pacing_timer = None
+        self._monitor_timer = self.create_timer(MONITOR_PERIOD, self._on_monitor,
+                                                clock=self._steady_clock)
+        self.get_logger().info(
+            f'circle R={self._trajectory.radius} mm at ({self._trajectory.center_x}, '
+            f'{self._trajectory.center_y}) mm, {self._trajectory.speed:.6g} mm/s '
+            f'{self._trajectory.direction}, {self._trajectory.samples_per_period} samples per '
+            f'period, lead-in {self._trajectory.circle_start_seq} samples')
+
+    @property
+    def trajectory(self) -> CircleTrajectory:
+        """The circle being published."""
+        return self._trajectory
+
+    @property
+    def next_seq(self) -> int:
+        """Index of the next sample to publish (= samples published so far)."""
+        return self._next_seq
+
+    def _message_template(self) -> PathSetpoint:
+        # The geometry is the same in every block; only the per-block fields change.
+        trajectory = self._trajectory
+        message = PathSetpoint()
+        message.header.frame_id = 'table'
+        message.sample_period = trajectory.sample_period
+        message.center_x = trajectory.center_x
+        message.center_y = trajectory.center_y
+        message.radius = trajectory.radius
+        message.feed = trajectory.speed * 60.0
+        message.direction = trajectory.direction_sign
+        message.circle_start_seq = trajectory.circle_start_seq
+        message.samples_per_period = trajectory.samples_per_period
+        return message
+
+    def _check_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        geometry = set(field_specs(CircleTrajectory))
+        for parameter in parameters:
+            if parameter.name in geometry:
+                return SetParametersResult(
+                    successful=False,
+                    reason=f'{parameter.name} is fixed while the trajectory runs (every '
+                           'consumer has the geometry of the running circle); restart the '
+                           'node with the new value')
+        return check_parameters(parameters, PublishingSettings, self._settings)
+
+    def _apply_parameters(self, parameters: list[Parameter]) -> None:
+        if not any(parameter.name in field_specs(PublishingSettings)
+                   for parameter in parameters):
+            return
+        self._settings = PublishingSettings(
+            **read_dataclass_parameters(self, PublishingSettings))
+        if self._started:
+            self._start_pacing()
+
+    def _on_monitor(self) -> None:
+        if not self._started:
+            if not self._consumers_ready():
+                return
+            self._started = True
+            self._start_pacing()
+            return
+        if self._settings.real_time_factor == 0.0 and self._unanswered:
+            waited = (self._now_ns() - self._last_progress_ns) * 1e-9
+            if waited > self._settings.flow_control_timeout:
+                self.get_logger().warning(
+                    f'no axis feedback for {waited:.1f} s with {len(self._unanswered)} blocks '
+                    f'unanswered; publishing the next block anyway', throttle_duration_sec=5.0)
+                self._unanswered.clear()
+                self._publish_within_flow_window()
+
+    def _consumers_ready(self) -> bool:
+        # Sample 0 waits until every axis is connected both ways: a block published before an
+        # axis subscribed would be lost to it (and, with flow control, never answered).
+        return (self._publisher.get_subscription_count() >= len(self._feedback_topics)
+                and all(self.count_publishers(topic) > 0 for topic in self._feedback_topics))
+
+    def _start_pacing(self) -> None:
+        if self._pacing_timer is not None:
+            self.destroy_timer(self._pacing_timer)
+            self._pacing_timer = None
+        self._anchor_ns = self._now_ns()
+        self._anchor_seq = self._next_seq
+        self._last_progress_ns = self._anchor_ns
+        rtf = self._settings.real_time_factor
+        if rtf == 0.0:
+            self._unanswered.clear()
+            self._publish_within_flow_window()
+            return
+        block_time = self._settings.samples_per_message * self._trajectory.sample_period / rtf
+        self._pacing_timer = self.create_timer(max(block_time, MIN_TIMER_PERIOD),
+                                               self._on_pacing_timer, clock=self._steady_clock)
+
+    def _now_ns(self) -> int:
+        return time.monotonic_ns()
+
+    def _on_pacing_timer(self) -> None:
+        elapsed_ns = self._now_ns() - self._anchor_ns
+        simulated_ns = elapsed_ns * self._settings.real_time_factor
+        due_seq = self._anchor_seq + int(simulated_ns // self._sample_period_ns) + 1
+        block_size = self._settings.samples_per_message
+        blocks = min((due_seq - self._next_seq) // block_size, MAX_BLOCKS_PER_TICK)
+        for _ in range(blocks):
+            self._publish_block(block_size)
+        if blocks > 0:
+            self._publish_clock()
+
+    def _on_feedback(self, axis_index: int, message: AxisFeedback) -> None:
+        self._answered[axis_index] = max(self._answered[axis_index], message.first_seq)
+        if self._settings.real_time_factor != 0.0 or not self._started:
+            return
+        slowest = min(self._answered)
+        progressed = False
+        while self._unanswered and self._unanswered[0] <= slowest:
+            self._unanswered.popleft()
+            progressed = True
+        if progressed:
+            self._last_progress_ns = self._now_ns()
+            self._publish_within_flow_window()
+
+    def _publish_within_flow_window(self) -> None:
+        room = self._settings.max_blocks_in_flight - len(self._unanswered)
+        for _ in range(min(room, MAX_BLOCKS_PER_TICK)):
+            self._unanswered.append(self._next_seq)
+            self._publish_block(self._settings.samples_per_message)
+        if room > 0:
+            self._publish_clock()
+
+    def _publish_block(self, count: int) -> None:
+        first_seq = self._next_seq
+        block = self._trajectory.samples(first_seq, count)
+        message = self._message
+        message.header.stamp = self._stamp(first_seq)
+        message.first_seq = first_seq
+        message.period_index = block.period_index
+        message.phase = block.phase
+        message.x = float64_array(block.x)
+        message.y = float64_array(block.y)
+        message.vx = float64_array(block.vx)
+        message.vy = float64_array(block.vy)
+        message.ax = float64_array(block.ax)
+        message.ay = float64_array(block.ay)
+        self._publisher.publish(message)
+        self._next_seq = first_seq + count
+
+    def _publish_clock(self) -> None:
+        if self._settings.publish_clock and self._next_seq > 0:
+            self._clock_publisher.publish(ClockMsg(clock=self._stamp(self._next_seq - 1)))
+
+    def _stamp(self, seq: int) -> Time:
+        nanoseconds = seq * self._sample_period_ns
+        return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
+
+
+def main(args: list[str] | None = None) -> None:
+    """Run the trajectory node until shutdown."""
+    rclpy.init(args=args)
+    node = TrajectoryNode()
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
