@@ -1,0 +1,618 @@
+"""The tuner of the graph: IPSO / PSO tuning of both axes' gains through the live node graph.
+
+Node ``ipso_tuner`` (class :class:`IpsoTunerNode`). A ``Tune`` goal on ``~/tune`` (or
+``autostart: true``) runs one tuning with :class:`ipso_tuner.swarm.SwarmOptimizer`:
+
+1. The axis nodes' gain ranges are read from their parameter descriptors and the search bounds
+   (``bounds.<axis>.<gain>``) are checked against them; the gains the axes hold are read and,
+   once the evaluator has reported a first circle period (the table is past the lead-in),
+   evaluated first (generation 0, the "initial" fitness).
+2. For each particle: the six gains are set on both axis nodes (``set_parameters_atomically``,
+   both requests in flight at once), then ``request_window`` is called on the evaluator and the
+   ``ContourResult`` with that ``window_id`` awaited. A refused set, a trip or an invalid window
+   makes the evaluation infeasible; a missing answer within ``result_timeout`` is retried
+   ``retries`` times, then recorded as failed. After any evaluation that is not ok, the last
+   gains that evaluated ok are restored and both axes' trips reset before the next candidate.
+3. Every evaluation is published on ``/evaluation_record``, appended to
+   ``<output_dir>/evaluations.jsonl`` and reported as action feedback; each generation's
+   summary is one line of the ROS log.
+4. At the end the best gains (best of the initial gains and every feasible candidate) are
+   applied; on cancel or abort the gains given by ``restore_on_cancel`` are. ``result.json`` is
+   written in every case.
+
+Everything is asynchronous: the execute callback is a coroutine awaiting futures (with
+steady-clock timeouts), so the node never blocks an executor, also when every node of the graph
+shares one single-threaded executor.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rclpy
+from interfaces_msgs.action import Tune
+from interfaces_msgs.msg import AxisGains, ContourResult, EvaluationRecord
+from interfaces_msgs.srv import RequestWindow
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.action import ActionClient, ActionServer, CancelResponse, GoalResponse
+from rclpy.action.server import ServerGoalHandle
+from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from rclpy.task import Future
+from std_srvs.srv import Trigger
+
+from ipso_tuner.run_log import (AXES, GAIN_NAMES, Evaluation, GainBounds, Gains, RunLog,
+                                bounds_matrix, bounds_reason, gains_to_dict)
+from ipso_tuner.swarm import VARIANTS, GenerationRecord, SwarmOptimizer, SwarmOptions
+from ipso_tuner.tuner_config import TunerSettings
+from servo_axis_sim.param_spec import field_specs
+from servo_axis_sim.ros_parameters import (check_parameters, declare_dataclass_parameters,
+                                           read_dataclass_parameters)
+from servo_axis_sim.trajectory_node import DATA_QOS
+
+STATUS_CODES = {'ok': EvaluationRecord.STATUS_OK,
+                'infeasible': EvaluationRecord.STATUS_INFEASIBLE,
+                'failed': EvaluationRecord.STATUS_FAILED}
+GRAPH_POLL_PERIOD = 0.1
+"""How often the tuner looks for the axis and evaluator services while waiting [s]."""
+EARLY_RESULTS_KEPT = 64
+"""Requested-window results kept that arrived before their request's answer was handled."""
+
+
+def _axis_gains(gains: dict[str, float]) -> AxisGains:
+    return AxisGains(**{name: float(gains[name]) for name in GAIN_NAMES})
+
+
+def _stamp_seconds(message: ContourResult) -> float:
+    return message.header.stamp.sec + message.header.stamp.nanosec * 1e-9
+
+
+class TuningAborted(Exception):
+    """A tuning cannot go on (the graph is missing, the bounds are inadmissible)."""
+
+
+@dataclasses.dataclass
+class _Tuning:
+    """Mutable state of the tuning in progress."""
+
+    goal: ServerGoalHandle
+    settings: TunerSettings
+    solver: SwarmOptimizer
+    log: RunLog
+    total: int
+    started: float
+    initial_gains: Gains | None = None
+    safe_gains: Gains | None = None
+    first_result: ContourResult | None = None
+    last_result: ContourResult | None = None
+
+    def simulated_time_s(self) -> float:
+        """Return the simulated time from the first evaluated window's start to the last's end."""
+        if self.first_result is None or self.last_result is None \
+                or self.first_result.last_seq == 0:
+            return math.nan
+        first = self.first_result
+        # A result's stamp is the simulated time of its last sample, last_seq * Ts.
+        sample_period = _stamp_seconds(first) / first.last_seq
+        return (self.last_result.last_seq + 1 - first.first_seq) * sample_period
+
+
+class IpsoTunerNode(Node):
+    """Tune both axes' kpp, kvp, kvi with IPSO or PSO through the live graph (``Tune`` action)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        """Declare the parameters, clients, the result subscription and the action server."""
+        super().__init__('ipso_tuner', **kwargs)
+        declare_dataclass_parameters(self, TunerSettings())
+        declare_dataclass_parameters(self, SwarmOptions())
+        for axis in AXES:
+            declare_dataclass_parameters(self, GainBounds(), prefix=f'bounds.{axis}.')
+        for axis in AXES:
+            for gain, pair in dataclasses.asdict(self._bounds()[axis]).items():
+                reason = bounds_reason(f'bounds.{axis}.{gain}', pair)
+                if reason:
+                    raise ValueError(reason)
+        self.add_on_set_parameters_callback(self._check_parameters)
+        settings = self._settings()
+
+        self._group = ReentrantCallbackGroup()
+        self._steady_clock = Clock(clock_type=ClockType.STEADY_TIME)
+        self._axis_nodes = {'x': settings.x_axis_node, 'y': settings.y_axis_node}
+        self._parameter_clients = {
+            axis: AsyncParameterClient(self, name, callback_group=self._group)
+            for axis, name in self._axis_nodes.items()}
+        self._reset_clients = {
+            axis: self.create_client(Trigger, f'{name}/reset_trip', callback_group=self._group)
+            for axis, name in self._axis_nodes.items()}
+        self._window_client = self.create_client(RequestWindow, settings.evaluator_service,
+                                                 callback_group=self._group)
+        self.create_subscription(ContourResult, settings.result_topic, self._on_result,
+                                 DATA_QOS, callback_group=self._group)
+        self._record_publisher = self.create_publisher(EvaluationRecord, '/evaluation_record',
+                                                       DATA_QOS)
+        self._waiting: dict[int, Future] = {}
+        self._early_results: dict[int, ContourResult] = {}
+        # Set by the first periodic result: the table is on the circle, past the lead-in.
+        self._circle_running = False
+        # Gain ranges the axis nodes admit, from their descriptors: axis -> gain -> (lo, hi).
+        self._axis_limits: dict[str, dict[str, tuple[float, float]]] = {}
+        self._tuning: _Tuning | None = None
+        self._action_server = ActionServer(
+            self, Tune, '~/tune', execute_callback=self._execute,
+            goal_callback=self._on_goal, cancel_callback=lambda _: CancelResponse.ACCEPT,
+            callback_group=self._group)
+        self._limits_timer = self.create_timer(GRAPH_POLL_PERIOD * 5, self._on_limits_timer,
+                                               callback_group=self._group,
+                                               clock=self._steady_clock)
+        self._autostart_client: ActionClient | None = None
+        if settings.autostart:
+            self._autostart_client = ActionClient(self, Tune, '~/tune',
+                                                  callback_group=self._group)
+            self._autostart_timer = self.create_timer(
+                GRAPH_POLL_PERIOD, self._on_autostart_timer, callback_group=self._group,
+                clock=self._steady_clock)
+
+    # Parameters ---------------------------------------------------------------------------
+
+    def _settings(self) -> TunerSettings:
+        return TunerSettings(**read_dataclass_parameters(self, TunerSettings))
+
+    def _options(self) -> SwarmOptions:
+        return SwarmOptions(**read_dataclass_parameters(self, SwarmOptions))
+
+    def _bounds(self) -> dict[str, GainBounds]:
+        return {axis: GainBounds(**read_dataclass_parameters(self, GainBounds,
+                                                             prefix=f'bounds.{axis}.'))
+                for axis in AXES}
+
+    @property
+    def axis_limits(self) -> dict[str, dict[str, tuple[float, float]]]:
+        """Gain ranges read from the axis nodes' descriptors (empty until read)."""
+        return {axis: dict(limits) for axis, limits in self._axis_limits.items()}
+
+    @property
+    def tuning(self) -> bool:
+        """True while a tuning runs."""
+        return self._tuning is not None
+
+    def _check_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        checks: list[tuple[type, Any, str]] = [(TunerSettings, TunerSettings(), ''),
+                                               (SwarmOptions, SwarmOptions(), '')]
+        checks += [(GainBounds, GainBounds(), f'bounds.{axis}.') for axis in AXES]
+        for cls, defaults, prefix in checks:
+            result = check_parameters(parameters, cls, defaults, prefix=prefix)
+            if not result.successful:
+                return result
+        bounds_changed = False
+        for parameter in parameters:
+            axis, gain = self._bounds_key(parameter.name)
+            if axis is None:
+                continue
+            bounds_changed = True
+            reason = bounds_reason(parameter.name, list(parameter.value),
+                                   self._axis_limits.get(axis, {}).get(gain))
+            if reason:
+                return SetParametersResult(successful=False, reason=reason)
+        if self._tuning is not None and bounds_changed:
+            # Said in the log: rclpy does not pass a reason on to the client on success.
+            self.get_logger().info(f'{", ".join(p.name for p in parameters)}: a tuning is '
+                                   'running; the new bounds apply to the next tuning')
+        return SetParametersResult(successful=True)
+
+    @staticmethod
+    def _bounds_key(name: str) -> tuple[str | None, str | None]:
+        parts = name.split('.')
+        if len(parts) == 3 and parts[0] == 'bounds' and parts[1] in AXES \
+                and parts[2] in field_specs(GainBounds):
+            return parts[1], parts[2]
+        return None, None
+
+    # Waiting without blocking ---------------------------------------------------------------
+
+    async def _wait(self, future: Future, timeout_s: float) -> Any:
+        """Await ``future`` for at most ``timeout_s`` of wall-clock time; None on timeout."""
+        if not future.done():
+            woken = Future()
+
+            def wake(*_: Any) -> None:
+                if not woken.done():
+                    woken.set_result(None)
+            timer = self.create_timer(timeout_s, wake, callback_group=self._group,
+                                      clock=self._steady_clock)
+            future.add_done_callback(wake)
+            try:
+                await woken
+            finally:
+                self.destroy_timer(timer)
+        if not future.done() or future.cancelled():
+            return None
+        return future.result()
+
+    async def _wait_until(self, condition: Callable[[], bool], timeout_s: float) -> bool:
+        """Poll ``condition`` every GRAPH_POLL_PERIOD until true or ``timeout_s`` passed."""
+        deadline = time.monotonic() + timeout_s
+        while not condition():
+            if time.monotonic() >= deadline:
+                return False
+            await self._wait(Future(), GRAPH_POLL_PERIOD)
+        return True
+
+    # Axis nodes --------------------------------------------------------------------------------
+
+    def _graph_ready(self) -> bool:
+        return (all(c.services_are_ready() for c in self._parameter_clients.values())
+                and all(c.service_is_ready() for c in self._reset_clients.values())
+                and self._window_client.service_is_ready())
+
+    async def _read_axis_limits(self, timeout_s: float) -> None:
+        limits = {}
+        for axis, client in self._parameter_clients.items():
+            response = await self._wait(client.describe_parameters(list(GAIN_NAMES)),
+                                        timeout_s)
+            if response is None:
+                raise TuningAborted(f'no answer from {self._axis_nodes[axis]} '
+                                    f'describe_parameters within {timeout_s} s')
+            limits[axis] = {}
+            for gain, descriptor in zip(GAIN_NAMES, response.descriptors):
+                ranges = descriptor.floating_point_range
+                limits[axis][gain] = ((ranges[0].from_value, ranges[0].to_value) if ranges
+                                      else (-math.inf, math.inf))
+        self._axis_limits = limits
+
+    async def _on_limits_timer(self) -> None:
+        # Read the axes' ranges once they are up, so bad bounds are refused when they are set.
+        if not all(c.services_are_ready() for c in self._parameter_clients.values()):
+            return
+        self._limits_timer.cancel()
+        try:
+            await self._read_axis_limits(self._settings().service_timeout)
+        except TuningAborted as error:
+            self.get_logger().warning(f'{error}; bounds are checked at the next tuning')
+
+    async def _read_gains(self, timeout_s: float) -> Gains:
+        gains = {}
+        for axis, client in self._parameter_clients.items():
+            response = await self._wait(client.get_parameters(list(GAIN_NAMES)), timeout_s)
+            if response is None:
+                raise TuningAborted(f'no answer from {self._axis_nodes[axis]} get_parameters '
+                                    f'within {timeout_s} s')
+            gains[axis] = {gain: float(value.double_value)
+                           for gain, value in zip(GAIN_NAMES, response.values)}
+        return gains
+
+    async def _set_gains(self, gains: Gains, timeout_s: float) -> str | None:
+        """Set the gains on both axes at once; return why not every set was accepted."""
+        futures = {axis: client.set_parameters_atomically(
+            [Parameter(gain, Parameter.Type.DOUBLE, float(gains[axis][gain]))
+             for gain in GAIN_NAMES]) for axis, client in self._parameter_clients.items()}
+        reasons = []
+        for axis, future in futures.items():
+            response = await self._wait(future, timeout_s)
+            if response is None:
+                reasons.append(f'{self._axis_nodes[axis]} did not answer set_parameters '
+                               f'within {timeout_s} s')
+            elif not response.result.successful:
+                reasons.append(f'{self._axis_nodes[axis]} refused the gains: '
+                               f'{response.result.reason}')
+        return '; '.join(reasons) or None
+
+    async def _reset_trips(self, timeout_s: float) -> None:
+        for axis, client in self._reset_clients.items():
+            response = await self._wait(client.call_async(Trigger.Request()), timeout_s)
+            if response is None or not response.success:
+                self.get_logger().warning(
+                    f'{self._axis_nodes[axis]}/reset_trip failed: '
+                    f'{"no answer" if response is None else response.message}')
+
+    # Evaluator ---------------------------------------------------------------------------------
+
+    def _on_result(self, message: ContourResult) -> None:
+        if message.window_id == 0:
+            self._circle_running = self._circle_running or message.period_index >= 0
+            return
+        future = self._waiting.pop(message.window_id, None)
+        if future is not None:
+            future.set_result(message)
+            return
+        self._early_results[message.window_id] = message
+        while len(self._early_results) > EARLY_RESULTS_KEPT:
+            del self._early_results[next(iter(self._early_results))]
+
+    async def _measure(self, gains: Gains, settings: TunerSettings
+                       ) -> tuple[ContourResult | None, str, int]:
+        """Request one window with ``gains`` and await it; (result or None, reason, id)."""
+        request = RequestWindow.Request(gains_x=_axis_gains(gains['x']),
+                                        gains_y=_axis_gains(gains['y']),
+                                        settle_samples=settings.settle_samples)
+        response = await self._wait(self._window_client.call_async(request),
+                                    settings.service_timeout)
+        if response is None:
+            return None, f'no answer from {settings.evaluator_service} within ' \
+                         f'{settings.service_timeout} s', 0
+        if not response.accepted:
+            return None, f'window request refused: {response.message}', 0
+        window_id = response.window_id
+        result = self._early_results.pop(window_id, None)
+        if result is None:
+            future = Future()
+            self._waiting[window_id] = future
+            result = await self._wait(future, settings.result_timeout)
+            self._waiting.pop(window_id, None)
+        if result is None:
+            return None, f'no result for window {window_id} within ' \
+                         f'{settings.result_timeout} s', window_id
+        return result, '', window_id
+
+    # The tuning --------------------------------------------------------------------------------
+
+    def _on_goal(self, goal: Tune.Goal) -> GoalResponse:
+        if self._tuning is not None:
+            self.get_logger().warning('Tune goal refused: a tuning is already running')
+            return GoalResponse.REJECT
+        if goal.algorithm and goal.algorithm not in VARIANTS:
+            self.get_logger().warning(f'Tune goal refused: unknown algorithm {goal.algorithm!r}')
+            return GoalResponse.REJECT
+        return GoalResponse.ACCEPT
+
+    def _on_autostart_timer(self) -> None:
+        if not self._autostart_client.server_is_ready():
+            return
+        self._autostart_timer.cancel()
+        self.get_logger().info('autostart: sending a Tune goal with the node\'s parameters')
+        self._autostart_client.send_goal_async(Tune.Goal(seed=-1))
+
+    def _start(self, goal_handle: ServerGoalHandle) -> _Tuning:
+        goal = goal_handle.request
+        settings = self._settings()
+        settings = dataclasses.replace(
+            settings, algorithm=goal.algorithm or settings.algorithm,
+            generations=goal.generations or settings.generations,
+            particles=goal.particles or settings.particles,
+            seed=settings.seed if goal.seed < 0 else goal.seed)
+        bounds = self._bounds()
+        output_dir = Path(settings.output_dir or
+                          Path('runs') / datetime.now().strftime('%Y%m%d-%H%M%S'))
+        solver = SwarmOptimizer(bounds_matrix(bounds), variant=settings.algorithm,
+                                generations=settings.generations,
+                                particles=settings.particles,
+                                rng=np.random.default_rng(settings.seed),
+                                options=self._options())
+        log = RunLog(mode='online', algorithm=settings.algorithm, seed=settings.seed,
+                     generations=settings.generations, particles=settings.particles,
+                     bounds=bounds, output_dir=output_dir)
+        return _Tuning(goal_handle, settings, solver, log,
+                       settings.generations * settings.particles + 1, time.monotonic())
+
+    async def _execute(self, goal_handle: ServerGoalHandle) -> Tune.Result:
+        try:
+            run = self._start(goal_handle)
+        except (OSError, ValueError) as error:
+            goal_handle.abort()
+            return Tune.Result(initial_fitness=math.nan, best_fitness=math.nan,
+                               outcome=Tune.Result.OUTCOME_ABORTED,
+                               message=f'the tuning could not start: {error}')
+        self._tuning = run
+        outcome, message = Tune.Result.OUTCOME_ABORTED, ''
+        try:
+            await self._prepare(run)
+            for _ in range(run.settings.generations):
+                if not await self._run_generation(run):
+                    outcome, message = Tune.Result.OUTCOME_CANCELED, 'canceled'
+                    break
+            else:
+                outcome = Tune.Result.OUTCOME_SUCCEEDED
+        except TuningAborted as error:
+            message = str(error)
+        except Exception as error:  # noqa: B902 - any failure must still restore the axes
+            message = f'{type(error).__name__}: {error}'
+            self.get_logger().error(f'tuning aborted: {message}')
+        try:
+            outcome, message = await self._finish(run, outcome, message)
+        finally:
+            run.log.close()
+            self._tuning = None
+        return self._result(run, outcome, message)
+
+    async def _prepare(self, run: _Tuning) -> None:
+        timeout = run.settings.service_timeout
+        if not await self._wait_until(self._graph_ready, timeout):
+            raise TuningAborted(f'the axis nodes {", ".join(self._axis_nodes.values())} and '
+                                f'{run.settings.evaluator_service} are not all available '
+                                f'after {timeout} s')
+        await self._read_axis_limits(timeout)
+        reasons = [bounds_reason(f'bounds.{axis}.{gain}', pair,
+                                 self._axis_limits[axis][gain])
+                   for axis, axis_bounds in self._bounds().items()
+                   for gain, pair in dataclasses.asdict(axis_bounds).items()]
+        reasons = [reason for reason in reasons if reason]
+        if reasons:
+            raise TuningAborted('; '.join(reasons))
+        run.initial_gains = await self._read_gains(timeout)
+        run.safe_gains = run.initial_gains
+        # A window requested during the lead-in is invalid whatever the gains: wait until the
+        # evaluator has reported a full circle period (it reports none with publish_periodic
+        # false; then the wait ends after result_timeout).
+        if not await self._wait_until(lambda: self._circle_running,
+                                      run.settings.result_timeout):
+            self.get_logger().warning('no periodic contour result seen; starting anyway')
+        self.get_logger().info(
+            f'tuning {run.settings.algorithm}: {run.settings.generations} generations x '
+            f'{run.settings.particles} particles, seed {run.settings.seed}, output '
+            f'{run.log.output_dir}')
+        await self._evaluate(run, run.initial_gains, generation=0, particle=0)
+
+    async def _run_generation(self, run: _Tuning) -> bool:
+        """Evaluate one generation and tell it; False when the goal was canceled."""
+        generation = run.solver.generation + 1
+        fitness = []
+        for particle, candidate in enumerate(run.solver.ask()):
+            if run.goal.is_cancel_requested:
+                return False
+            evaluation = await self._evaluate(run, gains_to_dict(candidate), generation,
+                                              particle)
+            fitness.append(evaluation.fitness_mm if evaluation.ok else math.nan)
+        record = run.solver.tell(fitness)
+        run.log.add_generation(record)
+        self._log_generation(run, record)
+        return True
+
+    def _log_generation(self, run: _Tuning, record: GenerationRecord) -> None:
+        feasible = np.isfinite(record.fitness)
+        generation_best = f'{np.min(record.fitness[feasible]):.6g}' if feasible.any() else '-'
+        self.get_logger().info(
+            f'generation {record.generation}/{run.solver.generations}: best '
+            f'{record.best_fitness:.6g} mm, this generation {generation_best} mm, '
+            f'{int(feasible.sum())}/{feasible.size} feasible, w={record.w:.4f} '
+            f'c1={record.c1:.4f} c2={record.c2:.4f} vmax_scale={record.vmax_scale:.4f}')
+
+    async def _evaluate(self, run: _Tuning, gains: Gains, generation: int,
+                        particle: int) -> Evaluation:
+        settings = run.settings
+        status, reason, window_id, result = 'failed', '', 0, None
+        refusal = await self._set_gains(gains, settings.service_timeout)
+        if refusal:
+            status, reason = 'infeasible', refusal
+        else:
+            for _ in range(settings.retries + 1):
+                result, reason, window_id = await self._measure(gains, settings)
+                if result is not None:
+                    break
+            if result is None:
+                reason = f'{reason} (after {settings.retries + 1} attempts)'
+            elif not result.valid:
+                status, reason = 'infeasible', result.reason or 'invalid window'
+            else:
+                status = 'ok'
+        if result is not None:
+            run.first_result = run.first_result or result
+            run.last_result = result
+        evaluation = Evaluation(
+            evaluation=run.log.evaluations + 1, generation=generation, particle=particle,
+            gains=gains, status=status,
+            fitness_mm=result.fitness if status == 'ok' else math.nan,
+            contour_error_max_mm=result.contour_error_max if status == 'ok' else math.nan,
+            reason=reason, window_id=window_id, wall_time_s=time.monotonic() - run.started)
+        run.log.add(evaluation)
+        self._publish_record(evaluation)
+        self._publish_feedback(run, evaluation)
+        if evaluation.ok:
+            run.safe_gains = gains
+        else:
+            self.get_logger().warning(
+                f'evaluation {evaluation.evaluation} (generation {generation}, particle '
+                f'{particle}) {status}: {reason}; restoring the last safe gains')
+            await self._recover(run)
+        return evaluation
+
+    async def _recover(self, run: _Tuning) -> None:
+        # Safe gains first: a trip reset with unstable gains would trip again at once.
+        refusal = await self._set_gains(run.safe_gains, run.settings.service_timeout)
+        if refusal:
+            self.get_logger().error(f'restoring the last safe gains failed: {refusal}')
+        await self._reset_trips(run.settings.service_timeout)
+
+    def _publish_record(self, evaluation: Evaluation) -> None:
+        record = EvaluationRecord(
+            generation=evaluation.generation, particle=evaluation.particle,
+            evaluation=evaluation.evaluation, gains_x=_axis_gains(evaluation.gains['x']),
+            gains_y=_axis_gains(evaluation.gains['y']), fitness=evaluation.fitness_mm,
+            contour_error_max=evaluation.contour_error_max_mm,
+            status=STATUS_CODES[evaluation.status], reason=evaluation.reason,
+            window_id=evaluation.window_id)
+        record.header.stamp = self.get_clock().now().to_msg()
+        self._record_publisher.publish(record)
+
+    def _publish_feedback(self, run: _Tuning, evaluation: Evaluation) -> None:
+        best = run.log.best
+        best_gains = best.gains if best is not None else gains_to_dict(np.full(6, math.nan))
+        run.goal.publish_feedback(Tune.Feedback(
+            generation=evaluation.generation, particle=evaluation.particle,
+            evaluations_done=run.log.evaluations, evaluations_total=run.total,
+            last_fitness=evaluation.fitness_mm,
+            best_fitness=best.fitness_mm if best is not None else math.nan,
+            best_gains_x=_axis_gains(best_gains['x']),
+            best_gains_y=_axis_gains(best_gains['y'])))
+
+    def _final_gains(self, run: _Tuning, outcome: int) -> tuple[Gains | None, str]:
+        best = run.log.best
+        if run.initial_gains is None:
+            return None, 'the gains were not changed'
+        if outcome == Tune.Result.OUTCOME_SUCCEEDED:
+            if best is None:
+                return run.initial_gains, 'no feasible evaluation; the initial gains restored'
+            if best.generation == 0:
+                return best.gains, 'no candidate beat the initial gains; they are kept'
+            return best.gains, 'the best gains applied'
+        if run.settings.restore_on_cancel == 'best' and best is not None:
+            return best.gains, 'the best gains so far applied'
+        return run.initial_gains, 'the initial gains restored'
+
+    async def _finish(self, run: _Tuning, outcome: int, message: str) -> tuple[int, str]:
+        """Leave the chosen gains on the axes, write result.json, finish the goal.
+
+        Returns
+        -------
+        (int, str)
+            The outcome (aborted if the final gains could not be set) and the message.
+        """
+        gains, what = self._final_gains(run, outcome)
+        if gains is not None:
+            refusal = await self._set_gains(gains, run.settings.service_timeout)
+            if refusal:
+                what = f'setting the final gains failed: {refusal}'
+                outcome = Tune.Result.OUTCOME_ABORTED
+        best, initial = run.log.best, run.log.initial
+        summary = (f'{run.log.evaluations} evaluations; initial fitness '
+                   f'{initial.fitness_mm if initial else math.nan:.6g} mm, best '
+                   f'{best.fitness_mm if best else math.nan:.6g} mm; {what}')
+        message = f'{message}: {summary}' if message else summary
+        outcome_name = {Tune.Result.OUTCOME_SUCCEEDED: 'succeeded',
+                        Tune.Result.OUTCOME_CANCELED: 'canceled'}.get(outcome, 'aborted')
+        run.log.write_result(wall_time_s=time.monotonic() - run.started,
+                             simulated_time_s=run.simulated_time_s(), outcome=outcome_name,
+                             message=message)
+        self.get_logger().info(f'tuning {outcome_name}: {message}')
+        if outcome == Tune.Result.OUTCOME_SUCCEEDED:
+            run.goal.succeed()
+        elif outcome == Tune.Result.OUTCOME_CANCELED:
+            run.goal.canceled()
+        else:
+            run.goal.abort()
+        return outcome, message
+
+    def _result(self, run: _Tuning, outcome: int, message: str) -> Tune.Result:
+        nan_gains = gains_to_dict(np.full(6, math.nan))
+        initial = run.initial_gains or nan_gains
+        best = run.log.best
+        best_gains = best.gains if best is not None else nan_gains
+        return Tune.Result(
+            initial_gains_x=_axis_gains(initial['x']), initial_gains_y=_axis_gains(initial['y']),
+            initial_fitness=run.log.initial.fitness_mm if run.log.initial else math.nan,
+            best_gains_x=_axis_gains(best_gains['x']), best_gains_y=_axis_gains(best_gains['y']),
+            best_fitness=best.fitness_mm if best is not None else math.nan,
+            evaluations=run.log.evaluations, outcome=outcome,
+            message=message, output_dir=str(run.log.output_dir.resolve()))
+
+
+def main(args: list[str] | None = None) -> None:
+    """Run the tuner node until shutdown."""
+    rclpy.init(args=args)
+    node = IpsoTunerNode()
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()

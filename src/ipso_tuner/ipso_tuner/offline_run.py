@@ -1,0 +1,157 @@
+"""``xy_tune offline`` and ``xy_tune evaluate``: the digital twin, without ROS.
+
+``offline`` runs the same tuning as the ``ipso_tuner`` node — the same params file, the same
+optimizer, the same run log — but evaluates a whole generation in one batched simulation.
+``evaluate`` runs one circle with fixed gains.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ipso_tuner import outputs
+from ipso_tuner.run_log import Evaluation, RunLog, bounds_matrix, gains_to_dict
+from ipso_tuner.swarm import SwarmOptimizer
+from ipso_tuner.tuner_config import load_tuner_config
+from ipso_tuner.twin import GainEvaluation, TwinObjective, evaluate_gains
+from servo_axis_sim.table_config import TableConfig, default_config_path, load_table_config
+
+
+def _record(run_log: RunLog, evaluation: GainEvaluation, generation: int,
+            start: float) -> None:
+    wall = time.monotonic() - start
+    for particle in range(len(evaluation.fitness)):
+        feasible = bool(evaluation.feasible[particle])
+        run_log.add(Evaluation(
+            evaluation=run_log.evaluations + 1, generation=generation, particle=particle,
+            gains=gains_to_dict(evaluation.gains[particle]),
+            status='ok' if feasible else 'infeasible',
+            fitness_mm=float(evaluation.fitness[particle]),
+            contour_error_max_mm=float(evaluation.metrics.contour_error_max[particle]),
+            reason=evaluation.reasons[particle], wall_time_s=wall))
+
+
+def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int, seed: int,
+         params_file: Path | None, out: Path | None,
+         progress: outputs.ProgressBar | None = None) -> dict:
+    """Run one tuning on the twin and return its ``result.json`` document.
+
+    Parameters
+    ----------
+    table : TableConfig
+        The simulated table and tuning circle.
+    algorithm : {'ipso', 'pso'}
+        Optimizer variant.
+    generations, particles, seed : int
+        ``N``, ``L`` and the optimizer's seed.
+    params_file : Path or None
+        Gives the optimizer constants and bounds (the ``/ipso_tuner`` node's parameters).
+    out : Path or None
+        Run directory for ``evaluations.jsonl`` and ``result.json`` (None: in memory only).
+    progress : ProgressBar, optional
+        Advanced after every generation.
+
+    Returns
+    -------
+    dict
+        The ``result.json`` document.
+    """
+    config = load_tuner_config(params_file)
+    objective = TwinObjective(table, settle_time=config.settle_time(table.trajectory))
+    solver = SwarmOptimizer(bounds_matrix(config.bounds), variant=algorithm,
+                            generations=generations, particles=particles,
+                            rng=np.random.default_rng(seed), options=config.options)
+    run_log = RunLog(mode='offline', algorithm=algorithm, seed=seed, generations=generations,
+                     particles=particles, bounds=config.bounds, output_dir=out)
+    start = time.monotonic()
+    try:
+        initial = [getattr(axis, name) for axis in (table.x, table.y)
+                   for name in ('kpp', 'kvp', 'kvi')]
+        _record(run_log, objective.evaluate(initial), 0, start)
+        while not solver.done:
+            evaluation = objective.evaluate(solver.ask())
+            _record(run_log, evaluation, solver.generation + 1, start)
+            run_log.add_generation(solver.tell(evaluation.fitness, evaluation.feasible))
+            if progress is not None:
+                best = run_log.best.fitness_mm if run_log.best is not None else math.nan
+                progress.update(run_log.evaluations - 1, best)
+        result = run_log.result(wall_time_s=time.monotonic() - start,
+                                simulated_time_s=objective.simulated_time_s)
+        if out is not None:
+            outputs.write_json(out / 'result.json', result)
+        return result
+    finally:
+        run_log.close()
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``xy_tune offline``; return the exit code."""
+    params_file = args.params_file or default_config_path()
+    table = outputs.check_params_file(params_file)
+    settings = load_tuner_config(params_file).settings
+    out = args.out or outputs.default_run_dir()
+    seed = settings.seed if args.seed is None else args.seed
+    generations = args.generations or settings.generations
+    particles = args.particles or settings.particles
+    variants = [args.algorithm or settings.algorithm]
+    if args.compare:
+        variants.append('pso' if variants[0] == 'ipso' else 'ipso')
+    results = []
+    for index, variant in enumerate(variants):
+        run_out = out if index == 0 else out / f'compare_{variant}'
+        progress = outputs.ProgressBar(generations * particles)
+        try:
+            results.append(tune(table, algorithm=variant, generations=generations,
+                                particles=particles, seed=seed, params_file=params_file,
+                                out=run_out, progress=progress))
+        finally:
+            progress.close()
+        print(f'{variant}: best fitness {results[-1]["best"]["fitness_mm"]:.6g} mm after '
+              f'{results[-1]["evaluations"]} evaluations, {results[-1]["wall_time_s"]:.1f} s '
+              f'wall ({results[-1]["simulated_time_s"]:.1f} s simulated)')
+    if not args.no_figures:
+        outputs.finish_run(out, results[0], params_file,
+                           compare=results[1] if len(results) > 1 else None)
+    outputs.print_summary(out, results[0])
+    return 0 if all(r['best'] is not None for r in results) else 1
+
+
+def _evaluation_table(args: argparse.Namespace) -> TableConfig:
+    if args.plant == 'default':
+        table = load_table_config(default_config_path())
+    elif args.plant == 'ideal':
+        base = load_table_config(default_config_path())
+        table = dataclasses.replace(base, x=base.x.ideal(), y=base.y.ideal())
+    else:
+        table = outputs.check_params_file(Path(args.plant))
+    mode = args.feedforward
+    table = dataclasses.replace(
+        table, x=dataclasses.replace(table.x, feedforward_mode=mode),
+        y=dataclasses.replace(table.y, feedforward_mode=mode),
+        trajectory=dataclasses.replace(table.trajectory, radius=args.radius, feed=args.feed))
+    return table
+
+
+def evaluate(args: argparse.Namespace) -> int:
+    """Run ``xy_tune evaluate``: one circle with fixed gains; return the exit code."""
+    table = _evaluation_table(args)
+    out = args.out or outputs.default_run_dir()
+    out.mkdir(parents=True, exist_ok=True)
+    evaluation = evaluate_gains(table, args.gains)
+    metrics = evaluation.metrics_dict()
+    outputs.write_json(out / 'metrics.json', metrics)
+    outputs.write_samples_csv(out / 'samples.csv', *evaluation.samples())
+    if not metrics['feasible']:
+        print(f'xy_tune evaluate: the axis tripped: {metrics["reason"]}')
+        return 1
+    print(f'fitness {metrics["fitness_mm"] * 1e3:.3f} um, max contour error '
+          f'{metrics["contour_error_max_mm"] * 1e3:.3f} um, peak following error X '
+          f'{metrics["follow_error_max_mm"]["x"] * 1e3:.3f} um, Y '
+          f'{metrics["follow_error_max_mm"]["y"] * 1e3:.3f} um -> {out}')
+    return 0

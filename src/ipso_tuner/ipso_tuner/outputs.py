@@ -1,0 +1,188 @@
+"""What a tuning run leaves behind and shows: run directory, JSON, progress bar, summary.
+
+Shared by ``xy_tune online`` and ``xy_tune offline`` (no ROS import): the before/after
+evaluation circles of the paper's Section 4 (R = 25 mm, 600 mm/min) on the twin, their sample
+files, and the figures.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from ipso_tuner.run_log import AXES, GAIN_NAMES, gains_to_vector
+from servo_axis_sim.table_config import TableConfig, load_table_config
+
+FAST_SAMPLES_PER_MESSAGE = 100
+EVALUATION_RADIUS_MM = 25.0
+EVALUATION_FEED_MM_MIN = 600.0
+
+
+def default_run_dir() -> Path:
+    """Return ``runs/<timestamp>`` below the current directory."""
+    return Path('runs') / time.strftime('%Y%m%d-%H%M%S')
+
+
+def install_base() -> Path:
+    """Return the colcon ``install/`` directory this package runs from."""
+    from ament_index_python.packages import get_package_prefix
+
+    return Path(get_package_prefix('ipso_tuner')).parent
+
+
+def check_params_file(path: Path) -> TableConfig:
+    """Load a params file the way every node will, failing with a one-line reason.
+
+    Raises
+    ------
+    ValueError
+        Naming the file, node and parameter that is wrong.
+    """
+    return load_table_config(path)
+
+
+def _clean(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {str(k): _clean(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_clean(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _clean(value.tolist())
+    if isinstance(value, np.generic):
+        return _clean(value.item())
+    return value
+
+
+def write_json(path: Path, data: dict[str, Any]) -> None:
+    """Write ``data`` as indented JSON; NaN and inf become null (JSON has neither)."""
+    tmp = path.with_suffix(path.suffix + '.tmp')
+    tmp.write_text(json.dumps(_clean(data), indent=2) + '\n')
+    tmp.replace(path)
+
+
+class ProgressBar:
+    """One-line progress bar: evaluations done / total and the best fitness so far.
+
+    Parameters
+    ----------
+    total : int
+        Evaluations the run will perform.
+    stream : file, optional
+        Where to draw (stderr by default); on a non-terminal a line every 10 % instead.
+    """
+
+    def __init__(self, total: int, stream: TextIO | None = None) -> None:
+        self.total = max(int(total), 1)
+        self.stream = stream if stream is not None else sys.stderr
+        self.start = time.monotonic()
+        self._interactive = self.stream.isatty()
+        self._last_decile = -1
+
+    def update(self, done: int, best_fitness: float) -> None:
+        """Redraw for ``done`` evaluations and the best fitness [mm] (NaN: none feasible)."""
+        fraction = min(done / self.total, 1.0)
+        best = f'{best_fitness:.5g} mm' if math.isfinite(best_fitness) else 'n/a'
+        elapsed = time.monotonic() - self.start
+        filled = int(30 * fraction)
+        line = (f'[{"#" * filled}{"." * (30 - filled)}] {done}/{self.total} evaluations, '
+                f'best fitness {best}, {elapsed:.0f} s')
+        if self._interactive:
+            self.stream.write('\r' + line)
+        elif int(10 * fraction) != self._last_decile:
+            self._last_decile = int(10 * fraction)
+            self.stream.write(line + '\n')
+        self.stream.flush()
+
+    def close(self) -> None:
+        """End the bar's line."""
+        if self._interactive:
+            self.stream.write('\n')
+            self.stream.flush()
+
+
+def write_samples_csv(path: Path, t_s: np.ndarray, x_ref: np.ndarray, y_ref: np.ndarray,
+                      x: np.ndarray, y: np.ndarray) -> None:
+    """Write ``t_s, x_ref_mm, y_ref_mm, x_mm, y_mm`` rows (all arrays shape (N,))."""
+    with open(path, 'w', newline='') as stream:
+        writer = csv.writer(stream)
+        writer.writerow(['t_s', 'x_ref_mm', 'y_ref_mm', 'x_mm', 'y_mm'])
+        writer.writerows(np.column_stack([t_s, x_ref, y_ref, x, y]).tolist())
+
+
+def evaluation_circle(table: TableConfig) -> TableConfig:
+    """Return the table with the paper's evaluation circle (R = 25 mm, 600 mm/min)."""
+    trajectory = dataclasses.replace(table.trajectory, radius=EVALUATION_RADIUS_MM,
+                                     feed=EVALUATION_FEED_MM_MIN)
+    return dataclasses.replace(table, trajectory=trajectory)
+
+
+def finish_run(out: Path, result: dict[str, Any], params_file: Path,
+               compare: dict[str, Any] | None = None) -> list[Path]:
+    """Evaluate the initial and best gains on the evaluation circle and draw the figures.
+
+    Parameters
+    ----------
+    out : Path
+        The run directory; gets ``samples_before.csv``, ``samples_after.csv``,
+        ``evaluation.json`` and the figures.
+    result : dict
+        The run's ``result.json`` content.
+    params_file : Path
+        The table the run used.
+    compare : dict, optional
+        A second run's result (the other variant) for the convergence figure.
+
+    Returns
+    -------
+    list of Path
+        The files written.
+    """
+    from ipso_tuner import report, twin
+
+    table = evaluation_circle(load_table_config(params_file))
+    before = twin.evaluate_gains(table, gains_to_vector(result['initial']['gains']))
+    after = twin.evaluate_gains(table, gains_to_vector(result['best']['gains']))
+    written = []
+    for name, evaluation in (('before', before), ('after', after)):
+        path = out / f'samples_{name}.csv'
+        write_samples_csv(path, *evaluation.samples())
+        written.append(path)
+    summary = {'circle': {'radius_mm': EVALUATION_RADIUS_MM,
+                          'feed_mm_min': EVALUATION_FEED_MM_MIN},
+               'before': before.metrics_dict(), 'after': after.metrics_dict()}
+    write_json(out / 'evaluation.json', summary)
+    written.append(out / 'evaluation.json')
+    written += report.write_report(out, result, before.samples_table(), after.samples_table(),
+                                   compare_result=compare)
+    return written
+
+
+def print_summary(out: Path, result: dict[str, Any], stream: TextIO | None = None) -> None:
+    """Print Table 2 (gains before/after) and the fitness and contour error before/after."""
+    stream = stream if stream is not None else sys.stdout
+    stream.write(f'\n| gain | before | after {result["algorithm"].upper()} |\n|---|---|---|\n')
+    for axis in AXES:
+        for name in GAIN_NAMES:
+            before = result['initial']['gains'][axis][name]
+            after = result['best']['gains'][axis][name]
+            stream.write(f'| K{axis.upper()}{name[1:]} | {before:.6g} | {after:.6g} |\n')
+    evaluation = out / 'evaluation.json'
+    stream.write(f'\nfitness (tuning circle): {result["initial"]["fitness_mm"]} mm -> '
+                 f'{result["best"]["fitness_mm"]} mm, {result["evaluations"]} evaluations\n')
+    if evaluation.exists():
+        data = json.loads(evaluation.read_text())
+        stream.write(
+            f'max contour error (R = {EVALUATION_RADIUS_MM:g} mm, {EVALUATION_FEED_MM_MIN:g} '
+            f'mm/min): {data["before"]["contour_error_max_mm"] * 1e3:.2f} um -> '
+            f'{data["after"]["contour_error_max_mm"] * 1e3:.2f} um\n')
+    stream.write(f'run directory: {out}\n')

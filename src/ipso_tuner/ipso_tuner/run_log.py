@@ -1,0 +1,290 @@
+"""Bookkeeping of one tuning run: gain layout, search bounds, evaluation records, result.json.
+
+Pure Python/numpy, no ROS: the tuner node and the offline twin record a run the same way.
+
+* The gain vector of the optimizer is ``[x.kpp, x.kvp, x.kvi, y.kpp, y.kvp, y.kvi]`` (the
+  paper's X1..X6, Table 1); :func:`gains_to_dict` / :func:`gains_to_vector` convert.
+* :class:`GainBounds` is the search box of one axis; its fields are the node's parameters
+  ``bounds.<axis>.<gain>`` (2-element double arrays, defaults = Table 1).
+* :class:`RunLog` appends every :class:`Evaluation` to ``evaluations.jsonl`` (one JSON object
+  per line, flushed, so nothing is lost if the run dies), tracks the initial and the best
+  evaluation, collects the per-generation history and writes ``result.json`` (schema in
+  ``docs/ipso.md`` / issue 6). Generation 0 is the evaluation of the gains the axes had before
+  the tuning; the best is the best feasible evaluation including that one, so applying the best
+  never makes the table worse than it was.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ipso_tuner.swarm import GenerationRecord
+from servo_axis_sim.param_spec import spec
+
+AXES = ('x', 'y')
+GAIN_NAMES = ('kpp', 'kvp', 'kvi')
+STATUSES = ('ok', 'infeasible', 'failed')
+
+Gains = dict[str, dict[str, float]]
+"""Gains of both axes: ``{'x': {'kpp': .., 'kvp': .., 'kvi': ..}, 'y': {...}}``."""
+
+
+@dataclasses.dataclass(frozen=True)
+class GainBounds:
+    """Search range of the three gains of one axis (defaults: the paper's Table 1)."""
+
+    kpp: tuple[float, float] = dataclasses.field(default=(50.0, 500.0), metadata=spec(
+        'Search range [low, high] of the position-loop gain Kpp', '1/s', 0.0, 1e5, length=2))
+    kvp: tuple[float, float] = dataclasses.field(default=(0.02, 0.06), metadata=spec(
+        'Search range [low, high] of the velocity-loop proportional gain Kvp', 'V*s/mm',
+        0.0, 1e3, length=2))
+    kvi: tuple[float, float] = dataclasses.field(default=(0.0, 1.0), metadata=spec(
+        'Search range [low, high] of the velocity-loop integral gain Kvi', 'V/mm',
+        0.0, 1e5, length=2))
+
+
+def bounds_reason(name: str, pair: ArrayLike,
+                  limits: tuple[float, float] | None = None) -> str | None:
+    """Say why a ``[low, high]`` search range is not admissible, or return None.
+
+    Parameters
+    ----------
+    name : str
+        Parameter name for the message, e.g. ``'bounds.x.kpp'``.
+    pair : array_like, shape (2,)
+        The proposed range.
+    limits : (float, float), optional
+        The range the axis node admits for that gain (from its parameter descriptor).
+
+    Returns
+    -------
+    str or None
+    """
+    values = np.asarray(pair, dtype=float)
+    if values.shape != (2,) or not np.all(np.isfinite(values)):
+        return f'{name} must be two finite numbers [low, high]'
+    low, high = float(values[0]), float(values[1])
+    if low >= high:
+        return f'{name} must have low < high, got [{low}, {high}]'
+    if limits is not None and (low < limits[0] or high > limits[1]):
+        return (f'{name} = [{low}, {high}] is outside the range the axis node admits, '
+                f'[{limits[0]}, {limits[1]}]')
+    return None
+
+
+def bounds_to_dict(bounds: Mapping[str, GainBounds]) -> dict[str, dict[str, list[float]]]:
+    """Return ``{axis: {gain: [low, high]}}`` for both axes."""
+    return {axis: {gain: list(getattr(bounds[axis], gain)) for gain in GAIN_NAMES}
+            for axis in AXES}
+
+
+def bounds_matrix(bounds: Mapping[str, GainBounds]) -> NDArray[np.float64]:
+    """Return the optimizer's search box, shape (6, 2), in the gain-vector order."""
+    return np.array([getattr(bounds[axis], gain) for axis in AXES for gain in GAIN_NAMES],
+                    dtype=float)
+
+
+def gains_to_dict(vector: ArrayLike) -> Gains:
+    """Map a gain vector of shape (6,) to ``{axis: {gain: value}}``."""
+    values = np.asarray(vector, dtype=float).reshape(len(AXES), len(GAIN_NAMES))
+    return {axis: {gain: float(values[a, g]) for g, gain in enumerate(GAIN_NAMES)}
+            for a, axis in enumerate(AXES)}
+
+
+def gains_to_vector(gains: Gains) -> NDArray[np.float64]:
+    """Inverse of :func:`gains_to_dict`; shape (6,)."""
+    return np.array([gains[axis][gain] for axis in AXES for gain in GAIN_NAMES], dtype=float)
+
+
+def _json_number(value: float) -> float | None:
+    return float(value) if math.isfinite(value) else None
+
+
+@dataclasses.dataclass(frozen=True)
+class Evaluation:
+    """One evaluation of a tuning run.
+
+    Attributes
+    ----------
+    evaluation : int
+        Running count in the run, 1-based.
+    generation : int
+        Generation, 1-based; 0 for the evaluation of the initial gains.
+    particle : int
+        Particle within the generation, 0-based.
+    gains : Gains
+        The evaluated gains [kpp 1/s, kvp V*s/mm, kvi V/mm].
+    status : {'ok', 'infeasible', 'failed'}
+        ``ok``: valid window; ``infeasible``: gains refused, trip or invalid window;
+        ``failed``: no result within the retries.
+    fitness_mm : float
+        Eq. 11 as RMS tracking error [mm]; NaN unless ``ok``.
+    contour_error_max_mm : float
+        Max |contour error| of the window [mm]; NaN unless ``ok``.
+    reason : str
+        Why the status is not ``ok``; empty otherwise.
+    window_id : int
+        The evaluator's window id; 0 when no window was evaluated.
+    wall_time_s : float
+        Wall-clock time since the start of the run when the evaluation ended [s].
+    """
+
+    evaluation: int
+    generation: int
+    particle: int
+    gains: Gains
+    status: str
+    fitness_mm: float = math.nan
+    contour_error_max_mm: float = math.nan
+    reason: str = ''
+    window_id: int = 0
+    wall_time_s: float = math.nan
+
+    @property
+    def ok(self) -> bool:
+        """True when the fitness is meaningful."""
+        return self.status == 'ok' and math.isfinite(self.fitness_mm)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Return the strict-JSON object of one ``evaluations.jsonl`` line."""
+        return {'evaluation': self.evaluation, 'generation': self.generation,
+                'particle': self.particle, 'gains': self.gains, 'status': self.status,
+                'fitness_mm': _json_number(self.fitness_mm),
+                'contour_error_max_mm': _json_number(self.contour_error_max_mm),
+                'reason': self.reason, 'window_id': self.window_id,
+                'wall_time_s': _json_number(self.wall_time_s)}
+
+
+class RunLog:
+    """Records a tuning run as it happens and builds its ``result.json``.
+
+    Parameters
+    ----------
+    mode : str
+        ``'online'`` or ``'offline'``.
+    algorithm : {'ipso', 'pso'}
+        Optimizer variant.
+    seed : int
+        Seed of the optimizer's generator.
+    generations, particles : int
+        ``N`` and ``L``.
+    bounds : mapping of axis -> GainBounds
+        The search box.
+    output_dir : path or None
+        Where ``evaluations.jsonl`` (truncated at the start) and ``result.json`` go; None keeps
+        everything in memory.
+    """
+
+    def __init__(self, *, mode: str, algorithm: str, seed: int, generations: int,
+                 particles: int, bounds: Mapping[str, GainBounds],
+                 output_dir: str | Path | None) -> None:
+        self._header = {'mode': mode, 'algorithm': algorithm, 'seed': int(seed),
+                        'generations': int(generations), 'particles': int(particles),
+                        'bounds': bounds_to_dict(bounds)}
+        self._evaluations: list[Evaluation] = []
+        self._history: list[dict[str, Any]] = []
+        self._initial: Evaluation | None = None
+        self._best: Evaluation | None = None
+        self._output_dir = Path(output_dir) if output_dir is not None else None
+        self._jsonl: TextIO | None = None
+        if self._output_dir is not None:
+            self._output_dir.mkdir(parents=True, exist_ok=True)
+            self._jsonl = open(self._output_dir / 'evaluations.jsonl', 'w', encoding='utf-8')
+
+    @property
+    def output_dir(self) -> Path | None:
+        """The output directory, or None."""
+        return self._output_dir
+
+    @property
+    def evaluations(self) -> int:
+        """Evaluations recorded so far (including the initial one)."""
+        return len(self._evaluations)
+
+    @property
+    def initial(self) -> Evaluation | None:
+        """The evaluation of the initial gains (generation 0), if recorded."""
+        return self._initial
+
+    @property
+    def best(self) -> Evaluation | None:
+        """The best feasible evaluation so far (strictly smaller fitness wins), or None."""
+        return self._best
+
+    def add(self, evaluation: Evaluation) -> None:
+        """Record one evaluation: append its line to ``evaluations.jsonl`` and flush."""
+        self._evaluations.append(evaluation)
+        if evaluation.generation == 0:
+            self._initial = evaluation
+        if evaluation.ok and (self._best is None
+                              or evaluation.fitness_mm < self._best.fitness_mm):
+            self._best = evaluation
+        if self._jsonl is not None:
+            self._jsonl.write(json.dumps(evaluation.to_dict(), allow_nan=False) + '\n')
+            self._jsonl.flush()
+
+    def add_generation(self, record: GenerationRecord) -> dict[str, Any]:
+        """Record the optimizer's summary of a generation whose evaluations were added.
+
+        Returns
+        -------
+        dict
+            The ``history`` entry of ``result.json`` for this generation.
+        """
+        evaluations = [e for e in self._evaluations if e.generation == record.generation]
+        entry = {'generation': record.generation, 'w': record.w, 'c1': record.c1,
+                 'c2': record.c2, 'vmax_scale': record.vmax_scale,
+                 'best_fitness_mm': _json_number(record.best_fitness),
+                 'particles': [{'gains': e.gains, 'fitness_mm': _json_number(e.fitness_mm),
+                                'status': e.status} for e in evaluations]}
+        self._history.append(entry)
+        return entry
+
+    def result(self, *, wall_time_s: float, simulated_time_s: float, outcome: str = 'succeeded',
+               message: str = '') -> dict[str, Any]:
+        """Return the ``result.json`` document (strict JSON).
+
+        Parameters
+        ----------
+        wall_time_s : float
+            Wall-clock duration of the run [s].
+        simulated_time_s : float
+            Simulated motion time of the run [s].
+        outcome : str
+            ``'succeeded'``, ``'canceled'`` or ``'aborted'``.
+        message : str
+            Human-readable summary.
+        """
+        def summary(evaluation: Evaluation | None) -> dict[str, Any] | None:
+            if evaluation is None:
+                return None
+            return {'gains': evaluation.gains, 'fitness_mm': _json_number(evaluation.fitness_mm),
+                    'evaluation': evaluation.evaluation}
+        return {**self._header, 'evaluations': self.evaluations,
+                'initial': summary(self._initial), 'best': summary(self._best),
+                'history': list(self._history), 'wall_time_s': float(wall_time_s),
+                'simulated_time_s': _json_number(simulated_time_s), 'outcome': outcome,
+                'message': message}
+
+    def write_result(self, **kwargs: Any) -> Path | None:
+        """Write ``result.json`` (arguments as :meth:`result`); return its path, or None."""
+        if self._output_dir is None:
+            return None
+        path = self._output_dir / 'result.json'
+        path.write_text(json.dumps(self.result(**kwargs), indent=2, allow_nan=False) + '\n',
+                        encoding='utf-8')
+        return path
+
+    def close(self) -> None:
+        """Close ``evaluations.jsonl``."""
+        if self._jsonl is not None:
+            self._jsonl.close()
+            self._jsonl = None

@@ -1,0 +1,149 @@
+"""The tuner's parameters as pure dataclasses, and reading them from a params file.
+
+The ``ipso_tuner`` node declares these fields as its ROS parameters (through
+:mod:`servo_axis_sim.ros_parameters`); ``xy_tune offline`` reads the same ``/ipso_tuner``
+section of the same params file here, so both tune with the same settings, constants and
+bounds. No ROS import.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from ipso_tuner.run_log import AXES, GainBounds, bounds_reason
+from ipso_tuner.swarm import VARIANTS, SwarmOptions
+from servo_axis_sim.param_spec import field_specs, from_mapping, spec
+from servo_axis_sim.trajectory import CircleTrajectory
+
+NODE_KEY = '/ipso_tuner'
+RESTORE_CHOICES = ('initial', 'best')
+IGNORED_PARAMETERS = frozenset({'use_sim_time'})
+
+
+@dataclasses.dataclass(frozen=True)
+class TunerSettings:
+    """Node-level settings of the tuner; the field names are ROS parameters."""
+
+    algorithm: str = dataclasses.field(default='ipso', metadata=spec(
+        'Optimizer: ipso (the paper\'s improved PSO) or pso (standard PSO)', '',
+        choices=VARIANTS))
+    generations: int = dataclasses.field(default=50, metadata=spec(
+        'Number of generations N (Table 1)', 'generations', 1, 100000))
+    particles: int = dataclasses.field(default=6, metadata=spec(
+        'Swarm size L (Table 1)', 'particles', 1, 10000))
+    seed: int = dataclasses.field(default=0, metadata=spec(
+        'Seed of the optimizer\'s random generator (numpy default_rng)', '-', 0, 2 ** 31 - 1))
+    x_axis_node: str = dataclasses.field(default='/x/axis_sim', metadata=spec(
+        'Full name of the X axis node whose kpp, kvp, kvi are tuned', '', read_only=True))
+    y_axis_node: str = dataclasses.field(default='/y/axis_sim', metadata=spec(
+        'Full name of the Y axis node whose kpp, kvp, kvi are tuned', '', read_only=True))
+    evaluator_service: str = dataclasses.field(
+        default='/contour_evaluator/request_window', metadata=spec(
+            'RequestWindow service of the contour evaluator', '', read_only=True))
+    result_topic: str = dataclasses.field(default='/contour_result', metadata=spec(
+        'ContourResult topic of the contour evaluator', '', read_only=True))
+    settle_samples: int = dataclasses.field(default=200, metadata=spec(
+        'Samples skipped after a gain switch before the evaluated period starts', 'samples',
+        0, 1000000))
+    result_timeout: float = dataclasses.field(default=60.0, metadata=spec(
+        'Wall-clock time to wait for the result of one requested window', 's', 0.01, 86400.0))
+    service_timeout: float = dataclasses.field(default=10.0, metadata=spec(
+        'Wall-clock time to wait for a parameter or service answer, and for the graph at '
+        'the start of a tuning', 's', 0.01, 3600.0))
+    retries: int = dataclasses.field(default=2, metadata=spec(
+        'Further attempts after a missing or refused window before an evaluation is failed',
+        'attempts', 0, 100))
+    output_dir: str = dataclasses.field(default='', metadata=spec(
+        'Directory for evaluations.jsonl and result.json; empty = runs/<timestamp>', ''))
+    restore_on_cancel: str = dataclasses.field(default='initial', metadata=spec(
+        'Gains left on the axes after a cancel or abort: initial (before the tuning) or best '
+        '(best so far)', '', choices=RESTORE_CHOICES))
+    autostart: bool = dataclasses.field(default=False, metadata=spec(
+        'Start one tuning with the node\'s parameters as soon as the action server is up', '',
+        read_only=True))
+
+
+@dataclasses.dataclass(frozen=True)
+class TunerConfig:
+    """Everything a tuning needs besides the table: settings, optimizer constants, bounds.
+
+    Attributes
+    ----------
+    settings : TunerSettings
+    options : SwarmOptions
+    bounds : dict of axis -> GainBounds
+    """
+
+    settings: TunerSettings = dataclasses.field(default_factory=TunerSettings)
+    options: SwarmOptions = dataclasses.field(default_factory=SwarmOptions)
+    bounds: dict[str, GainBounds] = dataclasses.field(
+        default_factory=lambda: {axis: GainBounds() for axis in AXES})
+
+    def settle_time(self, trajectory: CircleTrajectory) -> float:
+        """Return the settle time after a gain switch [s] (``settle_samples`` samples)."""
+        return self.settings.settle_samples * trajectory.sample_period
+
+
+def _flatten(values: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
+    flat: dict[str, Any] = {}
+    for key, value in values.items():
+        if isinstance(value, Mapping):
+            flat.update(_flatten(value, f'{prefix}{key}.'))
+        else:
+            flat[prefix + str(key)] = value
+    return flat
+
+
+def load_tuner_config(path: str | Path | None) -> TunerConfig:
+    """Read the ``/ipso_tuner`` parameters of a ROS 2 params file.
+
+    Parameters
+    ----------
+    path : path or None
+        The params file; None or a file without an ``/ipso_tuner`` section gives the defaults
+        (the paper's Table 1).
+
+    Returns
+    -------
+    TunerConfig
+
+    Raises
+    ------
+    ValueError
+        Naming the file and the parameter that is unknown or inadmissible.
+    """
+    if path is None:
+        return TunerConfig()
+    document = yaml.safe_load(Path(path).read_text()) or {}
+    section = document.get(NODE_KEY, {}) if isinstance(document, Mapping) else {}
+    values = _flatten(section.get('ros__parameters', {}) if isinstance(section, Mapping) else {})
+    groups: dict[str, dict[str, Any]] = {'settings': {}, 'options': {},
+                                         **{axis: {} for axis in AXES}}
+    settings_names, option_names = field_specs(TunerSettings), field_specs(SwarmOptions)
+    for name, value in values.items():
+        axis, _, gain = name.removeprefix('bounds.').partition('.')
+        if name in settings_names:
+            groups['settings'][name] = value
+        elif name in option_names:
+            groups['options'][name] = value
+        elif name.startswith('bounds.') and axis in AXES:
+            groups[axis][gain] = tuple(value) if isinstance(value, list) else value
+        elif name not in IGNORED_PARAMETERS:
+            raise ValueError(f'{path}: {NODE_KEY}: unknown parameter {name}')
+    for axis in AXES:
+        for gain, pair in groups[axis].items():
+            reason = bounds_reason(f'bounds.{axis}.{gain}', pair)
+            if reason:
+                raise ValueError(f'{path}: {NODE_KEY}: {reason}')
+    try:
+        return TunerConfig(settings=from_mapping(TunerSettings, groups['settings']),
+                           options=from_mapping(SwarmOptions, groups['options']),
+                           bounds={axis: from_mapping(GainBounds, groups[axis])
+                                   for axis in AXES})
+    except ValueError as error:
+        raise ValueError(f'{path}: {NODE_KEY}: {error}') from None

@@ -1,0 +1,139 @@
+"""``xy_tune``: the main job — tune the X-Y table online in the node graph or on the twin.
+
+Subcommands:
+
+``online``
+    Bring up the graph (trajectory, axis_sim x/y, contour_evaluator, ipso_tuner) in one process
+    or as processes, run one tuning through the ``Tune`` action, write the run directory.
+``offline``
+    The same tuning on the digital twin (same cores, no ROS), a whole generation per call.
+``evaluate``
+    One circle with fixed gains: ``metrics.json`` and ``samples.csv``.
+``report``
+    The paper's figures from a finished run directory or a recorded bag.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from ipso_tuner.outputs import EVALUATION_FEED_MM_MIN, EVALUATION_RADIUS_MM
+
+
+class UsageError(Exception):
+    """A bad argument or input file: reported in one line, exit code 2."""
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f'must be a positive integer, got {text}')
+    return value
+
+
+def _finite_float(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f'must be a finite number, got {text}')
+    return value
+
+
+def _nonnegative_float(text: str) -> float:
+    value = _finite_float(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f'must be >= 0, got {text}')
+    return value
+
+
+def _add_tuning_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('--algorithm', choices=('ipso', 'pso'), default=None,
+                        help='optimizer variant (default: the params file, else ipso)')
+    parser.add_argument('--compare', action='store_true',
+                        help='also run the other variant with the same seed and draw both '
+                             'convergence curves on one figure')
+    parser.add_argument('--generations', type=_positive_int, default=None,
+                        help='generations N (default: params file, else 50, Table 1)')
+    parser.add_argument('--particles', type=_positive_int, default=None,
+                        help='particles L (default: params file, else 6, Table 1)')
+    parser.add_argument('--seed', type=int, default=None,
+                        help='random seed (default: params file, else 0)')
+    parser.add_argument('--params-file', type=Path, default=None,
+                        help='ROS 2 parameters YAML (default: the installed config/table.yaml)')
+    parser.add_argument('--out', type=Path, default=None,
+                        help='run directory (default: runs/<timestamp>)')
+    parser.add_argument('--no-figures', action='store_true',
+                        help='skip the before/after evaluation circles and the figures')
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the argument parser of ``xy_tune``."""
+    parser = argparse.ArgumentParser(
+        prog='xy_tune', description='Auto-tune the servo gains of the simulated X-Y feed table '
+        'with IPSO (Huang et al., Procedia CIRP 41, 2016) and measure contour error.')
+    sub = parser.add_subparsers(dest='command', required=True)
+
+    online = sub.add_parser('online', help='tune in the running ROS 2 node graph')
+    _add_tuning_options(online)
+    speed = online.add_mutually_exclusive_group()
+    speed.add_argument('--real-time-factor', type=_nonnegative_float, default=None,
+                       help='simulated time / wall time; 0 = as fast as possible '
+                            '(default: --fast)')
+    speed.add_argument('--fast', action='store_true',
+                       help='real_time_factor 0 with flow control (the default)')
+    online.add_argument('--processes', action='store_true',
+                        help='start each node as its own OS process (what a launch file does)')
+    online.add_argument('--record', type=Path, default=None, metavar='BAG_DIR',
+                        help='record the graph topics to a rosbag2 (MCAP) bag')
+    online.add_argument('--timeout', type=_nonnegative_float, default=0.0,
+                        help='abort the tuning after this many wall seconds (0 = no limit)')
+
+    offline = sub.add_parser('offline', help='tune on the digital twin (no ROS)')
+    _add_tuning_options(offline)
+
+    evaluate = sub.add_parser('evaluate', help='run one circle with fixed gains')
+    evaluate.add_argument('--gains', type=_finite_float, nargs=6, required=True,
+                          metavar=('KXPP', 'KXVP', 'KXVI', 'KYPP', 'KYVP', 'KYVI'))
+    evaluate.add_argument('--radius', type=_finite_float, default=EVALUATION_RADIUS_MM,
+                          help='circle radius [mm] (default 25)')
+    evaluate.add_argument('--feed', type=_finite_float, default=EVALUATION_FEED_MM_MIN,
+                          help='feed [mm/min] (default 600)')
+    evaluate.add_argument('--plant', default='default',
+                          help='default | ideal | path to a params YAML')
+    evaluate.add_argument('--feedforward', choices=('paper', 'off'), default='paper')
+    evaluate.add_argument('--out', type=Path, default=None)
+
+    report = sub.add_parser('report', help='draw the figures of a run directory or a bag')
+    report.add_argument('source', type=Path, help='run directory or rosbag2 bag directory')
+    report.add_argument('--out', type=Path, default=None,
+                        help='where to write the figures (default: the source directory)')
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``xy_tune``; return the process exit code."""
+    args = build_parser().parse_args(argv)
+    try:
+        if args.command == 'online':
+            from ipso_tuner import online_run
+            return online_run.run(args)
+        from ipso_tuner import offline_run
+        if args.command == 'offline':
+            return offline_run.run(args)
+        if args.command == 'evaluate':
+            return offline_run.evaluate(args)
+        from ipso_tuner import report
+        return report.main_report(args)
+    except (UsageError, ValueError, FileNotFoundError) as error:
+        print(f'xy_tune {args.command}: error: {error}', file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f'xy_tune {args.command}: interrupted', file=sys.stderr)
+        return 130
+
+
+if __name__ == '__main__':
+    sys.exit(main())
