@@ -206,11 +206,14 @@ class ProcessGraph:
                 raise RuntimeError(f'node process(es) exited: {", ".join(dead)}')
 
     def shutdown(self, timeout: float = 20.0) -> None:
-        """SIGINT every node process, wait, then kill what is left; close the context."""
+        """SIGINT the node processes one by one, kill what does not exit; close the context.
+
+        The trajectory goes first and is waited for: once the data stops, no node is inside
+        a ``take`` when its SIGINT arrives.
+        """
         for process in self.processes.values():
             if process.poll() is None:
                 process.send_signal(signal.SIGINT)
-        for process in self.processes.values():
             try:
                 process.wait(timeout=timeout)
             except subprocess.TimeoutExpired:

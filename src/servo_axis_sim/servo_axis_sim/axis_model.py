@@ -1,0 +1,634 @@
+r"""One machine-tool feed axis: cascaded P/PI servo drive on a two-mass ball-screw plant.
+
+Plain numpy + one numba kernel, no ROS. The model, its defaults and their sources are in
+``docs/plant.md``; in short, per axis and per drive sub-step ``h = Ts / loop_rate_multiple``:
+
+* setpoint: the drive receives one command sample ``(x_r, v_r, a_r)`` per ``Ts`` (1 ms) and
+  interpolates linearly from the previous one to it over the sub-steps (so its setpoint reaches
+  sample ``k`` at the end of sample ``k``); with ``transport_delay`` it works on the sample
+  received one command period earlier (fieldbus cycle);
+* position loop (P + velocity feedforward): ``v_c = kpp (x_s - x_fb) + kvf v_s``;
+* velocity loop (parallel PI + acceleration feedforward, velocity from the motor encoder by
+  backward difference): ``u = kvp (v_c - v_m) + kvi \int (v_c - v_m) dt + kaf a_s``, saturated
+  at ``torque_limit / torque_constant`` with conditional integration (anti-windup);
+* current loop: first-order lag of ``current_loop_bandwidth``; motor torque
+  ``T = torque_constant * i``;
+* mechanics (SI inside the kernel): motor + screw inertia ``J1`` and table mass ``m`` coupled
+  by the screw/nut axial stiffness ``k`` and damping ``c`` through ``rg = lead / 2 pi``,
+  ``J1 w' = T - rg F - Tf_m(w)``, ``m v' = F - Ff_t(v)``, ``F = k (rg theta - x) + c (rg w - v)``,
+  or one rigid body ``J w' = T - Tf_m(w) - rg Ff_t(rg w)`` with ``J = J1 + m rg^2``;
+  friction ``T_f(w) = (T_c + (T_s - T_c) exp(-(w/w_s)^2)) tanh(w/w_0) + b w`` per side,
+  integrated with symplectic Euler (friction slope implicit) at ``MECHANICS_SUBSTEPS`` per
+  drive sub-step;
+* measurement: motor encoder and linear scale quantized to their resolution; optional
+  Gaussian noise (from the injected generator) on the position feedback.
+
+The position feedback is the motor encoder or the linear scale (``position_feedback``); the
+velocity loop always uses the motor encoder. The drive output is expressed in the paper's
+"volts": a scaled torque command of ``torque_constant`` N*m per V (see ``docs/plant.md``).
+
+A following-error monitor trips an axis on a non-finite state, a runaway velocity, a
+following error beyond its limit or a drive output held in saturation too long; a tripped axis
+stops integrating and holds until :meth:`AxisSimulator.reset`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numba
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from servo_axis_sim.param_spec import check_value, field_specs, spec
+
+FloatArray = NDArray[np.float64]
+
+MECHANICS_SUBSTEPS = 4
+"""Integration steps of the mechanics per drive sub-step (32 kHz at the default 8 kHz loop)."""
+
+CHUNK_SAMPLES = 4096
+"""Command samples stepped per kernel call when measurement noise is drawn (bounds memory)."""
+
+TRIP_REASONS = (
+    '',
+    'non-finite state',
+    'runaway velocity above max_velocity',
+    'following error above max_following_error',
+    'drive output saturated longer than max_saturation_time',
+)
+"""Trip reason text by the kernel's trip code (0 = not tripped)."""
+
+FEEDFORWARD_MODES = ('paper', 'off', 'manual')
+POSITION_FEEDBACK_SOURCES = ('linear_scale', 'motor_encoder')
+
+
+@dataclass(frozen=True)
+class AxisParameters:
+    """Plant, drive, feedforward, measurement and monitor parameters of one feed axis.
+
+    The field names are the ``axis_sim`` node's ROS parameters; every field carries its
+    description, unit and admissible range (:func:`servo_axis_sim.param_spec.spec`). The ranges
+    of ``kpp``, ``kvp`` and ``kvi`` are the machine's hard safety limits. Construction validates
+    every field and raises ``ValueError`` naming the parameter. The defaults are the X axis of
+    the default table (``config/table.yaml``, ``docs/plant.md``).
+    """
+
+    # Feedback gains (the tuned parameters).
+    kpp: float = field(default=460.0, metadata=spec(
+        'Position loop proportional gain', '1/s', 1.0, 1000.0))
+    kvp: float = field(default=0.03, metadata=spec(
+        'Velocity loop proportional gain', 'V*s/mm', 0.001, 0.1))
+    kvi: float = field(default=0.6, metadata=spec(
+        'Velocity loop integral gain (parallel PI: kvp + kvi/s)', 'V/mm', 0.0, 5.0))
+    # Feedforward.
+    feedforward_mode: str = field(default='paper', metadata=spec(
+        'Feedforward: paper (eq. 4 from the nominal plant: kvf = 1, kaf = J/(rg*Kt)), off, '
+        'or manual (kvf, kaf below)', '', choices=FEEDFORWARD_MODES))
+    kvf: float = field(default=1.0, metadata=spec(
+        'Velocity feedforward gain, used in manual mode', '-', 0.0, 2.0))
+    kaf: float = field(default=0.0, metadata=spec(
+        'Acceleration feedforward gain, used in manual mode', 'V*s^2/mm', 0.0, 0.01))
+    # Mechanics.
+    motor_inertia: float = field(default=1.0e-3, metadata=spec(
+        'Rotor inertia of the servo motor (with coupling)', 'kg*m^2', 1e-6, 1.0))
+    screw_inertia: float = field(default=8.0e-4, metadata=spec(
+        'Ball screw inertia (on the motor side of the axial spring)', 'kg*m^2', 0.0, 1.0))
+    table_mass: float = field(default=150.0, metadata=spec(
+        'Moving mass driven by the nut (table, or table plus the axis it carries)', 'kg',
+        0.1, 10000.0))
+    screw_lead: float = field(default=10.0, metadata=spec(
+        'Ball screw lead (table travel per motor revolution)', 'mm', 0.1, 100.0))
+    compliant_screw: bool = field(default=True, metadata=spec(
+        'Model the screw/nut axial compliance (two-mass); false: rigid single body'))
+    axial_stiffness: float = field(default=150.0, metadata=spec(
+        'Axial stiffness of screw, nut and thrust bearing in series', 'N/um', 1.0, 10000.0))
+    axial_damping_ratio: float = field(default=0.03, metadata=spec(
+        'Damping ratio of the first axial mode', '-', 0.0, 1.0))
+    motor_viscous_friction: float = field(default=2.0e-3, metadata=spec(
+        'Viscous friction of motor, bearings and nut', 'N*m*s/rad', 0.0, 10.0))
+    motor_coulomb_friction: float = field(default=0.15, metadata=spec(
+        'Coulomb friction torque of motor, bearings and nut', 'N*m', 0.0, 100.0))
+    table_viscous_friction: float = field(default=200.0, metadata=spec(
+        'Viscous friction of the guideways', 'N*s/m', 0.0, 1e6))
+    table_coulomb_friction: float = field(default=35.0, metadata=spec(
+        'Coulomb friction force of the guideways (rolling guides plus seals)', 'N', 0.0, 1e5))
+    stribeck_ratio: float = field(default=1.3, metadata=spec(
+        'Static over Coulomb friction (Stribeck peak); 1 = no Stribeck effect', '-', 1.0, 5.0))
+    stribeck_velocity: float = field(default=0.5, metadata=spec(
+        'Table speed over which the friction falls from static to Coulomb level', 'mm/s',
+        1e-3, 100.0))
+    friction_smoothing_velocity: float = field(default=0.02, metadata=spec(
+        'Table speed of the tanh that smooths the friction sign through zero velocity',
+        'mm/s', 1e-4, 10.0))
+    # Drive.
+    torque_constant: float = field(default=100.0, metadata=spec(
+        'Motor torque per unit of drive output (the paper\'s volt is the drive\'s scaled '
+        'torque command, see docs/plant.md)', 'N*m/V', 0.01, 1e4))
+    torque_limit: float = field(default=10.0, metadata=spec(
+        'Peak motor torque (amplifier current limit); 0 = no saturation', 'N*m', 0.0, 1e4))
+    current_loop_bandwidth: float = field(default=1000.0, metadata=spec(
+        'Bandwidth of the current loop, modelled as a first-order lag; 0 = ideal', 'Hz',
+        0.0, 1e5))
+    computation_delay: bool = field(default=True, metadata=spec(
+        'Apply the drive output one loop cycle after the measurement it is computed from'))
+    loop_rate_multiple: int = field(default=8, metadata=spec(
+        'Drive position/velocity loop rate as a multiple of the command rate', '-', 1, 64))
+    position_feedback: str = field(default='linear_scale', metadata=spec(
+        'Position loop feedback: linear_scale (table) or motor_encoder (velocity loop always '
+        'uses the motor encoder)', '', choices=POSITION_FEEDBACK_SOURCES))
+    motor_encoder_counts: int = field(default=1048576, metadata=spec(
+        'Motor encoder counts per revolution; 0 = no quantization', '1/rev', 0, 2 ** 30))
+    scale_resolution: float = field(default=5.0e-5, metadata=spec(
+        'Linear scale resolution; 0 = no quantization', 'mm', 0.0, 0.1))
+    measurement_noise: float = field(default=0.0, metadata=spec(
+        'Standard deviation of Gaussian noise on the position feedback reading', 'mm',
+        0.0, 0.1))
+    transport_delay: bool = field(default=True, metadata=spec(
+        'Apply each command sample one command period late (fieldbus cycle delay)'))
+    # Following-error monitor.
+    max_following_error: float = field(default=1.0, metadata=spec(
+        'Following-error monitor limit', 'mm', 1e-3, 1000.0))
+    max_velocity: float = field(default=1000.0, metadata=spec(
+        'Runaway monitor: largest admissible motor speed, as table speed', 'mm/s', 1.0, 1e5))
+    max_saturation_time: float = field(default=0.2, metadata=spec(
+        'Longest time the drive output may stay saturated', 's', 1e-3, 100.0))
+    seed: int = field(default=0, metadata=spec(
+        'Seed of the measurement-noise generator (used by the node)', '-', 0, 2 ** 31 - 1))
+
+    def __post_init__(self) -> None:
+        """Validate every field against its spec (ints given for floats are converted)."""
+        for name, (fld, param) in field_specs(type(self)).items():
+            value = getattr(self, name)
+            if isinstance(fld.default, float) and isinstance(value, int) \
+                    and not isinstance(value, bool):
+                value = float(value)
+                object.__setattr__(self, name, value)
+            reason = check_value(name, param, value, fld.default)
+            if reason:
+                raise ValueError(reason)
+
+    @property
+    def transmission_ratio(self) -> float:
+        """``rg = lead / (2 pi)``, table travel per motor radian [mm/rad]."""
+        return self.screw_lead / (2.0 * math.pi)
+
+    @property
+    def total_inertia(self) -> float:
+        """Inertia of motor, screw and reflected table mass, ``J1 + m rg^2`` [kg*m^2]."""
+        rg_m = self.transmission_ratio * 1e-3
+        return self.motor_inertia + self.screw_inertia + self.table_mass * rg_m * rg_m
+
+    def plant_constant(self) -> float:
+        """Return ``E = J / (rg * Kt)`` of the paper's eq. 2 [V*s^2/mm]."""
+        return self.total_inertia / (self.transmission_ratio * self.torque_constant)
+
+    def feedforward_gains(self) -> tuple[float, float]:
+        """Return ``(kvf [-], kaf [V*s^2/mm])`` in effect for the feedforward mode."""
+        if self.feedforward_mode == 'paper':
+            return 1.0, self.plant_constant()
+        if self.feedforward_mode == 'off':
+            return 0.0, 0.0
+        return self.kvf, self.kaf
+
+    def axial_mode_frequency(self) -> float:
+        """Return the first axial (motor against table) natural frequency [Hz]."""
+        rg_m = self.transmission_ratio * 1e-3
+        motor_side = self.motor_inertia + self.screw_inertia
+        stiffness = self.axial_stiffness * 1e6
+        return math.sqrt(stiffness * (1.0 / self.table_mass + rg_m * rg_m / motor_side)) \
+            / (2.0 * math.pi)
+
+    def velocity_loop_bandwidth(self, kvp: float | None = None) -> float:
+        """Return the rigid-plant velocity-loop bandwidth ``kvp / E`` [Hz]."""
+        gain = self.kvp if kvp is None else kvp
+        return gain / self.plant_constant() / (2.0 * math.pi)
+
+    @property
+    def gain_limits(self) -> FloatArray:
+        """Hard safety limits of ``[kpp, kvp, kvi]``, shape (3, 2): rows of ``(low, high)``."""
+        specs = field_specs(type(self))
+        return np.array([[specs[n][1].low, specs[n][1].high] for n in GAIN_NAMES])
+
+
+GAIN_NAMES = ('kpp', 'kvp', 'kvi')
+"""Order of the feedback gains in every gain array."""
+
+
+@dataclass(frozen=True)
+class AxisTrace:
+    """What :meth:`AxisSimulator.run` produced, per axis of the batch and per command sample.
+
+    Attributes
+    ----------
+    command_position : ndarray, shape (B, N)
+        Position command sample as received [mm].
+    feedback_position : ndarray, shape (B, N)
+        Position feedback (scale or motor encoder, quantized, with noise) at the end of each
+        sample [mm].
+    following_error : ndarray, shape (B, N)
+        ``command_position - feedback_position`` [mm].
+    velocity : ndarray, shape (B, N)
+        Motor-encoder velocity feedback, as table speed [mm/s].
+    drive_output : ndarray, shape (B, N)
+        Saturated velocity-loop output (torque command) [V].
+    table_position : ndarray, shape (B, N)
+        True table position [mm].
+    tripped : ndarray, shape (B,)
+        Whether each axis is tripped at the end of the run.
+    trip_reason : list of str, length B
+        Why each axis tripped, ``''`` if it did not.
+    """
+
+    command_position: FloatArray
+    feedback_position: FloatArray
+    following_error: FloatArray
+    velocity: FloatArray
+    drive_output: FloatArray
+    table_position: FloatArray
+    tripped: NDArray[np.bool_]
+    trip_reason: list[str]
+
+
+# Layout of the kernel's per-axis state vector.
+_THETA, _OMEGA, _TABLE_X, _TABLE_V, _INTEGRAL, _CURRENT, _OUTPUT, _ENCODER_PREV = range(8)
+_SP_X, _SP_V, _SP_A, _DELAYED_X, _DELAYED_V, _DELAYED_A = range(8, 14)
+_FEEDBACK, _VELOCITY_FB, _SATURATED_TIME, _TRIP, _APPLIED = range(14, 19)
+_STATE_SIZE = 19
+
+# Layout of the kernel's constant vector.
+(_C_RG, _C_J1, _C_MASS, _C_JTOT, _C_STIFF, _C_DAMP, _C_BM, _C_TCM, _C_TSM, _C_WSM, _C_W0M,
+ _C_BT, _C_FCT, _C_FST, _C_VST, _C_V0T, _C_KT, _C_ULIM, _C_CURRENT_ALPHA, _C_ENC_Q, _C_SCALE_Q,
+ _C_NOISE, _C_MAX_FE, _C_MAX_V, _C_MAX_SAT, _C_DT) = range(26)
+_CONST_SIZE = 26
+# Layout of the kernel's integer flags.
+_F_SUBSTEPS, _F_COMPLIANT, _F_LINEAR_SCALE, _F_DELAY, _F_NOISE, _F_COMPUTE_DELAY = range(6)
+
+
+@numba.njit(cache=True, inline='always')
+def _friction(speed: float, coulomb: float, static: float, stribeck_speed: float,
+              smoothing_speed: float, viscous: float) -> tuple[float, float]:
+    """Friction (torque or force) and its non-negative slope at ``speed``."""
+    ratio = speed / stribeck_speed
+    decay = math.exp(-ratio * ratio)
+    level = coulomb + (static - coulomb) * decay
+    level_slope = -(static - coulomb) * decay * 2.0 * ratio / stribeck_speed
+    sign = math.tanh(speed / smoothing_speed)
+    sign_slope = (1.0 - sign * sign) / smoothing_speed
+    value = level * sign + viscous * speed
+    slope = level_slope * sign + level * sign_slope + viscous
+    return value, max(slope, 0.0)
+
+
+@numba.njit(cache=True, inline='always')
+def _quantize(value: float, quantum: float) -> float:
+    if quantum > 0.0:
+        return quantum * math.floor(value / quantum + 0.5)
+    return value
+
+
+def _quantize_array(values: FloatArray, quantum: float) -> FloatArray:
+    """Quantize like the kernel's measurement (round half up to a multiple of ``quantum``)."""
+    return quantum * np.floor(values / quantum + 0.5) if quantum > 0.0 else values.copy()
+
+
+@numba.njit(cache=True)
+def _step_kernel(state, gains, feedforward, const, flags, x_ref, v_ref, a_ref, first, stop,
+                 noise, out_feedback, out_velocity, out_output, out_table):  # pragma: no cover
+    """Step every axis of the batch through command samples ``first .. stop - 1``.
+
+    One code path for any B. ``state`` (B, _STATE_SIZE) is updated in place; ``gains`` (B, 3);
+    ``feedforward`` (2,); commands (R, N) with R = 1 (shared) or B; ``noise`` (B, stop - first,
+    M) standard normal draws, read only when ``flags[_F_NOISE]``; outputs (B, N).
+    """
+    n_axes = state.shape[0]
+    substeps = flags[_F_SUBSTEPS]
+    compliant = flags[_F_COMPLIANT] != 0
+    linear_scale = flags[_F_LINEAR_SCALE] != 0
+    delayed = flags[_F_DELAY] != 0
+    noisy = flags[_F_NOISE] != 0
+    compute_delay = flags[_F_COMPUTE_DELAY] != 0
+    rg = const[_C_RG]               # m/rad
+    rg_mm = rg * 1e3
+    dt = const[_C_DT]               # drive sub-step [s]
+    h = dt / MECHANICS_SUBSTEPS
+    kvf = feedforward[0]
+    kaf = feedforward[1]
+    for b in range(n_axes):
+        s = state[b]
+        r = b if x_ref.shape[0] > 1 else 0
+        kpp = gains[b, 0]
+        kvp = gains[b, 1]
+        kvi = gains[b, 2]
+        for k in range(first, stop):
+            if s[_TRIP] == 0.0:
+                if delayed:
+                    target_x = s[_DELAYED_X]
+                    target_v = s[_DELAYED_V]
+                    target_a = s[_DELAYED_A]
+                    s[_DELAYED_X] = x_ref[r, k]
+                    s[_DELAYED_V] = v_ref[r, k]
+                    s[_DELAYED_A] = a_ref[r, k]
+                else:
+                    target_x = x_ref[r, k]
+                    target_v = v_ref[r, k]
+                    target_a = a_ref[r, k]
+                start_x = s[_SP_X]
+                start_v = s[_SP_V]
+                start_a = s[_SP_A]
+                trip = 0
+                for j in range(1, substeps + 1):
+                    # Mechanics over one drive sub-step with the held drive output (the one
+                    # computed a sub-step earlier with the computation delay).
+                    applied = s[_APPLIED] if compute_delay else s[_OUTPUT]
+                    s[_APPLIED] = s[_OUTPUT]
+                    for _ in range(MECHANICS_SUBSTEPS):
+                        s[_CURRENT] += (applied - s[_CURRENT]) * const[_C_CURRENT_ALPHA]
+                        torque = const[_C_KT] * s[_CURRENT]
+                        fm, fm_slope = _friction(s[_OMEGA], const[_C_TCM], const[_C_TSM],
+                                                 const[_C_WSM], const[_C_W0M], const[_C_BM])
+                        ft, ft_slope = _friction(s[_TABLE_V], const[_C_FCT], const[_C_FST],
+                                                 const[_C_VST], const[_C_V0T], const[_C_BT])
+                        if compliant:
+                            force = const[_C_STIFF] * (rg * s[_THETA] - s[_TABLE_X]) \
+                                + const[_C_DAMP] * (rg * s[_OMEGA] - s[_TABLE_V])
+                            j1 = const[_C_J1]
+                            mass = const[_C_MASS]
+                            s[_OMEGA] = (s[_OMEGA] + h * (torque - rg * force - fm
+                                                          + fm_slope * s[_OMEGA]) / j1) \
+                                / (1.0 + h * fm_slope / j1)
+                            s[_TABLE_V] = (s[_TABLE_V] + h * (force - ft
+                                                              + ft_slope * s[_TABLE_V]) / mass) \
+                                / (1.0 + h * ft_slope / mass)
+                            s[_THETA] += h * s[_OMEGA]
+                            s[_TABLE_X] += h * s[_TABLE_V]
+                        else:
+                            jt = const[_C_JTOT]
+                            slope = fm_slope + rg * rg * ft_slope
+                            s[_OMEGA] = (s[_OMEGA] + h * (torque - fm - rg * ft
+                                                          + slope * s[_OMEGA]) / jt) \
+                                / (1.0 + h * slope / jt)
+                            s[_THETA] += h * s[_OMEGA]
+                            s[_TABLE_V] = rg * s[_OMEGA]
+                            s[_TABLE_X] = rg * s[_THETA]
+                    # Measurement at the end of the sub-step [mm, mm/s].
+                    encoder = _quantize(s[_THETA] * rg_mm, const[_C_ENC_Q])
+                    velocity_fb = (encoder - s[_ENCODER_PREV]) / dt
+                    s[_ENCODER_PREV] = encoder
+                    if linear_scale:
+                        position_fb = _quantize(s[_TABLE_X] * 1e3, const[_C_SCALE_Q])
+                    else:
+                        position_fb = encoder
+                    if noisy:
+                        position_fb += const[_C_NOISE] * noise[b, k - first, j - 1]
+                    # Control law for the next sub-step; setpoint interpolated in the sample.
+                    alpha = j / substeps
+                    sp_x = start_x + (target_x - start_x) * alpha
+                    sp_v = start_v + (target_v - start_v) * alpha
+                    sp_a = start_a + (target_a - start_a) * alpha
+                    velocity_error = kpp * (sp_x - position_fb) + kvf * sp_v - velocity_fb
+                    integral = s[_INTEGRAL] + velocity_error * dt
+                    unsaturated = kvp * velocity_error + kvi * integral + kaf * sp_a
+                    limit = const[_C_ULIM]
+                    if limit > 0.0 and abs(unsaturated) > limit:
+                        s[_OUTPUT] = math.copysign(limit, unsaturated)
+                        s[_SATURATED_TIME] += dt
+                    else:
+                        s[_OUTPUT] = unsaturated
+                        s[_INTEGRAL] = integral
+                        s[_SATURATED_TIME] = 0.0
+                    s[_FEEDBACK] = position_fb
+                    s[_VELOCITY_FB] = velocity_fb
+                    if not (math.isfinite(s[_THETA]) and math.isfinite(s[_OMEGA])
+                            and math.isfinite(s[_TABLE_X]) and math.isfinite(s[_OUTPUT])):
+                        trip = 1
+                    elif abs(s[_OMEGA]) * rg_mm > const[_C_MAX_V]:
+                        trip = 2
+                    elif s[_SATURATED_TIME] > const[_C_MAX_SAT]:
+                        trip = 4
+                    if trip:
+                        break
+                s[_SP_X] = target_x
+                s[_SP_V] = target_v
+                s[_SP_A] = target_a
+                if trip == 0 and abs(x_ref[r, k] - s[_FEEDBACK]) > const[_C_MAX_FE]:
+                    trip = 3
+                if trip:
+                    s[_TRIP] = trip
+            out_feedback[b, k] = s[_FEEDBACK]
+            out_velocity[b, k] = s[_VELOCITY_FB]
+            out_output[b, k] = s[_OUTPUT]
+            out_table[b, k] = s[_TABLE_X] * 1e3
+
+
+class AxisSimulator:
+    """``B`` independent feed axes with the same plant, stepped together (B = 1 for a node).
+
+    Parameters
+    ----------
+    params : AxisParameters
+        Plant, drive and monitor parameters; ``kpp``, ``kvp``, ``kvi`` are the initial gains.
+    batch_size : int
+        Number of independent axes ``B``.
+    sample_period : float
+        Command sample period ``Ts`` [s].
+    rng : numpy.random.Generator, optional
+        Source of the measurement noise; required when ``params.measurement_noise > 0``.
+
+    Notes
+    -----
+    All axes start at rest at position 0; call :meth:`reset` to place them.
+    """
+
+    def __init__(self, params: AxisParameters, batch_size: int = 1, *,
+                 sample_period: float = 1e-3, rng: np.random.Generator | None = None) -> None:
+        if batch_size < 1:
+            raise ValueError(f'batch_size must be at least 1, got {batch_size}')
+        if not (math.isfinite(sample_period) and sample_period > 0.0):
+            raise ValueError(f'sample_period must be positive, got {sample_period}')
+        if params.measurement_noise > 0.0 and rng is None:
+            raise ValueError('measurement_noise > 0 needs a numpy.random.Generator (rng)')
+        self.params = params
+        self.batch_size = batch_size
+        self.sample_period = sample_period
+        self._rng = rng
+        self._const = self._constants(params, sample_period)
+        self._flags = np.array([
+            params.loop_rate_multiple, int(params.compliant_screw),
+            int(params.position_feedback == 'linear_scale'), int(params.transport_delay),
+            int(params.measurement_noise > 0.0), int(params.computation_delay)],
+            dtype=np.int64)
+        self._feedforward = np.array(params.feedforward_gains(), dtype=np.float64)
+        self._gains = np.empty((batch_size, 3))
+        self._gains[:] = (params.kpp, params.kvp, params.kvi)
+        self._state = np.zeros((batch_size, _STATE_SIZE))
+        self._no_noise = np.zeros((1, 1, 1))
+        self.reset(0.0)
+
+    @staticmethod
+    def _constants(p: AxisParameters, sample_period: float) -> FloatArray:
+        rg = p.transmission_ratio * 1e-3
+        motor_side = p.motor_inertia + p.screw_inertia
+        stiffness = p.axial_stiffness * 1e6
+        effective_mass = 1.0 / (1.0 / p.table_mass + rg * rg / motor_side)
+        substep = sample_period / p.loop_rate_multiple
+        bandwidth = 2.0 * math.pi * p.current_loop_bandwidth
+        const = np.zeros(_CONST_SIZE)
+        const[_C_RG] = rg
+        const[_C_J1] = motor_side
+        const[_C_MASS] = p.table_mass
+        const[_C_JTOT] = p.total_inertia
+        const[_C_STIFF] = stiffness
+        const[_C_DAMP] = 2.0 * p.axial_damping_ratio * math.sqrt(stiffness * effective_mass)
+        const[_C_BM] = p.motor_viscous_friction
+        const[_C_TCM] = p.motor_coulomb_friction
+        const[_C_TSM] = p.motor_coulomb_friction * p.stribeck_ratio
+        const[_C_WSM] = p.stribeck_velocity / p.transmission_ratio
+        const[_C_W0M] = p.friction_smoothing_velocity / p.transmission_ratio
+        const[_C_BT] = p.table_viscous_friction
+        const[_C_FCT] = p.table_coulomb_friction
+        const[_C_FST] = p.table_coulomb_friction * p.stribeck_ratio
+        const[_C_VST] = p.stribeck_velocity * 1e-3
+        const[_C_V0T] = p.friction_smoothing_velocity * 1e-3
+        const[_C_KT] = p.torque_constant
+        const[_C_ULIM] = p.torque_limit / p.torque_constant
+        const[_C_CURRENT_ALPHA] = 1.0 if bandwidth == 0.0 else \
+            -math.expm1(-bandwidth * substep / MECHANICS_SUBSTEPS)
+        const[_C_ENC_Q] = p.screw_lead / p.motor_encoder_counts if p.motor_encoder_counts \
+            else 0.0
+        const[_C_SCALE_Q] = p.scale_resolution
+        const[_C_NOISE] = p.measurement_noise
+        const[_C_MAX_FE] = p.max_following_error
+        const[_C_MAX_V] = p.max_velocity
+        const[_C_MAX_SAT] = p.max_saturation_time
+        const[_C_DT] = substep
+        return const
+
+    @property
+    def gains(self) -> FloatArray:
+        """Feedback gains in effect, shape (B, 3): ``[kpp 1/s, kvp V*s/mm, kvi V/mm]``."""
+        return self._gains.copy()
+
+    @property
+    def feedforward(self) -> tuple[float, float]:
+        """``(kvf [-], kaf [V*s^2/mm])`` in effect."""
+        return float(self._feedforward[0]), float(self._feedforward[1])
+
+    def set_gains(self, gains: ArrayLike) -> None:
+        """Set the feedback gains from the next command sample on.
+
+        Parameters
+        ----------
+        gains : array_like, shape (3,) or (B, 3)
+            ``[kpp, kvp, kvi]`` for every axis, or per axis.
+
+        Raises
+        ------
+        ValueError
+            Naming the first gain that is non-finite or outside its safety limits (then no
+            gain is changed).
+        """
+        values = np.asarray(gains, dtype=np.float64)
+        if values.shape not in ((3,), (self.batch_size, 3)):
+            raise ValueError(f'gains must have shape (3,) or ({self.batch_size}, 3), '
+                             f'got {values.shape}')
+        specs = field_specs(AxisParameters)
+        rows = values.reshape(-1, 3)
+        for column, name in enumerate(GAIN_NAMES):
+            param = specs[name][1]
+            bad = ~np.isfinite(rows[:, column]) | (rows[:, column] < param.low) \
+                | (rows[:, column] > param.high)
+            if bad.any():
+                row = int(np.argmax(bad))
+                reason = check_value(name, param, float(rows[row, column]), 0.0)
+                where = f' (axis {row})' if rows.shape[0] > 1 else ''
+                raise ValueError(f'{reason}{where}')
+        self._gains[:] = values
+
+    def reset(self, position: ArrayLike) -> None:
+        """Put the axes at rest at ``position``, clear integrators, outputs and trips.
+
+        Parameters
+        ----------
+        position : float or array_like, shape (B,)
+            Rest position of every axis [mm]; both the setpoint and the table go there.
+        """
+        where = np.broadcast_to(np.asarray(position, dtype=np.float64), (self.batch_size,))
+        if not np.all(np.isfinite(where)):
+            raise ValueError('reset position must be finite')
+        const = self._const
+        state = self._state
+        state[:] = 0.0
+        state[:, _THETA] = where * 1e-3 / const[_C_RG]
+        state[:, _TABLE_X] = where * 1e-3
+        encoder = _quantize_array(where, const[_C_ENC_Q])
+        state[:, _ENCODER_PREV] = encoder
+        if self.params.position_feedback == 'linear_scale':
+            state[:, _FEEDBACK] = _quantize_array(where, const[_C_SCALE_Q])
+        else:
+            state[:, _FEEDBACK] = encoder
+        state[:, _SP_X] = where
+        state[:, _DELAYED_X] = where
+
+    @property
+    def tripped(self) -> NDArray[np.bool_]:
+        """Whether each axis is tripped, shape (B,)."""
+        return self._state[:, _TRIP] != 0.0
+
+    @property
+    def trip_reasons(self) -> list[str]:
+        """Why each axis tripped, ``''`` for an axis that did not, length B."""
+        return [TRIP_REASONS[int(code)] for code in self._state[:, _TRIP]]
+
+    @property
+    def table_position(self) -> FloatArray:
+        """True table position now, shape (B,) [mm]."""
+        return self._state[:, _TABLE_X] * 1e3
+
+    def run(self, x_ref: ArrayLike, v_ref: ArrayLike, a_ref: ArrayLike) -> AxisTrace:
+        """Step all axes through ``N`` command samples.
+
+        Parameters
+        ----------
+        x_ref, v_ref, a_ref : array_like, shape (N,) or (B, N)
+            Position [mm], velocity [mm/s] and acceleration [mm/s^2] command samples, shared
+            by all axes or per axis.
+
+        Returns
+        -------
+        AxisTrace
+            Arrays of shape (B, N); a tripped axis repeats its held state.
+        """
+        commands = [np.ascontiguousarray(np.atleast_2d(np.asarray(c, dtype=np.float64)))
+                    for c in (x_ref, v_ref, a_ref)]
+        shape = commands[0].shape
+        if any(c.shape != shape for c in commands) or len(shape) != 2 \
+                or shape[0] not in (1, self.batch_size):
+            raise ValueError(f'commands must share shape (N,) or ({self.batch_size}, N), '
+                             f'got {[c.shape for c in commands]}')
+        n_samples = shape[1]
+        size = (self.batch_size, n_samples)
+        feedback, velocity, output, table = (np.empty(size) for _ in range(4))
+        noisy = self._flags[_F_NOISE] != 0
+        chunk = CHUNK_SAMPLES if noisy else max(n_samples, 1)
+        for first in range(0, n_samples, chunk):
+            stop = min(first + chunk, n_samples)
+            noise = self._no_noise
+            if noisy:
+                noise = self._rng.standard_normal(
+                    (self.batch_size, stop - first, self.params.loop_rate_multiple))
+            _step_kernel(self._state, self._gains, self._feedforward, self._const,
+                         self._flags, commands[0], commands[1], commands[2], first, stop,
+                         noise, feedback, velocity, output, table)
+        command = np.broadcast_to(commands[0], size).copy()
+        return AxisTrace(
+            command_position=command,
+            feedback_position=feedback,
+            following_error=command - feedback,
+            velocity=velocity,
+            drive_output=output,
+            table_position=table,
+            tripped=self.tripped,
+            trip_reason=self.trip_reasons,
+        )

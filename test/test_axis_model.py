@@ -1,0 +1,175 @@
+"""Pure-core tests of the feed-axis model (no ROS)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from servo_axis_sim.axis_model import AxisParameters, AxisSimulator
+from servo_axis_sim.trajectory import CircleTrajectory
+
+SHORT_CIRCLE = CircleTrajectory(radius=2.0, feed=600.0, lead_in_time=0.1)
+
+
+def circle_commands(samples=600):
+    """Return X commands (x, v, a) of a short circle, shape (samples,) each."""
+    block = SHORT_CIRCLE.samples(0, samples)
+    return block.x, block.vx, block.ax
+
+
+def test_defaults_match_the_scaling_in_plant_md():
+    params = AxisParameters()
+    assert 1e-5 < params.plant_constant() < 1e-4
+    assert 100.0 < params.axial_mode_frequency() < 400.0
+    kvf, kaf = params.feedforward_gains()
+    assert kvf == 1.0
+    assert kaf == pytest.approx(params.plant_constant())
+    assert dataclasses.replace(params, feedforward_mode='off').feedforward_gains() == (0.0, 0.0)
+    manual = dataclasses.replace(params, feedforward_mode='manual', kvf=0.5, kaf=1e-5)
+    assert manual.feedforward_gains() == (0.5, 1e-5)
+
+
+def test_parameters_refuse_out_of_range_values():
+    with pytest.raises(ValueError, match='table_mass'):
+        AxisParameters(table_mass=-1.0)
+    with pytest.raises(ValueError, match='position_feedback'):
+        AxisParameters(position_feedback='tachometer')
+
+
+def test_batch_and_single_axis_stepping_are_identical():
+    gains = np.array([[460.0, 0.03, 0.6], [300.0, 0.045, 0.0], [100.0, 0.02, 1.0]])
+    x, v, a = circle_commands()
+    batch = AxisSimulator(AxisParameters(), batch_size=3)
+    batch.set_gains(gains)
+    batch.reset(x[0])
+    batch_trace = batch.run(x, v, a)
+    for row, row_gains in enumerate(gains):
+        single = AxisSimulator(AxisParameters())
+        single.set_gains(row_gains)
+        single.reset(x[0])
+        first = single.run(x[:250], v[:250], a[:250])
+        second = single.run(x[250:], v[250:], a[250:])
+        np.testing.assert_array_equal(
+            batch_trace.feedback_position[row],
+            np.concatenate([first.feedback_position[0], second.feedback_position[0]]))
+        np.testing.assert_array_equal(
+            batch_trace.drive_output[row],
+            np.concatenate([first.drive_output[0], second.drive_output[0]]))
+
+
+def test_per_axis_commands_equal_shared_commands():
+    x, v, a = circle_commands(300)
+    shared = AxisSimulator(AxisParameters(), batch_size=2)
+    shared.reset(x[0])
+    per_axis = AxisSimulator(AxisParameters(), batch_size=2)
+    per_axis.reset(x[0])
+    np.testing.assert_array_equal(
+        shared.run(x, v, a).feedback_position,
+        per_axis.run(np.tile(x, (2, 1)), np.tile(v, (2, 1)), np.tile(a, (2, 1)))
+        .feedback_position)
+
+
+@pytest.mark.parametrize('position', [0.0, 12.5])
+def test_at_rest_without_noise_stays_at_rest(position):
+    sim = AxisSimulator(AxisParameters())
+    sim.reset(position)
+    n = 200
+    trace = sim.run(np.full(n, position), np.zeros(n), np.zeros(n))
+    np.testing.assert_allclose(trace.table_position, position, atol=1e-9)
+    np.testing.assert_allclose(trace.velocity, 0.0, atol=1e-6)
+    assert not trace.tripped[0]
+
+
+def test_rigid_frictionless_axis_follows_a_ramp_with_the_velocity_lag():
+    params = AxisParameters(compliant_screw=False, motor_coulomb_friction=0.0,
+                            motor_viscous_friction=0.0, table_coulomb_friction=0.0,
+                            table_viscous_friction=0.0, feedforward_mode='off', kvi=0.0,
+                            transport_delay=False)
+    sim = AxisSimulator(params)
+    sim.reset(0.0)
+    n = 400
+    speed = 10.0
+    t = np.arange(n) * 1e-3
+    trace = sim.run(speed * t, np.full(n, speed), np.zeros(n))
+    # P position loop, P velocity loop on a rigid plant: ramp error v/kpp in steady state.
+    np.testing.assert_allclose(trace.following_error[0, -50:], speed / params.kpp, rtol=0.01)
+
+
+def test_set_gains_refuses_bad_values_and_changes_nothing():
+    sim = AxisSimulator(AxisParameters(), batch_size=2)
+    before = sim.gains
+    with pytest.raises(ValueError, match='kpp must be finite'):
+        sim.set_gains([np.nan, 0.03, 0.6])
+    with pytest.raises(ValueError, match='kvp = 0.5 is above its maximum'):
+        sim.set_gains([[460.0, 0.03, 0.6], [460.0, 0.5, 0.6]])
+    with pytest.raises(ValueError, match='kvi = -1.0 is below its minimum'):
+        sim.set_gains([460.0, 0.03, -1.0])
+    with pytest.raises(ValueError, match='shape'):
+        sim.set_gains([460.0, 0.03])
+    np.testing.assert_array_equal(sim.gains, before)
+    sim.set_gains([[100.0, 0.02, 0.0], [200.0, 0.04, 1.0]])
+    np.testing.assert_array_equal(sim.gains, [[100.0, 0.02, 0.0], [200.0, 0.04, 1.0]])
+
+
+def test_following_error_trip_holds_and_reset_recovers():
+    sim = AxisSimulator(AxisParameters(), batch_size=2)
+    sim.reset(0.0)
+    n = 100
+    step = np.full((2, n), 0.0)
+    step[1] = 5.0  # a 5 mm step on axis 1 exceeds the 1 mm following-error limit at once
+    trace = sim.run(step, np.zeros((2, n)), np.zeros((2, n)))
+    assert list(trace.tripped) == [False, True]
+    assert trace.trip_reason == ['', 'following error above max_following_error']
+    held = trace.feedback_position[1]
+    np.testing.assert_array_equal(held[1:], held[1])
+    more = sim.run(step, np.zeros((2, n)), np.zeros((2, n)))
+    np.testing.assert_array_equal(more.feedback_position[1], held[-1])
+    sim.reset([0.0, 5.0])
+    assert not sim.tripped.any()
+    assert sim.trip_reasons == ['', '']
+    after = sim.run(step, np.zeros((2, n)), np.zeros((2, n)))
+    assert not after.tripped.any()
+    np.testing.assert_allclose(after.table_position[1], 5.0, atol=1e-6)
+
+
+def test_non_finite_command_trips():
+    sim = AxisSimulator(AxisParameters())
+    sim.reset(0.0)
+    x = np.zeros(10)
+    x[3] = np.nan
+    trace = sim.run(x, np.zeros(10), np.zeros(10))
+    assert trace.trip_reason == ['non-finite state']
+
+
+def test_saturation_held_too_long_trips():
+    params = AxisParameters(max_following_error=1000.0, max_velocity=1e5)
+    sim = AxisSimulator(params)
+    sim.reset(0.0)
+    n = 400
+    trace = sim.run(np.full(n, 500.0), np.zeros(n), np.zeros(n))
+    assert trace.trip_reason == ['drive output saturated longer than max_saturation_time']
+    assert np.max(np.abs(trace.drive_output)) == pytest.approx(
+        params.torque_limit / params.torque_constant)
+
+
+def test_measurement_noise_is_seeded_by_the_injected_generator():
+    params = AxisParameters(measurement_noise=1e-4)
+    x, v, a = circle_commands(200)
+    runs = []
+    for seed in (7, 7, 8):
+        sim = AxisSimulator(params, rng=np.random.default_rng(seed))
+        sim.reset(x[0])
+        runs.append(sim.run(x, v, a).feedback_position)
+    np.testing.assert_array_equal(runs[0], runs[1])
+    assert not np.array_equal(runs[0], runs[2])
+    with pytest.raises(ValueError, match='rng'):
+        AxisSimulator(params)
+
+
+def test_linear_scale_feedback_reports_the_table():
+    params = AxisParameters(position_feedback='linear_scale', scale_resolution=0.0, kpp=50.0)
+    x, v, a = circle_commands(300)
+    sim = AxisSimulator(params)
+    sim.reset(x[0])
+    trace = sim.run(x, v, a)
+    np.testing.assert_array_equal(trace.feedback_position, trace.table_position)
