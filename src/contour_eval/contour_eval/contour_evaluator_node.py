@@ -160,11 +160,14 @@ class ContourEvaluatorNode(Node):
 def main(args: list[str] | None = None) -> None:
     """Run the contour evaluator node until shutdown."""
     rclpy.init(args=args)
-    node = ContourEvaluatorNode()
+    node = None
     try:
+        # Constructed inside the try: a Ctrl-C during start-up is a clean exit too.
+        node = ContourEvaluatorNode()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        node.destroy_node()
+        if node is not None:
+            node.destroy_node()
         rclpy.try_shutdown()

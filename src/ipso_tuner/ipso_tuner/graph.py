@@ -1,4 +1,5 @@
-"""Bring up the whole node graph, in one process or as one OS process per node.
+"""
+Bring up the whole node graph, in one process or as one OS process per node.
 
 What a launch file would do in a real ROS install: the trajectory, both axis simulators, the
 contour evaluator and the tuner, each given the same ``--ros-args`` (namespace, params file,
@@ -8,13 +9,14 @@ in one ``Context`` on one executor; :class:`ProcessGraph` starts the installed e
 
 from __future__ import annotations
 
+import ctypes
 import dataclasses
 import importlib
 import os
 import signal
 import subprocess
 import threading
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -23,10 +25,13 @@ from rclpy.context import Context
 from rclpy.executors import Executor, SingleThreadedExecutor
 from rclpy.node import Node
 
+PR_SET_PDEATHSIG = 1  # prctl option, <linux/prctl.h>
+
 
 @dataclasses.dataclass(frozen=True)
 class NodeLaunch:
-    """How to start one node of the graph.
+    """
+    How to start one node of the graph.
 
     Parameters
     ----------
@@ -40,6 +45,7 @@ class NodeLaunch:
         Namespace the node is started in.
     arguments : tuple of str
         Extra ROS arguments (parameters that select the node's role).
+
     """
 
     package: str
@@ -74,7 +80,8 @@ def _format_value(value: Any) -> str:
 
 def ros_arguments(launch: NodeLaunch, params_file: Path | None,
                   overrides: Mapping[str, Mapping[str, Any]]) -> list[str]:
-    """Return the ``--ros-args ...`` list that starts ``launch`` as ``ros2 run`` would.
+    """
+    Return the ``--ros-args ...`` list that starts ``launch`` as ``ros2 run`` would.
 
     Parameters
     ----------
@@ -88,6 +95,7 @@ def ros_arguments(launch: NodeLaunch, params_file: Path | None,
     Returns
     -------
     list of str
+
     """
     args = ['--ros-args']
     if launch.namespace != '/':
@@ -101,7 +109,8 @@ def ros_arguments(launch: NodeLaunch, params_file: Path | None,
 
 
 class InProcessGraph:
-    """All graph nodes in one process, one ``Context`` and one executor.
+    """
+    All graph nodes in one process, one ``Context`` and one executor.
 
     Parameters
     ----------
@@ -111,6 +120,7 @@ class InProcessGraph:
         Per-node parameter overrides (see :func:`ros_arguments`).
     executor_class : type
         The executor to spin (SingleThreadedExecutor by default).
+
     """
 
     def __init__(self, params_file: Path | None, overrides: Mapping[str, Mapping[str, Any]],
@@ -148,8 +158,14 @@ class InProcessGraph:
         self.context.try_shutdown()
 
 
+def _terminate_with_parent() -> None:
+    """In the child before exec: get SIGTERM if the parent dies, so no node is orphaned."""
+    ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
 class ProcessGraph:
-    """Every graph node as its own OS process, started from the installed executables.
+    """
+    Every graph node as its own OS process, started from the installed executables.
 
     The calling process keeps its own ``Context`` and executor for the client nodes it adds.
 
@@ -161,6 +177,7 @@ class ProcessGraph:
         The colcon install directory (``install/``).
     log_dir : Path
         Each node's stdout/stderr goes to ``<log_dir>/<node>.log``.
+
     """
 
     def __init__(self, params_file: Path | None, overrides: Mapping[str, Mapping[str, Any]],
@@ -187,7 +204,8 @@ class ProcessGraph:
         self._logs.append(log)
         process = subprocess.Popen(
             [str(executable), *ros_arguments(launch, params_file, overrides)],
-            stdout=log, stderr=subprocess.STDOUT, env=dict(os.environ))
+            stdout=log, stderr=subprocess.STDOUT, env=dict(os.environ),
+            preexec_fn=_terminate_with_parent)
         self.processes[launch.key] = process
         return process
 
@@ -206,7 +224,8 @@ class ProcessGraph:
                 raise RuntimeError(f'node process(es) exited: {", ".join(dead)}')
 
     def shutdown(self, timeout: float = 20.0) -> None:
-        """SIGINT the node processes one by one, kill what does not exit; close the context.
+        """
+        SIGINT the node processes one by one, kill what does not exit; close the context.
 
         The trajectory goes first and is waited for: once the data stops, no node is inside
         a ``take`` when its SIGINT arrives.
@@ -227,8 +246,3 @@ class ProcessGraph:
     def exit_codes(self) -> dict[str, int | None]:
         """Return each node process's exit code (None while it runs)."""
         return {key: process.poll() for key, process in self.processes.items()}
-
-
-def node_keys() -> Sequence[str]:
-    """Return the full names of the graph's nodes."""
-    return [launch.key for launch in GRAPH_NODES]

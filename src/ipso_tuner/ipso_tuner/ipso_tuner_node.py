@@ -1,4 +1,5 @@
-"""The tuner of the graph: IPSO / PSO tuning of both axes' gains through the live node graph.
+"""
+The tuner of the graph: IPSO / PSO tuning of both axes' gains through the live node graph.
 
 Node ``ipso_tuner`` (class :class:`IpsoTunerNode`). A ``Tune`` goal on ``~/tune`` (or
 ``autostart: true``) runs one tuning with :class:`ipso_tuner.swarm.SwarmOptimizer`:
@@ -559,12 +560,14 @@ class IpsoTunerNode(Node):
         return run.initial_gains, 'the initial gains restored'
 
     async def _finish(self, run: _Tuning, outcome: int, message: str) -> tuple[int, str]:
-        """Leave the chosen gains on the axes, write result.json, finish the goal.
+        """
+        Leave the chosen gains on the axes, write result.json, finish the goal.
 
         Returns
         -------
         (int, str)
             The outcome (aborted if the final gains could not be set) and the message.
+
         """
         gains, what = self._final_gains(run, outcome)
         if gains is not None:
@@ -608,11 +611,14 @@ class IpsoTunerNode(Node):
 def main(args: list[str] | None = None) -> None:
     """Run the tuner node until shutdown."""
     rclpy.init(args=args)
-    node = IpsoTunerNode()
+    node = None
     try:
+        # Constructed inside the try: a Ctrl-C during start-up is a clean exit too.
+        node = IpsoTunerNode()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        node.destroy_node()
+        if node is not None:
+            node.destroy_node()
         rclpy.try_shutdown()

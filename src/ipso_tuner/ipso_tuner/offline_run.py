@@ -1,4 +1,5 @@
-"""``xy_tune offline`` and ``xy_tune evaluate``: the digital twin, without ROS.
+"""
+``xy_tune offline`` and ``xy_tune evaluate``: the digital twin, without ROS.
 
 ``offline`` runs the same tuning as the ``ipso_tuner`` node — the same params file, the same
 optimizer, the same run log — but evaluates a whole generation in one batched simulation.
@@ -40,7 +41,8 @@ def _record(run_log: RunLog, evaluation: GainEvaluation, generation: int,
 def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int, seed: int,
          params_file: Path | None, out: Path | None,
          progress: outputs.ProgressBar | None = None) -> dict:
-    """Run one tuning on the twin and return its ``result.json`` document.
+    """
+    Run one tuning on the twin and return its ``result.json`` document.
 
     Parameters
     ----------
@@ -61,6 +63,7 @@ def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int
     -------
     dict
         The ``result.json`` document.
+
     """
     config = load_tuner_config(params_file)
     objective = TwinObjective(table, settle_time=config.settle_time(table.trajectory))

@@ -77,8 +77,9 @@ def _tune_once(args: argparse.Namespace, out: Path, params_file: Path) -> dict[s
         graph.add_node(client)
         if args.record is not None:
             from ipso_tuner.bag_recorder import BagRecorder
-            recorder = BagRecorder(args.record, context=graph.context)
-            graph.add_node(recorder.node)
+            recorder_node = Node('xy_tune_recorder', context=graph.context)
+            recorder = BagRecorder(recorder_node, args.record)
+            graph.add_node(recorder_node)
         wait = client.action_client.wait_for_server
         if not _spin_until(graph, lambda: wait(timeout_sec=0.0), SERVER_WAIT_S):
             raise RuntimeError('the /ipso_tuner/tune action server did not come up')
@@ -109,6 +110,7 @@ def _tune_once(args: argparse.Namespace, out: Path, params_file: Path) -> dict[s
     finally:
         if recorder is not None:
             recorder.close()
+            recorder_node.destroy_node()
         client.destroy_node()
         graph.shutdown()
     wall = time.monotonic() - start

@@ -1,4 +1,5 @@
-"""What a tuning run leaves behind and shows: run directory, JSON, progress bar, summary.
+"""
+What a tuning run leaves behind and shows: run directory, JSON, progress bar, summary.
 
 Shared by ``xy_tune online`` and ``xy_tune offline`` (no ROS import): the before/after
 evaluation circles of the paper's Section 4 (R = 25 mm, 600 mm/min) on the twin, their sample
@@ -39,12 +40,14 @@ def install_base() -> Path:
 
 
 def check_params_file(path: Path) -> TableConfig:
-    """Load a params file the way every node will, failing with a one-line reason.
+    """
+    Load a params file the way every node will, failing with a one-line reason.
 
     Raises
     ------
     ValueError
         Naming the file, node and parameter that is wrong.
+
     """
     return load_table_config(path)
 
@@ -71,7 +74,8 @@ def write_json(path: Path, data: dict[str, Any]) -> None:
 
 
 class ProgressBar:
-    """One-line progress bar: evaluations done / total and the best fitness so far.
+    """
+    One-line progress bar: evaluations done / total and the best fitness so far.
 
     Parameters
     ----------
@@ -79,6 +83,7 @@ class ProgressBar:
         Evaluations the run will perform.
     stream : file, optional
         Where to draw (stderr by default); on a non-terminal a line every 10 % instead.
+
     """
 
     def __init__(self, total: int, stream: TextIO | None = None) -> None:
@@ -128,7 +133,8 @@ def evaluation_circle(table: TableConfig) -> TableConfig:
 
 def finish_run(out: Path, result: dict[str, Any], params_file: Path,
                compare: dict[str, Any] | None = None) -> list[Path]:
-    """Evaluate the initial and best gains on the evaluation circle and draw the figures.
+    """
+    Evaluate the initial and best gains on the evaluation circle and draw the figures.
 
     Parameters
     ----------
@@ -146,6 +152,7 @@ def finish_run(out: Path, result: dict[str, Any], params_file: Path,
     -------
     list of Path
         The files written.
+
     """
     from ipso_tuner import report, twin
 
@@ -162,9 +169,55 @@ def finish_run(out: Path, result: dict[str, Any], params_file: Path,
                'before': before.metrics_dict(), 'after': after.metrics_dict()}
     write_json(out / 'evaluation.json', summary)
     written.append(out / 'evaluation.json')
-    written += report.write_report(out, result, before.samples_table(), after.samples_table(),
-                                   compare_result=compare)
+    circle = {'center_mm': (table.trajectory.center_x, table.trajectory.center_y),
+              'radius_mm': table.trajectory.radius, 'feed_mm_min': table.trajectory.feed}
+    written += report.write_report(
+        out, result, report.TraceSamples.from_columns(before.samples_table(), **circle),
+        report.TraceSamples.from_columns(after.samples_table(), **circle),
+        compare_result=compare)
     return written
+
+
+def report_command(source: Path, out: Path | None) -> int:
+    """
+    Run ``xy_tune report``: redraw the figures of a run directory or of a recorded bag.
+
+    Parameters
+    ----------
+    source : Path
+        A run directory (``result.json``, ``samples_before.csv``, ``samples_after.csv``) or a
+        rosbag2 bag directory (``metadata.yaml``).
+    out : Path or None
+        Where the figures go; the run directory itself, or ``<bag>_report`` for a bag.
+
+    Returns
+    -------
+    int
+        The exit code.
+
+    """
+    from ipso_tuner import report
+
+    if (source / 'metadata.yaml').is_file():
+        from ipso_tuner.bag_recorder import read_bag
+
+        written = report.write_report_from_bag(
+            out or source.with_name(source.name + '_report'), read_bag(source))
+    elif (source / 'result.json').is_file():
+        result = json.loads((source / 'result.json').read_text())
+        samples = [source / f'samples_{name}.csv' for name in ('before', 'after')]
+        before, after = ((report.read_samples_csv(path) if path.is_file() else None)
+                         for path in samples)
+        compare = sorted(source.glob('compare_*/result.json'))
+        written = report.write_report(
+            out or source, result, before, after,
+            compare_result=json.loads(compare[0].read_text()) if compare else None)
+    else:
+        raise FileNotFoundError(f'{source} is neither a run directory (no result.json) nor a '
+                                f'rosbag2 bag (no metadata.yaml)')
+    for path in written:
+        print(path)
+    return 0
 
 
 def print_summary(out: Path, result: dict[str, Any], stream: TextIO | None = None) -> None:

@@ -1,4 +1,5 @@
-"""Bookkeeping of one tuning run: gain layout, search bounds, evaluation records, result.json.
+"""
+Bookkeeping of one tuning run: gain layout, search bounds, evaluation records, result.json.
 
 Pure Python/numpy, no ROS: the tuner node and the offline twin record a run the same way.
 
@@ -53,7 +54,8 @@ class GainBounds:
 
 def bounds_reason(name: str, pair: ArrayLike,
                   limits: tuple[float, float] | None = None) -> str | None:
-    """Say why a ``[low, high]`` search range is not admissible, or return None.
+    """
+    Say why a ``[low, high]`` search range is not admissible, or return None.
 
     Parameters
     ----------
@@ -67,6 +69,7 @@ def bounds_reason(name: str, pair: ArrayLike,
     Returns
     -------
     str or None
+
     """
     values = np.asarray(pair, dtype=float)
     if values.shape != (2,) or not np.all(np.isfinite(values)):
@@ -110,7 +113,8 @@ def _json_number(value: float) -> float | None:
 
 @dataclasses.dataclass(frozen=True)
 class Evaluation:
-    """One evaluation of a tuning run.
+    """
+    One evaluation of a tuning run.
 
     Attributes
     ----------
@@ -135,6 +139,7 @@ class Evaluation:
         The evaluator's window id; 0 when no window was evaluated.
     wall_time_s : float
         Wall-clock time since the start of the run when the evaluation ended [s].
+
     """
 
     evaluation: int
@@ -164,7 +169,8 @@ class Evaluation:
 
 
 class RunLog:
-    """Records a tuning run as it happens and builds its ``result.json``.
+    """
+    Records a tuning run as it happens and builds its ``result.json``.
 
     Parameters
     ----------
@@ -181,6 +187,7 @@ class RunLog:
     output_dir : path or None
         Where ``evaluations.jsonl`` (truncated at the start) and ``result.json`` go; None keeps
         everything in memory.
+
     """
 
     def __init__(self, *, mode: str, algorithm: str, seed: int, generations: int,
@@ -232,12 +239,14 @@ class RunLog:
             self._jsonl.flush()
 
     def add_generation(self, record: GenerationRecord) -> dict[str, Any]:
-        """Record the optimizer's summary of a generation whose evaluations were added.
+        """
+        Record the optimizer's summary of a generation whose evaluations were added.
 
         Returns
         -------
         dict
             The ``history`` entry of ``result.json`` for this generation.
+
         """
         evaluations = [e for e in self._evaluations if e.generation == record.generation]
         entry = {'generation': record.generation, 'w': record.w, 'c1': record.c1,
@@ -250,7 +259,8 @@ class RunLog:
 
     def result(self, *, wall_time_s: float, simulated_time_s: float, outcome: str = 'succeeded',
                message: str = '') -> dict[str, Any]:
-        """Return the ``result.json`` document (strict JSON).
+        """
+        Return the ``result.json`` document (strict JSON).
 
         Parameters
         ----------
@@ -262,6 +272,7 @@ class RunLog:
             ``'succeeded'``, ``'canceled'`` or ``'aborted'``.
         message : str
             Human-readable summary.
+
         """
         def summary(evaluation: Evaluation | None) -> dict[str, Any] | None:
             if evaluation is None:

@@ -1,4 +1,5 @@
-"""IPSO and standard PSO (Huang et al., Procedia CIRP 41 (2016) 806-811, Section 3) as ask/tell.
+"""
+IPSO and standard PSO (Huang et al., Procedia CIRP 41 (2016) 806-811, Section 3) as ask/tell.
 
 Pure numpy, no ROS. :class:`SwarmOptimizer` is driven one generation at a time (``ask`` the
 candidate gains, evaluate them anywhere, ``tell`` their fitness), so the tuner node can run it
@@ -119,7 +120,8 @@ class SwarmOptions:
 
 @dataclasses.dataclass(frozen=True)
 class Schedule:
-    """Coefficients of the velocity update at one time index ``t``.
+    """
+    Coefficients of the velocity update at one time index ``t``.
 
     Attributes
     ----------
@@ -127,6 +129,7 @@ class Schedule:
         Inertia weight and acceleration coefficients [-].
     vmax_scale : float
         Velocity limit as a fraction of Vmax [-] (1 for standard PSO).
+
     """
 
     w: float
@@ -136,7 +139,8 @@ class Schedule:
 
 
 def schedule(t: int, generations: int, variant: str, options: SwarmOptions) -> Schedule:
-    """Return the coefficients of the velocity update that follows generation ``t``.
+    """
+    Return the coefficients of the velocity update that follows generation ``t``.
 
     Parameters
     ----------
@@ -152,6 +156,7 @@ def schedule(t: int, generations: int, variant: str, options: SwarmOptions) -> S
     Returns
     -------
     Schedule
+
     """
     _check_variant(variant)
     fraction = t / generations
@@ -190,7 +195,8 @@ def _nested_none_to_nan(values: Any) -> Any:
 
 @dataclasses.dataclass(frozen=True)
 class GenerationRecord:
-    """What happened in one generation.
+    """
+    What happened in one generation.
 
     Attributes
     ----------
@@ -207,6 +213,7 @@ class GenerationRecord:
         Global best fitness after this generation; NaN while none was feasible.
     best_x : ndarray, shape (d,)
         Global best position after this generation, real units; NaN while none was feasible.
+
     """
 
     generation: int
@@ -240,7 +247,8 @@ class GenerationRecord:
 
 @dataclasses.dataclass(frozen=True)
 class SwarmResult:
-    """Outcome of an optimization.
+    """
+    Outcome of an optimization.
 
     Attributes
     ----------
@@ -258,6 +266,7 @@ class SwarmResult:
         How the run ended.
     history : list of GenerationRecord
         One record per completed generation.
+
     """
 
     x: NDArray[np.float64]
@@ -275,7 +284,8 @@ def _check_variant(variant: str) -> None:
 
 
 def check_bounds(bounds: ArrayLike) -> NDArray[np.float64]:
-    """Validate a search box.
+    """
+    Validate a search box.
 
     Parameters
     ----------
@@ -290,6 +300,7 @@ def check_bounds(bounds: ArrayLike) -> NDArray[np.float64]:
     ------
     ValueError
         If the shape is wrong, a bound is not finite, or ``low >= high``.
+
     """
     box = np.array(bounds, dtype=float)
     if box.ndim != 2 or box.shape[1] != 2 or box.shape[0] < 1:
@@ -304,7 +315,8 @@ def check_bounds(bounds: ArrayLike) -> NDArray[np.float64]:
 
 
 class SwarmOptimizer:
-    """IPSO / standard PSO as an ask/tell solver (see the module docstring for every rule).
+    """
+    IPSO / standard PSO as an ask/tell solver (see the module docstring for every rule).
 
     Parameters
     ----------
@@ -320,6 +332,7 @@ class SwarmOptimizer:
         The solver's own generator; it draws the initial swarm at construction.
     options : SwarmOptions, optional
         Constants; default Table 1.
+
     """
 
     def __init__(self, bounds: ArrayLike, *, variant: str = 'ipso', generations: int = 50,
@@ -405,7 +418,8 @@ class SwarmOptimizer:
         return np.clip(low + u * (high - low), low, high)
 
     def ask(self) -> NDArray[np.float64]:
-        """Return the candidates of the next generation.
+        """
+        Return the candidates of the next generation.
 
         Returns
         -------
@@ -417,13 +431,15 @@ class SwarmOptimizer:
         ------
         RuntimeError
             When all generations are done.
+
         """
         if self.done:
             raise RuntimeError('all generations are done')
         return self._to_real(self._u)
 
     def tell(self, fitness: ArrayLike, feasible: ArrayLike | None = None) -> GenerationRecord:
-        """Report the fitness of the candidates of the last :meth:`ask` and move the swarm.
+        """
+        Report the fitness of the candidates of the last :meth:`ask` and move the swarm.
 
         Parameters
         ----------
@@ -436,6 +452,7 @@ class SwarmOptimizer:
         -------
         GenerationRecord
             The record of the generation just completed.
+
         """
         if self.done:
             raise RuntimeError('all generations are done')
@@ -484,12 +501,14 @@ class SwarmOptimizer:
         self._v = velocity
 
     def result(self, message: str | None = None) -> SwarmResult:
-        """Summarize the run so far.
+        """
+        Summarize the run so far.
 
         Parameters
         ----------
         message : str, optional
             How the run ended; default says how many generations were completed.
+
         """
         feasible = bool(np.isfinite(self._gbest_f))
         if message is None:
@@ -500,12 +519,14 @@ class SwarmOptimizer:
                            self._completed, feasible, message, self.history)
 
     def to_dict(self) -> dict[str, Any]:
-        """Export the complete state as strict JSON (exact floats, NaN/inf as None).
+        """
+        Export the complete state as strict JSON (exact floats, NaN/inf as None).
 
         Returns
         -------
         dict
             Restoring it with :meth:`from_dict` continues bit for bit as if never stopped.
+
         """
         return {
             'format': STATE_FORMAT,
@@ -555,7 +576,8 @@ def minimize(fun: Callable[[NDArray[np.float64]], Any], bounds: ArrayLike, *,
              rng: np.random.Generator | int | None = None, vectorized: bool = False,
              callback: Callable[[GenerationRecord], Any] | None = None,
              **options: Any) -> SwarmResult:
-    """Minimize ``fun`` over a box with IPSO or standard PSO.
+    """
+    Minimize ``fun`` over a box with IPSO or standard PSO.
 
     Parameters
     ----------
@@ -580,6 +602,7 @@ def minimize(fun: Callable[[NDArray[np.float64]], Any], bounds: ArrayLike, *,
     Returns
     -------
     SwarmResult
+
     """
     generator = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     solver = SwarmOptimizer(bounds, variant=variant, generations=generations,

@@ -1,4 +1,5 @@
-"""The tuner's parameters as pure dataclasses, and reading them from a params file.
+"""
+The tuner's parameters as pure dataclasses, and reading them from a params file.
 
 The ``ipso_tuner`` node declares these fields as its ROS parameters (through
 :mod:`servo_axis_sim.ros_parameters`); ``xy_tune offline`` reads the same ``/ipso_tuner``
@@ -70,13 +71,15 @@ class TunerSettings:
 
 @dataclasses.dataclass(frozen=True)
 class TunerConfig:
-    """Everything a tuning needs besides the table: settings, optimizer constants, bounds.
+    """
+    Everything a tuning needs besides the table: settings, optimizer constants, bounds.
 
     Attributes
     ----------
     settings : TunerSettings
     options : SwarmOptions
     bounds : dict of axis -> GainBounds
+
     """
 
     settings: TunerSettings = dataclasses.field(default_factory=TunerSettings)
@@ -100,7 +103,8 @@ def _flatten(values: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
 
 
 def load_tuner_config(path: str | Path | None) -> TunerConfig:
-    """Read the ``/ipso_tuner`` parameters of a ROS 2 params file.
+    """
+    Read the ``/ipso_tuner`` parameters of a ROS 2 params file.
 
     Parameters
     ----------
@@ -116,6 +120,7 @@ def load_tuner_config(path: str | Path | None) -> TunerConfig:
     ------
     ValueError
         Naming the file and the parameter that is unknown or inadmissible.
+
     """
     if path is None:
         return TunerConfig()

@@ -1,4 +1,5 @@
-"""The offline digital twin: gain sets -> the paper's fitness, without ROS.
+"""
+The offline digital twin: gain sets -> the paper's fitness, without ROS.
 
 The same cores as the node graph: :func:`servo_axis_sim.xy_table.simulate_circle` runs both
 axes on the circle for a whole batch of gain sets at once, :mod:`contour_eval.metrics`
@@ -25,7 +26,8 @@ FloatArray = NDArray[np.float64]
 
 @dataclasses.dataclass(frozen=True)
 class GainEvaluation:
-    """A batch of gain sets evaluated on one circle period.
+    """
+    A batch of gain sets evaluated on one circle period.
 
     Attributes
     ----------
@@ -43,6 +45,7 @@ class GainEvaluation:
         The simulated samples.
     table : TableConfig
         The table and circle simulated.
+
     """
 
     gains: FloatArray
@@ -87,7 +90,8 @@ class GainEvaluation:
 
 def evaluate_gains(table: TableConfig, gains: ArrayLike, *,
                    settle_time: float | None = None) -> GainEvaluation:
-    """Simulate gain sets on the table's circle and compute their metrics.
+    """
+    Simulate gain sets on the table's circle and compute their metrics.
 
     Parameters
     ----------
@@ -102,6 +106,7 @@ def evaluate_gains(table: TableConfig, gains: ArrayLike, *,
     Returns
     -------
     GainEvaluation
+
     """
     gains = np.atleast_2d(np.asarray(gains, dtype=float))
     options = {} if settle_time is None else {'settle_time': settle_time}
@@ -119,7 +124,8 @@ def evaluate_gains(table: TableConfig, gains: ArrayLike, *,
 
 
 class TwinObjective:
-    """The tuning objective on the twin, for :func:`ipso_tuner.swarm.minimize` (vectorized).
+    """
+    The tuning objective on the twin, for :func:`ipso_tuner.swarm.minimize` (vectorized).
 
     Parameters
     ----------
@@ -136,6 +142,7 @@ class TwinObjective:
         Simulated motion so far, summed over the gain sets [s].
     last : GainEvaluation or None
         The most recent batch.
+
     """
 
     def __init__(self, table: TableConfig, *, settle_time: float | None = None) -> None:

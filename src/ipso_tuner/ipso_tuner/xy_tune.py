@@ -1,4 +1,5 @@
-"""``xy_tune``: the main job — tune the X-Y table online in the node graph or on the twin.
+"""
+``xy_tune``: the main job — tune the X-Y table online in the node graph or on the twin.
 
 Subcommands:
 
@@ -125,8 +126,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return offline_run.run(args)
         if args.command == 'evaluate':
             return offline_run.evaluate(args)
-        from ipso_tuner import report
-        return report.main_report(args)
+        from ipso_tuner import outputs
+        return outputs.report_command(args.source, args.out)
     except (UsageError, ValueError, FileNotFoundError) as error:
         print(f'xy_tune {args.command}: error: {error}', file=sys.stderr)
         return 2

@@ -1,4 +1,5 @@
-r"""One machine-tool feed axis: cascaded P/PI servo drive on a two-mass ball-screw plant.
+r"""
+One machine-tool feed axis: cascaded P/PI servo drive on a two-mass ball-screw plant.
 
 Plain numpy + one numba kernel, no ROS. The model, its defaults and their sources are in
 ``docs/plant.md``; in short, per axis and per drive sub-step ``h = Ts / loop_rate_multiple``:
@@ -66,7 +67,8 @@ POSITION_FEEDBACK_SOURCES = ('linear_scale', 'motor_encoder')
 
 @dataclass(frozen=True)
 class AxisParameters:
-    """Plant, drive, feedforward, measurement and monitor parameters of one feed axis.
+    """
+    Plant, drive, feedforward, measurement and monitor parameters of one feed axis.
 
     The field names are the ``axis_sim`` node's ROS parameters; every field carries its
     description, unit and admissible range (:func:`servo_axis_sim.param_spec.spec`). The ranges
@@ -218,7 +220,8 @@ GAIN_NAMES = ('kpp', 'kvp', 'kvi')
 
 @dataclass(frozen=True)
 class AxisTrace:
-    """What :meth:`AxisSimulator.run` produced, per axis of the batch and per command sample.
+    """
+    What :meth:`AxisSimulator.run` produced, per axis of the batch and per command sample.
 
     Attributes
     ----------
@@ -239,6 +242,7 @@ class AxisTrace:
         Whether each axis is tripped at the end of the run.
     trip_reason : list of str, length B
         Why each axis tripped, ``''`` if it did not.
+
     """
 
     command_position: FloatArray
@@ -296,7 +300,8 @@ def _quantize_array(values: FloatArray, quantum: float) -> FloatArray:
 @numba.njit(cache=True)
 def _step_kernel(state, gains, feedforward, const, flags, x_ref, v_ref, a_ref, first, stop,
                  noise, out_feedback, out_velocity, out_output, out_table):  # pragma: no cover
-    """Step every axis of the batch through command samples ``first .. stop - 1``.
+    """
+    Step every axis of the batch through command samples ``first .. stop - 1``.
 
     One code path for any B. ``state`` (B, _STATE_SIZE) is updated in place; ``gains`` (B, 3);
     ``feedforward`` (2,); commands (R, N) with R = 1 (shared) or B; ``noise`` (B, stop - first,
@@ -423,7 +428,8 @@ def _step_kernel(state, gains, feedforward, const, flags, x_ref, v_ref, a_ref, f
 
 
 class AxisSimulator:
-    """``B`` independent feed axes with the same plant, stepped together (B = 1 for a node).
+    """
+    ``B`` independent feed axes with the same plant, stepped together (B = 1 for a node).
 
     Parameters
     ----------
@@ -439,6 +445,7 @@ class AxisSimulator:
     Notes
     -----
     All axes start at rest at position 0; call :meth:`reset` to place them.
+
     """
 
     def __init__(self, params: AxisParameters, batch_size: int = 1, *,
@@ -516,7 +523,8 @@ class AxisSimulator:
         return float(self._feedforward[0]), float(self._feedforward[1])
 
     def set_gains(self, gains: ArrayLike) -> None:
-        """Set the feedback gains from the next command sample on.
+        """
+        Set the feedback gains from the next command sample on.
 
         Parameters
         ----------
@@ -528,6 +536,7 @@ class AxisSimulator:
         ValueError
             Naming the first gain that is non-finite or outside its safety limits (then no
             gain is changed).
+
         """
         values = np.asarray(gains, dtype=np.float64)
         if values.shape not in ((3,), (self.batch_size, 3)):
@@ -547,12 +556,14 @@ class AxisSimulator:
         self._gains[:] = values
 
     def reset(self, position: ArrayLike) -> None:
-        """Put the axes at rest at ``position``, clear integrators, outputs and trips.
+        """
+        Put the axes at rest at ``position``, clear integrators, outputs and trips.
 
         Parameters
         ----------
         position : float or array_like, shape (B,)
             Rest position of every axis [mm]; both the setpoint and the table go there.
+
         """
         where = np.broadcast_to(np.asarray(position, dtype=np.float64), (self.batch_size,))
         if not np.all(np.isfinite(where)):
@@ -587,7 +598,8 @@ class AxisSimulator:
         return self._state[:, _TABLE_X] * 1e3
 
     def run(self, x_ref: ArrayLike, v_ref: ArrayLike, a_ref: ArrayLike) -> AxisTrace:
-        """Step all axes through ``N`` command samples.
+        """
+        Step all axes through ``N`` command samples.
 
         Parameters
         ----------
@@ -599,6 +611,7 @@ class AxisSimulator:
         -------
         AxisTrace
             Arrays of shape (B, N); a tripped axis repeats its held state.
+
         """
         commands = [np.ascontiguousarray(np.atleast_2d(np.asarray(c, dtype=np.float64)))
                     for c in (x_ref, v_ref, a_ref)]

@@ -1,4 +1,5 @@
-"""One simulated feed axis of the X-Y table as a ROS node.
+"""
+One simulated feed axis of the X-Y table as a ROS node.
 
 Node ``axis_sim`` (class :class:`AxisSimNode`), started once per axis in the namespace ``/x``
 or ``/y`` with the parameter ``axis``. It steps a
@@ -244,11 +245,14 @@ class AxisSimNode(Node):
 def main(args: list[str] | None = None) -> None:
     """Run one axis node until shutdown."""
     rclpy.init(args=args)
-    node = AxisSimNode()
+    node = None
     try:
+        # Constructed inside the try: a Ctrl-C during start-up is a clean exit too.
+        node = AxisSimNode()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        node.destroy_node()
+        if node is not None:
+            node.destroy_node()
         rclpy.try_shutdown()

@@ -1,4 +1,5 @@
-"""Parameter metadata carried by the core dataclasses (no ROS import).
+"""
+Parameter metadata carried by the core dataclasses (no ROS import).
 
 Every configurable field of a core dataclass is declared as
 ``name: float = field(default=..., metadata=spec('what it is', 'unit', low, high))``.
@@ -21,7 +22,8 @@ SPEC_KEY = 'xy_servo_tune_spec'
 
 @dataclasses.dataclass(frozen=True)
 class ParamSpec:
-    """Description, unit and admissible values of one parameter.
+    """
+    Description, unit and admissible values of one parameter.
 
     Parameters
     ----------
@@ -35,6 +37,7 @@ class ParamSpec:
         Admissible values of a text parameter.
     length : int or None
         Required number of elements of an array parameter.
+
     """
 
     description: str
@@ -53,19 +56,22 @@ class ParamSpec:
 def spec(description: str, unit: str = '-', low: float | None = None,
          high: float | None = None, *, choices: Sequence[str] = (),
          length: int | None = None, read_only: bool = False) -> dict[str, ParamSpec]:
-    """Build the ``metadata`` mapping of a dataclass field.
+    """
+    Build the ``metadata`` mapping of a dataclass field.
 
     Returns
     -------
     dict
         ``{SPEC_KEY: ParamSpec(...)}``, to pass as ``dataclasses.field(metadata=...)``.
+
     """
     return {SPEC_KEY: ParamSpec(description, unit, low, high, tuple(choices), length,
                                 read_only)}
 
 
 def field_specs(cls: type) -> dict[str, tuple[dataclasses.Field, ParamSpec]]:
-    """Return the specified fields of a dataclass, in declaration order.
+    """
+    Return the specified fields of a dataclass, in declaration order.
 
     Parameters
     ----------
@@ -76,6 +82,7 @@ def field_specs(cls: type) -> dict[str, tuple[dataclasses.Field, ParamSpec]]:
     -------
     dict
         Field name -> (field, spec) for every field that has a spec.
+
     """
     return {f.name: (f, f.metadata[SPEC_KEY]) for f in dataclasses.fields(cls)
             if SPEC_KEY in f.metadata}
@@ -86,7 +93,8 @@ def _is_number(value: Any) -> bool:
 
 
 def check_value(name: str, param: ParamSpec, value: Any, expected: Any) -> str | None:
-    """Say why ``value`` is not admissible for a parameter, or return None.
+    """
+    Say why ``value`` is not admissible for a parameter, or return None.
 
     Parameters
     ----------
@@ -104,6 +112,7 @@ def check_value(name: str, param: ParamSpec, value: Any, expected: Any) -> str |
     -------
     str or None
         A reason a user can read, naming the parameter, or None when the value is fine.
+
     """
     if isinstance(expected, bool):
         return None if isinstance(value, bool) else f'{name} must be true or false'
@@ -142,7 +151,8 @@ def _check_number(name: str, param: ParamSpec, value: Any, *, integer: bool) -> 
 
 
 def from_mapping(cls: type[T], values: Mapping[str, Any], *, base: T | None = None) -> T:
-    """Build a dataclass instance from a mapping, validating every specified field.
+    """
+    Build a dataclass instance from a mapping, validating every specified field.
 
     Parameters
     ----------
@@ -161,6 +171,7 @@ def from_mapping(cls: type[T], values: Mapping[str, Any], *, base: T | None = No
     ------
     ValueError
         Naming the first unknown or inadmissible parameter and the reason.
+
     """
     base = base if base is not None else cls()
     specs = field_specs(cls)

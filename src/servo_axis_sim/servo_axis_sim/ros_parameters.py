@@ -1,4 +1,5 @@
-"""Map core dataclasses with :mod:`servo_axis_sim.param_spec` metadata onto ROS parameters.
+"""
+Map core dataclasses with :mod:`servo_axis_sim.param_spec` metadata onto ROS parameters.
 
 Used by every node of the graph: each specified field becomes a declared parameter with a
 ``ParameterDescriptor`` (description with unit, ``FloatingPointRange``/``IntegerRange``), and
@@ -35,7 +36,8 @@ def _parameter_type(default: Any) -> int:
 
 
 def descriptor(name: str, param: ParamSpec, default: Any) -> ParameterDescriptor:
-    """Build the ``ParameterDescriptor`` of one parameter from its spec.
+    """
+    Build the ``ParameterDescriptor`` of one parameter from its spec.
 
     Parameters
     ----------
@@ -49,6 +51,7 @@ def descriptor(name: str, param: ParamSpec, default: Any) -> ParameterDescriptor
     Returns
     -------
     rcl_interfaces.msg.ParameterDescriptor
+
     """
     ptype = _parameter_type(default)
     text = param.full_description()
@@ -71,7 +74,8 @@ def descriptor(name: str, param: ParamSpec, default: Any) -> ParameterDescriptor
 
 
 def declare_dataclass_parameters(node: Node, instance: Any, *, prefix: str = '') -> None:
-    """Declare one ROS parameter per specified field of a dataclass instance.
+    """
+    Declare one ROS parameter per specified field of a dataclass instance.
 
     Parameters
     ----------
@@ -82,6 +86,7 @@ def declare_dataclass_parameters(node: Node, instance: Any, *, prefix: str = '')
         Supplies the defaults (and the types).
     prefix : str
         Prepended to every field name, e.g. ``'bounds.'``.
+
     """
     for name, (_, param) in field_specs(type(instance)).items():
         default = getattr(instance, name)
@@ -91,12 +96,14 @@ def declare_dataclass_parameters(node: Node, instance: Any, *, prefix: str = '')
 
 
 def read_dataclass_parameters(node: Node, cls: type, *, prefix: str = '') -> dict[str, Any]:
-    """Read the current values of the parameters declared for ``cls``.
+    """
+    Read the current values of the parameters declared for ``cls``.
 
     Returns
     -------
     dict
         Field name -> value (arrays as tuples of float).
+
     """
     values = {}
     for name in field_specs(cls):
@@ -108,7 +115,8 @@ def read_dataclass_parameters(node: Node, cls: type, *, prefix: str = '') -> dic
 
 def check_parameters(parameters: Iterable[Parameter], cls: type, defaults: Any, *,
                      prefix: str = '') -> SetParametersResult:
-    """Validate a parameter set against the specs of ``cls``.
+    """
+    Validate a parameter set against the specs of ``cls``.
 
     Parameters that do not belong to ``cls`` (other names) are left alone. This is meant to be
     called from an on-set-parameters callback; a refusal leaves every parameter unchanged.
@@ -128,6 +136,7 @@ def check_parameters(parameters: Iterable[Parameter], cls: type, defaults: Any, 
     -------
     rcl_interfaces.msg.SetParametersResult
         ``successful=False`` with a reason naming the parameter when any value is refused.
+
     """
     specs = field_specs(cls)
     for parameter in parameters:

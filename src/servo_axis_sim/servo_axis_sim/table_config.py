@@ -1,4 +1,5 @@
-"""Read the table's ROS 2 parameters file into the core dataclasses (no ROS import).
+"""
+Read the table's ROS 2 parameters file into the core dataclasses (no ROS import).
 
 The nodes read ``config/table.yaml`` with ``--ros-args --params-file``; the offline twin reads
 the same file here, so both run the same machine. Node keys used: ``/x/axis_sim`` and
@@ -30,7 +31,8 @@ AXIS_NODE_ONLY_PARAMETERS = frozenset({'axis', 'use_sim_time'})
 
 @dataclasses.dataclass(frozen=True)
 class TableConfig:
-    """The simulated X-Y table: both axes and the circle test.
+    """
+    The simulated X-Y table: both axes and the circle test.
 
     Attributes
     ----------
@@ -38,6 +40,7 @@ class TableConfig:
         The X axis and the (heavier) Y axis that carries it.
     trajectory : CircleTrajectory
         The circle the interpolator runs.
+
     """
 
     x: AxisParameters = dataclasses.field(default_factory=AxisParameters)
@@ -46,7 +49,8 @@ class TableConfig:
 
 
 def default_config_path() -> Path:
-    """Return the default ``config/table.yaml``.
+    """
+    Return the default ``config/table.yaml``.
 
     Looks in the installed share directory of ``servo_axis_sim`` first, then in the source
     tree (the workspace root three levels above this package).
@@ -59,6 +63,7 @@ def default_config_path() -> Path:
     ------
     FileNotFoundError
         When neither exists.
+
     """
     candidates = []
     try:
@@ -95,7 +100,8 @@ def _build(cls: type, values: Mapping[str, Any], path: Path, node: str) -> Any:
 
 
 def load_table_config(path: str | Path | None = None) -> TableConfig:
-    """Read a table parameters file.
+    """
+    Read a table parameters file.
 
     Parameters
     ----------
@@ -112,6 +118,7 @@ def load_table_config(path: str | Path | None = None) -> TableConfig:
         Naming the file, the node and the parameter, for a missing node, an unknown
         parameter, a value out of its range or of the wrong type, or an axis node whose
         ``axis`` parameter does not match its name.
+
     """
     path = Path(path) if path is not None else default_config_path()
     try:

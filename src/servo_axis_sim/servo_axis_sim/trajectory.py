@@ -1,4 +1,5 @@
-r"""Circular contour with a jerk-limited lead-in from rest: the CNC interpolator's core.
+r"""
+Circular contour with a jerk-limited lead-in from rest: the CNC interpolator's core.
 
 The table starts at rest on the circle at angle 0 (the point ``+X`` from the centre). During
 the lead-in the path speed ramps from 0 to :attr:`CircleTrajectory.speed` along the circle with
@@ -41,7 +42,8 @@ MIN_SAMPLES_PER_PERIOD = 8
 
 @dataclass(frozen=True)
 class TrajectoryBlock:
-    """Consecutive command samples of both axes.
+    """
+    Consecutive command samples of both axes.
 
     Attributes
     ----------
@@ -55,6 +57,7 @@ class TrajectoryBlock:
         Circle period of the first sample; -1 while it is in the lead-in.
     phase : float
         Angle of the first sample's point on the circle, in [0, 2*pi) [rad], 0 = +X.
+
     """
 
     x: np.ndarray
@@ -69,7 +72,8 @@ class TrajectoryBlock:
 
 @dataclass(frozen=True)
 class CircleTrajectory:
-    """A circle run at constant path speed after a jerk-limited lead-in from rest.
+    """
+    A circle run at constant path speed after a jerk-limited lead-in from rest.
 
     The field names are the ``/trajectory`` node's ROS parameters. Construction validates every
     field against its spec and raises ``ValueError`` with the reason.
@@ -142,7 +146,8 @@ class CircleTrajectory:
         return self.direction_sign * 0.5 * self.speed * lead_in_duration / self.radius
 
     def period_index(self, seq: int | npt.ArrayLike) -> int | np.ndarray:
-        """Return the circle period of sample(s) ``seq``; -1 in the lead-in.
+        """
+        Return the circle period of sample(s) ``seq``; -1 in the lead-in.
 
         Parameters
         ----------
@@ -153,6 +158,7 @@ class CircleTrajectory:
         -------
         int or ndarray of int64
             Same shape as ``seq``.
+
         """
         if np.ndim(seq) == 0:
             offset = int(seq) - self.circle_start_seq
@@ -161,7 +167,8 @@ class CircleTrajectory:
         return np.where(offset < 0, -1, offset // self.samples_per_period)
 
     def samples(self, first_seq: int, count: int) -> TrajectoryBlock:
-        """Compute the command samples ``first_seq .. first_seq + count - 1``.
+        """
+        Compute the command samples ``first_seq .. first_seq + count - 1``.
 
         Parameters
         ----------
@@ -174,6 +181,7 @@ class CircleTrajectory:
         -------
         TrajectoryBlock
             Arrays of shape (count,).
+
         """
         if first_seq < 0 or count < 1:
             raise ValueError(f'need first_seq >= 0 and count >= 1, got {first_seq}, {count}')

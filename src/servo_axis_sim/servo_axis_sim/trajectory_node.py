@@ -1,4 +1,5 @@
-"""The CNC interpolator and time master of the graph: publishes the circle's path setpoints.
+"""
+The CNC interpolator and time master of the graph: publishes the circle's path setpoints.
 
 Node ``trajectory`` (class :class:`TrajectoryNode`). Its parameters are the fields of
 :class:`servo_axis_sim.trajectory.CircleTrajectory` (the geometry; fixed once the node runs, a
@@ -283,11 +284,14 @@ class TrajectoryNode(Node):
 def main(args: list[str] | None = None) -> None:
     """Run the trajectory node until shutdown."""
     rclpy.init(args=args)
-    node = TrajectoryNode()
+    node = None
     try:
+        # Constructed inside the try: a Ctrl-C during start-up is a clean exit too.
+        node = TrajectoryNode()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        node.destroy_node()
+        if node is not None:
+            node.destroy_node()
         rclpy.try_shutdown()

@@ -1,4 +1,5 @@
-"""Both axes of the X-Y table on a circle, batched over candidate gain sets (no ROS).
+"""
+Both axes of the X-Y table on a circle, batched over candidate gain sets (no ROS).
 
 The offline evaluation of the architecture (``docs/architecture.md``): both axes start at rest at
 the circle's start point, run the lead-in and a settle time with the candidate gains, then
@@ -26,7 +27,8 @@ BATCH_CHUNK = 64
 
 @dataclasses.dataclass(frozen=True)
 class CircleRun:
-    """The evaluated periods of a circle test, per candidate gain set.
+    """
+    The evaluated periods of a circle test, per candidate gain set.
 
     Attributes
     ----------
@@ -50,6 +52,7 @@ class CircleRun:
         Circle centre ``(x, y)`` [mm].
     radius : float
         Circle radius [mm].
+
     """
 
     x_ref: FloatArray
@@ -71,7 +74,8 @@ class CircleRun:
 def simulate_circle(table: TableConfig, gains: ArrayLike,
                     trajectory: CircleTrajectory | None = None, *, settle_time: float = 0.5,
                     periods: int = 1, rng: np.random.Generator | None = None) -> CircleRun:
-    """Run the circle test for a batch of gain sets.
+    """
+    Run the circle test for a batch of gain sets.
 
     Parameters
     ----------
@@ -97,6 +101,7 @@ def simulate_circle(table: TableConfig, gains: ArrayLike,
     ------
     ValueError
         For a gain outside an axis's safety limits, a bad shape, or a negative settle time.
+
     """
     trajectory = trajectory if trajectory is not None else table.trajectory
     candidates = np.atleast_2d(np.asarray(gains, dtype=np.float64))
