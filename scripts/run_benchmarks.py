@@ -1,0 +1,1289 @@
+#!/usr/bin/env python3
+"""``make bench``: IPSO against the optimizers a user would pick instead (issue 7).
+
+Writes ``docs/benchmarks.md`` and its figures ``docs/bench_*.png``; every number in them comes
+from the run that wrote them. Sections:
+
+1. optimizer comparison on the tuning problem (offline twin, default table, Table 1 bounds,
+   300 evaluations per run, many seeds), with one-sided Wilcoxon signed-rank tests;
+2. the reference optimum (long multi-start differential evolution) and every optimizer's gap;
+3. standard test functions (sphere, Rosenbrock, Rastrigin, Griewank in 6-D);
+4. what the tuned gains buy on the evaluation circles, and on perturbed plants;
+5. speed of the twin and of the online graph.
+
+Every optimizer run gets a :class:`BudgetedObjective`: it counts the evaluations, refuses any
+beyond the budget (the optimizer is then stopped by :class:`BudgetExhausted`), and records the
+best-so-far fitness after every evaluation. A run's result is the best feasible evaluation the
+wrapper saw, for every optimizer alike. Runs are spread over the cores with ``multiprocessing``;
+the twin evaluates a whole swarm / population per call.
+
+Usage: ``python scripts/run_benchmarks.py [--quick] [--out DIR] [--workers N]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+import functools
+import json
+import logging
+import math
+import multiprocessing
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+FloatArray = NDArray[np.float64]
+BatchFunction = Callable[[FloatArray], FloatArray]
+"""A batch objective: candidates of shape (B, d) in real units -> fitness of shape (B,)."""
+
+ROOT = Path(__file__).resolve().parents[1]
+WITHIN_FRACTION = 0.05
+"""'Within 5 % of the reference optimum' (issue 7): best-so-far <= (1 + 0.05) * reference."""
+TIGHT_FRACTION = 1e-4
+"""A second, tighter tolerance (0.01 %), for plants whose whole box is within 5 % of the best."""
+FITNESS_DIGITS = 7
+"""Significant digits of fitness values in micrometres (the optimizers differ in the 5th)."""
+GAP_FLOOR_PERCENT = 1e-6
+"""Smallest gap drawn in the convergence figure [%]."""
+TIME_LIMIT_S = 18 * 60.0
+"""The whole run is planned to finish in this time (issue 7: under 20 minutes)."""
+
+PAPER_AFTER_GAINS = np.array([492.368, 0.0584, 0.9546, 493.012, 0.0586, 0.9625])
+"""Huang et al. (2016) Table 2, 'after IPSO' (their machine, not ours), for comparison."""
+
+FAST_FEED_MM_MIN = 2000.0
+MASS_FACTORS = (0.8, 1.2)
+FRICTION_FACTORS = (0.7, 1.3)
+FRICTION_FIELDS = ('motor_viscous_friction', 'motor_coulomb_friction',
+                   'table_viscous_friction', 'table_coulomb_friction')
+SPEED_REPEATS = {1: 20, 6: 5, 60: 2, 600: 1}
+"""Timed calls per batch size in section 5 (the best of them is reported)."""
+
+REFERENCE_POPSIZE = 15
+"""scipy's default ``popsize`` multiplier: 15 * 6 = 90 individuals per generation."""
+
+
+# --------------------------------------------------------------------------------------------
+# The harness: budget cap, best-so-far trace, evaluations to a target.
+
+
+class BudgetExhausted(Exception):
+    """Raised when an optimizer asks for an evaluation after its budget is used up."""
+
+
+class BudgetedObjective:
+    """Count, cap and record the evaluations of a batch objective.
+
+    Parameters
+    ----------
+    fun : callable
+        Batch objective, ``(B, d)`` real units -> ``(B,)``; NaN or inf = infeasible.
+    budget : int
+        Evaluations allowed.
+    infeasible_value : float
+        What the optimizer is told for an infeasible candidate (NaN for IPSO/PSO, which
+        handle it; +inf for the libraries, which expect a number).
+
+    Notes
+    -----
+    A batch that would cross the budget is evaluated only up to it; the remaining rows are
+    not evaluated, not counted and reported as +inf. The next call raises
+    :class:`BudgetExhausted`.
+    """
+
+    def __init__(self, fun: BatchFunction, budget: int, *,
+                 infeasible_value: float = math.inf) -> None:
+        if budget < 1:
+            raise ValueError('budget must be at least 1')
+        self._fun = fun
+        self.budget = int(budget)
+        self.infeasible_value = float(infeasible_value)
+        self.nfev = 0
+        self.best_fitness = math.nan
+        self.best_x: FloatArray | None = None
+        self._trace = np.full(self.budget, np.nan)
+
+    def __call__(self, candidates: ArrayLike) -> FloatArray:
+        """Evaluate a batch of shape (B, d) (or one candidate, shape (d,)); return (B,)."""
+        x = np.atleast_2d(np.asarray(candidates, dtype=float))
+        remaining = self.budget - self.nfev
+        if remaining <= 0:
+            raise BudgetExhausted(f'budget of {self.budget} evaluations used up')
+        taken = min(len(x), remaining)
+        values = np.asarray(self._fun(x[:taken]), dtype=float).reshape(taken)
+        feasible = np.isfinite(values)
+        best_so_far = self.best_fitness
+        for index in range(taken):
+            if feasible[index] and not values[index] >= best_so_far:
+                best_so_far = float(values[index])
+                self.best_x = x[index].copy()
+            self._trace[self.nfev + index] = best_so_far
+        self.best_fitness = best_so_far
+        self.nfev += taken
+        told = np.full(len(x), math.inf)
+        told[:taken] = np.where(feasible, values, self.infeasible_value)
+        return told
+
+    def trace(self) -> FloatArray:
+        """Return the best-so-far fitness after each evaluation, shape (budget,).
+
+        NaN before the first feasible evaluation; evaluations an optimizer left unused (it
+        stopped early) carry its final best.
+        """
+        trace = self._trace.copy()
+        if self.nfev:
+            trace[self.nfev:] = trace[self.nfev - 1]
+        return trace
+
+
+def evaluations_to_reach(trace: ArrayLike, target: float) -> int | None:
+    """Return the 1-based count of evaluations after which ``trace <= target``, or None.
+
+    Parameters
+    ----------
+    trace : array_like, shape (n,)
+        Best-so-far fitness after each evaluation (NaN = nothing feasible yet).
+    target : float
+        Fitness to reach.
+
+    Returns
+    -------
+    int or None
+        None when the trace never reaches the target.
+    """
+    reached = np.flatnonzero(np.asarray(trace, dtype=float) <= target)
+    return int(reached[0]) + 1 if reached.size else None
+
+
+def median_evaluations(counts: Sequence[int | None]) -> float:
+    """Return the median of evaluation counts, a run that never reached counting as +inf."""
+    return float(np.median([math.inf if c is None else c for c in counts]))
+
+
+def to_unit(x: ArrayLike, bounds: FloatArray) -> FloatArray:
+    """Map real units to the unit box, ``(x - lo) / (hi - lo)`` (any leading shape)."""
+    return (np.asarray(x, dtype=float) - bounds[:, 0]) / (bounds[:, 1] - bounds[:, 0])
+
+
+def from_unit(u: ArrayLike, bounds: FloatArray) -> FloatArray:
+    """Map the unit box to real units, clipped to the box (any leading shape)."""
+    x = bounds[:, 0] + np.asarray(u, dtype=float) * (bounds[:, 1] - bounds[:, 0])
+    return np.clip(x, bounds[:, 0], bounds[:, 1])
+
+
+# --------------------------------------------------------------------------------------------
+# The optimizers. Each runner drives its optimizer on a BudgetedObjective until the optimizer
+# stops or the budget is used up; the result is read from the objective.
+
+
+@dataclasses.dataclass(frozen=True)
+class Budget:
+    """Evaluation budget ``generations * particles`` (paper Table 1: 50 * 6 = 300)."""
+
+    generations: int
+    particles: int
+
+    @property
+    def evaluations(self) -> int:
+        """Total evaluations per run."""
+        return self.generations * self.particles
+
+
+def run_swarm(objective: BudgetedObjective, bounds: FloatArray, rng: np.random.Generator,
+              budget: Budget, variant: str) -> None:
+    """IPSO or standard PSO of ``ipso_tuner.swarm`` with its defaults (Table 1)."""
+    from ipso_tuner.swarm import minimize
+    minimize(objective, bounds, variant=variant, generations=budget.generations,
+             particles=budget.particles, rng=rng, vectorized=True)
+
+
+def run_random_search(objective: BudgetedObjective, bounds: FloatArray,
+                      rng: np.random.Generator, budget: Budget) -> None:
+    """Uniform random search in the box, one batch of ``particles`` per generation."""
+    for _ in range(budget.generations):
+        objective(from_unit(rng.random((budget.particles, len(bounds))), bounds))
+
+
+def differential_evolution_popsize(budget: Budget, dimensions: int) -> tuple[int, int]:
+    """Return ``(popsize, maxiter)`` for scipy's DE within the budget.
+
+    scipy evaluates ``popsize * d`` individuals initially and per generation, so a run costs
+    ``popsize * d * (maxiter + 1)``. ``popsize`` is the largest multiplier (at most scipy's
+    default 15) that leaves at least ``budget.generations / 5`` generations (10 of 50), and
+    ``maxiter`` the most generations that fit.
+    """
+    total = budget.evaluations
+    for popsize in range(REFERENCE_POPSIZE, 0, -1):
+        generations = total // (popsize * dimensions)
+        if generations >= max(2, budget.generations // 5):
+            return popsize, generations - 1
+    return 1, max(total // dimensions - 1, 0)
+
+
+def run_differential_evolution(objective: BudgetedObjective, bounds: FloatArray,
+                               rng: np.random.Generator, budget: Budget) -> None:
+    """Run scipy ``differential_evolution``, defaults except popsize/maxiter, polish off."""
+    from scipy.optimize import differential_evolution
+    popsize, maxiter = differential_evolution_popsize(budget, len(bounds))
+    differential_evolution(lambda x: objective(x.T), bounds, popsize=popsize,
+                           maxiter=maxiter, polish=False, vectorized=True,
+                           updating='deferred', rng=rng)
+
+
+def run_reference_de(objective: BudgetedObjective, bounds: FloatArray,
+                     rng: np.random.Generator, generations: int) -> None:
+    """Long DE run for the reference optimum: scipy defaults, tol 0 (runs all generations)."""
+    from scipy.optimize import differential_evolution
+    differential_evolution(lambda x: objective(x.T), bounds, popsize=REFERENCE_POPSIZE,
+                           maxiter=generations - 1, tol=0.0, polish=False, vectorized=True,
+                           updating='deferred', rng=rng)
+
+
+CMA_SIGMA0 = 0.3
+"""Initial step size in the unit box: cma's docs ask for x0 +- 3 sigma0 to cover the optimum."""
+
+
+def run_cma(objective: BudgetedObjective, bounds: FloatArray, rng: np.random.Generator,
+            budget: Budget) -> None:
+    """CMA-ES (``cma``) ask/tell in the unit box, default population, bounds [0, 1]."""
+    import cma
+    dimensions = len(bounds)
+    options = {'bounds': [0.0, 1.0], 'maxfevals': budget.evaluations,
+               'seed': int(rng.integers(1, 2 ** 31 - 1)), 'verbose': -9, 'verb_disp': 0,
+               'verb_log': 0}
+    strategy = cma.CMAEvolutionStrategy(rng.random(dimensions), CMA_SIGMA0, options)
+    while not strategy.stop():
+        candidates = strategy.ask()
+        fitness = objective(from_unit(np.array(candidates), bounds))
+        strategy.tell(candidates, fitness.tolist())
+
+
+PYSWARMS_OPTIONS = {'c1': 0.5, 'c2': 0.3, 'w': 0.9}
+"""The options of pyswarms' documented basic example (it has no defaults for them)."""
+
+
+def run_pyswarms(objective: BudgetedObjective, bounds: FloatArray, rng: np.random.Generator,
+                 budget: Budget) -> None:
+    """Run pyswarms ``GlobalBestPSO`` in the unit box, its defaults, the documented options."""
+    from pyswarms.single import GlobalBestPSO
+    logging.getLogger('pyswarms').setLevel(logging.WARNING)
+    # pyswarms draws from numpy's legacy global generator and takes no Generator: seed it
+    # from this run's generator (each run is in its own worker call, nothing else uses it).
+    np.random.seed(int(rng.integers(0, 2 ** 32 - 1)))
+    dimensions = len(bounds)
+    optimizer = GlobalBestPSO(n_particles=budget.particles, dimensions=dimensions,
+                              options=dict(PYSWARMS_OPTIONS),
+                              bounds=(np.zeros(dimensions), np.ones(dimensions)))
+    optimizer.optimize(lambda u: objective(from_unit(u, bounds)), iters=budget.generations,
+                       verbose=False)
+
+
+def run_nelder_mead(objective: BudgetedObjective, bounds: FloatArray, start: FloatArray,
+                    budget: Budget) -> None:
+    """Run scipy Nelder-Mead in the unit box from ``start`` (real units), defaults, maxfev."""
+    from scipy.optimize import minimize
+    minimize(lambda u: float(objective(from_unit(u, bounds)[None])[0]), to_unit(start, bounds),
+             method='Nelder-Mead', bounds=[(0.0, 1.0)] * len(bounds),
+             options={'maxfev': budget.evaluations})
+
+
+@dataclasses.dataclass(frozen=True)
+class OptimizerSpec:
+    """An optimizer of the comparison and the settings it runs with."""
+
+    key: str
+    label: str
+    settings: str
+    infeasible_value: float
+
+
+OPTIMIZERS = {spec.key: spec for spec in (
+    OptimizerSpec('ipso', 'IPSO (ours)',
+                  '`ipso_tuner.swarm`, variant ipso, all defaults (Table 1; docs/ipso.md)',
+                  math.nan),
+    OptimizerSpec('pso', 'standard PSO (ours)',
+                  '`ipso_tuner.swarm`, variant pso, defaults (w 0.9 -> 0.4, c1 = c2 = 2.0)',
+                  math.nan),
+    OptimizerSpec('random', 'random search',
+                  'uniform in the box, batches of L candidates', math.inf),
+    OptimizerSpec('de', 'scipy differential_evolution',
+                  'defaults (best1bin, mutation (0.5, 1), recombination 0.7, latin hypercube '
+                  'init, tol 0.01) except popsize/maxiter sized to the budget, polish=False, '
+                  "vectorized=True, updating='deferred'", math.inf),
+    OptimizerSpec('cma', 'CMA-ES (cma)',
+                  f'default population 4 + 3 ln d, x0 uniform in the unit box, sigma0 '
+                  f'{CMA_SIGMA0}, bounds [0, 1] (BoundTransform), maxfevals = budget',
+                  math.inf),
+    OptimizerSpec('pyswarms', 'pyswarms GlobalBestPSO',
+                  f'L particles, options {PYSWARMS_OPTIONS} (its docs\' example), defaults '
+                  "otherwise (bh_strategy 'periodic', no velocity clamp), unit box",
+                  math.inf),
+    OptimizerSpec('nelder-mead', 'Nelder-Mead from the "before" gains',
+                  'scipy defaults (initial simplex +5 %, xatol = fatol = 1e-4), bounds [0, 1], '
+                  'maxfev = budget; deterministic, so one run', math.inf),
+)}
+TWIN_OPTIMIZERS = ('ipso', 'pso', 'random', 'de', 'cma', 'pyswarms', 'nelder-mead')
+TEST_FUNCTION_OPTIMIZERS = ('ipso', 'pso', 'pyswarms', 'random')
+
+
+# --------------------------------------------------------------------------------------------
+# The problems.
+
+
+def sphere(x: FloatArray) -> FloatArray:
+    """Sphere ``sum x^2``, minimum 0 at 0; ``x`` of shape (B, d) -> (B,)."""
+    return np.sum(x * x, axis=1)
+
+
+def rosenbrock(x: FloatArray) -> FloatArray:
+    """Rosenbrock ``sum 100 (x_{i+1} - x_i^2)^2 + (1 - x_i)^2``, minimum 0 at 1; (B, d) -> (B,)."""
+    return np.sum(100.0 * (x[:, 1:] - x[:, :-1] ** 2) ** 2 + (1.0 - x[:, :-1]) ** 2, axis=1)
+
+
+def rastrigin(x: FloatArray) -> FloatArray:
+    """Rastrigin ``10 d + sum x^2 - 10 cos(2 pi x)``, minimum 0 at 0; (B, d) -> (B,)."""
+    return 10.0 * x.shape[1] + np.sum(x * x - 10.0 * np.cos(2.0 * np.pi * x), axis=1)
+
+
+def griewank(x: FloatArray) -> FloatArray:
+    """Griewank ``1 + sum x^2 / 4000 - prod cos(x_i / sqrt(i))``, minimum 0 at 0; (B, d)."""
+    index = np.sqrt(np.arange(1, x.shape[1] + 1))
+    return 1.0 + np.sum(x * x, axis=1) / 4000.0 - np.prod(np.cos(x / index), axis=1)
+
+
+@dataclasses.dataclass(frozen=True)
+class TestFunction:
+    """A standard test function and its usual box in the PSO literature."""
+
+    name: str
+    low: float
+    high: float
+    function: BatchFunction
+
+    def bounds(self, dimensions: int) -> FloatArray:
+        """Return the box, shape (d, 2)."""
+        return np.tile([self.low, self.high], (dimensions, 1))
+
+
+TEST_FUNCTIONS = {f.name: f for f in (
+    TestFunction('sphere', -100.0, 100.0, sphere),
+    TestFunction('rosenbrock', -30.0, 30.0, rosenbrock),
+    TestFunction('rastrigin', -5.12, 5.12, rastrigin),
+    TestFunction('griewank', -600.0, 600.0, griewank),
+)}
+TEST_DIMENSIONS = 6
+
+
+@functools.cache
+def twin_objective() -> Any:
+    """Return the twin objective on the default table and tuning circle (one per process)."""
+    from ipso_tuner.twin import TwinObjective
+    from servo_axis_sim.table_config import load_table_config
+    return TwinObjective(load_table_config())
+
+
+@functools.cache
+def tuning_bounds() -> FloatArray:
+    """Return the tuner's default search box (paper Table 1), shape (6, 2)."""
+    from ipso_tuner.run_log import GainBounds, bounds_matrix
+    return bounds_matrix({'x': GainBounds(), 'y': GainBounds()})
+
+
+def before_gains() -> FloatArray:
+    """Return the default table's gains (the paper's Table 2 'before'), shape (6,)."""
+    from servo_axis_sim.table_config import load_table_config
+    table = load_table_config()
+    return np.array([getattr(axis, gain) for axis in (table.x, table.y)
+                     for gain in ('kpp', 'kvp', 'kvi')])
+
+
+def problem(name: str) -> tuple[BatchFunction, FloatArray]:
+    """Return ``(batch objective, bounds)`` of ``'twin'`` or a test function's name."""
+    if name == 'twin':
+        return twin_objective(), tuning_bounds()
+    test_function = TEST_FUNCTIONS[name]
+    return test_function.function, test_function.bounds(TEST_DIMENSIONS)
+
+
+# --------------------------------------------------------------------------------------------
+# Running the tasks.
+
+
+@dataclasses.dataclass(frozen=True)
+class Task:
+    """One optimizer run: problem, optimizer key, seed, budget (reference: DE generations)."""
+
+    problem: str
+    optimizer: str
+    seed: int
+    budget: Budget
+    reference_generations: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class RunResult:
+    """The outcome of one task (see :class:`BudgetedObjective`)."""
+
+    task: Task
+    trace: FloatArray
+    best_fitness: float
+    best_x: FloatArray | None
+    nfev: int
+    wall_s: float
+
+
+def run_task(task: Task) -> RunResult:
+    """Run one task in this process and return its result."""
+    fun, bounds = problem(task.problem)
+    if task.optimizer == 'de-reference':
+        evaluations = REFERENCE_POPSIZE * len(bounds) * task.reference_generations
+        objective = BudgetedObjective(fun, evaluations)
+    else:
+        spec = OPTIMIZERS[task.optimizer]
+        objective = BudgetedObjective(fun, task.budget.evaluations,
+                                      infeasible_value=spec.infeasible_value)
+    rng = np.random.default_rng(task.seed)
+    start = time.perf_counter()
+    try:
+        if task.optimizer in ('ipso', 'pso'):
+            run_swarm(objective, bounds, rng, task.budget, task.optimizer)
+        elif task.optimizer == 'random':
+            run_random_search(objective, bounds, rng, task.budget)
+        elif task.optimizer == 'de':
+            run_differential_evolution(objective, bounds, rng, task.budget)
+        elif task.optimizer == 'cma':
+            run_cma(objective, bounds, rng, task.budget)
+        elif task.optimizer == 'pyswarms':
+            run_pyswarms(objective, bounds, rng, task.budget)
+        elif task.optimizer == 'nelder-mead':
+            run_nelder_mead(objective, bounds, before_gains(), task.budget)
+        else:
+            run_reference_de(objective, bounds, rng, task.reference_generations)
+    except BudgetExhausted:
+        pass
+    return RunResult(task, objective.trace(), objective.best_fitness, objective.best_x,
+                     objective.nfev, time.perf_counter() - start)
+
+
+def run_all(tasks: Sequence[Task], workers: int) -> list[RunResult]:
+    """Run tasks on ``workers`` processes (forked after the twin is compiled and loaded)."""
+    results = []
+    context = multiprocessing.get_context('fork')
+    with context.Pool(workers) as pool:
+        for done, result in enumerate(pool.imap_unordered(run_task, tasks), start=1):
+            results.append(result)
+            if done % 20 == 0 or done == len(tasks) or result.task.optimizer == 'de-reference':
+                print(f'  {done}/{len(tasks)} runs done ({result.task.optimizer} seed '
+                      f'{result.task.seed}: {result.wall_s:.0f} s)', flush=True)
+    return results
+
+
+# --------------------------------------------------------------------------------------------
+# Statistics.
+
+
+@dataclasses.dataclass(frozen=True)
+class Summary:
+    """Final-fitness statistics of one optimizer over its runs."""
+
+    runs: int
+    median: float
+    q25: float
+    q75: float
+    best: float
+    worst: float
+    median_nfev: float
+    median_to_target: float
+    reached: int
+    median_to_tight: float
+    reached_tight: int
+
+
+def summarize(results: Sequence[RunResult], reference: float) -> Summary:
+    """Summarize runs against the reference optimum (both tolerances)."""
+    finals = np.array([r.best_fitness for r in results])
+    counts = [evaluations_to_reach(r.trace, reference * (1 + WITHIN_FRACTION))
+              for r in results]
+    tight = [evaluations_to_reach(r.trace, reference * (1 + TIGHT_FRACTION)) for r in results]
+    return Summary(len(results), float(np.median(finals)), float(np.quantile(finals, 0.25)),
+                   float(np.quantile(finals, 0.75)), float(np.min(finals)),
+                   float(np.max(finals)), float(np.median([r.nfev for r in results])),
+                   median_evaluations(counts), sum(c is not None for c in counts),
+                   median_evaluations(tight), sum(c is not None for c in tight))
+
+
+def one_sided_wilcoxon(ours: ArrayLike, theirs: ArrayLike) -> tuple[float, float]:
+    """Return the p-values of ``ours < theirs`` and ``ours > theirs`` (paired, signed-rank).
+
+    ``theirs`` may be a scalar (a deterministic optimizer): then it is the one-sample test of
+    the differences against 0. NaN when every difference is zero.
+    """
+    from scipy.stats import wilcoxon
+    a = np.asarray(ours, dtype=float)
+    b = np.broadcast_to(np.asarray(theirs, dtype=float), a.shape)
+    if np.all(a == b):
+        return math.nan, math.nan
+    return (float(wilcoxon(a, b, alternative='less').pvalue),
+            float(wilcoxon(a, b, alternative='greater').pvalue))
+
+
+def by_seed(results: Sequence[RunResult]) -> FloatArray:
+    """Return the final fitness of runs ordered by seed."""
+    return np.array([r.best_fitness for r in sorted(results, key=lambda r: r.task.seed)])
+
+
+def select(results: Sequence[RunResult], problem_name: str, optimizer: str) -> list[RunResult]:
+    """Return the runs of one optimizer on one problem, ordered by seed."""
+    return sorted((r for r in results
+                   if r.task.problem == problem_name and r.task.optimizer == optimizer),
+                  key=lambda r: r.task.seed)
+
+
+# --------------------------------------------------------------------------------------------
+# Formatting.
+
+
+def fmt(value: float, digits: int = 4, *, keep_zeros: bool = False) -> str:
+    """Format a number with ``digits`` significant digits (trailing zeros kept or not)."""
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return 'n/a'
+    if math.isinf(value):
+        return 'inf'
+    text = f'{value:#.{digits}g}' if keep_zeros else f'{value:.{digits}g}'
+    return text[1:] if text.startswith('-') and float(text) == 0.0 else text
+
+
+def fmt_um(value_mm: float) -> str:
+    """Format a fitness given in mm as micrometres with :data:`FITNESS_DIGITS` digits."""
+    return fmt(1e3 * value_mm, FITNESS_DIGITS, keep_zeros=True)
+
+
+def fmt_p(value: float) -> str:
+    """Format a p-value."""
+    return 'n/a' if math.isnan(value) else f'{value:.2g}'
+
+
+def gap_percent(value: float, reference: float) -> float:
+    """Return ``100 * (value - reference) / reference``."""
+    return 100.0 * (value - reference) / reference
+
+
+def table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    """Return a markdown table."""
+    lines = ['| ' + ' | '.join(header) + ' |', '|' + '---|' * len(header)]
+    lines += ['| ' + ' | '.join(row) + ' |' for row in rows]
+    return '\n'.join(lines)
+
+
+def fmt_gains(gains: FloatArray | None) -> str:
+    """Format a gain vector ``[kxpp, kxvp, kxvi, kypp, kyvp, kyvi]``."""
+    if gains is None:
+        return 'n/a'
+    return ', '.join(fmt(float(g), 4) for g in gains)
+
+
+# --------------------------------------------------------------------------------------------
+# Machine and revision.
+
+
+def machine_description() -> dict[str, str]:
+    """Return nproc, CPU model, Python and library versions, git revision."""
+    import numba
+    import scipy
+    cpu = 'unknown'
+    try:
+        for line in Path('/proc/cpuinfo').read_text().splitlines():
+            if line.startswith('model name'):
+                cpu = line.split(':', 1)[1].strip()
+                break
+    except OSError:
+        pass
+    versions = {'python': platform.python_version(), 'numpy': np.__version__,
+                'scipy': scipy.__version__, 'numba': numba.__version__}
+    for name in ('cma', 'pyswarms'):
+        try:
+            versions[name] = __import__(name).__version__
+        except ImportError:
+            versions[name] = 'not installed'
+    return {'nproc': str(os.cpu_count()), 'cpu': cpu, 'versions': ', '.join(
+        f'{k} {v}' for k, v in versions.items()), 'git': git_revision()}
+
+
+def git_revision() -> str:
+    """Return ``git rev-parse --short HEAD``, plus ' dirty' when the tree has changes."""
+    try:
+        revision = subprocess.run(['git', 'rev-parse', '--short', 'HEAD'], cwd=ROOT,
+                                  capture_output=True, text=True, check=True).stdout.strip()
+        status = subprocess.run(['git', 'status', '--porcelain'], cwd=ROOT,
+                                capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return 'unknown (not a git checkout)'
+    return revision + (' dirty' if status else '')
+
+
+# --------------------------------------------------------------------------------------------
+# Section 4: what the gains buy.
+
+
+def circle_table(radius: float, feed: float, plant: Any | None = None) -> Any:
+    """Return the default table (or ``plant``) with a circle of ``radius`` mm at ``feed``."""
+    from servo_axis_sim.table_config import load_table_config
+    base = plant if plant is not None else load_table_config()
+    trajectory = dataclasses.replace(base.trajectory, radius=radius, feed=feed)
+    return dataclasses.replace(base, trajectory=trajectory)
+
+
+def fixed_feedforward(axis: Any, **changes: Any) -> Any:
+    """Return ``axis`` with ``changes`` applied and its feedforward frozen at the nominal one.
+
+    The paper's feedforward is computed from the plant model (eq. 4); a controller does not
+    learn that the real mass or friction differ, so the perturbed plants keep the nominal
+    ``kvf``, ``kaf`` (manual mode).
+    """
+    kvf, kaf = axis.feedforward_gains()
+    return dataclasses.replace(axis, feedforward_mode='manual', kvf=kvf, kaf=kaf, **changes)
+
+
+def perturbed_plants() -> list[tuple[str, Any]]:
+    """Return ``(label, TableConfig)``: nominal, table mass and friction varied (both axes)."""
+    from servo_axis_sim.table_config import load_table_config
+    table = load_table_config()
+    plants = [('nominal', dataclasses.replace(table, x=fixed_feedforward(table.x),
+                                              y=fixed_feedforward(table.y)))]
+    for factor in MASS_FACTORS:
+        plants.append((f'table mass {factor - 1:+.0%}', dataclasses.replace(
+            table, x=fixed_feedforward(table.x, table_mass=table.x.table_mass * factor),
+            y=fixed_feedforward(table.y, table_mass=table.y.table_mass * factor))))
+    for factor in FRICTION_FACTORS:
+        plants.append((f'friction {factor - 1:+.0%}', dataclasses.replace(
+            table, x=fixed_feedforward(table.x, **{f: getattr(table.x, f) * factor
+                                                   for f in FRICTION_FIELDS}),
+            y=fixed_feedforward(table.y, **{f: getattr(table.y, f) * factor
+                                            for f in FRICTION_FIELDS}))))
+    return plants
+
+
+METRIC_COLUMNS = (('fitness', 'fitness [um]'), ('contour_error_max', 'contour max [um]'),
+                  ('contour_error_rms', 'contour RMS [um]'),
+                  ('follow_error_max_x', 'follow max X [um]'),
+                  ('follow_error_max_y', 'follow max Y [um]'))
+
+
+def gains_section(gain_sets: Sequence[tuple[str, FloatArray]],
+                  out: Path) -> tuple[str, list[Path]]:
+    """Evaluate gain sets on the circles and perturbed plants; return markdown and figures."""
+    from ipso_tuner.outputs import EVALUATION_FEED_MM_MIN, EVALUATION_RADIUS_MM
+    from ipso_tuner.twin import evaluate_gains
+    from servo_axis_sim.table_config import load_table_config
+
+    tuning = load_table_config().trajectory
+    circles = [(tuning.radius, tuning.feed, 'tuning circle'),
+               (EVALUATION_RADIUS_MM, EVALUATION_FEED_MM_MIN, 'evaluation circle'),
+               (EVALUATION_RADIUS_MM, FAST_FEED_MM_MIN, 'faster feed')]
+    labels = [label for label, _ in gain_sets]
+    gains = np.array([g for _, g in gain_sets])
+    parts = []
+    evaluations = {}
+    for radius, feed, name in circles:
+        evaluation = evaluate_gains(circle_table(radius, feed), gains)
+        evaluations[(radius, feed)] = evaluation
+        rows = []
+        for i, label in enumerate(labels):
+            metrics = evaluation.metrics.as_dict()
+            cells = [label]
+            if evaluation.feasible[i]:
+                cells += [fmt_um(float(metrics[key][i])) if key == 'fitness'
+                          else fmt(1e3 * float(metrics[key][i])) for key, _ in METRIC_COLUMNS]
+            else:
+                cells += [f'tripped: {evaluation.reasons[i]}'] + [''] * (len(METRIC_COLUMNS) - 1)
+            rows.append(cells)
+        parts.append(f'**R = {fmt(radius)} mm, {fmt(feed)} mm/min ({name})**\n\n'
+                     + table(['gains'] + [c for _, c in METRIC_COLUMNS], rows))
+    # The figure leaves the paper's own gains out: on this plant they may oscillate at a
+    # scale that hides the others (their numbers are in the tables).
+    figure = plot_contour_errors(evaluations, labels[:3], out)
+
+    robust_rows = []
+    before_index, ipso_index = 0, labels.index('IPSO (median run)')
+    for plant_label, plant in perturbed_plants():
+        for radius, feed, _ in circles[1:]:
+            evaluation = evaluate_gains(circle_table(radius, feed, plant),
+                                        gains[[before_index, ipso_index]])
+            fitness = evaluation.metrics.fitness
+            contour = 1e3 * evaluation.metrics.contour_error_max
+            robust_rows.append([plant_label, fmt(feed), fmt_um(float(fitness[0])),
+                                fmt_um(float(fitness[1])),
+                                fmt(-gap_percent(float(fitness[1]), float(fitness[0])), 3),
+                                fmt(float(contour[0])), fmt(float(contour[1])),
+                                fmt(-gap_percent(float(contour[1]), float(contour[0])), 3)])
+    parts.append('**Robustness** (R = 25 mm; the same gains on perturbed plants, both axes; '
+                 'feedforward kept at the nominal plant\'s eq. 4 values; "reduction" = how much '
+                 'lower the IPSO gains\' value is than the before gains\', in %)\n\n'
+                 + table(['plant', 'feed [mm/min]', 'fitness before [um]', 'fitness IPSO [um]',
+                          'fitness reduction [%]', 'contour max before [um]',
+                          'contour max IPSO [um]', 'contour max reduction [%]'], robust_rows))
+    return '\n\n'.join(parts), [figure]
+
+
+def plot_contour_errors(evaluations: dict[tuple[float, float], Any], labels: Sequence[str],
+                        out: Path) -> Path:
+    """Plot the radial (contour) error over the angle for each gain set and circle."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    from contour_eval.metrics import radial_error
+
+    keys = [key for key in evaluations if key[0] != min(k[0] for k in evaluations)] \
+        or list(evaluations)
+    fig, axes = plt.subplots(1, len(keys), figsize=(5.5 * len(keys), 4), squeeze=False)
+    for ax, key in zip(axes[0], keys):
+        evaluation = evaluations[key]
+        run = evaluation.run
+        for i, label in enumerate(labels):
+            if not evaluation.feasible[i]:
+                continue
+            _, _, _, x, y = evaluation.samples(i)
+            angle = np.degrees(np.unwrap(np.arctan2(y - run.center[1], x - run.center[0])))
+            ax.plot(angle - angle[0], 1e3 * radial_error(x, y, run.center, run.radius),
+                    label=label, lw=0.9)
+        ax.set_title(f'R = {fmt(key[0])} mm, {fmt(key[1])} mm/min')
+        ax.set_xlabel('angle along the circle [deg]')
+        ax.set_ylabel('contour (radial) error [um]')
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    path = out / 'bench_contour_error.png'
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+# --------------------------------------------------------------------------------------------
+# Section 5: speed.
+
+
+def twin_speed(batches: Sequence[int]) -> list[tuple[int, float, float]]:
+    """Return ``(batch, evaluations/s, simulated s per wall s)`` of the twin, one process."""
+    objective = twin_objective()
+    bounds = tuning_bounds()
+    rng = np.random.default_rng(0)
+    rows = []
+    for batch in batches:
+        gains = from_unit(rng.random((batch, len(bounds))), bounds)
+        best = math.inf
+        for _ in range(SPEED_REPEATS.get(batch, 1)):
+            start = time.perf_counter()
+            objective(gains)
+            best = min(best, time.perf_counter() - start)
+        simulated = batch * objective.last.run.simulated_time
+        rows.append((batch, batch / best, simulated / best))
+    return rows
+
+
+def online_speed(processes: bool, generations: int, particles: int,
+                 timeout_s: float) -> tuple[str, str]:
+    """Run ``xy_tune online --fast``; return (real-time factor text, note)."""
+    executable = shutil.which('xy_tune')
+    mode = '--processes' if processes else 'in-process'
+    if executable is None:
+        return 'not measured', 'xy_tune is not on PATH (source env.sh first)'
+    env = dict(os.environ)
+    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    with tempfile.TemporaryDirectory(prefix='xy_bench_online_') as tmp:
+        out = Path(tmp) / 'run'
+        env.setdefault('ROS_LOG_DIR', str(Path(tmp) / 'ros_log'))
+        command = [executable, 'online', '--fast', '--generations', str(generations),
+                   '--particles', str(particles), '--seed', '0', '--no-figures',
+                   '--out', str(out), '--timeout', str(timeout_s)]
+        if processes:
+            command.append('--processes')
+        try:
+            done = subprocess.run(command, env=env, capture_output=True, text=True,
+                                  timeout=timeout_s + 60.0)
+        except subprocess.TimeoutExpired:
+            return 'not measured', f'{mode}: no result within {timeout_s + 60:.0f} s'
+        result_file = out / 'result.json'
+        if done.returncode != 0 or not result_file.is_file():
+            tail = (done.stderr or done.stdout).strip().splitlines()[-1:] or ['no output']
+            return 'not measured', f'{mode}: exit code {done.returncode}: {tail[0][:200]}'
+        result = json.loads(result_file.read_text())
+    wall = float(result['wall_time_s'])
+    simulated = float(result['simulated_time_s'])
+    return (fmt(simulated / wall, 3),
+            f'{result.get("evaluations", "?")} evaluations, {fmt(simulated, 4)} s simulated '
+            f'in {fmt(wall, 4)} s wall')
+
+
+# --------------------------------------------------------------------------------------------
+# Figures.
+
+
+def plot_convergence(groups: Sequence[tuple[str, Sequence[RunResult]]], reference: float | None,
+                     path: Path, title: str, ax: Any = None) -> None:
+    """Plot the median best-so-far with an IQR band per optimizer (log axis).
+
+    With a ``reference``, the gap to it in % is plotted (floored at ``GAP_FLOOR_PERCENT`` so
+    the run that found it stays on the log axis); without, the fitness itself.
+    """
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    own = ax is None
+    if own:
+        fig, ax = plt.subplots(figsize=(8, 5))
+    for label, runs in groups:
+        traces = np.array([r.trace for r in runs])
+        if reference is not None:
+            traces = np.maximum(gap_percent(traces, reference), GAP_FLOOR_PERCENT)
+        evaluations = np.arange(1, traces.shape[1] + 1)
+        with np.errstate(all='ignore'):
+            median = np.nanmedian(traces, axis=0)
+            low, high = np.nanquantile(traces, [0.25, 0.75], axis=0)
+        line, = ax.plot(evaluations, median, label=f'{label} (n={len(runs)})', lw=1.2)
+        if len(runs) > 1:
+            ax.fill_between(evaluations, low, high, color=line.get_color(), alpha=0.15)
+    if reference is not None:
+        for fraction, style in ((WITHIN_FRACTION, '--'), (TIGHT_FRACTION, ':')):
+            ax.axhline(100 * fraction, color='k', ls=style, lw=0.8,
+                       label=f'reference + {fmt(100 * fraction)} %')
+    ax.set_yscale('log')
+    ax.set_xlabel('evaluations')
+    ax.set_ylabel('best-so-far gap to the reference optimum [%]' if reference is not None
+                  else 'best fitness so far')
+    ax.set_title(title)
+    ax.grid(alpha=0.3, which='both')
+    ax.legend(fontsize=7)
+    if own:
+        fig.tight_layout()
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+
+
+def plot_test_functions(results: Sequence[RunResult], path: Path) -> None:
+    """Plot the convergence on the four test functions, 2 x 2."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(2, 2, figsize=(11, 8))
+    for ax, name in zip(axes.ravel(), TEST_FUNCTIONS):
+        groups = [(OPTIMIZERS[key].label, select(results, name, key))
+                  for key in TEST_FUNCTION_OPTIMIZERS]
+        plot_convergence(groups, None, path, f'{name} (6-D)', ax=ax)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# --------------------------------------------------------------------------------------------
+# The run.
+
+
+@dataclasses.dataclass(frozen=True)
+class Plan:
+    """Sizes of a benchmark run."""
+
+    seeds: int
+    budget: Budget
+    reference_starts: int
+    reference_wall_s: float
+    reference_min_generations: int
+    other_sections_s: float
+    speed_batches: tuple[int, ...]
+    online_generations: int
+    online_particles: int
+    online_timeout_s: float
+
+
+FULL = Plan(seeds=30, budget=Budget(50, 6), reference_starts=4, reference_wall_s=240.0,
+            reference_min_generations=10, other_sections_s=90.0,
+            speed_batches=(1, 6, 60, 600), online_generations=2, online_particles=3,
+            online_timeout_s=300.0)
+QUICK = Plan(seeds=3, budget=Budget(10, 6), reference_starts=2, reference_wall_s=6.0,
+             reference_min_generations=3, other_sections_s=20.0,
+             speed_batches=(1, 6, 60), online_generations=1, online_particles=2,
+             online_timeout_s=120.0)
+
+
+def reference_wall_time(plan: Plan, seconds_per_evaluation: float, workers: int,
+                        comparison_evaluations: int) -> float:
+    """Return the wall time [s] the reference runs may take.
+
+    ``plan.reference_wall_s``, or less when the comparison runs (``comparison_evaluations``
+    on the twin, ``workers`` in parallel) plus ``plan.other_sections_s`` would otherwise
+    exceed :data:`TIME_LIMIT_S`; at least a tenth of the planned time.
+    """
+    rest = comparison_evaluations * seconds_per_evaluation / workers + plan.other_sections_s
+    return float(np.clip(TIME_LIMIT_S - rest, plan.reference_wall_s / 10,
+                         plan.reference_wall_s))
+
+
+def reference_generations(plan: Plan, wall_s: float, seconds_per_evaluation: float,
+                          workers: int) -> int:
+    """Return DE generations per reference start that fit ``wall_s``.
+
+    Sized from the measured cost of one evaluation: ``starts`` runs share ``workers`` cores.
+    At least ``plan.reference_min_generations``, at most 200.
+    """
+    per_start = wall_s * workers / plan.reference_starts / seconds_per_evaluation
+    generations = int(per_start // (REFERENCE_POPSIZE * len(tuning_bounds())))
+    return int(np.clip(generations, plan.reference_min_generations, 200))
+
+
+def build_tasks(plan: Plan, generations: int) -> list[Task]:
+    """Return every run, the longest first (they are scheduled in this order)."""
+    tasks = [Task('twin', 'de-reference', 1000 + seed, plan.budget, generations)
+             for seed in range(plan.reference_starts)]
+    for key in TWIN_OPTIMIZERS:
+        seeds = 1 if key == 'nelder-mead' else plan.seeds
+        tasks += [Task('twin', key, seed, plan.budget) for seed in range(seeds)]
+    for name in TEST_FUNCTIONS:
+        tasks += [Task(name, key, seed, plan.budget)
+                  for key in TEST_FUNCTION_OPTIMIZERS for seed in range(plan.seeds)]
+    return tasks
+
+
+def comparison_section(results: Sequence[RunResult], reference: float,
+                       plan: Plan) -> tuple[str, dict[str, Summary]]:
+    """Return the markdown of sections 1-2's optimizer table and the summaries."""
+    ipso = by_seed(select(results, 'twin', 'ipso'))
+    rows = []
+    summaries = {}
+    for key in TWIN_OPTIMIZERS:
+        runs = select(results, 'twin', key)
+        summary = summarize(runs, reference)
+        summaries[key] = summary
+        if key == 'ipso':
+            p_less = p_greater = math.nan
+        elif key == 'nelder-mead':
+            p_less, p_greater = one_sided_wilcoxon(ipso, runs[0].best_fitness)
+        else:
+            p_less, p_greater = one_sided_wilcoxon(ipso, by_seed(runs))
+        rows.append([OPTIMIZERS[key].label, str(summary.runs), fmt_um(summary.median),
+                     f'{fmt_um(summary.q25)} - {fmt_um(summary.q75)}',
+                     fmt_um(summary.best), fmt_um(summary.worst),
+                     fmt(gap_percent(summary.median, reference), 3),
+                     fmt(gap_percent(summary.best, reference), 3),
+                     fmt(gap_percent(summary.worst, reference), 3),
+                     reached_text(summary.median_to_target, summary.reached, summary.runs),
+                     reached_text(summary.median_to_tight, summary.reached_tight, summary.runs),
+                     fmt(summary.median_nfev), fmt_p(p_less), fmt_p(p_greater)])
+    header = ['optimizer', 'runs', 'median [um]', 'IQR [um]', 'best [um]', 'worst [um]',
+              'median gap [%]', 'best gap [%]', 'worst gap [%]',
+              'evals to ref + 5 % (median; runs reached)',
+              'evals to ref + 0.01 % (median; runs reached)', 'evals used (median)',
+              'p (IPSO < it)', 'p (IPSO > it)']
+    return table(header, rows), summaries
+
+
+def reached_text(median: float, reached: int, runs: int) -> str:
+    """Format a median evaluation count with how many runs reached the target."""
+    count = fmt(median) if math.isfinite(median) else 'not reached'
+    return f'{count} ({reached}/{runs})'
+
+
+def verdict(summaries: dict[str, Summary], results: Sequence[RunResult]) -> str:
+    """Return a plain-language statement of how IPSO compares, from the numbers."""
+    ipso = by_seed(select(results, 'twin', 'ipso'))
+    lines = []
+    for key in TWIN_OPTIMIZERS[1:]:
+        runs = select(results, 'twin', key)
+        theirs = runs[0].best_fitness if key == 'nelder-mead' else by_seed(runs)
+        p_less, p_greater = one_sided_wilcoxon(ipso, theirs)
+        label = OPTIMIZERS[key].label
+        if p_less < 0.05:
+            word = 'IPSO is **better** than'
+        elif p_greater < 0.05:
+            word = 'IPSO is **worse** than'
+        else:
+            word = 'no significant difference (5 % level) between IPSO and'
+        lines.append(f'- {word} {label}: median final fitness {fmt_um(summaries["ipso"].median)} '
+                     f'vs {fmt_um(summaries[key].median)} um (p = {fmt_p(p_less)} for IPSO '
+                     f'lower, {fmt_p(p_greater)} for IPSO higher).')
+    return '\n'.join(lines)
+
+
+def test_function_section(results: Sequence[RunResult]) -> str:
+    """Return the markdown table of section 3."""
+    rows = []
+    for name, function in TEST_FUNCTIONS.items():
+        ipso = by_seed(select(results, name, 'ipso'))
+        for key in TEST_FUNCTION_OPTIMIZERS:
+            finals = by_seed(select(results, name, key))
+            p_less, p_greater = ((math.nan, math.nan) if key == 'ipso'
+                                 else one_sided_wilcoxon(ipso, finals))
+            rows.append([f'{name} [{fmt(function.low)}, {fmt(function.high)}]^6',
+                         OPTIMIZERS[key].label, str(len(finals)), fmt(float(np.median(finals))),
+                         f'{fmt(float(np.quantile(finals, 0.25)))} - '
+                         f'{fmt(float(np.quantile(finals, 0.75)))}',
+                         fmt(float(np.min(finals))), fmt(float(np.max(finals))),
+                         fmt_p(p_less), fmt_p(p_greater)])
+    return table(['function, box', 'optimizer', 'runs', 'median', 'IQR', 'best', 'worst',
+                  'p (IPSO < it)', 'p (IPSO > it)'], rows)
+
+
+def median_run(runs: Sequence[RunResult]) -> RunResult:
+    """Return the run whose final fitness is the median (lower median for even counts)."""
+    ordered = sorted(runs, key=lambda r: r.best_fitness)
+    return ordered[(len(ordered) - 1) // 2]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the benchmarks and write the report; return the exit code."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--quick', action='store_true',
+                        help='smoke run: 3 seeds, 60-evaluation budget, short reference; '
+                             'writes to a temporary directory unless --out is given')
+    parser.add_argument('--out', type=Path, default=None,
+                        help='directory for benchmarks.md and bench_*.png (default: docs/)')
+    parser.add_argument('--workers', type=int, default=os.cpu_count() or 1,
+                        help='worker processes (default: all cores)')
+    args = parser.parse_args(argv)
+    plan = QUICK if args.quick else FULL
+    out = args.out or (Path(tempfile.mkdtemp(prefix='xy_bench_quick_')) if args.quick
+                       else ROOT / 'docs')
+    out.mkdir(parents=True, exist_ok=True)
+    command = 'python scripts/run_benchmarks.py' + (' ' + ' '.join(sys.argv[1:])
+                                                    if argv is None and sys.argv[1:] else '')
+    started = time.perf_counter()
+    date = datetime.datetime.now().astimezone().strftime('%Y-%m-%d %H:%M %Z')
+    load_before = os.getloadavg()[0]
+    machine = machine_description()
+    section_times = {}
+
+    print('measuring the twin (compiling on first use) ...', flush=True)
+    objective = twin_objective()
+    bounds = tuning_bounds()
+    objective(from_unit(np.full((1, len(bounds)), 0.5), bounds))
+    calibration = from_unit(np.random.default_rng(0).random((2 * plan.budget.particles,
+                                                             len(bounds))), bounds)
+    start = time.perf_counter()
+    objective(calibration)
+    cost = (time.perf_counter() - start) / len(calibration)
+    comparison_evaluations = sum(t.budget.evaluations for t in build_tasks(plan, 0)
+                                 if t.problem == 'twin' and t.optimizer != 'de-reference')
+    reference_wall_s = reference_wall_time(plan, cost, args.workers, comparison_evaluations)
+    generations = reference_generations(plan, reference_wall_s, cost, args.workers)
+    reference_evaluations = REFERENCE_POPSIZE * len(bounds) * generations
+    tasks = build_tasks(plan, generations)
+    twin_evaluations = comparison_evaluations + plan.reference_starts * reference_evaluations
+    predicted_s = twin_evaluations * cost / args.workers
+    print(f'  {1e3 * cost:.1f} ms per evaluation (batch {len(calibration)}); '
+          f'{len(tasks)} runs, {twin_evaluations} twin evaluations, predicted '
+          f'{predicted_s / 60:.1f} min on {args.workers} workers', flush=True)
+
+    start = time.perf_counter()
+    results = run_all(tasks, args.workers)
+    section_times['optimizer runs (sections 1-3)'] = time.perf_counter() - start
+
+    reference_runs = select(results, 'twin', 'de-reference')
+    reference_de = min(r.best_fitness for r in reference_runs)
+    twin_runs = [r for r in results if r.task.problem == 'twin']
+    best_run = min(twin_runs, key=lambda r: r.best_fitness)
+    reference = best_run.best_fitness
+    comparison, summaries = comparison_section(results, reference, plan)
+
+    plot_convergence([(OPTIMIZERS[k].label, select(results, 'twin', k))
+                      for k in TWIN_OPTIMIZERS], reference, out / 'bench_convergence.png',
+                     f'Tuning problem (twin, default table), budget {plan.budget.evaluations}')
+    plot_test_functions(results, out / 'bench_test_functions.png')
+
+    print('section 4: what the gains buy ...', flush=True)
+    start = time.perf_counter()
+    ipso_median = median_run(select(results, 'twin', 'ipso'))
+    gain_sets = [('before (Table 2)', before_gains()), ('IPSO (median run)', ipso_median.best_x),
+                 ('reference optimum', best_run.best_x),
+                 ('paper\'s "after" (Table 2)', PAPER_AFTER_GAINS)]
+    gains_markdown, _ = gains_section(gain_sets, out)
+    section_times['what the gains buy (section 4)'] = time.perf_counter() - start
+
+    print('section 5: speed ...', flush=True)
+    start = time.perf_counter()
+    speed_rows = [[str(b), fmt(rate, 3), fmt(1e3 / rate, 3), fmt(rtf, 3)]
+                  for b, rate, rtf in twin_speed(plan.speed_batches)]
+    online_rows = []
+    for processes in (False, True):
+        rtf, note = online_speed(processes, plan.online_generations, plan.online_particles,
+                                 plan.online_timeout_s)
+        online_rows.append(['`xy_tune online --fast' + (' --processes`' if processes else '`'),
+                            rtf, note])
+    section_times['speed (section 5)'] = time.perf_counter() - start
+    total = time.perf_counter() - started
+
+    load_after = os.getloadavg()[0]
+    tuning = load_tuning()
+    reference_rows = [[str(r.task.seed), fmt_um(r.best_fitness), str(r.nfev),
+                       fmt_gains(r.best_x), fmt(r.wall_s, 3)] for r in reference_runs]
+    de_popsize, de_maxiter = differential_evolution_popsize(plan.budget, len(bounds))
+    de_individuals = de_popsize * len(bounds)
+    settings_rows = [[OPTIMIZERS[k].label, OPTIMIZERS[k].settings] for k in TWIN_OPTIMIZERS]
+    worst_gap = max(gap_percent(s.worst, reference) for s in summaries.values())
+    found_by = OPTIMIZERS.get(best_run.task.optimizer)
+    reference_source = (
+        'the long DE runs' if found_by is None
+        else f'a {found_by.label} run (seed {best_run.task.seed}) of the comparison, lower '
+             f'than the long DE runs\' best {fmt_um(reference_de)} um')
+    budget_note = (' (the paper\'s Table 1: N = 50 generations x L = 6 particles)'
+                   if plan.budget == FULL.budget else ' (a smoke-run budget, not Table 1)')
+    lines = ['# Benchmarks: IPSO against the optimizers a user would pick instead', '']
+    if args.quick:
+        lines += ['> **QUICK SMOKE RUN** (`--quick`): few seeds, a small budget and a short '
+                  'reference run. These numbers are not the benchmark.', '']
+    lines += [
+        f'Generated by `{command}` (what `make bench` runs) on {date}. Every number and '
+        f'figure on this page comes from that run.',
+        '',
+        f'- Machine: {machine["nproc"]} cores, {machine["cpu"]}; {machine["versions"]}.',
+        f'- Git revision: `{machine["git"]}`.',
+        f'- Wall time: {total / 60:.1f} min with {args.workers} worker processes ('
+        + '; '.join(f'{k}: {v:.0f} s' for k, v in section_times.items())
+        + f'). 1-minute load average {load_before:.2f} at the start, {load_after:.2f} at the '
+        f'end (other processes on the machine slow the timings of section 5 down).',
+        '',
+        f'Fitness is the twin\'s eq. 11 as an RMS tracking error (`ipso_tuner.twin.'
+        f'TwinObjective`: default table `config/table.yaml`, tuning circle R = '
+        f'{fmt(tuning.radius)} mm at {fmt(tuning.feed)} mm/min, search box of Table 1), '
+        f'given in micrometres (um). Lower is better.',
+        '',
+        '## How the comparison is run',
+        '',
+        f'- Budget: {plan.budget.evaluations} evaluations per run{budget_note} for every '
+        f'optimizer, enforced by a wrapper that counts every evaluation and refuses any beyond '
+        f'the budget (a batch that crosses it is cut at the budget). A run\'s result is the '
+        f'best feasible evaluation the wrapper saw, for every optimizer alike.',
+        f'- Seeds 0 .. {plan.seeds - 1}, `numpy.random.default_rng(seed)` per run; the pairs '
+        f'of the Wilcoxon tests are the runs with the same seed. `cma` and `pyswarms` draw '
+        f'from numpy\'s legacy global generator; each run seeds it from its own generator '
+        f'(`cma` through its `seed` option).',
+        '- Infeasible evaluations (an axis tripped) are NaN to IPSO/PSO, which never make them '
+        'a best, and +inf to the libraries.',
+        '- CMA-ES, pyswarms and Nelder-Mead search the unit box mapped linearly onto the gain '
+        'box (the map IPSO uses internally): the gains\' ranges differ by four orders of '
+        'magnitude, CMA-ES needs one step size for all variables, and pyswarms draws its '
+        'initial velocities uniformly in [0, 1) per dimension whatever the box. DE scales the '
+        'box itself and gets the gains\' box directly.',
+        f'- DE within the budget: popsize {de_popsize} ({de_individuals} individuals) and '
+        f'maxiter {de_maxiter}, i.e. {de_individuals} x ({de_maxiter} + 1) = '
+        f'{de_individuals * (de_maxiter + 1)} evaluations. scipy\'s default popsize 15 '
+        f'({15 * len(bounds)} individuals) would leave '
+        f'{plan.budget.evaluations // (15 * len(bounds))} generations in the budget; the '
+        f'rule (the largest popsize <= 15 that leaves at least '
+        f'{max(2, plan.budget.generations // 5)} generations) is fixed in the script, not '
+        f'tuned.',
+        '- Statistics: `scipy.stats.wilcoxon` (signed-rank, paired by seed), one-sided, both '
+        'directions reported: `alternative=\'less\'` is the test of "IPSO\'s final fitness '
+        'is lower", `\'greater\'` of "IPSO\'s is higher". Nelder-Mead is deterministic (fixed '
+        'start, deterministic twin), so it ran once, and its test is the one-sample '
+        'signed-rank test of IPSO\'s final values against its single value.',
+        '',
+        table(['optimizer', 'settings'], settings_rows),
+        '',
+        '## 1. Optimizer comparison on the tuning problem',
+        '',
+        '![convergence](bench_convergence.png)',
+        '',
+        'Median best-so-far fitness against evaluations; band: interquartile range over the '
+        'seeds; dashed: the reference optimum (section 2); dotted: reference + 5 %.',
+        '',
+        comparison,
+        '',
+        'gap = (fitness - reference) / reference. "evals to ref + 5 %" = evaluations after '
+        'which the best-so-far is within 5 % of the reference optimum (issue 7\'s measure), '
+        'median over the runs, a run that never got there counting as infinite; '
+        '"ref + 0.01 %" the same with a 0.01 % tolerance.',
+        '',
+        f'Every run of every optimizer ended within {fmt(worst_gap, 3)} % of the reference '
+        f'optimum.'
+        + (' On this plant the whole of the 5 % criterion is met almost at once, so it does '
+           'not separate the optimizers; the 0.01 % column (added for that reason) and the '
+           'final values do.' if worst_gap < 100 * WITHIN_FRACTION else ''),
+        '',
+        verdict(summaries, results),
+        '',
+        '## 2. Reference optimum',
+        '',
+        f'Differential evolution with scipy\'s defaults (best1bin, popsize {REFERENCE_POPSIZE} '
+        f'x 6 = {REFERENCE_POPSIZE * 6} individuals, mutation (0.5, 1), recombination 0.7), '
+        f'tol = 0 so that every generation runs, no polish: {plan.reference_starts} starts x '
+        f'{generations} generations = {reference_evaluations} evaluations per start, '
+        f'{plan.reference_starts * reference_evaluations} in all. Sized from the twin\'s '
+        f'measured cost in this run, {1e3 * cost:.1f} ms per evaluation, to about '
+        f'{reference_wall_s:.0f} s on {args.workers} workers (planned '
+        f'{plan.reference_wall_s:.0f} s, less if the whole run would exceed '
+        f'{TIME_LIMIT_S / 60:.0f} min, but at least {plan.reference_min_generations} '
+        f'generations).',
+        '',
+        table(['seed', 'best fitness [um]', 'evaluations',
+               'gains [kxpp, kxvp, kxvi, kypp, kyvp, kyvi]', 'wall [s]'], reference_rows),
+        '',
+        f'Reference optimum used on this page: **{fmt_um(reference)} um**, found by '
+        f'{reference_source}; gains {fmt_gains(best_run.best_x)}. It is the lowest fitness '
+        f'any evaluation of this benchmark reached; the true optimum can only be lower.',
+        '',
+        f'## 3. Standard test functions (6-D, {plan.budget.evaluations} evaluations, '
+        f'{plan.seeds} seeds)',
+        '',
+        'The usual boxes of the PSO literature (Shi & Eberhart 1999: sphere [-100, 100], '
+        'Rosenbrock [-30, 30], Rastrigin [-5.12, 5.12], Griewank [-600, 600]); the minimum of '
+        'each is 0. Same optimizer settings as in section 1; random search for scale.',
+        '',
+        '![test functions](bench_test_functions.png)',
+        '',
+        test_function_section(results),
+        '',
+        '## 4. What the tuned gains buy',
+        '',
+        f'Gain sets [kxpp, kxvp, kxvi, kypp, kyvp, kyvi]: **before** = the default table\'s, '
+        f'the paper\'s Table 2 "before" ({fmt_gains(before_gains())}); **IPSO (median run)** '
+        f'= the best gains of the IPSO run with the median final fitness (seed '
+        f'{ipso_median.task.seed}: {fmt_gains(ipso_median.best_x)}); **reference optimum** as '
+        f'in section 2; the **paper\'s "after"** gains, tuned on their machine, not on ours. '
+        f'Values in um; fitness = RMS tracking error of eq. 11, contour = radial error.',
+        '',
+        gains_markdown,
+        '',
+        '![contour error](bench_contour_error.png)',
+        '',
+        'Radial error along the circle for the first three gain sets (the paper\'s own '
+        'gains are left out of the figure; their numbers are in the tables).',
+        '',
+        '## 5. Speed',
+        '',
+        'Offline twin in one process (`TwinObjective`, best of several calls per batch size; '
+        'real-time factor = simulated seconds per wall second):',
+        '',
+        table(['batch', 'evaluations/s', 'ms per evaluation', 'real-time factor'], speed_rows),
+        '',
+        f'Online graph in fast mode (real_time_factor 0 with flow control), a short tuning of '
+        f'{plan.online_generations} x {plan.online_particles} evaluations plus the initial '
+        f'gains\' evaluation; real-time factor = simulated time / wall time of the whole command, '
+        f'graph start-up and shut-down included:',
+        '',
+        table(['command', 'real-time factor', 'run'], online_rows),
+        '',
+    ]
+    text = '\n'.join(lines)
+    (out / 'benchmarks.md').write_text(text)
+    print(f'wrote {out / "benchmarks.md"} ({total / 60:.1f} min)')
+    return 0
+
+
+def load_tuning() -> Any:
+    """Return the default table's tuning circle."""
+    from servo_axis_sim.table_config import load_table_config
+    return load_table_config().trajectory
+
+
+if __name__ == '__main__':
+    sys.exit(main())
