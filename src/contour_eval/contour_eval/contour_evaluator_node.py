@@ -24,6 +24,7 @@ from interfaces_msgs.msg import AxisFeedback, AxisGains, ContourResult, PathSetp
 from interfaces_msgs.srv import RequestWindow
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from contour_eval.window_assembler import (AssemblerConfig, CircleGeometry, GainTriple,
                                            RequestRefused, WindowAssembler, WindowResult)
@@ -46,6 +47,10 @@ class EvaluatorTopics:
         'AxisFeedback topic of the Y axis', '', read_only=True))
     result_topic: str = field(default='/contour_result', metadata=spec(
         'ContourResult topic the evaluations are published on', '', read_only=True))
+    feedback_reliability: str = field(default='reliable', metadata=spec(
+        'Reliability QoS of the feedback subscriptions: reliable, or best_effort to receive '
+        'axes that publish best effort (a reliable subscription does not match them)', '',
+        choices=('reliable', 'best_effort'), read_only=True))
 
 
 def gain_triple(gains: AxisGains) -> GainTriple:
@@ -86,13 +91,19 @@ class ContourEvaluatorNode(Node):
         topics = from_mapping(EvaluatorTopics, read_dataclass_parameters(self, EvaluatorTopics))
         self._assembler = WindowAssembler(config)
         self._publisher = self.create_publisher(ContourResult, topics.result_topic, DATA_QOS)
+        feedback_qos = QoSProfile(
+            history=DATA_QOS.history, depth=DATA_QOS.depth,
+            reliability=(ReliabilityPolicy.RELIABLE if topics.feedback_reliability == 'reliable'
+                         else ReliabilityPolicy.BEST_EFFORT))
         self._subscriptions = [
             self.create_subscription(PathSetpoint, topics.setpoint_topic, self._on_setpoint,
                                      DATA_QOS),
             self.create_subscription(AxisFeedback, topics.x_feedback_topic,
-                                     lambda message: self._on_feedback('x', message), DATA_QOS),
+                                     lambda message: self._on_feedback('x', message),
+                                     feedback_qos),
             self.create_subscription(AxisFeedback, topics.y_feedback_topic,
-                                     lambda message: self._on_feedback('y', message), DATA_QOS),
+                                     lambda message: self._on_feedback('y', message),
+                                     feedback_qos),
         ]
         self._service = self.create_service(RequestWindow, '~/request_window',
                                             self._on_request_window)

@@ -11,12 +11,14 @@ from __future__ import annotations
 
 import ctypes
 import dataclasses
+import gc
 import importlib
 import os
 import signal
 import subprocess
 import threading
-from collections.abc import Mapping
+import time
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +28,8 @@ from rclpy.executors import Executor, SingleThreadedExecutor
 from rclpy.node import Node
 
 PR_SET_PDEATHSIG = 1  # prctl option, <linux/prctl.h>
+MAX_RESPAWNS = 5
+"""Restarts of one ``respawn`` node before its exit is an error (no endless crash loop)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,6 +49,9 @@ class NodeLaunch:
         Namespace the node is started in.
     arguments : tuple of str
         Extra ROS arguments (parameters that select the node's role).
+    respawn : bool
+        :class:`ProcessGraph` starts the process again when it exits (a launch file's
+        ``respawn``): the tuner waits for the node and evaluates the candidate again.
 
     """
 
@@ -54,17 +61,19 @@ class NodeLaunch:
     key: str
     namespace: str = '/'
     arguments: tuple[str, ...] = ()
+    respawn: bool = False
 
 
 GRAPH_NODES = (
     NodeLaunch('servo_axis_sim', 'trajectory', 'servo_axis_sim.trajectory_node:TrajectoryNode',
                '/trajectory'),
     NodeLaunch('servo_axis_sim', 'axis_sim', 'servo_axis_sim.axis_sim_node:AxisSimNode',
-               '/x/axis_sim', '/x', ('-p', "axis:='x'")),
+               '/x/axis_sim', '/x', ('-p', "axis:='x'"), respawn=True),
     NodeLaunch('servo_axis_sim', 'axis_sim', 'servo_axis_sim.axis_sim_node:AxisSimNode',
-               '/y/axis_sim', '/y', ('-p', "axis:='y'")),
+               '/y/axis_sim', '/y', ('-p', "axis:='y'"), respawn=True),
     NodeLaunch('contour_eval', 'contour_evaluator',
-               'contour_eval.contour_evaluator_node:ContourEvaluatorNode', '/contour_evaluator'),
+               'contour_eval.contour_evaluator_node:ContourEvaluatorNode', '/contour_evaluator',
+               respawn=True),
     NodeLaunch('ipso_tuner', 'ipso_tuner', 'ipso_tuner.ipso_tuner_node:IpsoTunerNode',
                '/ipso_tuner'),
 )
@@ -145,9 +154,10 @@ class InProcessGraph:
         """Spin another node (a client, a recorder) on the graph's executor."""
         self.executor.add_node(node)
 
-    def spin_until(self, future: rclpy.task.Future, timeout_sec: float | None = None) -> None:
-        """Spin the graph until ``future`` is done."""
-        self.executor.spin_until_future_complete(future, timeout_sec=timeout_sec)
+    def spin_until(self, future: rclpy.task.Future, timeout_sec: float | None = None,
+                   stop: Callable[[], bool] | None = None) -> None:
+        """Spin the graph until ``future`` is done, ``timeout_sec`` passed or ``stop()``."""
+        _spin(self.executor, future, timeout_sec, stop, lambda: None)
 
     def shutdown(self) -> None:
         """Destroy every node, the executor and the context."""
@@ -155,7 +165,34 @@ class InProcessGraph:
         for node in self.nodes:
             node.destroy_node()
         self.nodes.clear()
-        self.context.try_shutdown()
+        release_context(self.context)
+
+
+def release_context(context: Context) -> None:
+    """
+    Shut ``context`` down and free its DDS participant now.
+
+    rclpy keeps the participant (its UDP ports and its participant index on this host) until
+    the context is destroyed, which reference cycles can put off indefinitely. A process that
+    starts graph after graph (a test session) then holds dozens of participants, and new
+    processes get participant indices past the localhost discovery range: their discovery
+    silently fails (seen as a tuner that never receives its goal).
+    """
+    context.try_shutdown()
+    gc.collect()
+    context.destroy()
+
+
+def _spin(executor: Executor, future: rclpy.task.Future, timeout_sec: float | None,
+          stop: Callable[[], bool] | None, check: Callable[[], None]) -> None:
+    done = threading.Event()
+    future.add_done_callback(lambda _: done.set())
+    deadline = None if timeout_sec is None else time.monotonic() + timeout_sec
+    while not done.is_set() and not (stop is not None and stop()):
+        if deadline is not None and time.monotonic() >= deadline:
+            return
+        executor.spin_once(timeout_sec=0.1)
+        check()
 
 
 def _terminate_with_parent() -> None:
@@ -168,6 +205,10 @@ class ProcessGraph:
     Every graph node as its own OS process, started from the installed executables.
 
     The calling process keeps its own ``Context`` and executor for the client nodes it adds.
+    The children run in their own session, so a Ctrl-C at the terminal reaches only the
+    calling process (which then ends the tuning in order); they get SIGTERM if it dies.
+    A node launched with ``respawn`` is started again whenever :meth:`spin_until` finds it
+    exited; any other node's exit is an error.
 
     Parameters
     ----------
@@ -183,6 +224,8 @@ class ProcessGraph:
     def __init__(self, params_file: Path | None, overrides: Mapping[str, Mapping[str, Any]],
                  *, install_base: Path, log_dir: Path) -> None:
         self.processes: dict[str, subprocess.Popen] = {}
+        self.respawns: dict[str, int] = {}
+        self._launches: dict[str, tuple] = {}
         self._logs = []
         log_dir.mkdir(parents=True, exist_ok=True)
         self.context = Context()
@@ -205,23 +248,34 @@ class ProcessGraph:
         process = subprocess.Popen(
             [str(executable), *ros_arguments(launch, params_file, overrides)],
             stdout=log, stderr=subprocess.STDOUT, env=dict(os.environ),
-            preexec_fn=_terminate_with_parent)
+            preexec_fn=_terminate_with_parent, start_new_session=True)
         self.processes[launch.key] = process
+        self._launches[launch.key] = (launch, params_file, overrides, install_base, log_dir)
         return process
+
+    def check_processes(self) -> None:
+        """Start exited ``respawn`` nodes again; raise if any other node process exited."""
+        dead = [key for key, p in self.processes.items() if p.poll() is not None]
+        for key in dead:
+            launch = self._launches[key][0]
+            if not launch.respawn or self.respawns.get(key, 0) >= MAX_RESPAWNS:
+                raise RuntimeError(f'node process(es) exited: {", ".join(dead)}')
+        for key in dead:
+            self.respawns[key] = self.respawns.get(key, 0) + 1
+            self.start(*self._launches[key])
 
     def add_node(self, node: Node) -> None:
         """Spin a client node in this process."""
         self.executor.add_node(node)
 
-    def spin_until(self, future: rclpy.task.Future, timeout_sec: float | None = None) -> None:
-        """Spin the local client nodes until ``future`` is done; fail if a node process died."""
-        done = threading.Event()
-        future.add_done_callback(lambda _: done.set())
-        while not done.is_set():
-            self.executor.spin_once(timeout_sec=0.2)
-            dead = [key for key, p in self.processes.items() if p.poll() is not None]
-            if dead:
-                raise RuntimeError(f'node process(es) exited: {", ".join(dead)}')
+    def spin_until(self, future: rclpy.task.Future, timeout_sec: float | None = None,
+                   stop: Callable[[], bool] | None = None) -> None:
+        """
+        Spin the local client nodes until ``future`` is done, ``timeout_sec`` or ``stop()``.
+
+        Exited ``respawn`` nodes are started again; another node's exit raises RuntimeError.
+        """
+        _spin(self.executor, future, timeout_sec, stop, self.check_processes)
 
     def shutdown(self, timeout: float = 20.0) -> None:
         """
@@ -241,7 +295,7 @@ class ProcessGraph:
         for log in self._logs:
             log.close()
         self.executor.shutdown()
-        self.context.try_shutdown()
+        release_context(self.context)
 
     def exit_codes(self) -> dict[str, int | None]:
         """Return each node process's exit code (None while it runs)."""

@@ -11,15 +11,21 @@ Node ``ipso_tuner`` (class :class:`IpsoTunerNode`). A ``Tune`` goal on ``~/tune`
 2. For each particle: the six gains are set on both axis nodes (``set_parameters_atomically``,
    both requests in flight at once), then ``request_window`` is called on the evaluator and the
    ``ContourResult`` with that ``window_id`` awaited. A refused set, a trip or an invalid window
-   makes the evaluation infeasible; a missing answer within ``result_timeout`` is retried
-   ``retries`` times, then recorded as failed. After any evaluation that is not ok, the last
-   gains that evaluated ok are restored and both axes' trips reset before the next candidate.
+   or a refused set makes the evaluation infeasible. A window that is invalid for any other
+   reason (samples lost, gains changed inside it: incomplete data) is measured again, after the
+   candidate is set again, up to ``retries`` times. A missing answer (a node died, a result
+   did not come within ``result_timeout``) is retried after waiting for the graph, for at
+   least ``retries`` attempts and until ``reconnect_timeout`` has passed, then recorded as
+   failed. After any evaluation that is not ok, the last gains that evaluated ok are restored
+   and both axes' trips reset before the next candidate.
 3. Every evaluation is published on ``/evaluation_record``, appended to
    ``<output_dir>/evaluations.jsonl`` and reported as action feedback; each generation's
-   summary is one line of the ROS log.
+   summary is one line of the ROS log. ``<output_dir>/checkpoint.json`` (optimizer state and
+   every evaluation so far) is replaced atomically after every evaluation; with ``resume:
+   true`` a goal continues the run recorded there (same evaluations, not repeated).
 4. At the end the best gains (best of the initial gains and every feasible candidate) are
    applied; on cancel or abort the gains given by ``restore_on_cancel`` are. ``result.json`` is
-   written in every case.
+   written in every case and says in ``final`` which gains were left on the axes.
 
 Everything is asynchronous: the execute callback is a coroutine awaiting futures (with
 steady-clock timeouts), so the node never blocks an executor, also when every node of the graph
@@ -54,10 +60,11 @@ from rclpy.task import Future
 from std_srvs.srv import Trigger
 
 from ipso_tuner.run_log import (AXES, GAIN_NAMES, Evaluation, GainBounds, Gains, RunLog,
-                                bounds_matrix, bounds_reason, gains_to_dict)
+                                bounds_matrix, bounds_reason, gains_to_dict, read_checkpoint,
+                                write_checkpoint)
 from ipso_tuner.swarm import VARIANTS, GenerationRecord, SwarmOptimizer, SwarmOptions
 from ipso_tuner.tuner_config import TunerSettings
-from servo_axis_sim.param_spec import field_specs
+from servo_axis_sim.param_spec import field_specs, spec
 from servo_axis_sim.ros_parameters import (check_parameters, declare_dataclass_parameters,
                                            read_dataclass_parameters)
 from servo_axis_sim.trajectory_node import DATA_QOS
@@ -69,6 +76,22 @@ GRAPH_POLL_PERIOD = 0.1
 """How often the tuner looks for the axis and evaluator services while waiting [s]."""
 EARLY_RESULTS_KEPT = 64
 """Requested-window results kept that arrived before their request's answer was handled."""
+TRIP_MARKER = 'axis tripped'
+"""Part of the evaluator's reason when an axis tripped in the window (docs/contour_eval.md)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RecoverySettings:
+    """Fault handling of the tuner; the field names are ROS parameters."""
+
+    resume: bool = dataclasses.field(default=False, metadata=spec(
+        'A Tune goal continues the run recorded in output_dir/checkpoint.json (optimizer '
+        'state, evaluations done) instead of starting a new one; without a checkpoint there '
+        'it starts a new run', ''))
+    reconnect_timeout: float = dataclasses.field(default=60.0, metadata=spec(
+        'Wall-clock time to keep waiting for a vanished axis node or evaluator (and trying '
+        'the evaluation again) before the evaluation is recorded as failed', 's',
+        0.01, 86400.0))
 
 
 def _axis_gains(gains: dict[str, float]) -> AxisGains:
@@ -95,6 +118,7 @@ class _Tuning:
     started: float
     initial_gains: Gains | None = None
     safe_gains: Gains | None = None
+    resumed: int = 0
     first_result: ContourResult | None = None
     last_result: ContourResult | None = None
 
@@ -117,6 +141,7 @@ class IpsoTunerNode(Node):
         super().__init__('ipso_tuner', **kwargs)
         declare_dataclass_parameters(self, TunerSettings())
         declare_dataclass_parameters(self, SwarmOptions())
+        declare_dataclass_parameters(self, RecoverySettings())
         for axis in AXES:
             declare_dataclass_parameters(self, GainBounds(), prefix=f'bounds.{axis}.')
         for axis in AXES:
@@ -164,10 +189,22 @@ class IpsoTunerNode(Node):
                 GRAPH_POLL_PERIOD, self._on_autostart_timer, callback_group=self._group,
                 clock=self._steady_clock)
 
+    def destroy_node(self) -> None:
+        """Destroy the action server and client too (``Node.destroy_node`` does not)."""
+        # A server left behind keeps answering nothing under /ipso_tuner/tune and keeps this
+        # process's DDS participant alive: a later tuner of the same name never gets a goal.
+        self._action_server.destroy()
+        if self._autostart_client is not None:
+            self._autostart_client.destroy()
+        super().destroy_node()
+
     # Parameters ---------------------------------------------------------------------------
 
     def _settings(self) -> TunerSettings:
         return TunerSettings(**read_dataclass_parameters(self, TunerSettings))
+
+    def _recovery(self) -> RecoverySettings:
+        return RecoverySettings(**read_dataclass_parameters(self, RecoverySettings))
 
     def _options(self) -> SwarmOptions:
         return SwarmOptions(**read_dataclass_parameters(self, SwarmOptions))
@@ -189,7 +226,8 @@ class IpsoTunerNode(Node):
 
     def _check_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
         checks: list[tuple[type, Any, str]] = [(TunerSettings, TunerSettings(), ''),
-                                               (SwarmOptions, SwarmOptions(), '')]
+                                               (SwarmOptions, SwarmOptions(), ''),
+                                               (RecoverySettings, RecoverySettings(), '')]
         checks += [(GainBounds, GainBounds(), f'bounds.{axis}.') for axis in AXES]
         for cls, defaults, prefix in checks:
             result = check_parameters(parameters, cls, defaults, prefix=prefix)
@@ -292,21 +330,44 @@ class IpsoTunerNode(Node):
                            for gain, value in zip(GAIN_NAMES, response.values)}
         return gains
 
-    async def _set_gains(self, gains: Gains, timeout_s: float) -> str | None:
-        """Set the gains on both axes at once; return why not every set was accepted."""
+    async def _set_gains(self, gains: Gains, timeout_s: float) -> tuple[str, str]:
+        """
+        Set the gains on both axes at once.
+
+        Returns
+        -------
+        (str, str)
+            Why an axis refused the gains, and which axis did not answer; both empty when
+            both axes accepted.
+
+        """
         futures = {axis: client.set_parameters_atomically(
             [Parameter(gain, Parameter.Type.DOUBLE, float(gains[axis][gain]))
              for gain in GAIN_NAMES]) for axis, client in self._parameter_clients.items()}
-        reasons = []
+        refusals, silent = [], []
         for axis, future in futures.items():
             response = await self._wait(future, timeout_s)
             if response is None:
-                reasons.append(f'{self._axis_nodes[axis]} did not answer set_parameters '
-                               f'within {timeout_s} s')
+                silent.append(f'{self._axis_nodes[axis]} did not answer set_parameters '
+                              f'within {timeout_s} s')
             elif not response.result.successful:
-                reasons.append(f'{self._axis_nodes[axis]} refused the gains: '
-                               f'{response.result.reason}')
-        return '; '.join(reasons) or None
+                refusals.append(f'{self._axis_nodes[axis]} refused the gains: '
+                                f'{response.result.reason}')
+        return '; '.join(refusals), '; '.join(silent)
+
+    async def _set_gains_reliably(self, gains: Gains, settings: TunerSettings) -> str:
+        """Set ``gains``, waiting for vanished axes up to reconnect_timeout; why not, or ''."""
+        deadline = time.monotonic() + self._recovery().reconnect_timeout
+        while True:
+            refusal, silent = await self._set_gains(gains, settings.service_timeout)
+            if refusal or not silent:
+                return refusal
+            remaining = deadline - time.monotonic()
+            if remaining <= 0.0:
+                return silent
+            self.get_logger().warning(f'{silent}; waiting for the axis nodes to set the '
+                                      'gains again')
+            await self._wait_until(self._graph_ready, remaining)
 
     async def _reset_trips(self, timeout_s: float) -> None:
         for axis, client in self._reset_clients.items():
@@ -384,6 +445,9 @@ class IpsoTunerNode(Node):
         bounds = self._bounds()
         output_dir = Path(settings.output_dir or
                           Path('runs') / datetime.now().strftime('%Y%m%d-%H%M%S'))
+        checkpoint = read_checkpoint(output_dir) if self._recovery().resume else None
+        if checkpoint is not None:
+            return self._resume(goal_handle, settings, output_dir, checkpoint)
         solver = SwarmOptimizer(bounds_matrix(bounds), variant=settings.algorithm,
                                 generations=settings.generations,
                                 particles=settings.particles,
@@ -394,6 +458,33 @@ class IpsoTunerNode(Node):
                      bounds=bounds, output_dir=output_dir)
         return _Tuning(goal_handle, settings, solver, log,
                        settings.generations * settings.particles + 1, time.monotonic())
+
+    def _resume(self, goal_handle: ServerGoalHandle, settings: TunerSettings, output_dir: Path,
+                checkpoint: dict[str, Any]) -> _Tuning:
+        """Continue the run of ``checkpoint``: its optimizer state, evaluations and gains."""
+        solver = SwarmOptimizer.from_dict(checkpoint['solver'])
+        log = RunLog.restore(checkpoint['log'], output_dir)
+        header = log.header
+        settings = dataclasses.replace(settings, algorithm=header['algorithm'],
+                                       generations=header['generations'],
+                                       particles=header['particles'], seed=header['seed'])
+        run = _Tuning(goal_handle, settings, solver, log,
+                      settings.generations * settings.particles + 1,
+                      time.monotonic() - (checkpoint['wall_time_s'] or 0.0),
+                      initial_gains=checkpoint['initial_gains'],
+                      safe_gains=checkpoint['safe_gains'], resumed=checkpoint['resumed'] + 1)
+        self.get_logger().info(
+            f'resuming the run in {output_dir} at generation {solver.generation + 1} of '
+            f'{solver.generations}: {log.evaluations} evaluations recorded, optimizer state '
+            f'restored; the goal\'s algorithm, N, L and seed are replaced by the run\'s')
+        return run
+
+    def _checkpoint(self, run: _Tuning) -> None:
+        """Replace ``checkpoint.json``: the run can be resumed from here."""
+        if run.log.output_dir is not None:
+            write_checkpoint(run.log.output_dir, run.solver.to_dict(), run.log.to_dict(),
+                             initial_gains=run.initial_gains, safe_gains=run.safe_gains,
+                             resumed=run.resumed, wall_time_s=time.monotonic() - run.started)
 
     async def _execute(self, goal_handle: ServerGoalHandle) -> Tune.Result:
         try:
@@ -407,7 +498,7 @@ class IpsoTunerNode(Node):
         outcome, message = Tune.Result.OUTCOME_ABORTED, ''
         try:
             await self._prepare(run)
-            for _ in range(run.settings.generations):
+            while not run.solver.done:
                 if not await self._run_generation(run):
                     outcome, message = Tune.Result.OUTCOME_CANCELED, 'canceled'
                     break
@@ -439,8 +530,15 @@ class IpsoTunerNode(Node):
         reasons = [reason for reason in reasons if reason]
         if reasons:
             raise TuningAborted('; '.join(reasons))
-        run.initial_gains = await self._read_gains(timeout)
-        run.safe_gains = run.initial_gains
+        if run.resumed:
+            # Whatever the killed run left on the axes (perhaps an untested candidate) goes.
+            refusal = await self._set_gains_reliably(run.safe_gains, run.settings)
+            if refusal:
+                raise TuningAborted(f'setting the last safe gains of the resumed run failed: '
+                                    f'{refusal}')
+        else:
+            run.initial_gains = await self._read_gains(timeout)
+            run.safe_gains = run.initial_gains
         # A window requested during the lead-in is invalid whatever the gains: wait until the
         # evaluator has reported a full circle period (it reports none with publish_periodic
         # false; then the wait ends after result_timeout).
@@ -451,20 +549,26 @@ class IpsoTunerNode(Node):
             f'tuning {run.settings.algorithm}: {run.settings.generations} generations x '
             f'{run.settings.particles} particles, seed {run.settings.seed}, output '
             f'{run.log.output_dir}')
-        await self._evaluate(run, run.initial_gains, generation=0, particle=0)
+        if run.log.initial is None:
+            await self._evaluate(run, run.initial_gains, generation=0, particle=0)
 
     async def _run_generation(self, run: _Tuning) -> bool:
         """Evaluate one generation and tell it; False when the goal was canceled."""
         generation = run.solver.generation + 1
+        # A resumed run has the evaluations of the generation in progress already.
+        done = {e.particle: e for e in run.log.evaluations_of(generation)}
         fitness = []
         for particle, candidate in enumerate(run.solver.ask()):
-            if run.goal.is_cancel_requested:
-                return False
-            evaluation = await self._evaluate(run, gains_to_dict(candidate), generation,
-                                              particle)
+            evaluation = done.get(particle)
+            if evaluation is None:
+                if run.goal.is_cancel_requested:
+                    return False
+                evaluation = await self._evaluate(run, gains_to_dict(candidate), generation,
+                                                  particle)
             fitness.append(evaluation.fitness_mm if evaluation.ok else math.nan)
         record = run.solver.tell(fitness)
         run.log.add_generation(record)
+        self._checkpoint(run)
         self._log_generation(run, record)
         return True
 
@@ -479,22 +583,7 @@ class IpsoTunerNode(Node):
 
     async def _evaluate(self, run: _Tuning, gains: Gains, generation: int,
                         particle: int) -> Evaluation:
-        settings = run.settings
-        status, reason, window_id, result = 'failed', '', 0, None
-        refusal = await self._set_gains(gains, settings.service_timeout)
-        if refusal:
-            status, reason = 'infeasible', refusal
-        else:
-            for _ in range(settings.retries + 1):
-                result, reason, window_id = await self._measure(gains, settings)
-                if result is not None:
-                    break
-            if result is None:
-                reason = f'{reason} (after {settings.retries + 1} attempts)'
-            elif not result.valid:
-                status, reason = 'infeasible', result.reason or 'invalid window'
-            else:
-                status = 'ok'
+        status, reason, window_id, result = await self._measure_reliably(gains, run.settings)
         if result is not None:
             run.first_result = run.first_result or result
             run.last_result = result
@@ -505,20 +594,66 @@ class IpsoTunerNode(Node):
             contour_error_max_mm=result.contour_error_max if status == 'ok' else math.nan,
             reason=reason, window_id=window_id, wall_time_s=time.monotonic() - run.started)
         run.log.add(evaluation)
-        self._publish_record(evaluation)
-        self._publish_feedback(run, evaluation)
         if evaluation.ok:
             run.safe_gains = gains
-        else:
+        self._checkpoint(run)
+        self._publish_record(evaluation)
+        self._publish_feedback(run, evaluation)
+        if not evaluation.ok:
             self.get_logger().warning(
                 f'evaluation {evaluation.evaluation} (generation {generation}, particle '
                 f'{particle}) {status}: {reason}; restoring the last safe gains')
             await self._recover(run)
         return evaluation
 
+    async def _measure_reliably(self, gains: Gains, settings: TunerSettings
+                                ) -> tuple[str, str, int, ContourResult | None]:
+        """
+        Set ``gains`` and measure one valid window, retrying what is not the gains' fault.
+
+        Returns
+        -------
+        (str, str, int, ContourResult or None)
+            Status (ok / infeasible / failed), reason, window id, the last result.
+
+        """
+        invalid_windows, silent_attempts, deadline = 0, 0, None
+        result, window_id = None, 0
+        while True:
+            refusal, reason = await self._set_gains(gains, settings.service_timeout)
+            if refusal:
+                return 'infeasible', refusal, window_id, result
+            if not reason:
+                measured, reason, window_id = await self._measure(gains, settings)
+                if measured is not None:
+                    result = measured
+                    if result.valid:
+                        return 'ok', '', window_id, result
+                    reason = result.reason or 'invalid window'
+                    if TRIP_MARKER in reason:
+                        return 'infeasible', reason, window_id, result
+                    # Incomplete data is nobody's fitness: measure the candidate again.
+                    invalid_windows += 1
+                    if invalid_windows > settings.retries:
+                        return 'infeasible', f'{reason} (in {invalid_windows} windows)', \
+                            window_id, result
+                    self.get_logger().warning(f'window {window_id} invalid ({reason}); '
+                                              'measuring the candidate again')
+                    continue
+            # No answer: a node died or is slow. Wait for the graph, then set and measure again.
+            silent_attempts += 1
+            now = time.monotonic()
+            deadline = deadline or now + self._recovery().reconnect_timeout
+            if silent_attempts > settings.retries and now >= deadline:
+                return 'failed', f'{reason} (after {silent_attempts} attempts)', window_id, \
+                    result
+            self.get_logger().warning(f'{reason}; waiting for the graph and evaluating the '
+                                      'candidate again')
+            await self._wait_until(self._graph_ready, max(deadline - now, GRAPH_POLL_PERIOD))
+
     async def _recover(self, run: _Tuning) -> None:
         # Safe gains first: a trip reset with unstable gains would trip again at once.
-        refusal = await self._set_gains(run.safe_gains, run.settings.service_timeout)
+        refusal = await self._set_gains_reliably(run.safe_gains, run.settings)
         if refusal:
             self.get_logger().error(f'restoring the last safe gains failed: {refusal}')
         await self._reset_trips(run.settings.service_timeout)
@@ -545,19 +680,22 @@ class IpsoTunerNode(Node):
             best_gains_x=_axis_gains(best_gains['x']),
             best_gains_y=_axis_gains(best_gains['y'])))
 
-    def _final_gains(self, run: _Tuning, outcome: int) -> tuple[Gains | None, str]:
+    def _final_gains(self, run: _Tuning, outcome: int) -> tuple[Gains | None, str, str]:
+        """Return the gains to leave on the axes, what they are and the message saying so."""
         best = run.log.best
         if run.initial_gains is None:
-            return None, 'the gains were not changed'
+            return None, 'unchanged', 'the gains were not changed'
         if outcome == Tune.Result.OUTCOME_SUCCEEDED:
             if best is None:
-                return run.initial_gains, 'no feasible evaluation; the initial gains restored'
+                return run.initial_gains, 'initial', \
+                    'no feasible evaluation; the initial gains restored'
             if best.generation == 0:
-                return best.gains, 'no candidate beat the initial gains; they are kept'
-            return best.gains, 'the best gains applied'
+                return best.gains, 'initial', 'no candidate beat the initial gains; they are kept'
+            return best.gains, 'best', 'the best gains applied'
         if run.settings.restore_on_cancel == 'best' and best is not None:
-            return best.gains, 'the best gains so far applied'
-        return run.initial_gains, 'the initial gains restored'
+            return best.gains, 'best' if best.generation else 'initial', \
+                'the best gains so far applied'
+        return run.initial_gains, 'initial', 'the initial gains restored'
 
     async def _finish(self, run: _Tuning, outcome: int, message: str) -> tuple[int, str]:
         """
@@ -569,11 +707,12 @@ class IpsoTunerNode(Node):
             The outcome (aborted if the final gains could not be set) and the message.
 
         """
-        gains, what = self._final_gains(run, outcome)
+        gains, source, what = self._final_gains(run, outcome)
         if gains is not None:
-            refusal = await self._set_gains(gains, run.settings.service_timeout)
+            refusal = await self._set_gains_reliably(gains, run.settings)
             if refusal:
                 what = f'setting the final gains failed: {refusal}'
+                source = 'unknown'
                 outcome = Tune.Result.OUTCOME_ABORTED
         best, initial = run.log.best, run.log.initial
         summary = (f'{run.log.evaluations} evaluations; initial fitness '
@@ -582,9 +721,14 @@ class IpsoTunerNode(Node):
         message = f'{message}: {summary}' if message else summary
         outcome_name = {Tune.Result.OUTCOME_SUCCEEDED: 'succeeded',
                         Tune.Result.OUTCOME_CANCELED: 'canceled'}.get(outcome, 'aborted')
-        run.log.write_result(wall_time_s=time.monotonic() - run.started,
-                             simulated_time_s=run.simulated_time_s(), outcome=outcome_name,
-                             message=message)
+        try:
+            run.log.write_result(wall_time_s=time.monotonic() - run.started,
+                                 simulated_time_s=run.simulated_time_s(), outcome=outcome_name,
+                                 message=message, final={'source': source, 'gains': gains},
+                                 resumed=run.resumed)
+        except OSError as error:
+            # The goal must still end, and say where the record is missing.
+            message = f'{message}; result.json could not be written: {error}'
         self.get_logger().info(f'tuning {outcome_name}: {message}')
         if outcome == Tune.Result.OUTCOME_SUCCEEDED:
             run.goal.succeed()

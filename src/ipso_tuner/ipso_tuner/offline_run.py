@@ -17,7 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from ipso_tuner import outputs
-from ipso_tuner.run_log import Evaluation, RunLog, bounds_matrix, gains_to_dict
+from ipso_tuner.run_log import (Evaluation, RunLog, bounds_matrix, gains_to_dict,
+                                read_checkpoint, resume_header, write_checkpoint)
 from ipso_tuner.swarm import SwarmOptimizer
 from ipso_tuner.tuner_config import load_tuner_config
 from ipso_tuner.twin import GainEvaluation, TwinObjective, evaluate_gains
@@ -40,7 +41,7 @@ def _record(run_log: RunLog, evaluation: GainEvaluation, generation: int,
 
 def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int, seed: int,
          params_file: Path | None, out: Path | None,
-         progress: outputs.ProgressBar | None = None) -> dict:
+         progress: outputs.ProgressBar | None = None, resume: bool = False) -> dict:
     """
     Run one tuning on the twin and return its ``result.json`` document.
 
@@ -58,6 +59,10 @@ def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int
         Run directory for ``evaluations.jsonl`` and ``result.json`` (None: in memory only).
     progress : ProgressBar, optional
         Advanced after every generation.
+    resume : bool
+        Continue the run whose ``checkpoint.json`` is in ``out`` (written after every
+        generation); ``algorithm``, ``generations``, ``particles`` and ``seed`` are then the
+        checkpoint's. The twin is deterministic, so the result equals the uninterrupted run's.
 
     Returns
     -------
@@ -67,25 +72,44 @@ def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int
     """
     config = load_tuner_config(params_file)
     objective = TwinObjective(table, settle_time=config.settle_time(table.trajectory))
-    solver = SwarmOptimizer(bounds_matrix(config.bounds), variant=algorithm,
-                            generations=generations, particles=particles,
-                            rng=np.random.default_rng(seed), options=config.options)
-    run_log = RunLog(mode='offline', algorithm=algorithm, seed=seed, generations=generations,
-                     particles=particles, bounds=config.bounds, output_dir=out)
+    checkpoint = read_checkpoint(out) if resume and out is not None else None
     start = time.monotonic()
+    if checkpoint is not None:
+        solver = SwarmOptimizer.from_dict(checkpoint['solver'])
+        run_log = RunLog.restore(checkpoint['log'], out)
+        earlier_simulated_s, resumed = checkpoint['simulated_time_s'], checkpoint['resumed'] + 1
+        start -= checkpoint['wall_time_s']
+    else:
+        solver = SwarmOptimizer(bounds_matrix(config.bounds), variant=algorithm,
+                                generations=generations, particles=particles,
+                                rng=np.random.default_rng(seed), options=config.options)
+        run_log = RunLog(mode='offline', algorithm=algorithm, seed=seed,
+                         generations=generations, particles=particles, bounds=config.bounds,
+                         output_dir=out)
+        earlier_simulated_s, resumed = 0.0, 0
+
+    def save() -> None:
+        if out is not None:
+            write_checkpoint(out, solver.to_dict(), run_log.to_dict(), resumed=resumed,
+                             wall_time_s=time.monotonic() - start,
+                             simulated_time_s=earlier_simulated_s + objective.simulated_time_s)
     try:
-        initial = [getattr(axis, name) for axis in (table.x, table.y)
-                   for name in ('kpp', 'kvp', 'kvi')]
-        _record(run_log, objective.evaluate(initial), 0, start)
+        if run_log.initial is None:
+            initial = [getattr(axis, name) for axis in (table.x, table.y)
+                       for name in ('kpp', 'kvp', 'kvi')]
+            _record(run_log, objective.evaluate(initial), 0, start)
+            save()
         while not solver.done:
             evaluation = objective.evaluate(solver.ask())
             _record(run_log, evaluation, solver.generation + 1, start)
             run_log.add_generation(solver.tell(evaluation.fitness, evaluation.feasible))
+            save()
             if progress is not None:
                 best = run_log.best.fitness_mm if run_log.best is not None else math.nan
                 progress.update(run_log.evaluations - 1, best)
         result = run_log.result(wall_time_s=time.monotonic() - start,
-                                simulated_time_s=objective.simulated_time_s)
+                                simulated_time_s=earlier_simulated_s + objective.simulated_time_s,
+                                resumed=resumed)
         if out is not None:
             outputs.write_json(out / 'result.json', result)
         return result
@@ -98,11 +122,15 @@ def run(args: argparse.Namespace) -> int:
     params_file = args.params_file or default_config_path()
     table = outputs.check_params_file(params_file)
     settings = load_tuner_config(params_file).settings
-    out = args.out or outputs.default_run_dir()
+    out = args.resume or args.out or outputs.default_run_dir()
     seed = settings.seed if args.seed is None else args.seed
     generations = args.generations or settings.generations
     particles = args.particles or settings.particles
     variants = [args.algorithm or settings.algorithm]
+    if args.resume is not None:
+        header = resume_header(args.resume)
+        variants, generations, particles, seed = ([header['algorithm']], header['generations'],
+                                                  header['particles'], header['seed'])
     if args.compare:
         variants.append('pso' if variants[0] == 'ipso' else 'ipso')
     results = []
@@ -112,7 +140,8 @@ def run(args: argparse.Namespace) -> int:
         try:
             results.append(tune(table, algorithm=variant, generations=generations,
                                 particles=particles, seed=seed, params_file=params_file,
-                                out=run_out, progress=progress))
+                                out=run_out, progress=progress,
+                                resume=args.resume is not None and index == 0))
         finally:
             progress.close()
         print(f'{variant}: best fitness {results[-1]["best"]["fitness_mm"]:.6g} mm after '

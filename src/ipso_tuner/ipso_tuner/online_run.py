@@ -1,10 +1,20 @@
-"""``xy_tune online``: one tuning through the ``Tune`` action in the live node graph."""
+"""
+``xy_tune online``: one tuning through the ``Tune`` action in the live node graph.
+
+A Ctrl-C (SIGINT) or SIGTERM does not interrupt whatever callback is running: it is noted, the
+goal is canceled, the tuner leaves the gains of ``restore_on_cancel`` on the axes and writes
+``result.json`` (``outcome: canceled``, ``final``), then the graph is shut down (exit code 130).
+A second signal stops at once. ``--resume RUN_DIR`` starts the graph with the tuner's
+``resume: true`` and ``output_dir: RUN_DIR``: the tuning continues from its checkpoint.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
 import math
+import signal
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -17,10 +27,40 @@ from interfaces_msgs.action import Tune
 from interfaces_msgs.msg import ContourResult
 from ipso_tuner import outputs
 from ipso_tuner.graph import InProcessGraph, ProcessGraph
+from ipso_tuner.run_log import resume_header
+from ipso_tuner.tuner_config import load_tuner_config
 from servo_axis_sim.table_config import default_config_path
 
 SERVER_WAIT_S = 60.0
 CANCEL_WAIT_S = 60.0
+
+
+class StopRequest:
+    """SIGINT / SIGTERM noted while installed; a second signal raises KeyboardInterrupt."""
+
+    def __init__(self) -> None:
+        self.signal: int | None = None
+        self._previous: dict[int, Any] = {}
+
+    def __enter__(self) -> StopRequest:
+        """Install the handlers."""
+        for number in (signal.SIGINT, signal.SIGTERM):
+            self._previous[number] = signal.signal(number, self._on_signal)
+        return self
+
+    def __exit__(self, *_: Any) -> None:
+        """Put the previous handlers back."""
+        for number, handler in self._previous.items():
+            signal.signal(number, handler)
+
+    def _on_signal(self, number: int, _frame: Any) -> None:
+        if self.signal is not None:
+            raise KeyboardInterrupt
+        self.signal = number
+
+    def __call__(self) -> bool:
+        """Return whether a signal arrived."""
+        return self.signal is not None
 
 
 class TuneClientNode(Node):
@@ -38,6 +78,11 @@ class TuneClientNode(Node):
         stamp = msg.header.stamp
         self.last_sim_time_s = max(self.last_sim_time_s, stamp.sec + stamp.nanosec * 1e-9)
 
+    def destroy_node(self) -> None:
+        """Destroy the action client too (``Node.destroy_node`` does not)."""
+        self.action_client.destroy()
+        super().destroy_node()
+
     def on_feedback(self, feedback_msg: Any) -> None:
         """Advance the progress bar with one evaluation's feedback."""
         feedback = feedback_msg.feedback
@@ -54,6 +99,8 @@ def _overrides(args: argparse.Namespace, out: Path) -> dict[str, dict[str, Any]]
         # at block boundaries (every FAST_SAMPLES_PER_MESSAGE ms of simulated time).
         trajectory['samples_per_message'] = outputs.FAST_SAMPLES_PER_MESSAGE
     tuner: dict[str, Any] = {'output_dir': str(out.resolve())}
+    if args.resume is not None:
+        tuner['resume'] = True
     for name in ('algorithm', 'generations', 'particles', 'seed'):
         value = getattr(args, name)
         if value is not None:
@@ -62,6 +109,12 @@ def _overrides(args: argparse.Namespace, out: Path) -> dict[str, dict[str, Any]]
 
 
 def _tune_once(args: argparse.Namespace, out: Path, params_file: Path) -> dict[str, Any]:
+    with StopRequest() as stop:
+        return _tune_in_graph(args, out, params_file, stop)
+
+
+def _tune_in_graph(args: argparse.Namespace, out: Path, params_file: Path,
+                   stop: StopRequest) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     overrides = _overrides(args, out)
     start = time.monotonic()
@@ -81,20 +134,28 @@ def _tune_once(args: argparse.Namespace, out: Path, params_file: Path) -> dict[s
             recorder = BagRecorder(recorder_node, args.record)
             graph.add_node(recorder_node)
         wait = client.action_client.wait_for_server
-        if not _spin_until(graph, lambda: wait(timeout_sec=0.0), SERVER_WAIT_S):
+        if not _spin_until(graph, lambda: wait(timeout_sec=0.0) or stop(), SERVER_WAIT_S):
             raise RuntimeError('the /ipso_tuner/tune action server did not come up')
+        if stop():
+            raise KeyboardInterrupt
         goal = Tune.Goal(algorithm=args.algorithm or '', generations=args.generations or 0,
                          particles=args.particles or 0,
                          seed=-1 if args.seed is None else args.seed)
         goal_future = client.action_client.send_goal_async(
             goal, feedback_callback=client.on_feedback)
-        graph.spin_until(goal_future)
+        graph.spin_until(goal_future, timeout_sec=SERVER_WAIT_S, stop=stop)
+        if stop():
+            raise KeyboardInterrupt
+        if not goal_future.done():
+            raise RuntimeError(f'the tuner did not answer the Tune goal within {SERVER_WAIT_S} s')
         handle = goal_future.result()
         if handle is None or not handle.accepted:
             raise RuntimeError('the tuner refused the Tune goal (is a tuning already running?)')
         result_future = handle.get_result_async()
         try:
-            graph.spin_until(result_future, timeout_sec=args.timeout or None)
+            graph.spin_until(result_future, timeout_sec=args.timeout or None, stop=stop)
+            if stop():
+                raise KeyboardInterrupt
             if not result_future.done():
                 raise TimeoutError(f'the tuning did not finish within {args.timeout} s')
         except (KeyboardInterrupt, TimeoutError):
@@ -102,6 +163,8 @@ def _tune_once(args: argparse.Namespace, out: Path, params_file: Path) -> dict[s
             cancel = handle.cancel_goal_async()
             graph.spin_until(cancel, timeout_sec=CANCEL_WAIT_S)
             graph.spin_until(result_future, timeout_sec=CANCEL_WAIT_S)
+            if result_future.done():
+                print(f'xy_tune online: {result_future.result().result.message}')
             raise
         finally:
             if client.progress is not None:
@@ -137,7 +200,10 @@ def run(args: argparse.Namespace) -> int:
     """Run ``xy_tune online``; return the exit code."""
     params_file = args.params_file or default_config_path()
     outputs.check_params_file(params_file)
-    out = args.out or outputs.default_run_dir()
+    load_tuner_config(params_file)
+    out = args.resume or args.out or outputs.default_run_dir()
+    if args.resume is not None:
+        resume_header(args.resume)
     variants = [args.algorithm or 'ipso']
     if args.compare:
         variants.append('pso' if variants[0] == 'ipso' else 'ipso')
@@ -147,7 +213,14 @@ def run(args: argparse.Namespace) -> int:
         run_out = out if index == 0 else out / f'compare_{variant}'
         if index > 0 and args.record is not None:
             run_args.record = args.record.with_name(args.record.name + f'_{variant}')
-        results.append(_tune_once(run_args, run_out, params_file))
+        if index > 0:
+            run_args.resume = None
+        try:
+            results.append(_tune_once(run_args, run_out, params_file))
+        except (RuntimeError, TimeoutError) as error:
+            print(f'xy_tune online: error: {error} (run directory {run_out}; '
+                  f'continue it with --resume {run_out})', file=sys.stderr)
+            return 1
         best = results[-1]['best']['fitness_mm']
         print(f'{variant}: best fitness {best:.6g} mm after {results[-1]["evaluations"]} '
               f'evaluations, {results[-1]["wall_time_s"]:.1f} s wall '

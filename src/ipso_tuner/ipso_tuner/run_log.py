@@ -13,6 +13,11 @@ Pure Python/numpy, no ROS: the tuner node and the offline twin record a run the 
   ``docs/ipso.md`` / issue 6). Generation 0 is the evaluation of the gains the axes had before
   the tuning; the best is the best feasible evaluation including that one, so applying the best
   never makes the table worse than it was.
+* A checkpoint (``checkpoint.json``, :func:`write_checkpoint` / :func:`read_checkpoint`) holds
+  the optimizer's exact state and :meth:`RunLog.to_dict` (every evaluation so far, including
+  those of the generation in progress); it is replaced atomically, so a run killed at any
+  moment leaves either the previous or the new checkpoint. :meth:`RunLog.restore` continues
+  such a run: ``evaluations.jsonl`` is rewritten to exactly the checkpoint's evaluations.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TextIO
@@ -33,6 +39,8 @@ from servo_axis_sim.param_spec import spec
 AXES = ('x', 'y')
 GAIN_NAMES = ('kpp', 'kvp', 'kvi')
 STATUSES = ('ok', 'infeasible', 'failed')
+CHECKPOINT_NAME = 'checkpoint.json'
+CHECKPOINT_FORMAT = 'xy-servo-tune-checkpoint-1'
 
 Gains = dict[str, dict[str, float]]
 """Gains of both axes: ``{'x': {'kpp': .., 'kvp': .., 'kvi': ..}, 'y': {...}}``."""
@@ -167,6 +175,95 @@ class Evaluation:
                 'reason': self.reason, 'window_id': self.window_id,
                 'wall_time_s': _json_number(self.wall_time_s)}
 
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> Evaluation:
+        """Inverse of :meth:`to_dict` (None back to NaN)."""
+        def number(value: float | None) -> float:
+            return math.nan if value is None else float(value)
+        return cls(evaluation=int(data['evaluation']), generation=int(data['generation']),
+                   particle=int(data['particle']),
+                   gains={axis: {gain: float(data['gains'][axis][gain]) for gain in GAIN_NAMES}
+                          for axis in AXES},
+                   status=str(data['status']), fitness_mm=number(data['fitness_mm']),
+                   contour_error_max_mm=number(data['contour_error_max_mm']),
+                   reason=str(data['reason']), window_id=int(data['window_id']),
+                   wall_time_s=number(data['wall_time_s']))
+
+
+def _write_atomically(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` so that a crash leaves the old or the new file, whole."""
+    tmp = path.with_name(path.name + '.tmp')
+    with open(tmp, 'w', encoding='utf-8') as stream:
+        stream.write(text)
+        stream.flush()
+        os.fsync(stream.fileno())
+    os.replace(tmp, path)
+
+
+def write_checkpoint(output_dir: str | Path, solver_state: Mapping[str, Any],
+                     log_state: Mapping[str, Any], **extra: Any) -> Path:
+    """
+    Replace ``<output_dir>/checkpoint.json`` atomically.
+
+    Parameters
+    ----------
+    output_dir : path
+        The run directory.
+    solver_state : mapping
+        ``SwarmOptimizer.to_dict()`` at the start of the generation in progress.
+    log_state : mapping
+        :meth:`RunLog.to_dict`: every evaluation so far.
+    **extra
+        Further strict-JSON state of the caller (initial and safe gains, ...).
+
+    Returns
+    -------
+    Path
+
+    """
+    path = Path(output_dir) / CHECKPOINT_NAME
+    document = {'format': CHECKPOINT_FORMAT, 'solver': solver_state, 'log': log_state, **extra}
+    _write_atomically(path, json.dumps(document, allow_nan=False))
+    return path
+
+
+def read_checkpoint(output_dir: str | Path) -> dict[str, Any] | None:
+    """
+    Return the checkpoint of the run in ``output_dir``, or None if there is none.
+
+    Raises
+    ------
+    ValueError
+        The file exists but is not a checkpoint of this format.
+
+    """
+    path = Path(output_dir) / CHECKPOINT_NAME
+    if not path.is_file():
+        return None
+    try:
+        document = json.loads(path.read_text(encoding='utf-8'))
+    except json.JSONDecodeError as error:
+        raise ValueError(f'{path}: not valid JSON ({error})') from None
+    if not isinstance(document, dict) or document.get('format') != CHECKPOINT_FORMAT:
+        raise ValueError(f'{path}: not a checkpoint of format {CHECKPOINT_FORMAT}')
+    return document
+
+
+def resume_header(run_dir: str | Path) -> dict[str, Any]:
+    """
+    Return the header (mode, algorithm, seed, generations, particles, bounds) of a run to resume.
+
+    Raises
+    ------
+    ValueError
+        ``run_dir`` holds no checkpoint, or an unreadable one.
+
+    """
+    checkpoint = read_checkpoint(run_dir)
+    if checkpoint is None:
+        raise ValueError(f'--resume {run_dir}: no {CHECKPOINT_NAME} there (nothing to resume)')
+    return dict(checkpoint['log']['header'])
+
 
 class RunLog:
     """
@@ -207,6 +304,48 @@ class RunLog:
             self._jsonl = open(self._output_dir / 'evaluations.jsonl', 'w', encoding='utf-8')
 
     @property
+    def header(self) -> dict[str, Any]:
+        """Mode, algorithm, seed, generations, particles and bounds of the run."""
+        return dict(self._header)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Return the log's state as strict JSON (for a checkpoint)."""
+        return {'header': self._header,
+                'evaluations': [e.to_dict() for e in self._evaluations],
+                'history': list(self._history)}
+
+    @classmethod
+    def restore(cls, state: Mapping[str, Any], output_dir: str | Path | None) -> RunLog:
+        """
+        Continue a run from :meth:`to_dict` output.
+
+        ``evaluations.jsonl`` is rewritten (atomically) to hold exactly the restored
+        evaluations, so lines written after the checkpoint (by a run that was then killed) are
+        dropped: they are evaluated again.
+        """
+        header = state['header']
+        bounds = {axis: GainBounds(**{gain: tuple(pair) for gain, pair in values.items()})
+                  for axis, values in header['bounds'].items()}
+        log = cls.__new__(cls)
+        log._header = {**header, 'bounds': bounds_to_dict(bounds)}
+        log._evaluations, log._history = [], [dict(h) for h in state['history']]
+        log._initial = log._best = None
+        log._output_dir = Path(output_dir) if output_dir is not None else None
+        log._jsonl = None
+        for data in state['evaluations']:
+            log._track(Evaluation.from_dict(data))
+        if log._output_dir is not None:
+            path = log._output_dir / 'evaluations.jsonl'
+            _write_atomically(path, ''.join(json.dumps(e.to_dict(), allow_nan=False) + '\n'
+                                            for e in log._evaluations))
+            log._jsonl = open(path, 'a', encoding='utf-8')
+        return log
+
+    def evaluations_of(self, generation: int) -> list[Evaluation]:
+        """Return the evaluations recorded for ``generation``, in order."""
+        return [e for e in self._evaluations if e.generation == generation]
+
+    @property
     def output_dir(self) -> Path | None:
         """The output directory, or None."""
         return self._output_dir
@@ -228,15 +367,18 @@ class RunLog:
 
     def add(self, evaluation: Evaluation) -> None:
         """Record one evaluation: append its line to ``evaluations.jsonl`` and flush."""
+        self._track(evaluation)
+        if self._jsonl is not None:
+            self._jsonl.write(json.dumps(evaluation.to_dict(), allow_nan=False) + '\n')
+            self._jsonl.flush()
+
+    def _track(self, evaluation: Evaluation) -> None:
         self._evaluations.append(evaluation)
         if evaluation.generation == 0:
             self._initial = evaluation
         if evaluation.ok and (self._best is None
                               or evaluation.fitness_mm < self._best.fitness_mm):
             self._best = evaluation
-        if self._jsonl is not None:
-            self._jsonl.write(json.dumps(evaluation.to_dict(), allow_nan=False) + '\n')
-            self._jsonl.flush()
 
     def add_generation(self, record: GenerationRecord) -> dict[str, Any]:
         """
@@ -248,7 +390,7 @@ class RunLog:
             The ``history`` entry of ``result.json`` for this generation.
 
         """
-        evaluations = [e for e in self._evaluations if e.generation == record.generation]
+        evaluations = self.evaluations_of(record.generation)
         entry = {'generation': record.generation, 'w': record.w, 'c1': record.c1,
                  'c2': record.c2, 'vmax_scale': record.vmax_scale,
                  'best_fitness_mm': _json_number(record.best_fitness),
@@ -258,7 +400,8 @@ class RunLog:
         return entry
 
     def result(self, *, wall_time_s: float, simulated_time_s: float, outcome: str = 'succeeded',
-               message: str = '') -> dict[str, Any]:
+               message: str = '', final: Mapping[str, Any] | None = None,
+               resumed: int = 0) -> dict[str, Any]:
         """
         Return the ``result.json`` document (strict JSON).
 
@@ -272,6 +415,11 @@ class RunLog:
             ``'succeeded'``, ``'canceled'`` or ``'aborted'``.
         message : str
             Human-readable summary.
+        final : mapping, optional
+            The gains left on the axes: ``{'source': 'best' | 'initial' | ..., 'gains': Gains}``
+            (written as ``final``; omitted when None).
+        resumed : int
+            How many times the run was resumed from a checkpoint.
 
         """
         def summary(evaluation: Evaluation | None) -> dict[str, Any] | None:
@@ -283,15 +431,16 @@ class RunLog:
                 'initial': summary(self._initial), 'best': summary(self._best),
                 'history': list(self._history), 'wall_time_s': float(wall_time_s),
                 'simulated_time_s': _json_number(simulated_time_s), 'outcome': outcome,
-                'message': message}
+                'message': message, 'resumed': int(resumed),
+                **({'final': dict(final)} if final is not None else {})}
 
     def write_result(self, **kwargs: Any) -> Path | None:
         """Write ``result.json`` (arguments as :meth:`result`); return its path, or None."""
         if self._output_dir is None:
             return None
         path = self._output_dir / 'result.json'
-        path.write_text(json.dumps(self.result(**kwargs), indent=2, allow_nan=False) + '\n',
-                        encoding='utf-8')
+        _write_atomically(path, json.dumps(self.result(**kwargs), indent=2, allow_nan=False)
+                          + '\n')
         return path
 
     def close(self) -> None:

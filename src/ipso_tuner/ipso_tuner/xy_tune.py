@@ -22,6 +22,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+import yaml
+
 from ipso_tuner.outputs import EVALUATION_FEED_MM_MIN, EVALUATION_RADIUS_MM
 
 
@@ -68,6 +70,9 @@ def _add_tuning_options(parser: argparse.ArgumentParser) -> None:
                         help='run directory (default: runs/<timestamp>)')
     parser.add_argument('--no-figures', action='store_true',
                         help='skip the before/after evaluation circles and the figures')
+    parser.add_argument('--resume', type=Path, default=None, metavar='RUN_DIR',
+                        help='continue the killed or interrupted run in RUN_DIR from its '
+                             'checkpoint.json (algorithm, seed, N and L are the run\'s own)')
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -116,7 +121,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``xy_tune``; return the process exit code."""
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if getattr(args, 'resume', None) is not None:
+        if args.compare:
+            parser.error('--resume cannot be combined with --compare')
+        if args.out is not None and args.out.resolve() != args.resume.resolve():
+            parser.error('--resume RUN_DIR continues in RUN_DIR; leave out --out')
     try:
         if args.command == 'online':
             from ipso_tuner import online_run
@@ -128,7 +139,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return offline_run.evaluate(args)
         from ipso_tuner import outputs
         return outputs.report_command(args.source, args.out)
-    except (UsageError, ValueError, FileNotFoundError) as error:
+    except (UsageError, ValueError, OSError, yaml.YAMLError) as error:
+        # A bad argument or input file (also one that is no file, or not YAML): one line.
         print(f'xy_tune {args.command}: error: {error}', file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -1,0 +1,194 @@
+"""
+A killed tuning resumes from its checkpoint: exactly offline, every evaluation once online.
+
+Offline the twin is deterministic, so a run killed at any point and resumed with ``xy_tune
+offline --resume`` ends with exactly the uninterrupted run's result. Online a candidate's
+fitness depends on the table's state when its window starts (the phase on the circle, the
+previous gains), which depends on wall-clock scheduling, so two uninterrupted online runs with
+the same seed already differ in their fitness values; what is proved online is that the resumed
+run continues the optimizer exactly (replaying the recorded fitness values through a fresh
+optimizer with the seed gives every recorded candidate bit for bit) and records every
+evaluation exactly once.
+"""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ipso_tuner import outputs, xy_tune
+from ipso_tuner.run_log import bounds_matrix, gains_to_vector, read_checkpoint
+from ipso_tuner.swarm import SwarmOptimizer
+from ipso_tuner.tuner_config import load_tuner_config
+from test_xy_tune import small_circle  # noqa: F401 - the module-scoped fixture
+
+ROOT = Path(__file__).resolve().parents[1]
+XY_TUNE = ROOT / 'install' / 'ipso_tuner' / 'lib' / 'ipso_tuner' / 'xy_tune'
+POLL_S = 0.01
+MAX_POLLS = 30000
+
+
+def _records(out):
+    """Return evaluations.jsonl without the wall-clock times."""
+    lines = [json.loads(line) for line in (out / 'evaluations.jsonl').read_text().splitlines()]
+    for line in lines:
+        line.pop('wall_time_s')
+    return lines
+
+
+def _comparable(out):
+    result = json.loads((out / 'result.json').read_text())
+    for key in ('wall_time_s', 'simulated_time_s', 'resumed'):
+        result.pop(key)
+    return result
+
+
+def _kill_when(process, condition):
+    """SIGKILL ``process`` as soon as ``condition()`` holds; True if it was still running."""
+    try:
+        for _ in range(MAX_POLLS):
+            if process.poll() is not None:
+                return False
+            if condition():
+                process.kill()
+                process.wait()
+                return True
+            time.sleep(POLL_S)
+        pytest.fail('the run never reached the point to kill it at')
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+
+
+def _checkpoint_evaluations(out):
+    try:
+        checkpoint = read_checkpoint(out)
+    except ValueError:
+        return 0
+    return 0 if checkpoint is None else len(checkpoint['log']['evaluations'])
+
+
+class StopAfter(outputs.ProgressBar):
+    """A progress bar that interrupts the run after ``generations`` generations."""
+
+    def __init__(self, total, generations):
+        super().__init__(total)
+        self.left = generations
+
+    def update(self, done, best_fitness):
+        """Count a generation; raise KeyboardInterrupt after the last allowed one."""
+        self.left -= 1
+        if self.left == 0:
+            raise KeyboardInterrupt
+
+
+@pytest.mark.parametrize('stop_after', [1, 3])
+def test_offline_resume_gives_exactly_the_uninterrupted_result(
+        small_circle, tmp_path, monkeypatch, stop_after):  # noqa: F811
+    arguments = ['--generations', '4', '--particles', '3', '--seed', '11', '--no-figures',
+                 '--params-file', str(small_circle)]
+    whole, resumed = tmp_path / 'whole', tmp_path / 'resumed'
+    assert xy_tune.main(['offline', *arguments, '--out', str(whole)]) == 0
+
+    monkeypatch.setattr(outputs, 'ProgressBar', lambda total: StopAfter(total, stop_after))
+    assert xy_tune.main(['offline', *arguments, '--out', str(resumed)]) == 130
+    monkeypatch.undo()
+    assert read_checkpoint(resumed)['solver']['generation'] == stop_after
+    # What a kill in the middle of a write leaves: a line after the checkpoint, half a line.
+    with open(resumed / 'evaluations.jsonl', 'a') as stream:
+        stream.write('{"evaluation": 99, "generation": 9}\n{"evaluat')
+
+    assert xy_tune.main(['offline', '--resume', str(resumed), '--no-figures',
+                         '--params-file', str(small_circle)]) == 0
+    assert _records(resumed) == _records(whole)
+    assert _comparable(resumed) == _comparable(whole)
+    assert json.loads((resumed / 'result.json').read_text())['resumed'] == 1
+
+
+def test_offline_run_killed_by_sigkill_resumes_to_the_same_result(
+        small_circle, tmp_path):  # noqa: F811
+    arguments = ['--generations', '25', '--particles', '4', '--seed', '5', '--no-figures',
+                 '--params-file', str(small_circle)]
+    whole, killed = tmp_path / 'whole', tmp_path / 'killed'
+    environment = {**os.environ, 'PYTHONUNBUFFERED': '1'}
+    process = subprocess.Popen([sys.executable, str(XY_TUNE), 'offline', *arguments, '--out',
+                                str(killed)], env=environment, stdout=subprocess.DEVNULL,
+                               stderr=subprocess.DEVNULL)
+    assert _kill_when(process, lambda: _checkpoint_evaluations(killed) >= 1 + 2 * 4), \
+        'the run finished before it could be killed'
+    assert not (killed / 'result.json').exists()
+    assert xy_tune.main(['offline', *arguments, '--out', str(whole)]) == 0
+    assert xy_tune.main(['offline', '--resume', str(killed), '--no-figures',
+                         '--params-file', str(small_circle)]) == 0
+    assert _records(killed) == _records(whole)
+    assert _comparable(killed) == _comparable(whole)
+
+
+def test_resume_without_a_checkpoint_is_a_usage_error(tmp_path, capsys):
+    assert xy_tune.main(['offline', '--resume', str(tmp_path)]) == 2
+    error = capsys.readouterr().err
+    assert 'no checkpoint.json' in error and 'Traceback' not in error
+
+
+def _replay(out, params_file):
+    """Feed the recorded fitness values to a fresh optimizer; return (asked, recorded)."""
+    result = json.loads((out / 'result.json').read_text())
+    config = load_tuner_config(params_file)
+    solver = SwarmOptimizer(bounds_matrix(config.bounds), variant=result['algorithm'],
+                            generations=result['generations'], particles=result['particles'],
+                            rng=np.random.default_rng(result['seed']), options=config.options)
+    records = [json.loads(line) for line in (out / 'evaluations.jsonl').read_text().splitlines()]
+    asked, recorded = [], []
+    for generation in range(1, result['generations'] + 1):
+        lines = sorted((r for r in records if r['generation'] == generation),
+                       key=lambda r: r['particle'])
+        asked.append(solver.ask())
+        recorded.append(np.array([gains_to_vector(r['gains']) for r in lines]))
+        solver.tell([np.nan if r['fitness_mm'] is None else r['fitness_mm'] for r in lines])
+    return np.array(asked), np.array(recorded)
+
+
+@pytest.mark.graph
+def test_online_tuner_killed_mid_generation_resumes_and_records_every_evaluation_once(
+        small_circle, tmp_path):  # noqa: F811
+    generations, particles = 3, 3
+    out = tmp_path / 'online'
+    process = subprocess.Popen(
+        [str(XY_TUNE), 'online', '--generations', str(generations), '--particles',
+         str(particles), '--seed', '4', '--no-figures', '--params-file', str(small_circle),
+         '--out', str(out)], env=dict(os.environ), stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        # Killed inside generation 2: after the initial, 3 candidates and one more.
+        assert _kill_when(process, lambda: _checkpoint_evaluations(out) >= 1 + particles + 1)
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.wait()
+    before = read_checkpoint(out)
+    assert not (out / 'result.json').exists()
+
+    assert xy_tune.main(['online', '--resume', str(out), '--no-figures',
+                         '--params-file', str(small_circle)]) == 0
+    result = json.loads((out / 'result.json').read_text())
+    records = [json.loads(line) for line in (out / 'evaluations.jsonl').read_text().splitlines()]
+    total = 1 + generations * particles
+    assert result['outcome'] == 'succeeded' and result['resumed'] == 1
+    assert result['evaluations'] == total
+    assert [r['evaluation'] for r in records] == list(range(1, total + 1))
+    assert sorted((r['generation'], r['particle']) for r in records) == \
+        [(0, 0)] + [(g, p) for g in range(1, generations + 1) for p in range(particles)]
+    # The evaluations recorded before the kill are kept as they were, not repeated.
+    for kept, now in zip(before['log']['evaluations'], records):
+        assert kept == now
+    assert [h['generation'] for h in result['history']] == list(range(1, generations + 1))
+    asked, recorded = _replay(out, small_circle)
+    np.testing.assert_array_equal(asked, recorded)
+    assert result['final']['source'] in ('best', 'initial')
