@@ -27,13 +27,17 @@ def pytest_configure(config: pytest.Config) -> None:
 
 @pytest.fixture
 def ros_context():
-    """Yield an initialised rclpy ``Context`` of this test alone, shut down afterwards."""
+    """Yield an initialised rclpy ``Context`` of this test alone, destroyed afterwards."""
     import rclpy
     from rclpy.context import Context
+
+    from ipso_tuner.graph import release_context
 
     context = Context()
     rclpy.init(context=context)
     try:
         yield context
     finally:
-        context.try_shutdown()
+        # Frees the DDS participant now: leaked participants exhaust the localhost
+        # discovery range for the processes later tests start.
+        release_context(context)

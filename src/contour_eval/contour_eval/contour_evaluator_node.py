@@ -25,6 +25,7 @@ from interfaces_msgs.srv import RequestWindow
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.signals import install_signal_handlers, SignalHandlerOptions
 
 from contour_eval.window_assembler import (AssemblerConfig, CircleGeometry, GainTriple,
                                            RequestRefused, WindowAssembler, WindowResult)
@@ -170,11 +171,13 @@ class ContourEvaluatorNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Run the contour evaluator node until shutdown."""
-    rclpy.init(args=args)
+    # rclpy's signal handlers go in once the node is built: a Ctrl-C during start-up then
+    # raises KeyboardInterrupt here instead of shutting the context down under the constructor.
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     try:
-        # Constructed inside the try: a Ctrl-C during start-up is a clean exit too.
         node = ContourEvaluatorNode()
+        install_signal_handlers(SignalHandlerOptions.ALL)
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

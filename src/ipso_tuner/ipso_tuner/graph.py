@@ -25,6 +25,7 @@ from typing import Any
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import Executor, SingleThreadedExecutor
+from rclpy.logging import LoggingSeverity
 from rclpy.node import Node
 
 PR_SET_PDEATHSIG = 1  # prctl option, <linux/prctl.h>
@@ -64,6 +65,8 @@ class NodeLaunch:
     respawn: bool = False
 
 
+TUNER_KEY = '/ipso_tuner'
+
 GRAPH_NODES = (
     NodeLaunch('servo_axis_sim', 'trajectory', 'servo_axis_sim.trajectory_node:TrajectoryNode',
                '/trajectory'),
@@ -75,7 +78,7 @@ GRAPH_NODES = (
                'contour_eval.contour_evaluator_node:ContourEvaluatorNode', '/contour_evaluator',
                respawn=True),
     NodeLaunch('ipso_tuner', 'ipso_tuner', 'ipso_tuner.ipso_tuner_node:IpsoTunerNode',
-               '/ipso_tuner'),
+               TUNER_KEY),
 )
 
 
@@ -129,11 +132,15 @@ class InProcessGraph:
         Per-node parameter overrides (see :func:`ros_arguments`).
     executor_class : type
         The executor to spin (SingleThreadedExecutor by default).
+    quiet : bool
+        Log only warnings and errors of every node but the tuner (whose one line per
+        generation is the run's progress): in one process they all share the console.
 
     """
 
     def __init__(self, params_file: Path | None, overrides: Mapping[str, Mapping[str, Any]],
-                 *, executor_class: type[Executor] = SingleThreadedExecutor) -> None:
+                 *, executor_class: type[Executor] = SingleThreadedExecutor,
+                 quiet: bool = False) -> None:
         self.context = Context()
         rclpy.init(context=self.context)
         self.executor = executor_class(context=self.context)
@@ -144,6 +151,8 @@ class InProcessGraph:
                 node_class = getattr(importlib.import_module(module_name), class_name)
                 node = node_class(context=self.context,
                                   cli_args=ros_arguments(launch, params_file, overrides))
+                if quiet and launch.key != TUNER_KEY:
+                    node.get_logger().set_level(LoggingSeverity.WARN)
                 self.nodes.append(node)
                 self.executor.add_node(node)
         except BaseException:

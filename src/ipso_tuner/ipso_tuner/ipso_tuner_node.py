@@ -56,6 +56,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
+from rclpy.signals import install_signal_handlers, SignalHandlerOptions
 from rclpy.task import Future
 from std_srvs.srv import Trigger
 
@@ -64,7 +65,7 @@ from ipso_tuner.run_log import (AXES, GAIN_NAMES, Evaluation, GainBounds, Gains,
                                 write_checkpoint)
 from ipso_tuner.swarm import VARIANTS, GenerationRecord, SwarmOptimizer, SwarmOptions
 from ipso_tuner.tuner_config import TunerSettings
-from servo_axis_sim.param_spec import field_specs, spec
+from servo_axis_sim.param_spec import field_specs
 from servo_axis_sim.ros_parameters import (check_parameters, declare_dataclass_parameters,
                                            read_dataclass_parameters)
 from servo_axis_sim.trajectory_node import DATA_QOS
@@ -78,20 +79,6 @@ EARLY_RESULTS_KEPT = 64
 """Requested-window results kept that arrived before their request's answer was handled."""
 TRIP_MARKER = 'axis tripped'
 """Part of the evaluator's reason when an axis tripped in the window (docs/contour_eval.md)."""
-
-
-@dataclasses.dataclass(frozen=True)
-class RecoverySettings:
-    """Fault handling of the tuner; the field names are ROS parameters."""
-
-    resume: bool = dataclasses.field(default=False, metadata=spec(
-        'A Tune goal continues the run recorded in output_dir/checkpoint.json (optimizer '
-        'state, evaluations done) instead of starting a new one; without a checkpoint there '
-        'it starts a new run', ''))
-    reconnect_timeout: float = dataclasses.field(default=60.0, metadata=spec(
-        'Wall-clock time to keep waiting for a vanished axis node or evaluator (and trying '
-        'the evaluation again) before the evaluation is recorded as failed', 's',
-        0.01, 86400.0))
 
 
 def _axis_gains(gains: dict[str, float]) -> AxisGains:
@@ -141,7 +128,6 @@ class IpsoTunerNode(Node):
         super().__init__('ipso_tuner', **kwargs)
         declare_dataclass_parameters(self, TunerSettings())
         declare_dataclass_parameters(self, SwarmOptions())
-        declare_dataclass_parameters(self, RecoverySettings())
         for axis in AXES:
             declare_dataclass_parameters(self, GainBounds(), prefix=f'bounds.{axis}.')
         for axis in AXES:
@@ -203,9 +189,6 @@ class IpsoTunerNode(Node):
     def _settings(self) -> TunerSettings:
         return TunerSettings(**read_dataclass_parameters(self, TunerSettings))
 
-    def _recovery(self) -> RecoverySettings:
-        return RecoverySettings(**read_dataclass_parameters(self, RecoverySettings))
-
     def _options(self) -> SwarmOptions:
         return SwarmOptions(**read_dataclass_parameters(self, SwarmOptions))
 
@@ -226,8 +209,7 @@ class IpsoTunerNode(Node):
 
     def _check_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
         checks: list[tuple[type, Any, str]] = [(TunerSettings, TunerSettings(), ''),
-                                               (SwarmOptions, SwarmOptions(), ''),
-                                               (RecoverySettings, RecoverySettings(), '')]
+                                               (SwarmOptions, SwarmOptions(), '')]
         checks += [(GainBounds, GainBounds(), f'bounds.{axis}.') for axis in AXES]
         for cls, defaults, prefix in checks:
             result = check_parameters(parameters, cls, defaults, prefix=prefix)
@@ -357,7 +339,7 @@ class IpsoTunerNode(Node):
 
     async def _set_gains_reliably(self, gains: Gains, settings: TunerSettings) -> str:
         """Set ``gains``, waiting for vanished axes up to reconnect_timeout; why not, or ''."""
-        deadline = time.monotonic() + self._recovery().reconnect_timeout
+        deadline = time.monotonic() + self._settings().reconnect_timeout
         while True:
             refusal, silent = await self._set_gains(gains, settings.service_timeout)
             if refusal or not silent:
@@ -445,7 +427,7 @@ class IpsoTunerNode(Node):
         bounds = self._bounds()
         output_dir = Path(settings.output_dir or
                           Path('runs') / datetime.now().strftime('%Y%m%d-%H%M%S'))
-        checkpoint = read_checkpoint(output_dir) if self._recovery().resume else None
+        checkpoint = read_checkpoint(output_dir) if self._settings().resume else None
         if checkpoint is not None:
             return self._resume(goal_handle, settings, output_dir, checkpoint)
         solver = SwarmOptimizer(bounds_matrix(bounds), variant=settings.algorithm,
@@ -643,7 +625,7 @@ class IpsoTunerNode(Node):
             # No answer: a node died or is slow. Wait for the graph, then set and measure again.
             silent_attempts += 1
             now = time.monotonic()
-            deadline = deadline or now + self._recovery().reconnect_timeout
+            deadline = deadline or now + self._settings().reconnect_timeout
             if silent_attempts > settings.retries and now >= deadline:
                 return 'failed', f'{reason} (after {silent_attempts} attempts)', window_id, \
                     result
@@ -754,11 +736,13 @@ class IpsoTunerNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Run the tuner node until shutdown."""
-    rclpy.init(args=args)
+    # rclpy's signal handlers go in once the node is built: a Ctrl-C during start-up then
+    # raises KeyboardInterrupt here instead of shutting the context down under the constructor.
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     try:
-        # Constructed inside the try: a Ctrl-C during start-up is a clean exit too.
         node = IpsoTunerNode()
+        install_signal_handlers(SignalHandlerOptions.ALL)
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

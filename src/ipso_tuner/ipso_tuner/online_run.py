@@ -123,7 +123,7 @@ def _tune_in_graph(args: argparse.Namespace, out: Path, params_file: Path,
             params_file, overrides, install_base=outputs.install_base(),
             log_dir=out / 'node_logs')
     else:
-        graph = InProcessGraph(params_file, overrides)
+        graph = InProcessGraph(params_file, overrides, quiet=not args.verbose)
     recorder = None
     client = TuneClientNode(context=graph.context)
     try:

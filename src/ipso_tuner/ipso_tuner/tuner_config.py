@@ -67,6 +67,14 @@ class TunerSettings:
     autostart: bool = dataclasses.field(default=False, metadata=spec(
         'Start one tuning with the node\'s parameters as soon as the action server is up', '',
         read_only=True))
+    resume: bool = dataclasses.field(default=False, metadata=spec(
+        'A Tune goal continues the run recorded in output_dir/checkpoint.json (optimizer '
+        'state, evaluations done) instead of starting a new one; without a checkpoint there '
+        'it starts a new run', ''))
+    reconnect_timeout: float = dataclasses.field(default=60.0, metadata=spec(
+        'Wall-clock time to keep waiting for a vanished axis node or evaluator (and trying '
+        'the evaluation again) before the evaluation is recorded as failed', 's',
+        0.01, 86400.0))
 
 
 @dataclasses.dataclass(frozen=True)

@@ -90,6 +90,10 @@ def build_parser() -> argparse.ArgumentParser:
                             '(default: --fast)')
     speed.add_argument('--fast', action='store_true',
                        help='real_time_factor 0 with flow control (the default)')
+    online.add_argument('--verbose', action='store_true',
+                        help='show every node\'s info messages (in one process they are '
+                             'quiet but for the tuner\'s; with --processes they go to '
+                             'OUT/node_logs/)')
     online.add_argument('--processes', action='store_true',
                         help='start each node as its own OS process (what a launch file does)')
     online.add_argument('--record', type=Path, default=None, metavar='BAG_DIR',

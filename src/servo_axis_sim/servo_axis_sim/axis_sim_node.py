@@ -39,6 +39,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.signals import install_signal_handlers, SignalHandlerOptions
 from std_srvs.srv import Trigger
 
 from servo_axis_sim.axis_model import AxisParameters, AxisSimulator, AxisTrace
@@ -102,6 +103,9 @@ class AxisSimNode(Node):
         self._feedback = AxisFeedback(axis=axis)
         self._feedback.header.frame_id = axis
         self._publisher = self.create_publisher(AxisFeedback, 'axis_feedback', feedback_qos)
+        # Load the compiled stepping kernel now, not on the first setpoint block: a fresh
+        # process takes about 2 s for it, during which a real-time stream would be lost.
+        AxisSimulator(self._params).run(np.zeros(1), np.zeros(1), np.zeros(1))
         self.create_subscription(PathSetpoint, '/path_setpoint', self._on_setpoint, DATA_QOS)
         self.create_service(Trigger, '~/reset_trip', self._on_reset_trip)
 
@@ -244,11 +248,13 @@ class AxisSimNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Run one axis node until shutdown."""
-    rclpy.init(args=args)
+    # rclpy's signal handlers go in once the node is built: a Ctrl-C during start-up then
+    # raises KeyboardInterrupt here instead of shutting the context down under the constructor.
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     try:
-        # Constructed inside the try: a Ctrl-C during start-up is a clean exit too.
         node = AxisSimNode()
+        install_signal_handlers(SignalHandlerOptions.ALL)
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -35,6 +35,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import install_signal_handlers, SignalHandlerOptions
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from servo_axis_sim.param_spec import field_specs, spec
@@ -283,11 +284,13 @@ class TrajectoryNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Run the trajectory node until shutdown."""
-    rclpy.init(args=args)
+    # rclpy's signal handlers go in once the node is built: a Ctrl-C during start-up then
+    # raises KeyboardInterrupt here instead of shutting the context down under the constructor.
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     try:
-        # Constructed inside the try: a Ctrl-C during start-up is a clean exit too.
         node = TrajectoryNode()
+        install_signal_handlers(SignalHandlerOptions.ALL)
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
