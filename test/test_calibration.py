@@ -25,11 +25,6 @@ GOOD_CONTOUR = np.array([500.0, 0.045, 0.0, 500.0, 0.05, 0.0])
 """Near the smallest max contour error on the R = 25 mm circle (scripts/scan_fitness.py)."""
 
 EVALUATION_CIRCLE = CircleTrajectory(radius=25.0, feed=600.0)
-IDEAL = dict(compliant_screw=False, motor_coulomb_friction=0.0, motor_viscous_friction=0.0,
-             table_coulomb_friction=0.0, table_viscous_friction=0.0, current_loop_bandwidth=0.0,
-             torque_limit=0.0, motor_encoder_counts=0, scale_resolution=0.0,
-             measurement_noise=0.0, transport_delay=False, computation_delay=False)
-"""Every non-ideality of the axis switched off."""
 
 
 @pytest.fixture(scope='module')
@@ -39,11 +34,7 @@ def table():
 
 def paper_transfer_function(params: AxisParameters) -> signal.TransferFunction:
     """Return eq. 1-2, command to feedback, of an axis with its gains and feedforward."""
-    kvf, kaf = params.feedforward_gains()
-    kpp, kvp, kvi = params.kpp, params.kvp, params.kvi
-    numerator = np.trim_zeros([kaf, kvf * kvp, kvi * kvf + kvp * kpp, kpp * kvi], 'f')
-    denominator = [params.plant_constant(), kvp, kvi + kvp * kpp, kpp * kvi]
-    return signal.TransferFunction(numerator, denominator)
+    return signal.TransferFunction(*params.paper_transfer_function())
 
 
 def simulate_axis(params: AxisParameters, x, v, a):
@@ -60,7 +51,7 @@ def relative_rms(difference, reference):
                                          dict(feedforward_mode='manual', kvf=0.5, kaf=0.0)])
 @pytest.mark.parametrize('axis', ['x', 'y'])
 def test_1_ideal_plant_matches_the_paper_transfer_function(table, axis, feedforward):
-    params = dataclasses.replace(getattr(table, axis), **IDEAL, **feedforward)
+    params = dataclasses.replace(getattr(table, axis).ideal(), **feedforward)
     if params.feedforward_mode == 'manual':
         params = dataclasses.replace(params, kaf=0.5 * params.plant_constant())
     system = paper_transfer_function(params)
@@ -92,7 +83,7 @@ def test_2_ideal_plant_with_eq4_feedforward_tracks_the_circle(table):
     for params in (table.x, table.y):
         errors = {}
         for mode in ('paper', 'off'):
-            ideal = dataclasses.replace(params, **IDEAL, feedforward_mode=mode)
+            ideal = dataclasses.replace(params.ideal(), feedforward_mode=mode)
             name = 'x' if params is table.x else 'y'
             errors[mode] = simulate_axis(ideal, getattr(block, name), getattr(block, 'v' + name),
                                          getattr(block, 'a' + name))

@@ -1,5 +1,6 @@
 """``xy_tune``: online (in-process and as processes), offline, evaluate, on short runs."""
 
+import dataclasses
 import json
 import math
 import os
@@ -133,3 +134,50 @@ def test_a_malformed_params_file_fails_with_one_line(tmp_path, capsys):
                          '--out', str(tmp_path / 'out')]) == 2
     error = capsys.readouterr().err
     assert 'kpp' in error and 'Traceback' not in error
+
+
+def test_evaluate_on_the_ideal_plant_matches_the_paper_transfer_function(tmp_path):
+    from scipy import signal
+
+    from servo_axis_sim.table_config import load_table_config
+    from servo_axis_sim.trajectory import CircleTrajectory
+
+    out = tmp_path / 'ideal'
+    gains = [460.0, 0.03, 0.6, 460.0, 0.04, 0.56]
+    assert xy_tune.main(['evaluate', '--gains', *map(str, gains), '--plant', 'ideal',
+                         '--feedforward', 'off', '--radius', '5', '--feed', '1200',
+                         '--out', str(out)]) == 0
+    samples = np.loadtxt(out / 'samples.csv', delimiter=',', skiprows=1)
+    table = load_table_config()
+    circle = CircleTrajectory(radius=5.0, feed=1200.0)
+    first = int(round(samples[0, 0] / circle.sample_period))
+    stream = circle.samples(0, first + len(samples))
+    t = np.arange(first + len(samples)) * circle.sample_period
+    for column, (axis, params) in enumerate((('x', table.x), ('y', table.y))):
+        ideal = dataclasses.replace(params.ideal(), feedforward_mode='off',
+                                    kpp=gains[3 * column], kvp=gains[3 * column + 1],
+                                    kvi=gains[3 * column + 2])
+        command = getattr(stream, axis)
+        _, response, _ = signal.lsim(signal.TransferFunction(*ideal.paper_transfer_function()),
+                                     command - command[0], t)
+        expected = (command - command[0] - response)[first:]
+        simulated = samples[:, 1 + column] - samples[:, 3 + column]
+        difference = np.sqrt(np.mean((simulated - expected) ** 2))
+        assert difference < 0.05 * np.sqrt(np.mean(expected ** 2))
+
+
+def test_a_recorded_bag_holds_every_evaluation_and_redraws_the_report(small_circle, tmp_path):
+    from ipso_tuner.bag_recorder import read_bag
+
+    out, bag = tmp_path / 'run', tmp_path / 'bag'
+    assert xy_tune.main(['online', *SHORT, '--params-file', str(small_circle), '--out', str(out),
+                         '--record', str(bag)]) == 0
+    records = [json.loads(line) for line in (out / 'evaluations.jsonl').read_text().splitlines()]
+    messages = read_bag(bag)
+    recorded = messages['/evaluation_record']
+    assert [m.evaluation for _, m in recorded] == [r['evaluation'] for r in records]
+    assert [m.fitness for _, m in recorded] == pytest.approx(
+        [r['fitness_mm'] for r in records], nan_ok=True)
+    assert (bag / 'metadata.yaml').is_file()
+    assert xy_tune.main(['report', str(bag), '--out', str(tmp_path / 'report')]) == 0
+    assert (tmp_path / 'report' / 'fig3_best_fitness.png').stat().st_size > 10_000

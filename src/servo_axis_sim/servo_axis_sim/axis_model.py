@@ -36,7 +36,8 @@ stops integrating and holds until :meth:`AxisSimulator.reset`.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numba
 import numpy as np
@@ -63,6 +64,14 @@ TRIP_REASONS = (
 
 FEEDFORWARD_MODES = ('paper', 'off', 'manual')
 POSITION_FEEDBACK_SOURCES = ('linear_scale', 'motor_encoder')
+
+
+IDEAL_PLANT: dict[str, Any] = dict(
+    compliant_screw=False, motor_coulomb_friction=0.0, motor_viscous_friction=0.0,
+    table_coulomb_friction=0.0, table_viscous_friction=0.0, current_loop_bandwidth=0.0,
+    torque_limit=0.0, motor_encoder_counts=0, scale_resolution=0.0, measurement_noise=0.0,
+    transport_delay=False, computation_delay=False)
+"""Every non-ideality of the axis switched off: the rigid plant of the paper's eq. 1-2."""
 
 
 @dataclass(frozen=True)
@@ -193,6 +202,28 @@ class AxisParameters:
         if self.feedforward_mode == 'off':
             return 0.0, 0.0
         return self.kvf, self.kaf
+
+    def ideal(self) -> AxisParameters:
+        """Return these parameters with every non-ideality switched off (``IDEAL_PLANT``)."""
+        return replace(self, **IDEAL_PLANT)
+
+    def paper_transfer_function(self) -> tuple[list[float], list[float]]:
+        """
+        Return eq. 1-2, command to feedback, for these gains and feedforward.
+
+        Returns
+        -------
+        numerator, denominator : list of float
+            Polynomial coefficients in ``s``, highest power first (``scipy.signal`` order):
+            ``[A, B, C, D]`` and ``[E, F, G, H]`` of the paper, leading zeros of the
+            numerator removed.
+
+        """
+        kvf, kaf = self.feedforward_gains()
+        kpp, kvp, kvi = self.kpp, self.kvp, self.kvi
+        numerator = np.trim_zeros([kaf, kvf * kvp, kvi * kvf + kvp * kpp, kpp * kvi], 'f')
+        denominator = [self.plant_constant(), kvp, kvi + kvp * kpp, kpp * kvi]
+        return [float(c) for c in numerator], denominator
 
     def axial_mode_frequency(self) -> float:
         """Return the first axial (motor against table) natural frequency [Hz]."""
