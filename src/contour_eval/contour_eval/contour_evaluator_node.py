@@ -18,17 +18,15 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import rclpy
 from builtin_interfaces.msg import Time
 from interfaces_msgs.msg import AxisFeedback, AxisGains, ContourResult, PathSetpoint
 from interfaces_msgs.srv import RequestWindow
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rclpy.signals import install_signal_handlers, SignalHandlerOptions
 
 from contour_eval.window_assembler import (AssemblerConfig, CircleGeometry, GainTriple,
                                            RequestRefused, WindowAssembler, WindowResult)
+from servo_axis_sim.node_runner import spin_node
 from servo_axis_sim.param_spec import from_mapping, spec
 from servo_axis_sim.ros_parameters import (declare_dataclass_parameters,
                                            read_dataclass_parameters)
@@ -171,17 +169,4 @@ class ContourEvaluatorNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Run the contour evaluator node until shutdown."""
-    # rclpy's signal handlers go in once the node is built: a Ctrl-C during start-up then
-    # raises KeyboardInterrupt here instead of shutting the context down under the constructor.
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    node = None
-    try:
-        node = ContourEvaluatorNode()
-        install_signal_handlers(SignalHandlerOptions.ALL)
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    spin_node(ContourEvaluatorNode, args)

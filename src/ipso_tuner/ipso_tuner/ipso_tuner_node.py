@@ -43,7 +43,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import rclpy
 from interfaces_msgs.action import Tune
 from interfaces_msgs.msg import AxisGains, ContourResult, EvaluationRecord
 from interfaces_msgs.srv import RequestWindow
@@ -52,11 +51,9 @@ from rclpy.action import ActionClient, ActionServer, CancelResponse, GoalRespons
 from rclpy.action.server import ServerGoalHandle
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
-from rclpy.signals import install_signal_handlers, SignalHandlerOptions
 from rclpy.task import Future
 from std_srvs.srv import Trigger
 
@@ -65,6 +62,7 @@ from ipso_tuner.run_log import (AXES, GAIN_NAMES, Evaluation, GainBounds, Gains,
                                 write_checkpoint)
 from ipso_tuner.swarm import VARIANTS, GenerationRecord, SwarmOptimizer, SwarmOptions
 from ipso_tuner.tuner_config import TunerSettings
+from servo_axis_sim.node_runner import spin_node
 from servo_axis_sim.param_spec import field_specs
 from servo_axis_sim.ros_parameters import (check_parameters, declare_dataclass_parameters,
                                            read_dataclass_parameters)
@@ -736,17 +734,4 @@ class IpsoTunerNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Run the tuner node until shutdown."""
-    # rclpy's signal handlers go in once the node is built: a Ctrl-C during start-up then
-    # raises KeyboardInterrupt here instead of shutting the context down under the constructor.
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    node = None
-    try:
-        node = IpsoTunerNode()
-        install_signal_handlers(SignalHandlerOptions.ALL)
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    spin_node(IpsoTunerNode, args)

@@ -144,14 +144,8 @@ def run(args: argparse.Namespace) -> int:
                                 resume=args.resume is not None and index == 0))
         finally:
             progress.close()
-        print(f'{variant}: best fitness {results[-1]["best"]["fitness_mm"]:.6g} mm after '
-              f'{results[-1]["evaluations"]} evaluations, {results[-1]["wall_time_s"]:.1f} s '
-              f'wall ({results[-1]["simulated_time_s"]:.1f} s simulated)')
-    if not args.no_figures:
-        outputs.finish_run(out, results[0], params_file,
-                           compare=results[1] if len(results) > 1 else None)
-    outputs.print_summary(out, results[0])
-    return 0 if all(r['best'] is not None for r in results) else 1
+        outputs.print_run_line(variant, results[-1])
+    return outputs.conclude(out, results, params_file, figures=not args.no_figures)
 
 
 def _evaluation_table(args: argparse.Namespace) -> TableConfig:

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import signal
 import sys
 import time
@@ -221,12 +220,5 @@ def run(args: argparse.Namespace) -> int:
             print(f'xy_tune online: error: {error} (run directory {run_out}; '
                   f'continue it with --resume {run_out})', file=sys.stderr)
             return 1
-        best = results[-1]['best']['fitness_mm']
-        print(f'{variant}: best fitness {best:.6g} mm after {results[-1]["evaluations"]} '
-              f'evaluations, {results[-1]["wall_time_s"]:.1f} s wall '
-              f'({results[-1]["simulated_time_s"]:.1f} s simulated)')
-    if not args.no_figures:
-        outputs.finish_run(out, results[0], params_file,
-                           compare=results[1] if len(results) > 1 else None)
-    outputs.print_summary(out, results[0])
-    return 0 if all(math.isfinite(r['best']['fitness_mm'] or math.nan) for r in results) else 1
+        outputs.print_run_line(variant, results[-1])
+    return outputs.conclude(out, results, params_file, figures=not args.no_figures)

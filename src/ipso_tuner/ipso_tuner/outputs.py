@@ -220,6 +220,48 @@ def report_command(source: Path, out: Path | None) -> int:
     return 0
 
 
+def print_run_line(variant: str, result: dict[str, Any], stream: TextIO | None = None) -> None:
+    """Print one line: the variant's best fitness, evaluations, wall and simulated time."""
+    stream = stream if stream is not None else sys.stdout
+    best = result['best']['fitness_mm'] if result.get('best') else None
+    best_text = f'{best:.6g} mm' if best is not None else 'none feasible'
+    simulated = result.get('simulated_time_s') or 0.0
+    stream.write(f'{variant}: best fitness {best_text} after {result["evaluations"]} '
+                 f'evaluations, {result["wall_time_s"]:.1f} s wall ({simulated:.1f} s '
+                 f'simulated)\n')
+
+
+def conclude(out: Path, results: list[dict[str, Any]], params_file: Path, *,
+             figures: bool) -> int:
+    """
+    Draw the figures (unless ``figures`` is false), print Table 2; return the exit code.
+
+    Parameters
+    ----------
+    out : Path
+        The run directory of ``results[0]``.
+    results : list of dict
+        The run's ``result.json`` and, with ``--compare``, the other variant's.
+    params_file : Path
+        The table the runs used.
+    figures : bool
+        Evaluate the before/after circles and draw the figures.
+
+    Returns
+    -------
+    int
+        0 when every run found a feasible best, else 1.
+
+    """
+    if not all(r.get('best') for r in results):
+        return 1
+    if figures:
+        finish_run(out, results[0], params_file,
+                   compare=results[1] if len(results) > 1 else None)
+    print_summary(out, results[0])
+    return 0
+
+
 def print_summary(out: Path, result: dict[str, Any], stream: TextIO | None = None) -> None:
     """Print Table 2 (gains before/after) and the fitness and contour error before/after."""
     stream = stream if stream is not None else sys.stdout

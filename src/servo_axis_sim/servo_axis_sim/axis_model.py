@@ -43,7 +43,7 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from servo_axis_sim.param_spec import check_value, field_specs, spec
+from servo_axis_sim.param_spec import check_value, field_specs, spec, validate_fields
 
 FloatArray = NDArray[np.float64]
 
@@ -170,15 +170,7 @@ class AxisParameters:
 
     def __post_init__(self) -> None:
         """Validate every field against its spec (ints given for floats are converted)."""
-        for name, (fld, param) in field_specs(type(self)).items():
-            value = getattr(self, name)
-            if isinstance(fld.default, float) and isinstance(value, int) \
-                    and not isinstance(value, bool):
-                value = float(value)
-                object.__setattr__(self, name, value)
-            reason = check_value(name, param, value, fld.default)
-            if reason:
-                raise ValueError(reason)
+        validate_fields(self)
 
     @property
     def transmission_ratio(self) -> float:

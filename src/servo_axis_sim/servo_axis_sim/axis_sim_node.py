@@ -32,17 +32,15 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import rclpy
 from interfaces_msgs.msg import AxisFeedback, AxisGains, PathSetpoint
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rclpy.signals import install_signal_handlers, SignalHandlerOptions
 from std_srvs.srv import Trigger
 
 from servo_axis_sim.axis_model import AxisParameters, AxisSimulator, AxisTrace
+from servo_axis_sim.node_runner import spin_node
 from servo_axis_sim.param_spec import field_specs, from_mapping, spec
 from servo_axis_sim.ros_parameters import (check_parameters, declare_dataclass_parameters,
                                            read_dataclass_parameters)
@@ -248,17 +246,4 @@ class AxisSimNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Run one axis node until shutdown."""
-    # rclpy's signal handlers go in once the node is built: a Ctrl-C during start-up then
-    # raises KeyboardInterrupt here instead of shutting the context down under the constructor.
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    node = None
-    try:
-        node = AxisSimNode()
-        install_signal_handlers(SignalHandlerOptions.ALL)
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    spin_node(AxisSimNode, args)

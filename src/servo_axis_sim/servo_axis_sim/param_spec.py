@@ -190,6 +190,30 @@ def from_mapping(cls: type[T], values: Mapping[str, Any], *, base: T | None = No
     return dataclasses.replace(base, **changes)
 
 
+def validate_fields(instance: Any) -> None:
+    """
+    Check every specified field of a frozen dataclass instance, from its ``__post_init__``.
+
+    An int given for a float field is converted in place (YAML and ``-p`` give ``1`` for
+    ``1.0``).
+
+    Raises
+    ------
+    ValueError
+        Naming the first inadmissible field and the reason.
+
+    """
+    for name, (fld, param) in field_specs(type(instance)).items():
+        value = getattr(instance, name)
+        if isinstance(fld.default, float) and isinstance(value, int) \
+                and not isinstance(value, bool):
+            value = float(value)
+            object.__setattr__(instance, name, value)
+        reason = check_value(name, param, value, fld.default)
+        if reason:
+            raise ValueError(reason)
+
+
 def to_mapping(instance: Any) -> dict[str, Any]:
     """Return the specified fields of a dataclass instance as plain Python values."""
     return {name: getattr(instance, name) for name in field_specs(type(instance))}

@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
-from servo_axis_sim.param_spec import check_value, field_specs, spec
+from servo_axis_sim.param_spec import spec, validate_fields
 
 MIN_SAMPLES_PER_PERIOD = 8
 """Fewest samples per circle period accepted (coarser is not a circle any more)."""
@@ -99,15 +99,7 @@ class CircleTrajectory:
 
     def __post_init__(self) -> None:
         """Validate every field against its spec and the period against its minimum."""
-        for name, (fld, param) in field_specs(type(self)).items():
-            value = getattr(self, name)
-            if isinstance(fld.default, float) and isinstance(value, int) \
-                    and not isinstance(value, bool):
-                value = float(value)
-                object.__setattr__(self, name, value)
-            reason = check_value(name, param, value, fld.default)
-            if reason:
-                raise ValueError(reason)
+        validate_fields(self)
         if self.samples_per_period < MIN_SAMPLES_PER_PERIOD:
             raise ValueError(
                 f'one circle period would be only {self.samples_per_period} samples '

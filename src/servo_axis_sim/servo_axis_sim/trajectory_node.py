@@ -26,18 +26,16 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import rclpy
 from builtin_interfaces.msg import Time
 from interfaces_msgs.msg import AxisFeedback, PathSetpoint
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import install_signal_handlers, SignalHandlerOptions
 from rosgraph_msgs.msg import Clock as ClockMsg
 
+from servo_axis_sim.node_runner import spin_node
 from servo_axis_sim.param_spec import field_specs, spec
 from servo_axis_sim.ros_parameters import (check_parameters, declare_dataclass_parameters,
                                            read_dataclass_parameters)
@@ -284,17 +282,4 @@ class TrajectoryNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Run the trajectory node until shutdown."""
-    # rclpy's signal handlers go in once the node is built: a Ctrl-C during start-up then
-    # raises KeyboardInterrupt here instead of shutting the context down under the constructor.
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    node = None
-    try:
-        node = TrajectoryNode()
-        install_signal_handlers(SignalHandlerOptions.ALL)
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    spin_node(TrajectoryNode, args)
