@@ -185,7 +185,8 @@ def stream_statistics(table: np.ndarray, sample_period_s: float) -> dict[str, An
         'schedule_lag_ms': percentiles_ms((lag_ns - lag_ns.min()) * 1e-6)}
 
 
-def measure_real_time(seconds: float, params_file: Path, work: Path) -> dict[str, Any]:
+def measure_real_time(seconds: float, params_file: Path, work: Path,
+                      samples_per_message: int = 1) -> dict[str, Any]:
     """
     Run the process graph at real_time_factor 1 and measure the streams and the CPU.
 
@@ -215,7 +216,8 @@ def measure_real_time(seconds: float, params_file: Path, work: Path) -> dict[str
     from servo_axis_sim.table_config import load_table_config
 
     sample_period = load_table_config(params_file).trajectory.sample_period
-    overrides = {'/trajectory': {'real_time_factor': 1.0, 'samples_per_message': 1}}
+    overrides = {'/trajectory': {'real_time_factor': 1.0,
+                                 'samples_per_message': samples_per_message}}
     graph = ProcessGraph(params_file, overrides, install_base=outputs.install_base(),
                          log_dir=work / 'node_logs')
     # EventsExecutor: far less overhead per message than the SingleThreadedExecutor (~10x in a
@@ -349,7 +351,8 @@ def real_time_section(rt: dict[str, Any]) -> list[str]:
     setpoint = rt['streams']['/path_setpoint']
     lost = sum(stream['lost_samples'] for stream in rt['streams'].values())
     lines = [
-        f'## 1. Real time: `real_time_factor: 1`, 1 sample per message, {rt["seconds"]:.1f} s',
+        f'## 1. Real time: `real_time_factor: 1`, {rt["samples_per_message"]} sample(s) per '
+        f'message, {rt["seconds"]:.1f} s',
         '',
         'Graph as OS processes (`ProcessGraph`: trajectory, axis_sim x and y, contour_evaluator '
         'and the idle ipso_tuner, as `xy_tune online --processes` starts them). Arrival time = '
@@ -489,9 +492,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     runs: dict[str, dict[str, Any]] = {}
     if not args.skip_online:
         print(f'1. real time, {args.realtime_seconds:.0f} s ...', flush=True)
-        rt = measure_real_time(args.realtime_seconds, params_file, work / 'realtime')
-        summary['real_time'] = rt
-        sections += real_time_section(rt)
+        for block in (1, 10):
+            rt = measure_real_time(args.realtime_seconds, params_file,
+                                   work / f'realtime_{block}', samples_per_message=block)
+            rt['samples_per_message'] = block
+            summary[f'real_time_{block}'] = rt
+            sections += real_time_section(rt)
         print('\n'.join(sections), flush=True)
         print('2. online --fast, in-process, with figures ...', flush=True)
         runs['online, in-process'] = run_xy_tune(
