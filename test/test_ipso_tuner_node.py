@@ -18,17 +18,16 @@ from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
 from contour_eval.contour_evaluator_node import ContourEvaluatorNode  # noqa: E402
 from ipso_tuner.ipso_tuner_node import IpsoTunerNode  # noqa: E402
 from ipso_tuner.run_log import GAIN_NAMES  # noqa: E402
+from graph_client import SpinningClient  # noqa: E402
 from servo_axis_sim.axis_sim_node import AxisSimNode  # noqa: E402
 from servo_axis_sim.trajectory_node import DATA_QOS, TrajectoryNode  # noqa: E402
 
 # A small fast circle: R = 2 mm at 2400 mm/min is a 0.31 s period (314 samples).
 CIRCLE = {'radius': 2.0, 'feed': 2400.0, 'lead_in_time': 0.1}
 INITIAL = {'x': (460.0, 0.03, 0.6), 'y': (460.0, 0.04, 0.56)}
-# Bounds every spin loop, so a broken graph fails the test instead of hanging it.
-MAX_SPINS = 400000
 
 
-class Graph:
+class Graph(SpinningClient):
     """Trajectory, both axes, evaluator and tuner on one executor, plus a client node."""
 
     def __init__(self, context, tmp_path, **tuner_parameters):
@@ -62,36 +61,14 @@ class Graph:
         for node in self.nodes:
             self.executor.add_node(node)
 
-    def spin_until(self, condition):
-        """Spin until ``condition()`` is true; fail after MAX_SPINS."""
-        for _ in range(MAX_SPINS):
-            if condition():
-                return
-            self.executor.spin_once(timeout_sec=0.01)
-        pytest.fail('the graph did not get there')
-
-    def call(self, future):
-        """Spin until ``future`` is done and return its result."""
-        self.spin_until(future.done)
-        return future.result()
-
     def send_goal(self, **goal):
-        """Send a Tune goal; return its accepted goal handle."""
-        self.spin_until(lambda: self.action.server_is_ready())
-        handle = self.call(self.action.send_goal_async(
-            Tune.Goal(seed=goal.pop('seed', -1), **goal),
-            feedback_callback=lambda message: self.feedback.append(message.feedback)))
-        assert handle.accepted
-        return handle
+        """Send a Tune goal that records its feedback; return its accepted goal handle."""
+        return self.send_tune_goal(
+            feedback_callback=lambda message: self.feedback.append(message.feedback), **goal)
 
     def axis_gains(self):
         """Return the gains the axis nodes hold: axis -> (kpp, kvp, kvi)."""
-        gains = {}
-        for axis, client in self.axis_parameters.items():
-            self.spin_until(client.services_are_ready)
-            response = self.call(client.get_parameters(list(GAIN_NAMES)))
-            gains[axis] = tuple(value.double_value for value in response.values)
-        return gains
+        return self.read_axis_gains(self.axis_parameters)
 
     def set_tuner_parameters(self, **values):
         """Set tuner parameters one by one; return the SetParametersResult of each."""

@@ -19,17 +19,16 @@ from interfaces_msgs.msg import AxisFeedback, ContourResult  # noqa: E402
 from rclpy.action import ActionClient  # noqa: E402
 from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
 
+from graph_client import SpinningClient  # noqa: E402
 from ipso_tuner.graph import InProcessGraph  # noqa: E402
 from ipso_tuner.run_log import GAIN_NAMES  # noqa: E402
 from servo_axis_sim.trajectory_node import DATA_QOS  # noqa: E402
 from test_xy_tune import small_circle  # noqa: E402, F401 - the module-scoped fixture
 
-MAX_SPINS = 200000
-"""Bounds every spin loop, so a broken graph fails the test instead of hanging it."""
 FAST = {'real_time_factor': 0.0, 'samples_per_message': 10}
 
 
-class GraphClient:
+class GraphClient(SpinningClient):
     """The graph plus a client: Tune goals, axis gains, the results and feedback it saw."""
 
     def __init__(self, params_file, overrides):
@@ -53,35 +52,19 @@ class GraphClient:
             self.graph.shutdown()
             raise
 
-    def spin_until(self, condition):
-        """Spin until ``condition()``; fail after MAX_SPINS."""
-        for _ in range(MAX_SPINS):
-            if condition():
-                return
-            self.graph.executor.spin_once(timeout_sec=0.01)
-        pytest.fail('the graph did not get there')
-
-    def call(self, future):
-        """Spin until ``future`` is done; return its result."""
-        self.spin_until(future.done)
-        return future.result()
+    @property
+    def executor(self):
+        """The graph's executor, which also spins the client node."""
+        return self.graph.executor
 
     def tune(self, **goal):
         """Send a Tune goal; return its handle."""
-        self.spin_until(self.action.server_is_ready)
-        handle = self.call(self.action.send_goal_async(Tune.Goal(seed=goal.pop('seed', -1),
-                                                                 **goal)))
-        assert handle.accepted
-        return handle
+        return self.send_tune_goal(**goal)
 
     def axis_gains(self):
         """Return the gains the axis nodes hold: {axis: {gain: value}}."""
-        gains = {}
-        for axis, client in self.axes.items():
-            self.spin_until(client.services_are_ready)
-            values = self.call(client.get_parameters(list(GAIN_NAMES))).values
-            gains[axis] = {g: v.double_value for g, v in zip(GAIN_NAMES, values)}
-        return gains
+        return {axis: dict(zip(GAIN_NAMES, gains))
+                for axis, gains in self.read_axis_gains(self.axes).items()}
 
     def close(self):
         """Destroy the client node and the whole graph."""

@@ -27,10 +27,6 @@ import yaml
 from ipso_tuner.outputs import EVALUATION_FEED_MM_MIN, EVALUATION_RADIUS_MM
 
 
-class UsageError(Exception):
-    """A bad argument or input file: reported in one line, exit code 2."""
-
-
 def _positive_int(text: str) -> int:
     value = int(text)
     if value < 1:
@@ -143,7 +139,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return offline_run.evaluate(args)
         from ipso_tuner import outputs
         return outputs.report_command(args.source, args.out)
-    except (UsageError, ValueError, OSError, yaml.YAMLError) as error:
+    except (ValueError, OSError, yaml.YAMLError) as error:
         # A bad argument or input file (also one that is no file, or not YAML): one line.
         print(f'xy_tune {args.command}: error: {error}', file=sys.stderr)
         return 2
