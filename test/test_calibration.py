@@ -104,6 +104,24 @@ def test_3_before_gains_reversal_glitch_on_the_default_table(table):
     assert float(metrics.contour_error_max[0]) == pytest.approx(near.max())
 
 
+SOFT = np.array([100.0, 0.02, 0.2, 100.0, 0.02, 0.2])
+"""Low gains inside the paper's bounds: a soft cascade with a large reversal glitch."""
+
+
+@pytest.mark.parametrize('gains', [BEFORE, SOFT], ids=['before', 'soft'])
+def test_3_reversal_peak_is_the_quasi_static_servo_stiffness_estimate(table, gains):
+    # Why target 3's 5-50 um cannot hold on this plant with eq. 4 feedforward: the only
+    # following error left at 10 mm/s is the friction step at the reversals over the
+    # cascade's stiffness (docs/plant.md §4), and the simulator agrees with that estimate.
+    run = simulate_circle(table, gains, EVALUATION_CIRCLE)
+    metrics = evaluate_contour(run.x_ref, run.y_ref, run.x_feedback, run.y_feedback,
+                               run.center, run.radius)
+    for axis, peak, axis_gains in (('x', metrics.follow_error_max_x, gains[:3]),
+                                   ('y', metrics.follow_error_max_y, gains[3:])):
+        estimate = getattr(table, axis).reversal_following_error(*axis_gains)
+        assert float(peak[0]) == pytest.approx(estimate, rel=0.1)
+
+
 @pytest.mark.parametrize('variant', [{'transport_delay': True}, {'feedforward_mode': 'off'}])
 def test_3_before_gains_following_error_in_the_order_of_the_paper(table, variant):
     # With eq. 4 feedforward and the stiff loops the paper's gains imply, the default table

@@ -230,6 +230,45 @@ class AxisParameters:
         gain = self.kvp if kvp is None else kvp
         return gain / self.plant_constant() / (2.0 * math.pi)
 
+    def reversal_torque_step(self) -> float:
+        """
+        Return the Coulomb friction step at a velocity reversal, seen at the motor [N*m].
+
+        Motor and table Coulomb friction change sign together: ``2 (Tc_m + rg Fc_t)``. The
+        Stribeck excess is left out: it lasts only while the speed is below
+        ``stribeck_velocity``.
+        """
+        rg_m = self.transmission_ratio * 1e-3
+        return 2.0 * (self.motor_coulomb_friction + rg_m * self.table_coulomb_friction)
+
+    def reversal_following_error(self, kpp: float | None = None, kvp: float | None = None,
+                                 kvi: float | None = None) -> float:
+        """
+        Return the quasi-static estimate of the following-error peak at a reversal [mm].
+
+        At a reversal the friction torque steps by :meth:`reversal_torque_step`. Until the
+        velocity integrator has taken it over (``kvi / kvp`` is only 10-20 1/s with the
+        paper's gains), the position error alone must produce that torque through the
+        cascade's stiffness at standstill, ``Kt (kvp kpp + kvi)`` [N*m/mm]: the P position
+        loop feeding the PI velocity loop, whose integral of the velocity error is itself a
+        position error. Hence ``e = dT / (Kt (kvp kpp + kvi))`` (``docs/plant.md`` §4).
+
+        Parameters
+        ----------
+        kpp, kvp, kvi : float, optional
+            Gains [1/s, V*s/mm, V/mm]; ``None`` takes this axis's own.
+
+        Returns
+        -------
+        float
+            Estimated peak following error [mm].
+
+        """
+        kpp = self.kpp if kpp is None else kpp
+        kvp = self.kvp if kvp is None else kvp
+        kvi = self.kvi if kvi is None else kvi
+        return self.reversal_torque_step() / (self.torque_constant * (kvp * kpp + kvi))
+
     @property
     def gain_limits(self) -> FloatArray:
         """Hard safety limits of ``[kpp, kvp, kvi]``, shape (3, 2): rows of ``(low, high)``."""
