@@ -51,6 +51,7 @@ from rclpy.action import ActionClient, ActionServer, CancelResponse, GoalRespons
 from rclpy.action.server import ServerGoalHandle
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.clock import Clock, ClockType
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
@@ -734,4 +735,6 @@ class IpsoTunerNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Run the tuner node until shutdown."""
-    spin_node(IpsoTunerNode, args)
+    # A few messages per second: the experimental EventsExecutor buys nothing here, and the
+    # action server, coroutines and reentrant callbacks are proven on the Python executor.
+    spin_node(IpsoTunerNode, args, executor_class=SingleThreadedExecutor)

@@ -2,15 +2,22 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 import signal
 
 import rclpy
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import Executor, ExternalShutdownException
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.signals import install_signal_handlers, SignalHandlerOptions
 
+SHUTDOWN_POLL_PERIOD = 0.2
+"""Longest wait of one ``spin_once`` [s]: the ``EventsExecutor`` does not return from an
+unbounded wait when rclpy's SIGINT handler shuts the context down, a bounded one does."""
 
-def spin_node(node_class: type[Node], args: list[str] | None = None) -> None:
+
+def spin_node(node_class: type[Node], args: list[str] | None = None, *,
+              executor_class: Callable[..., Executor] = EventsExecutor) -> None:
     """
     Build ``node_class`` and spin it until Ctrl-C or an external shutdown.
 
@@ -27,6 +34,12 @@ def spin_node(node_class: type[Node], args: list[str] | None = None) -> None:
         ``args``).
     args : list of str, optional
         Command-line arguments for ``rclpy.init`` (``sys.argv`` when None).
+    executor_class : callable, optional
+        Builds the executor from ``context=``. The default, rclpy's C++
+        ``EventsExecutor``, costs a fraction of the CPU per message of the Python
+        ``SingleThreadedExecutor`` (``docs/performance.md``), which the 1 kHz data-plane
+        nodes need; a node whose callbacks are coroutines passes
+        ``SingleThreadedExecutor``.
 
     """
     interrupted: list[int] = []
@@ -39,7 +52,10 @@ def spin_node(node_class: type[Node], args: list[str] | None = None) -> None:
         if interrupted:
             return
         install_signal_handlers(SignalHandlerOptions.ALL)
-        rclpy.spin(node)
+        executor = executor_class(context=node.context)
+        executor.add_node(node)
+        while node.context.ok():
+            executor.spin_once(timeout_sec=SHUTDOWN_POLL_PERIOD)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
