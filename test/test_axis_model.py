@@ -34,6 +34,9 @@ def test_parameters_refuse_out_of_range_values():
         AxisParameters(table_mass=-1.0)
     with pytest.raises(ValueError, match='position_feedback'):
         AxisParameters(position_feedback='tachometer')
+    # An unquoted `feedforward_mode: off` in a YAML parameters file arrives as False.
+    with pytest.raises(ValueError, match="feedforward_mode .* quote the value"):
+        AxisParameters(feedforward_mode=False)
 
 
 def test_batch_and_single_axis_stepping_are_identical():

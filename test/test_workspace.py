@@ -73,6 +73,38 @@ def test_node_starts_and_shuts_down_cleanly_on_sigint(executable, ros_context):
             process.communicate()
 
 
+# Executable -> a parameter override outside its descriptor's range.
+OUT_OF_RANGE = {
+    'trajectory': ('radius:=-1.0', 'radius'),
+    'axis_sim': ('kpp:=4600.0', 'kpp'),
+    'contour_evaluator': ('max_pending_requests:=0', 'max_pending_requests'),
+    'ipso_tuner': ('generations:=0', 'generations'),
+}
+
+
+@pytest.mark.parametrize('executable', list(NODES))
+def test_node_refuses_an_out_of_range_parameter_at_start_up_in_one_line(executable):
+    package, _, _, ros_args = NODES[executable]
+    override, name = OUT_OF_RANGE[executable]
+    command = [str(INSTALL / package / 'lib' / package / executable), '--ros-args', *ros_args,
+               '-p', override]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 1, result.stdout + result.stderr
+    assert 'Traceback' not in result.stderr, result.stderr
+    assert 'cannot start' in result.stderr and name in result.stderr, result.stderr
+
+
+def test_node_refuses_a_params_file_that_is_not_yaml_in_one_line(tmp_path):
+    params_file = tmp_path / 'broken.yaml'
+    params_file.write_text('/x/axis_sim:\n  ros__parameters:\n    kpp: [1,\n')
+    command = [str(INSTALL / 'servo_axis_sim' / 'lib' / 'servo_axis_sim' / 'axis_sim'),
+               '--ros-args', '--params-file', str(params_file)]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 1, result.stdout + result.stderr
+    assert 'Traceback' not in result.stderr, result.stderr
+    assert 'cannot start' in result.stderr and 'broken.yaml' in result.stderr, result.stderr
+
+
 def test_interfaces_round_trip_through_a_publisher_and_subscriber(ros_context):
     import rclpy
     from rclpy.executors import SingleThreadedExecutor

@@ -6,8 +6,10 @@ from collections.abc import Callable
 import signal
 
 import rclpy
+from rclpy.exceptions import ParameterException
 from rclpy.executors import Executor, ExternalShutdownException
 from rclpy.experimental import EventsExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.signals import install_signal_handlers, SignalHandlerOptions
 
@@ -38,16 +40,31 @@ def spin_node(node_class: type[Node], args: list[str] | None = None, *,
         Builds the executor from ``context=``. The default, rclpy's C++
         ``EventsExecutor``, costs a fraction of the CPU per message of the Python
         ``SingleThreadedExecutor`` (``docs/performance.md``), which the 1 kHz data-plane
-        nodes need; a node whose callbacks are coroutines passes
-        ``SingleThreadedExecutor``.
+        nodes need.
+
+    Raises
+    ------
+    SystemExit
+        With status 1 when rcl cannot parse the arguments (a ``--params-file`` that is not
+        valid YAML) or the node refuses its parameters at start-up (a value out of range or
+        of the wrong type): the reason is logged in one line instead of a traceback.
 
     """
     interrupted: list[int] = []
     default_handler = signal.signal(signal.SIGINT, lambda number, _: interrupted.append(number))
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    logger = rclpy.logging.get_logger(node_class.__name__)
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except _rclpy.RCLError as failure:  # e.g. a --params-file that is not valid YAML
+        logger.fatal(f'cannot start: {failure}')
+        raise SystemExit(1) from failure
     node = None
     try:
-        node = node_class()
+        try:
+            node = node_class()
+        except (ParameterException, ValueError) as refusal:
+            logger.fatal(f'cannot start: {refusal}')
+            raise SystemExit(1) from refusal
         signal.signal(signal.SIGINT, default_handler)
         if interrupted:
             return

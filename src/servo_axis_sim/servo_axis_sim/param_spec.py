@@ -117,6 +117,11 @@ def check_value(name: str, param: ParamSpec, value: Any, expected: Any) -> str |
     if isinstance(expected, bool):
         return None if isinstance(value, bool) else f'{name} must be true or false'
     if isinstance(expected, str):
+        if isinstance(value, bool):
+            # YAML 1.1 (rcl's parameter files, ros2 param set) reads unquoted off/on/no/yes
+            # as booleans, and feedforward_mode has the choice 'off'.
+            return (f'{name} must be a string, got the boolean {value}: YAML reads unquoted '
+                    "off/on/no/yes as booleans, quote the value (e.g. 'off')")
         if not isinstance(value, str):
             return f'{name} must be a string'
         if param.choices and value not in param.choices:
