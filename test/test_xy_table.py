@@ -27,6 +27,12 @@ def test_default_config_loads_and_y_is_heavier(table):
     assert (table.trajectory.radius, table.trajectory.feed) == (10.0, 600.0)
 
 
+def test_node_and_core_defaults_are_the_x_axis_of_the_default_table(table):
+    # `ros2 run servo_axis_sim axis_sim` without a params file simulates the table's X axis.
+    assert AxisParameters() == table.x
+    assert CircleTrajectory() == table.trajectory
+
+
 def test_circle_run_shapes_and_window(table):
     run = simulate_circle(table, [BEFORE, BEFORE], SMALL_CIRCLE, settle_time=0.02, periods=2)
     n = 2 * SMALL_CIRCLE.samples_per_period

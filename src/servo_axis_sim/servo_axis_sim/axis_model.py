@@ -104,7 +104,7 @@ class AxisParameters:
     # Mechanics.
     motor_inertia: float = field(default=1.0e-3, metadata=spec(
         'Rotor inertia of the servo motor (with coupling)', 'kg*m^2', 1e-6, 1.0))
-    screw_inertia: float = field(default=8.0e-4, metadata=spec(
+    screw_inertia: float = field(default=8.1e-4, metadata=spec(
         'Ball screw inertia (on the motor side of the axial spring)', 'kg*m^2', 0.0, 1.0))
     table_mass: float = field(default=150.0, metadata=spec(
         'Moving mass driven by the nut (table, or table plus the axis it carries)', 'kg',
@@ -146,7 +146,7 @@ class AxisParameters:
         'Apply the drive output one loop cycle after the measurement it is computed from'))
     loop_rate_multiple: int = field(default=8, metadata=spec(
         'Drive position/velocity loop rate as a multiple of the command rate', '-', 1, 64))
-    position_feedback: str = field(default='linear_scale', metadata=spec(
+    position_feedback: str = field(default='motor_encoder', metadata=spec(
         'Position loop feedback: linear_scale (table) or motor_encoder (velocity loop always '
         'uses the motor encoder)', '', choices=POSITION_FEEDBACK_SOURCES))
     motor_encoder_counts: int = field(default=1048576, metadata=spec(
@@ -156,7 +156,7 @@ class AxisParameters:
     measurement_noise: float = field(default=0.0, metadata=spec(
         'Standard deviation of Gaussian noise on the position feedback reading', 'mm',
         0.0, 0.1))
-    transport_delay: bool = field(default=True, metadata=spec(
+    transport_delay: bool = field(default=False, metadata=spec(
         'Apply each command sample one command period late (fieldbus cycle delay)'))
     # Following-error monitor.
     max_following_error: float = field(default=1.0, metadata=spec(
@@ -165,7 +165,7 @@ class AxisParameters:
         'Runaway monitor: largest admissible motor speed, as table speed', 'mm/s', 1.0, 1e5))
     max_saturation_time: float = field(default=0.2, metadata=spec(
         'Longest time the drive output may stay saturated', 's', 1e-3, 100.0))
-    seed: int = field(default=0, metadata=spec(
+    seed: int = field(default=1, metadata=spec(
         'Seed of the measurement-noise generator (used by the node)', '-', 0, 2 ** 31 - 1))
 
     def __post_init__(self) -> None:
