@@ -20,7 +20,7 @@
     table_mass: 150.0           # [kg] table + workpiece fixture (assumed)
     screw_lead: 10.0            # [mm] cat.: 10 mm lead ball screw (rg = 1.59 mm/rad)
     compliant_screw: true       # two-mass motor/screw - table model (EA2001 structure + axial mode)
-    axial_stiffness: 150.0      # [N/um] cat.: screw (fixed-supported, 1 m) + nut + thrust bearing in series
+    axial_stiffness: 150.0      # [N/um] cat.: screw (fixed-supported, 1 m, ~250) + nut and thrust bearing (~375) in series
     axial_damping_ratio: 0.03   # [-] typical structural damping of the first axial mode (2-5 %)
     motor_viscous_friction: 2.0e-3   # [N*m*s/rad] order of EA2001's identified viscous friction
     motor_coulomb_friction: 0.15     # [N*m] motor seals, support bearings, nut preload (EA2001 order)
@@ -42,6 +42,8 @@
     max_following_error: 1.0    # [mm] following-error monitor (typical drive default)
     max_velocity: 1000.0        # [mm/s] runaway monitor (2x a 30 m/min rapid)
     max_saturation_time: 0.2    # [s] monitor for a drive held at its torque limit
+    max_rms_torque: 6.4         # [N*m] I2t overload monitor: 2x the rated 3.2 N*m of a 1 kW motor (cat.)
+    overload_time_constant: 1.0 # [s] I2t filter time constant: 3x rated trips in 0.6 s (cat. order)
     seed: 1                     # [-] noise generator seed
 
 /y/axis_sim:
@@ -58,7 +60,7 @@
     table_mass: 300.0           # [kg] Y saddle + the whole X axis it carries (assumed)
     screw_lead: 10.0            # [mm] cat.: 10 mm lead
     compliant_screw: true       # two-mass model
-    axial_stiffness: 150.0      # [N/um] cat.: as X (same screw size, nut and bearing)
+    axial_stiffness: 135.0      # [N/um] X's nut + bearing (~375 N/um) with a 1.2 m screw (~210 N/um, 1/L)
     axial_damping_ratio: 0.03   # [-] as X
     motor_viscous_friction: 2.0e-3   # [N*m*s/rad] as X
     motor_coulomb_friction: 0.15     # [N*m] as X
@@ -80,6 +82,8 @@
     max_following_error: 1.0    # [mm] as X
     max_velocity: 1000.0        # [mm/s] as X
     max_saturation_time: 0.2    # [s] as X
+    max_rms_torque: 6.4         # [N*m] as X (same motor)
+    overload_time_constant: 1.0 # [s] as X
     seed: 2                     # [-] noise generator seed
 
 /trajectory:

@@ -5,7 +5,7 @@ Writes ``docs/benchmarks.md`` and its figures ``docs/bench_*.png``; every number
 from the run that wrote them. Sections:
 
 1. optimizer comparison on the tuning problem (offline twin, default table, Table 1 bounds,
-   300 evaluations per run, many seeds), with one-sided Wilcoxon signed-rank tests;
+   300 evaluations per run, many seeds), with one-sided rank tests (Holm-adjusted);
 2. the reference optimum (long multi-start differential evolution) and every optimizer's gap;
 3. standard test functions (sphere, Rosenbrock, Rastrigin, Griewank in 6-D);
 4. what the tuned gains buy on the evaluation circles, and on perturbed plants;
@@ -270,13 +270,15 @@ def run_cma(objective: BudgetedObjective, bounds: FloatArray, rng: np.random.Gen
         strategy.tell(candidates, fitness.tolist())
 
 
-PYSWARMS_OPTIONS = {'c1': 0.5, 'c2': 0.3, 'w': 0.9}
-"""The options of pyswarms' documented basic example (it has no defaults for them)."""
+PYSWARMS_OPTIONS = {'c1': 1.49618, 'c2': 1.49618, 'w': 0.7298}
+"""Clerc and Kennedy's constriction setting, the standard PSO parameters (pyswarms has no
+defaults for them, and its documented example's c1 = 0.5, c2 = 0.3, w = 0.9 is not a tuned
+setting)."""
 
 
 def run_pyswarms(objective: BudgetedObjective, bounds: FloatArray, rng: np.random.Generator,
                  budget: Budget) -> None:
-    """Run pyswarms ``GlobalBestPSO`` in the unit box, its defaults, the documented options."""
+    """Run pyswarms ``GlobalBestPSO`` in the unit box with the constriction setting."""
     from pyswarms.single import GlobalBestPSO
     logging.getLogger('pyswarms').setLevel(logging.WARNING)
     # pyswarms draws from numpy's legacy global generator and takes no Generator: seed it
@@ -327,7 +329,7 @@ OPTIMIZERS = {spec.key: spec for spec in (
                   f'{CMA_SIGMA0}, bounds [0, 1] (BoundTransform), maxfevals = budget',
                   math.inf),
     OptimizerSpec('pyswarms', 'pyswarms GlobalBestPSO',
-                  f'L particles, options {PYSWARMS_OPTIONS} (its docs\' example), defaults '
+                  f'L particles, options {PYSWARMS_OPTIONS} (constriction setting), defaults '
                   "otherwise (bh_strategy 'periodic', no velocity clamp), unit box",
                   math.inf),
     OptimizerSpec('nelder-mead', 'Nelder-Mead from the "before" gains',
@@ -388,10 +390,13 @@ TEST_DIMENSIONS = 6
 
 @functools.cache
 def twin_objective() -> Any:
-    """Return the twin objective on the default table and tuning circle (one per process)."""
+    """Return the objective of ``xy_tune offline`` on the default table (one per process)."""
+    from ipso_tuner.tuner_config import load_tuner_config
     from ipso_tuner.twin import TwinObjective
     from servo_axis_sim.table_config import load_table_config
-    return TwinObjective(load_table_config())
+    table = load_table_config()
+    # The tuner's own settle time after a gain switch, so the problem is exactly the tuning's.
+    return TwinObjective(table, settle_time=load_tuner_config(None).settle_time(table.trajectory))
 
 
 @functools.cache
@@ -524,19 +529,85 @@ def summarize(results: Sequence[RunResult], reference: float) -> Summary:
                    median_evaluations(tight), sum(c is not None for c in tight))
 
 
-def one_sided_wilcoxon(ours: ArrayLike, theirs: ArrayLike) -> tuple[float, float]:
-    """Return the p-values of ``ours < theirs`` and ``ours > theirs`` (paired, signed-rank).
+PAIRED_WITH_IPSO = frozenset({'pso'})
+"""Optimizers whose run with a seed shares IPSO's initial swarm (same generator, same first
+draws): only their comparison is paired by seed."""
 
-    ``theirs`` may be a scalar (a deterministic optimizer): then it is the one-sample test of
-    the differences against 0. NaN when every difference is zero.
+
+def one_sided_tests(ours: ArrayLike, theirs: ArrayLike, *, paired: bool) -> tuple[float, float]:
     """
-    from scipy.stats import wilcoxon
+    Return the p-values of "ours is lower" and "ours is higher".
+
+    Parameters
+    ----------
+    ours : array_like, shape (n,)
+        IPSO's final fitness per seed.
+    theirs : array_like, shape (n,) or scalar
+        The other optimizer's final fitness per seed, or the single value of a deterministic
+        optimizer (then the one-sample signed-rank test of ``ours - theirs`` against 0).
+    paired : bool
+        Runs with the same seed are pairs (signed-rank test); otherwise the samples are
+        independent (Mann-Whitney U test).
+
+    Returns
+    -------
+    p_lower, p_higher : float
+        NaN when every value is equal.
+
+    """
+    from scipy.stats import mannwhitneyu, wilcoxon
     a = np.asarray(ours, dtype=float)
-    b = np.broadcast_to(np.asarray(theirs, dtype=float), a.shape)
+    b = np.asarray(theirs, dtype=float)
     if np.all(a == b):
         return math.nan, math.nan
-    return (float(wilcoxon(a, b, alternative='less').pvalue),
-            float(wilcoxon(a, b, alternative='greater').pvalue))
+    if b.ndim == 0 or paired:
+        b = np.broadcast_to(b, a.shape)
+        return (float(wilcoxon(a, b, alternative='less').pvalue),
+                float(wilcoxon(a, b, alternative='greater').pvalue))
+    return (float(mannwhitneyu(a, b, alternative='less').pvalue),
+            float(mannwhitneyu(a, b, alternative='greater').pvalue))
+
+
+def holm(p_values: Sequence[float]) -> list[float]:
+    """
+    Return Holm's step-down adjusted p-values of one family of tests (NaN stays NaN).
+
+    scipy has only the false-discovery-rate adjustments (``false_discovery_control``); the
+    claims here are per comparison, so the family-wise error rate is what must be held.
+    """
+    values = np.asarray(p_values, dtype=float)
+    finite = np.flatnonzero(np.isfinite(values))
+    order = finite[np.argsort(values[finite])]
+    adjusted = np.full(values.shape, math.nan)
+    running = 0.0
+    for rank, index in enumerate(order):
+        running = max(running, min(1.0, (len(order) - rank) * values[index]))
+        adjusted[index] = running
+    return adjusted.tolist()
+
+
+def median_difference(ours: ArrayLike, theirs: ArrayLike, *, paired: bool) -> float:
+    """Return the effect size: the median of ``ours - theirs`` (paired) or of the medians."""
+    a = np.asarray(ours, dtype=float)
+    b = np.asarray(theirs, dtype=float)
+    if paired:
+        return float(np.median(a - b))
+    return float(np.median(a) - np.median(b))
+
+
+def twin_tests(results: Sequence[RunResult]) -> dict[str, tuple[float, float, float]]:
+    """Return, per twin optimizer, (median difference IPSO - it [mm], Holm p lower, higher)."""
+    ipso = by_seed(select(results, 'twin', 'ipso'))
+    raw = {}
+    for key in TWIN_OPTIMIZERS[1:]:
+        runs = select(results, 'twin', key)
+        theirs = runs[0].best_fitness if key == 'nelder-mead' else by_seed(runs)
+        paired = key in PAIRED_WITH_IPSO
+        raw[key] = (median_difference(ipso, theirs, paired=paired),
+                    *one_sided_tests(ipso, theirs, paired=paired))
+    adjusted = holm([p for _, *pair in raw.values() for p in pair])
+    return {key: (difference, adjusted[2 * i], adjusted[2 * i + 1])
+            for i, (key, (difference, _, _)) in enumerate(raw.items())}
 
 
 def by_seed(results: Sequence[RunResult]) -> FloatArray:
@@ -957,19 +1028,14 @@ def build_tasks(plan: Plan, generations: int) -> list[Task]:
 def comparison_section(results: Sequence[RunResult], reference: float,
                        plan: Plan) -> tuple[str, dict[str, Summary]]:
     """Return the markdown of sections 1-2's optimizer table and the summaries."""
-    ipso = by_seed(select(results, 'twin', 'ipso'))
+    tests = twin_tests(results)
     rows = []
     summaries = {}
     for key in TWIN_OPTIMIZERS:
         runs = select(results, 'twin', key)
         summary = summarize(runs, reference)
         summaries[key] = summary
-        if key == 'ipso':
-            p_less = p_greater = math.nan
-        elif key == 'nelder-mead':
-            p_less, p_greater = one_sided_wilcoxon(ipso, runs[0].best_fitness)
-        else:
-            p_less, p_greater = one_sided_wilcoxon(ipso, by_seed(runs))
+        difference, p_less, p_greater = tests.get(key, (math.nan, math.nan, math.nan))
         rows.append([OPTIMIZERS[key].label, str(summary.runs), fmt_um(summary.median),
                      f'{fmt_um(summary.q25)} - {fmt_um(summary.q75)}',
                      fmt_um(summary.best), fmt_um(summary.worst),
@@ -978,12 +1044,13 @@ def comparison_section(results: Sequence[RunResult], reference: float,
                      fmt(gap_percent(summary.worst, reference), 3),
                      reached_text(summary.median_to_target, summary.reached, summary.runs),
                      reached_text(summary.median_to_tight, summary.reached_tight, summary.runs),
-                     fmt(summary.median_nfev), fmt_p(p_less), fmt_p(p_greater)])
+                     fmt(summary.median_nfev), fmt(difference * 1e6, 3), fmt_p(p_less),
+                     fmt_p(p_greater)])
     header = ['optimizer', 'runs', 'median [um]', 'IQR [um]', 'best [um]', 'worst [um]',
               'median gap [%]', 'best gap [%]', 'worst gap [%]',
               'evals to ref + 5 % (median; runs reached)',
               'evals to ref + 0.01 % (median; runs reached)', 'evals used (median)',
-              'p (IPSO < it)', 'p (IPSO > it)']
+              'IPSO - it, median [nm]', 'p (IPSO < it), Holm', 'p (IPSO > it), Holm']
     return table(header, rows), summaries
 
 
@@ -995,42 +1062,44 @@ def reached_text(median: float, reached: int, runs: int) -> str:
 
 def verdict(summaries: dict[str, Summary], results: Sequence[RunResult]) -> str:
     """Return a plain-language statement of how IPSO compares, from the numbers."""
-    ipso = by_seed(select(results, 'twin', 'ipso'))
     lines = []
-    for key in TWIN_OPTIMIZERS[1:]:
-        runs = select(results, 'twin', key)
-        theirs = runs[0].best_fitness if key == 'nelder-mead' else by_seed(runs)
-        p_less, p_greater = one_sided_wilcoxon(ipso, theirs)
+    for key, (difference, p_less, p_greater) in twin_tests(results).items():
         label = OPTIMIZERS[key].label
         if p_less < 0.05:
             word = 'IPSO is **better** than'
         elif p_greater < 0.05:
             word = 'IPSO is **worse** than'
         else:
-            word = 'no significant difference (5 % level) between IPSO and'
+            word = 'no significant difference (5 % family-wise level) between IPSO and'
+        relative = 100.0 * difference / summaries[key].median
         lines.append(f'- {word} {label}: median final fitness {fmt_um(summaries["ipso"].median)} '
-                     f'vs {fmt_um(summaries[key].median)} um (p = {fmt_p(p_less)} for IPSO '
-                     f'lower, {fmt_p(p_greater)} for IPSO higher).')
+                     f'vs {fmt_um(summaries[key].median)} um, IPSO - it '
+                     f'{fmt(difference * 1e6, 3)} nm ({fmt(relative, 2)} %); Holm-adjusted '
+                     f'p = {fmt_p(p_less)} for IPSO lower, {fmt_p(p_greater)} for IPSO higher.')
     return '\n'.join(lines)
 
 
 def test_function_section(results: Sequence[RunResult]) -> str:
-    """Return the markdown table of section 3."""
-    rows = []
+    """Return the markdown table of section 3 (one Holm family over all its comparisons)."""
+    cells = []
     for name, function in TEST_FUNCTIONS.items():
         ipso = by_seed(select(results, name, 'ipso'))
         for key in TEST_FUNCTION_OPTIMIZERS:
             finals = by_seed(select(results, name, key))
-            p_less, p_greater = ((math.nan, math.nan) if key == 'ipso'
-                                 else one_sided_wilcoxon(ipso, finals))
-            rows.append([f'{name} [{fmt(function.low)}, {fmt(function.high)}]^6',
-                         OPTIMIZERS[key].label, str(len(finals)), fmt(float(np.median(finals))),
-                         f'{fmt(float(np.quantile(finals, 0.25)))} - '
-                         f'{fmt(float(np.quantile(finals, 0.75)))}',
-                         fmt(float(np.min(finals))), fmt(float(np.max(finals))),
-                         fmt_p(p_less), fmt_p(p_greater)])
+            p_pair = ((math.nan, math.nan) if key == 'ipso' else
+                      one_sided_tests(ipso, finals, paired=key in PAIRED_WITH_IPSO))
+            cells.append((name, function, key, finals, p_pair))
+    adjusted = holm([p for *_, pair in cells for p in pair])
+    rows = []
+    for index, (name, function, key, finals, _) in enumerate(cells):
+        rows.append([f'{name} [{fmt(function.low)}, {fmt(function.high)}]^6',
+                     OPTIMIZERS[key].label, str(len(finals)), fmt(float(np.median(finals))),
+                     f'{fmt(float(np.quantile(finals, 0.25)))} - '
+                     f'{fmt(float(np.quantile(finals, 0.75)))}',
+                     fmt(float(np.min(finals))), fmt(float(np.max(finals))),
+                     fmt_p(adjusted[2 * index]), fmt_p(adjusted[2 * index + 1])])
     return table(['function, box', 'optimizer', 'runs', 'median', 'IQR', 'best', 'worst',
-                  'p (IPSO < it)', 'p (IPSO > it)'], rows)
+                  'p (IPSO < it), Holm', 'p (IPSO > it), Holm'], rows)
 
 
 def median_run(runs: Sequence[RunResult]) -> RunResult:
@@ -1162,8 +1231,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         f'optimizer, enforced by a wrapper that counts every evaluation and refuses any beyond '
         f'the budget (a batch that crosses it is cut at the budget). A run\'s result is the '
         f'best feasible evaluation the wrapper saw, for every optimizer alike.',
-        f'- Seeds 0 .. {plan.seeds - 1}, `numpy.random.default_rng(seed)` per run; the pairs '
-        f'of the Wilcoxon tests are the runs with the same seed. `cma` and `pyswarms` draw '
+        f'- Seeds 0 .. {plan.seeds - 1}, `numpy.random.default_rng(seed)` per run. `cma` and '
+        f'`pyswarms` draw '
         f'from numpy\'s legacy global generator; each run seeds it from its own generator '
         f'(`cma` through its `seed` option).',
         '- Infeasible evaluations (an axis tripped) are NaN to IPSO/PSO, which never make them '
@@ -1181,11 +1250,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         f'rule (the largest popsize <= 15 that leaves at least '
         f'{max(2, plan.budget.generations // 5)} generations) is fixed in the script, not '
         f'tuned.',
-        '- Statistics: `scipy.stats.wilcoxon` (signed-rank, paired by seed), one-sided, both '
-        'directions reported: `alternative=\'less\'` is the test of "IPSO\'s final fitness '
-        'is lower", `\'greater\'` of "IPSO\'s is higher". Nelder-Mead is deterministic (fixed '
-        'start, deterministic twin), so it ran once, and its test is the one-sample '
-        'signed-rank test of IPSO\'s final values against its single value.',
+        '- Statistics, one-sided, both directions reported ("IPSO\'s final fitness is lower" / '
+        '"higher"): IPSO and our standard PSO with the same seed start from the same swarm, so '
+        'that comparison is paired (`scipy.stats.wilcoxon`, signed-rank); every other '
+        'optimizer\'s runs are independent of IPSO\'s (`scipy.stats.mannwhitneyu`). '
+        'Nelder-Mead is deterministic (fixed start, deterministic twin), so it ran once, and '
+        'its test is the one-sample signed-rank test of IPSO\'s final values against its '
+        'single value. The p-values are Holm-adjusted within each family (the twin '
+        'comparisons; the test-function comparisons), so a "better"/"worse" below holds at '
+        'the 5 % family-wise level; the effect size is the median difference (paired) or the '
+        'difference of the medians, in nm.',
         '',
         table(['optimizer', 'settings'], settings_rows),
         '',

@@ -52,6 +52,11 @@ def metrics_of(table, gains, circle):
     return fitness, contour
 
 
+def um(value_mm: float, decimals: int) -> str:
+    """Format a metric in um, or 'tripped' for the NaN of a tripped candidate."""
+    return f'{value_mm * 1e3:.{decimals}f} um' if np.isfinite(value_mm) else 'tripped'
+
+
 def main() -> None:
     """Run the scan, save the plot, print the numbers."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -59,13 +64,14 @@ def main() -> None:
                         default=Path(__file__).resolve().parents[1] / 'docs' / 'fitness_scan.png')
     parser.add_argument('--de-iterations', type=int, default=12)
     parser.add_argument('--seed', type=int, default=3)
-    parser.add_argument('--no-transport-delay', action='store_true',
-                        help='switch the one-cycle command delay off on both axes')
+    parser.add_argument('--transport-delay', action='store_true',
+                        help='switch the one-cycle command delay on on both axes '
+                             '(docs/plant.md §4, "Why the default has no transport delay")')
     args = parser.parse_args()
     table = load_table_config()
-    if args.no_transport_delay:
-        table = TableConfig(x=dataclasses.replace(table.x, transport_delay=False),
-                            y=dataclasses.replace(table.y, transport_delay=False),
+    if args.transport_delay:
+        table = TableConfig(x=dataclasses.replace(table.x, transport_delay=True),
+                            y=dataclasses.replace(table.y, transport_delay=True),
                             trajectory=table.trajectory)
     print(f'transport_delay: {table.x.transport_delay}')
     start = time.perf_counter()
@@ -76,11 +82,13 @@ def main() -> None:
     fitness, _ = metrics_of(table, np.vstack([reference, equal_gains]), table.trajectory)
     fit_before, fit_corner, fit_grid = fitness[0], fitness[1], fitness[2:]
     best = int(np.nanargmin(fit_grid))
-    rank = int(np.sum(fit_grid < fit_corner))
+    # A tripped corner (NaN) is worse than every feasible grid point.
+    rank = int(np.sum(fit_grid < fit_corner)) if np.isfinite(fit_corner) \
+        else int(np.isfinite(fit_grid).sum())
     print(f'[tuning circle R = {table.trajectory.radius} mm, {table.trajectory.feed} mm/min] '
           f'{len(grid)} grid points (same gains on X and Y), '
           f'{int(np.isnan(fit_grid).sum())} tripped')
-    print(f'  fitness before gains {fit_before * 1e3:.5f} um, corner {fit_corner * 1e3:.5f} um '
+    print(f'  fitness before gains {fit_before * 1e3:.5f} um, corner {um(fit_corner, 5)} '
           f'({rank} grid points are better), grid best {fit_grid[best] * 1e3:.5f} um at '
           f'kpp={grid[best, 0]:g} kvp={grid[best, 1]:g} kvi={grid[best, 2]:g}')
 
@@ -88,7 +96,7 @@ def main() -> None:
     cont_before, cont_corner, cont_grid = contour[0], contour[1], contour[2:]
     best_c = int(np.nanargmin(cont_grid))
     print(f'[evaluation circle R = {EVALUATION_CIRCLE.radius} mm] max contour error: before '
-          f'{cont_before * 1e3:.4f} um, corner {cont_corner * 1e3:.4f} um, grid best '
+          f'{cont_before * 1e3:.4f} um, corner {um(cont_corner, 4)}, grid best '
           f'{cont_grid[best_c] * 1e3:.4f} um at kpp={grid[best_c, 0]:g} '
           f'kvp={grid[best_c, 1]:g} kvi={grid[best_c, 2]:g} '
           f'({100 * (1 - cont_grid[best_c] / cont_before):.0f} % below before); '

@@ -155,6 +155,26 @@ def test_saturation_held_too_long_trips():
         params.torque_limit / params.torque_constant)
 
 
+def test_a_loop_chattering_between_the_torque_limits_trips_the_i2t_monitor():
+    # kvp = 0.06 puts the velocity loop's crossover above the axial mode: moving, the drive
+    # switches between +-torque_limit every few drive cycles, never saturated for long.
+    unstable = AxisParameters(kpp=500.0, kvp=0.06, kvi=1.0)
+    n = 3000
+    x = 5.0 * 1e-3 * np.arange(n)
+    runs = {}
+    for monitor in (unstable.max_rms_torque, 0.0):
+        sim = AxisSimulator(dataclasses.replace(unstable, max_rms_torque=monitor))
+        sim.reset(0.0)
+        runs[monitor] = sim.run(x, np.full(n, 5.0), np.zeros(n))
+    unmonitored = runs[0.0]
+    assert not unmonitored.tripped[0]
+    limit = unstable.torque_limit / unstable.torque_constant
+    at_limit = np.isclose(np.abs(unmonitored.drive_output[0, n // 2:]), limit)
+    assert 0.1 < at_limit.mean() < 0.9
+    assert runs[unstable.max_rms_torque].trip_reason == [
+        'RMS motor torque above max_rms_torque (I2t overload)']
+
+
 def test_measurement_noise_is_seeded_by_the_injected_generator():
     params = AxisParameters(measurement_noise=1e-4)
     x, v, a = circle_commands(200)

@@ -94,9 +94,16 @@ def test_every_optimizer_respects_the_budget_on_a_test_function(bench, optimizer
     np.testing.assert_array_equal(repeated.trace, result.trace)
 
 
-def test_one_sided_wilcoxon_directions(bench):
+@pytest.mark.parametrize('paired', [True, False])
+def test_one_sided_tests_directions(bench, paired):
     rng = np.random.default_rng(5)
     ours = rng.random(30)
-    better, worse = bench.one_sided_wilcoxon(ours, ours + 0.5)
-    assert better < 1e-6 and worse > 0.99
-    assert all(math.isnan(p) for p in bench.one_sided_wilcoxon(ours, ours))
+    better, worse = bench.one_sided_tests(ours, ours + 0.5, paired=paired)
+    assert better < 1e-5 and worse > 0.99
+    assert all(math.isnan(p) for p in bench.one_sided_tests(ours, ours, paired=paired))
+
+
+def test_holm_adjustment_is_step_down_and_monotone(bench):
+    # Sorted 0.01, 0.03, 0.04 -> 3 x 0.01, max(0.03, 2 x 0.03), max(0.06, 1 x 0.04).
+    np.testing.assert_allclose(bench.holm([0.01, 0.04, 0.03, math.nan])[:3], [0.03, 0.06, 0.06])
+    assert math.isnan(bench.holm([0.01, math.nan])[1])

@@ -74,7 +74,9 @@ def test_1_ideal_plant_matches_the_paper_transfer_function(table, axis, feedforw
     _, response, _ = signal.lsim(system, x - x[0], t)
     error_tf = (x - x[0]) - response
     error_sim = simulate_axis(params, x, v, a)
-    assert relative_rms(error_sim - error_tf, error_tf) < 0.05
+    # Target 1 asks for 5 %; the circle agrees to 1e-4 (docs/plant.md §4), so hold it to that
+    # order and a regression of the drive's timing shows.
+    assert relative_rms(error_sim - error_tf, error_tf) < 1e-3
 
 
 def test_2_ideal_plant_with_eq4_feedforward_tracks_the_circle(table):
@@ -138,11 +140,14 @@ def test_3_before_gains_following_error_in_the_order_of_the_paper(table, variant
 
 
 def test_4_corner_of_the_bounds_is_not_the_best_point(table):
+    # At kvp = 0.06 the velocity loop is unstable (its crossover is above the axial mode,
+    # where the encoder sees only the motor-side inertia): the drive chatters between its
+    # torque limits and the I2t monitor trips it, so the corner is not even feasible.
     run = simulate_circle(table, [CORNER, GOOD_FITNESS, BEFORE], table.trajectory)
-    assert not run.tripped.any()
+    assert run.tripped.tolist() == [True, False, False]
+    assert 'I2t overload' in run.trip_reason[0]
     fitness = evaluate_contour(run.x_ref, run.y_ref, run.x_feedback, run.y_feedback,
                                run.center, run.radius).fitness
-    assert fitness[0] > fitness[1]
     assert fitness[1] <= fitness[2]
 
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from contour_eval.metrics import ContourMetrics, evaluate_contour, radial_error
+from contour_eval.metrics import ContourMetrics, evaluate_contour, fit_circle, radial_error
 
 CENTER = (3.0, -2.0)
 RADIUS = 10.0
@@ -76,6 +76,26 @@ def test_known_ellipse_from_mismatched_axis_gains():
     np.testing.assert_allclose(result.fitness_mean_square, mean_square)
     # The largest |radial error| is on the X axis (angle 0 or pi; argmax takes the first).
     np.testing.assert_allclose(result.worst_contour_angle, 0.0, atol=1e-12)
+
+
+def test_circular_deviation_is_about_the_least_squares_centre():
+    # ISO 230-4: a perfect circle whose centre is off by 1 um has a contour error of 1 um
+    # against the commanded circle but no circular deviation.
+    x_fb, y_fb = circle(ANGLE, center=(CENTER[0] + 1e-3, CENTER[1]))
+    result = evaluate_contour(X_REF, Y_REF, x_fb, y_fb, CENTER, RADIUS)
+    np.testing.assert_allclose(result.contour_error_max, 1e-3, rtol=1e-3)
+    np.testing.assert_allclose(result.circular_deviation, 0.0, atol=1e-12)
+
+
+def test_fit_circle_recovers_circles_far_from_the_origin_batched():
+    centers = np.array([[1000.0, -2000.0], [3.0, 4.0]])
+    radii = np.array([25.0, 0.5])
+    x = centers[:, :1] + radii[:, None] * np.cos(ANGLE[:100])
+    y = centers[:, 1:] + radii[:, None] * np.sin(ANGLE[:100])
+    center_x, center_y, radius = fit_circle(x, y)
+    np.testing.assert_allclose(center_x, centers[:, 0], rtol=1e-12)
+    np.testing.assert_allclose(center_y, centers[:, 1], rtol=1e-12)
+    np.testing.assert_allclose(radius, radii, rtol=1e-9)
 
 
 def test_worst_contour_angle_finds_a_local_glitch():

@@ -43,9 +43,9 @@ def _records(out):
 
 
 def _comparable(out):
+    """Return result.json without its only wall-clock field."""
     result = json.loads((out / 'result.json').read_text())
-    for key in ('wall_time_s', 'simulated_time_s', 'resumed'):
-        result.pop(key)
+    result.pop('wall_time_s')
     return result
 
 
@@ -108,8 +108,8 @@ def test_offline_resume_gives_exactly_the_uninterrupted_result(
     assert xy_tune.main(['offline', '--resume', str(resumed), '--no-figures',
                          '--params-file', str(small_circle)]) == 0
     assert _records(resumed) == _records(whole)
-    assert _comparable(resumed) == _comparable(whole)
-    assert json.loads((resumed / 'result.json').read_text())['resumed'] == 1
+    # Everything but the wall clock, simulated_time_s too, bit for bit; and the resume count.
+    assert _comparable(resumed) == {**_comparable(whole), 'resumed': 1}
 
 
 def test_offline_run_killed_by_sigkill_resumes_to_the_same_result(
@@ -128,7 +128,64 @@ def test_offline_run_killed_by_sigkill_resumes_to_the_same_result(
     assert xy_tune.main(['offline', '--resume', str(killed), '--no-figures',
                          '--params-file', str(small_circle)]) == 0
     assert _records(killed) == _records(whole)
-    assert _comparable(killed) == _comparable(whole)
+    assert _comparable(killed) == {**_comparable(whole), 'resumed': 1}
+
+
+def _interrupted_run(params_file, out, monkeypatch):
+    """Start an offline run in ``out`` and interrupt it after generation 1."""
+    monkeypatch.setattr(outputs, 'ProgressBar', lambda total: StopAfter(total, 1))
+    assert xy_tune.main(['offline', '--generations', '3', '--particles', '2', '--seed', '3',
+                         '--no-figures', '--params-file', str(params_file), '--out',
+                         str(out)]) == 130
+    monkeypatch.undo()
+
+
+def _files(out):
+    return {path.name: path.read_bytes() for path in sorted(out.iterdir())}
+
+
+@pytest.mark.parametrize('edit, named', [
+    (lambda text: text.replace('table_mass: 150.0', 'table_mass: 160.0', 1),
+     'x.table_mass (run 150.0, now 160.0)'),
+    (lambda text: text.replace('radius: 2.0', 'radius: 3.0'),
+     'trajectory.radius (run 2.0, now 3.0)'),
+    (lambda text: text + '\n/ipso_tuner:\n  ros__parameters:\n    settle_samples: 150\n',
+     'settle_samples (run 200, now 150)'),
+])
+def test_offline_resume_with_another_plant_or_settle_time_is_refused(
+        small_circle, tmp_path, monkeypatch, capsys, edit, named):  # noqa: F811
+    out = tmp_path / 'run'
+    _interrupted_run(small_circle, out, monkeypatch)
+    other = tmp_path / 'other.yaml'
+    other.write_text(edit(small_circle.read_text()))
+    before = _files(out)
+    capsys.readouterr()
+    assert xy_tune.main(['offline', '--resume', str(out), '--no-figures',
+                         '--params-file', str(other)]) == 2
+    error = capsys.readouterr().err
+    assert named in error and 'Traceback' not in error and len(error.splitlines()) == 1
+    assert _files(out) == before
+    assert xy_tune.main(['offline', '--resume', str(out), '--no-figures',
+                         '--params-file', str(small_circle)]) == 0
+
+
+def test_offline_resume_of_an_online_checkpoint_is_refused(
+        small_circle, tmp_path, monkeypatch, capsys):  # noqa: F811
+    out = tmp_path / 'run'
+    _interrupted_run(small_circle, out, monkeypatch)
+    # What the tuner node writes: mode online, no simulated time, no objective fingerprint.
+    checkpoint = read_checkpoint(out)
+    checkpoint['log']['header']['mode'] = 'online'
+    for key in ('simulated_samples', 'objective'):
+        checkpoint.pop(key)
+    (out / 'checkpoint.json').write_text(json.dumps(checkpoint))
+    before = _files(out)
+    capsys.readouterr()
+    assert xy_tune.main(['offline', '--resume', str(out), '--no-figures',
+                         '--params-file', str(small_circle)]) == 2
+    error = capsys.readouterr().err
+    assert "a run in mode 'online', not 'offline'" in error and 'Traceback' not in error
+    assert _files(out) == before
 
 
 def test_resume_without_a_checkpoint_is_a_usage_error(tmp_path, capsys):

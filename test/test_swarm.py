@@ -258,3 +258,88 @@ def test_bad_options_and_variant_are_refused():
         minimize(sphere, [[0.0, 1.0]], vmax_frac=0.5, rng=0)
     with pytest.raises(ValueError, match='variant'):
         minimize(sphere, [[0.0, 1.0]], variant='ga', rng=0)
+
+
+def test_a_run_evaluates_exactly_n_generations_and_updates_n_minus_1_times():
+    # docs/ipso.md "Stopping rule": N generations (Fig. 3: 50; 6 x 50 = 300 evaluations),
+    # not the N + 1 of a literal reading of the paper's "If g>N" (step 6).
+    box = np.array(TABLE1_BOUNDS)
+    rng = np.random.default_rng(8)
+    result = minimize(lambda x: np.sum((x - box[:, 0]) ** 2, axis=1), box, rng=rng,
+                      vectorized=True)
+    assert (result.nit, result.nfev) == (50, 300)
+    assert [r.generation for r in result.history] == list(range(1, 51))
+    # Initial positions and velocities, then r1 and r2 for each of the N - 1 = 49 updates.
+    reference = np.random.default_rng(8)
+    for _ in range(2 + 2 * 49):
+        reference.random((6, 6))
+    assert rng.bit_generator.state == reference.bit_generator.state
+
+
+@pytest.mark.parametrize('name', ['PCG64', 'PCG64DXSM', 'MT19937', 'Philox', 'SFC64'])
+def test_state_round_trip_works_for_every_bit_generator(name):
+    fun, box = PROBLEMS['sphere']
+
+    def solver():
+        bit_generator = getattr(np.random, name)(21)
+        return SwarmOptimizer(box, generations=6, rng=np.random.Generator(bit_generator))
+
+    uninterrupted, interrupted = solver(), solver()
+    while not uninterrupted.done:
+        uninterrupted.tell(sphere(uninterrupted.ask()))
+    for _ in range(3):
+        interrupted.tell(sphere(interrupted.ask()))
+    state = json.loads(json.dumps(interrupted.to_dict(), allow_nan=False))
+    resumed = SwarmOptimizer.from_dict(state)
+    assert resumed.to_dict()['rng_state']['bit_generator'] == name
+    while not resumed.done:
+        resumed.tell(sphere(resumed.ask()))
+    for a, b in zip(resumed.history, uninterrupted.history):
+        np.testing.assert_array_equal(a.positions, b.positions)
+    np.testing.assert_array_equal(resumed.best_x, uninterrupted.best_x)
+
+
+def test_an_unknown_bit_generator_in_a_state_is_refused():
+    state = SwarmOptimizer([[0.0, 1.0]], rng=np.random.default_rng(0)).to_dict()
+    state['rng_state']['bit_generator'] = 'RandomState'
+    with pytest.raises(ValueError, match='unknown bit generator'):
+        SwarmOptimizer.from_dict(state)
+
+
+@pytest.mark.parametrize('rng', [np.random, 0, None, np.random.PCG64(0)])
+def test_the_solver_takes_only_a_generator(rng):
+    with pytest.raises(TypeError, match='numpy.random.Generator'):
+        SwarmOptimizer([[0.0, 1.0]], rng=rng)
+
+
+@pytest.mark.parametrize('rng', [np.random, True, 1.5, 'seed'])
+def test_minimize_refuses_an_rng_that_is_no_generator_seed_or_none(rng):
+    with pytest.raises(TypeError, match='Generator, an int seed or None'):
+        minimize(sphere, [[0.0, 1.0]], generations=2, rng=rng, vectorized=True)
+
+
+def test_minimize_takes_a_seed_like_a_generator_of_that_seed():
+    box = PROBLEMS['sphere'][1]
+    by_generator = minimize(sphere, box, generations=4, rng=np.random.default_rng(6),
+                            vectorized=True)
+    for seed in (6, np.int64(6)):
+        by_seed = minimize(sphere, box, generations=4, rng=seed, vectorized=True)
+        np.testing.assert_array_equal(by_seed.x, by_generator.x)
+    assert minimize(sphere, box, generations=2, rng=None, vectorized=True).nfev == 12
+
+
+@pytest.mark.parametrize('fields, reason', [
+    ({'vmax_fraction': -1.0}, 'vmax_fraction = -1.0 is below its minimum'),
+    ({'w_min': 5.0}, 'w_min = 5.0 is above its maximum'),
+    ({'bound_velocity': 'bounce'}, 'bound_velocity must be one of'),
+    ({'w_min': 0.95}, 'w_min = 0.95 must not exceed w_max = 0.9'),
+    ({'w_max': 0.3}, 'w_min = 0.4 must not exceed w_max = 0.3'),
+])
+def test_options_built_directly_are_validated(fields, reason):
+    with pytest.raises(ValueError, match=reason):
+        SwarmOptions(**fields)
+
+
+def test_options_take_an_int_for_a_float_and_allow_a_constant_inertia():
+    options = SwarmOptions(w_max=1, w_min=1)
+    assert isinstance(options.w_max, float) and options.w_max == options.w_min == 1.0

@@ -13,7 +13,9 @@ Definitions (positions in mm):
   ``fitness_mean_square`` is eq. 11 literally, ``mean(ex**2 + ey**2)`` [mm^2];
 - contour (radial) error per sample: ``|p - c| - R`` for the actual point ``p``, signed, positive
   outside the commanded circle;
-- circular deviation: ``max - min`` of the radial error (ISO 230-4).
+- circular deviation (ISO 230-4): the radial range ``max - min`` of the actual points' distance
+  from the centre of their least-squares circle (:func:`fit_circle`), so that an offset of the
+  whole path (e.g. a centre misplaced in the workpiece frame) does not count.
 """
 
 from __future__ import annotations
@@ -45,7 +47,8 @@ class ContourMetrics:
     contour_error_rms : ndarray
         RMS radial error [mm].
     circular_deviation : ndarray
-        Largest minus smallest radial error (ISO 230-4 circular deviation) [mm].
+        ISO 230-4 circular deviation: range of the actual points' distance from their
+        least-squares centre [mm].
     worst_contour_angle : ndarray
         ``atan2`` about the centre of the actual point where the absolute radial error is
         largest, in ``(-pi, pi]`` [rad].
@@ -113,6 +116,34 @@ def radial_error(x: ArrayLike, y: ArrayLike, center: tuple[float, float],
                     np.asarray(y, dtype=float) - center[1]) - radius
 
 
+def fit_circle(x: ArrayLike, y: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """
+    Fit circles to points by linear least squares (Kasa fit), batched.
+
+    Parameters
+    ----------
+    x, y : array_like, shape (..., N)
+        Points [mm], ``N >= 3`` per circle, not all on one line.
+
+    Returns
+    -------
+    center_x, center_y, radius : ndarray, shape (...)
+        Centre and radius of each least-squares circle [mm].
+
+    """
+    x, y = np.broadcast_arrays(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
+    # Shift to the mean first: the normal equations stay well conditioned far from the origin.
+    x0 = np.mean(x, axis=-1, keepdims=True)
+    y0 = np.mean(y, axis=-1, keepdims=True)
+    u, v = x - x0, y - y0
+    design = np.stack((2.0 * u, 2.0 * v, np.ones_like(u)), axis=-1)
+    target = (u ** 2 + v ** 2)[..., np.newaxis]
+    normal = np.swapaxes(design, -1, -2) @ design
+    cu, cv, c = np.moveaxis(
+        np.linalg.solve(normal, np.swapaxes(design, -1, -2) @ target)[..., 0], -1, 0)
+    return x0[..., 0] + cu, y0[..., 0] + cv, np.sqrt(c + cu ** 2 + cv ** 2)
+
+
 def evaluate_contour(x_ref: ArrayLike, y_ref: ArrayLike, x_fb: ArrayLike, y_fb: ArrayLike,
                      center: tuple[float, float], radius: float) -> ContourMetrics:
     """
@@ -148,6 +179,8 @@ def evaluate_contour(x_ref: ArrayLike, y_ref: ArrayLike, x_fb: ArrayLike, y_fb: 
     error_y = y_ref - y_fb
     mean_square = np.mean(error_x ** 2 + error_y ** 2, axis=-1)
     radial = radial_error(x_fb, y_fb, center, radius)
+    fitted_x, fitted_y, _ = fit_circle(x_fb, y_fb)
+    from_fitted = np.hypot(x_fb - fitted_x[..., np.newaxis], y_fb - fitted_y[..., np.newaxis])
     worst = np.argmax(np.abs(radial), axis=-1)[..., np.newaxis]
     worst_angle = np.arctan2(np.take_along_axis(y_fb, worst, axis=-1) - center[1],
                              np.take_along_axis(x_fb, worst, axis=-1) - center[0])[..., 0]
@@ -156,7 +189,7 @@ def evaluate_contour(x_ref: ArrayLike, y_ref: ArrayLike, x_fb: ArrayLike, y_fb: 
         fitness_mean_square=mean_square,
         contour_error_max=np.max(np.abs(radial), axis=-1),
         contour_error_rms=np.sqrt(np.mean(radial ** 2, axis=-1)),
-        circular_deviation=np.max(radial, axis=-1) - np.min(radial, axis=-1),
+        circular_deviation=np.max(from_fitted, axis=-1) - np.min(from_fitted, axis=-1),
         worst_contour_angle=worst_angle,
         follow_error_max_x=np.max(np.abs(error_x), axis=-1),
         follow_error_max_y=np.max(np.abs(error_y), axis=-1),

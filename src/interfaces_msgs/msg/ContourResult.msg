@@ -15,7 +15,7 @@ float64 fitness                 # paper eq. 11 as RMS tracking error sqrt(mean(e
 float64 fitness_mean_square     # paper eq. 11 literally, mean(ex^2 + ey^2) [mm^2]
 float64 contour_error_max       # max |radial deviation| from the commanded circle [mm]
 float64 contour_error_rms       # RMS radial deviation [mm]
-float64 circular_deviation      # max - min radial deviation (ISO 230-4 circular deviation) [mm]
+float64 circular_deviation      # ISO 230-4: max - min distance from the least-squares centre [mm]
 float64 worst_contour_angle     # angle of the largest |radial deviation| on the circle [rad]
 float64 follow_error_max_x      # max |following error|, X axis [mm]
 float64 follow_error_max_y      # max |following error|, Y axis [mm]

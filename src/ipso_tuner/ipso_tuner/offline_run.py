@@ -10,9 +10,13 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
+import json
 import math
 import time
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -20,9 +24,82 @@ from ipso_tuner import outputs
 from ipso_tuner.run_log import (Evaluation, RunLog, bounds_matrix, gains_to_dict,
                                 read_checkpoint, resume_header, write_checkpoint)
 from ipso_tuner.swarm import SwarmOptimizer
-from ipso_tuner.tuner_config import load_tuner_config
+from ipso_tuner.tuner_config import TunerConfig, load_tuner_config
 from ipso_tuner.twin import GainEvaluation, TwinObjective, evaluate_gains
 from servo_axis_sim.table_config import TableConfig, default_config_path, load_table_config
+
+MODE = 'offline'
+SHOWN_DIFFERENCES = 3
+
+
+def _flat(prefix: str, value: Any) -> dict[str, Any]:
+    if isinstance(value, Mapping):
+        return {key: leaf for name, item in value.items()
+                for key, leaf in _flat(f'{prefix}.{name}' if prefix else name, item).items()}
+    if isinstance(value, float) and not math.isfinite(value):
+        # Strict JSON (the checkpoint) has no inf/NaN; the text keeps the value comparable.
+        return {prefix: repr(value)}
+    return {prefix: list(value) if isinstance(value, tuple) else value}
+
+
+def objective_fingerprint(table: TableConfig, config: TunerConfig) -> dict[str, Any]:
+    """
+    Return what decides the fitness of a gain set on the twin, and its SHA-256.
+
+    The optimizer's bounds and constants are not part of it: a resumed run takes them from
+    the checkpoint's solver state. The table includes the axes' own gains, which are the
+    generation-0 evaluation.
+
+    Parameters
+    ----------
+    table : TableConfig
+        The simulated table and tuning circle.
+    config : TunerConfig
+        The tuner's parameters (``settle_samples`` enters the objective).
+
+    Returns
+    -------
+    dict
+        ``{'sha256': hex digest, 'settings': {dotted name: value}}``, strict JSON; the digest
+        is of the canonical (sorted, compact) JSON text of ``settings``.
+
+    """
+    settings = {**_flat('', dataclasses.asdict(table)),
+                'settle_samples': config.settings.settle_samples}
+    text = json.dumps(settings, sort_keys=True, separators=(',', ':'), allow_nan=False)
+    return {'sha256': hashlib.sha256(text.encode('utf-8')).hexdigest(), 'settings': settings}
+
+
+def _check_resumable(checkpoint: Mapping[str, Any], fingerprint: Mapping[str, Any],
+                     out: Path) -> None:
+    """
+    Refuse a checkpoint of another mode, or of another plant, circle or settle time.
+
+    Raises
+    ------
+    ValueError
+        With a one-line reason (``xy_tune`` prints it and exits with 2).
+
+    """
+    mode = checkpoint['log']['header'].get('mode')
+    if mode != MODE:
+        raise ValueError(f'--resume {out}: the checkpoint is of a run in mode {mode!r}, not '
+                         f'{MODE!r}; resume it with the xy_tune command that started it')
+    stored = checkpoint.get('objective')
+    if not isinstance(stored, Mapping) or 'sha256' not in stored:
+        raise ValueError(f'--resume {out}: the checkpoint has no objective fingerprint '
+                         f'(written by an older version); start a new run')
+    if stored['sha256'] == fingerprint['sha256']:
+        return
+    before, now = stored.get('settings', {}), fingerprint['settings']
+    differing = [f'{name} (run {before.get(name)!r}, now {now.get(name)!r})'
+                 for name in sorted(set(before) | set(now)) if before.get(name) != now.get(name)]
+    shown = ', '.join(differing[:SHOWN_DIFFERENCES]) or 'the SHA-256'
+    if len(differing) > SHOWN_DIFFERENCES:
+        shown += f' and {len(differing) - SHOWN_DIFFERENCES} more'
+    raise ValueError(f'--resume {out}: the params file does not describe the run\'s table, '
+                     f'circle and settle time (differing: {shown}); resume with the run\'s '
+                     f'own params file')
 
 
 def _record(run_log: RunLog, evaluation: GainEvaluation, generation: int,
@@ -69,30 +146,41 @@ def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int
     dict
         The ``result.json`` document.
 
+    Raises
+    ------
+    ValueError
+        On resume, when the checkpoint is not of an offline run, or ``table`` and the
+        ``settle_samples`` of ``params_file`` differ from the run's
+        (:func:`objective_fingerprint`); nothing in ``out`` is changed then.
+
     """
     config = load_tuner_config(params_file)
     objective = TwinObjective(table, settle_time=config.settle_time(table.trajectory))
+    fingerprint = objective_fingerprint(table, config)
     checkpoint = read_checkpoint(out) if resume and out is not None else None
     start = time.monotonic()
     if checkpoint is not None:
+        _check_resumable(checkpoint, fingerprint, out)
         solver = SwarmOptimizer.from_dict(checkpoint['solver'])
         run_log = RunLog.restore(checkpoint['log'], out)
-        earlier_simulated_s, resumed = checkpoint['simulated_time_s'], checkpoint['resumed'] + 1
+        objective.simulated_samples, resumed = (checkpoint['simulated_samples'],
+                                                checkpoint['resumed'] + 1)
         start -= checkpoint['wall_time_s']
     else:
         solver = SwarmOptimizer(bounds_matrix(config.bounds), variant=algorithm,
                                 generations=generations, particles=particles,
                                 rng=np.random.default_rng(seed), options=config.options)
-        run_log = RunLog(mode='offline', algorithm=algorithm, seed=seed,
+        run_log = RunLog(mode=MODE, algorithm=algorithm, seed=seed,
                          generations=generations, particles=particles, bounds=config.bounds,
                          output_dir=out)
-        earlier_simulated_s, resumed = 0.0, 0
+        resumed = 0
 
     def save() -> None:
         if out is not None:
             write_checkpoint(out, solver.to_dict(), run_log.to_dict(), resumed=resumed,
                              wall_time_s=time.monotonic() - start,
-                             simulated_time_s=earlier_simulated_s + objective.simulated_time_s)
+                             simulated_samples=objective.simulated_samples,
+                             objective=fingerprint)
     try:
         if run_log.initial is None:
             initial = [getattr(axis, name) for axis in (table.x, table.y)
@@ -108,7 +196,7 @@ def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int
                 best = run_log.best.fitness_mm if run_log.best is not None else math.nan
                 progress.update(run_log.evaluations - 1, best)
         result = run_log.result(wall_time_s=time.monotonic() - start,
-                                simulated_time_s=earlier_simulated_s + objective.simulated_time_s,
+                                simulated_time_s=objective.simulated_time_s,
                                 resumed=resumed)
         if out is not None:
             outputs.write_json(out / 'result.json', result)

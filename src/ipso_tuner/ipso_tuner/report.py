@@ -24,7 +24,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from contour_eval.metrics import evaluate_contour, radial_error
+from contour_eval.metrics import evaluate_contour, fit_circle, radial_error
 from ipso_tuner.run_log import AXES, GAIN_NAMES
 import matplotlib
 import numpy as np
@@ -120,9 +120,9 @@ class TraceSamples:
         if len({a.size for a in arrays.values()}) != 1 or arrays['t_s'].size < 3:
             raise ValueError('sample columns must have one common length of at least 3')
         if center_mm is None or radius_mm is None:
-            fitted_center, fitted_radius = fit_circle(arrays['x_ref_mm'], arrays['y_ref_mm'])
-            center_mm = fitted_center if center_mm is None else center_mm
-            radius_mm = fitted_radius if radius_mm is None else radius_mm
+            center_x, center_y, radius = fit_circle(arrays['x_ref_mm'], arrays['y_ref_mm'])
+            center_mm = (float(center_x), float(center_y)) if center_mm is None else center_mm
+            radius_mm = float(radius) if radius_mm is None else radius_mm
         if feed_mm_min is None:
             step = np.hypot(np.diff(arrays['x_ref_mm']), np.diff(arrays['y_ref_mm']))
             feed_mm_min = 60.0 * float(np.median(step / np.diff(arrays['t_s'])))
@@ -147,33 +147,6 @@ class TraceSamples:
     def describe_circle(self) -> str:
         """Return e.g. ``'R = 25 mm, 600 mm/min'`` for titles."""
         return f'R = {self.radius_mm:g} mm, {self.feed_mm_min:.0f} mm/min'
-
-
-def fit_circle(x: ArrayLike, y: ArrayLike) -> tuple[tuple[float, float], float]:
-    """
-    Fit a circle to points by linear least squares (Kasa fit).
-
-    Parameters
-    ----------
-    x, y : array_like, shape (N,)
-        Points [mm], N >= 3, not all on one line.
-
-    Returns
-    -------
-    center : tuple of float
-        ``(cx, cy)`` [mm].
-    radius : float
-        [mm].
-
-    """
-    x = np.asarray(x, dtype=float)
-    y = np.asarray(y, dtype=float)
-    # Shift to the mean first: the normal equations stay well conditioned far from the origin.
-    x0, y0 = float(np.mean(x)), float(np.mean(y))
-    u, v = x - x0, y - y0
-    design = np.column_stack((2.0 * u, 2.0 * v, np.ones_like(u)))
-    (cu, cv, c), *_ = np.linalg.lstsq(design, u ** 2 + v ** 2, rcond=None)
-    return (x0 + float(cu), y0 + float(cv)), math.sqrt(float(c + cu ** 2 + cv ** 2))
 
 
 def read_samples_csv(path: Path | str) -> TraceSamples:

@@ -25,6 +25,11 @@ Time index
     eq. 13; eq. 5/19 give ``V(t+1)`` from the coefficients at ``t``). The updates therefore use
     ``t = 1 .. N-1``; ``w_min``, ``c1f``, ``c2f`` are the formula's values at ``t = N``, which
     no update uses.
+Stopping rule (a deviation)
+    The paper's step 6, "If g>N ... finished", with step 11's ``t=t+1``, read literally evaluates
+    generations ``1 .. N+1``. The run stops after generation ``N`` instead (``N * L``
+    evaluations), as the paper's results count: Fig. 3 shows 50 generations for ``N = 50`` and
+    6 x 50 = 300 circle evaluations match the reported 40-minute tuning.
 Negative velocity scale
     ``K - (t/N)^p`` is negative for ``t/N > K^(1/p)`` (0.83 with the paper's values), which
     would make the clip interval of eq. 22 empty. It is floored at ``vmax_scale_min`` (default
@@ -74,11 +79,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from servo_axis_sim.param_spec import from_mapping, spec, to_mapping
+from servo_axis_sim.param_spec import from_mapping, spec, to_mapping, validate_fields
 
 VARIANTS = ('ipso', 'pso')
 BOUND_VELOCITY_MODES = ('zero', 'keep')
 STATE_FORMAT = 'xy_servo_tune.swarm/1'
+BIT_GENERATORS = ('PCG64', 'PCG64DXSM', 'MT19937', 'Philox', 'SFC64')
 
 _field = dataclasses.field
 
@@ -116,6 +122,14 @@ class SwarmOptions:
     bound_velocity: str = _field(default='zero', metadata=spec(
         'What a velocity component that left the box does: zero = set to 0, keep = unchanged',
         '', choices=BOUND_VELOCITY_MODES))
+
+    def __post_init__(self) -> None:
+        """Refuse a field outside its spec, or an inertia weight that would increase."""
+        validate_fields(self)
+        # The paper's w decreases linearly from w_max to w_min; w_min > w_max would silently
+        # turn that into an increasing inertia, which no part of the paper describes.
+        if self.w_min > self.w_max:
+            raise ValueError(f'w_min = {self.w_min} must not exceed w_max = {self.w_max}')
 
 
 @dataclasses.dataclass(frozen=True)
@@ -191,6 +205,22 @@ def _nested_none_to_nan(values: Any) -> Any:
     if isinstance(values, list):
         return [_nested_none_to_nan(v) for v in values]
     return np.nan if values is None else float(values)
+
+
+def _rng_state_to_json(state: Any) -> Any:
+    """Return a bit generator's state with its arrays as lists (MT19937, Philox, SFC64)."""
+    if isinstance(state, dict):
+        return {key: _rng_state_to_json(value) for key, value in state.items()}
+    # Unsigned integer arrays: tolist() gives exact Python ints, and the state setter of
+    # every numpy bit generator converts lists back to its own dtype.
+    return state.tolist() if isinstance(state, np.ndarray) else state
+
+
+def _check_generator(rng: Any) -> np.random.Generator:
+    if not isinstance(rng, np.random.Generator):
+        raise TypeError(f'rng must be a numpy.random.Generator (e.g. '
+                        f'numpy.random.default_rng(seed)), not {type(rng).__name__}')
+    return rng
 
 
 @dataclasses.dataclass(frozen=True)
@@ -333,6 +363,14 @@ class SwarmOptimizer:
     options : SwarmOptions, optional
         Constants; default Table 1.
 
+    Raises
+    ------
+    TypeError
+        If ``rng`` is not a ``numpy.random.Generator`` (a seed or the legacy ``numpy.random``
+        module is refused: only :func:`minimize` turns a seed into a generator).
+    ValueError
+        For a bad variant, box, ``generations`` or ``particles``.
+
     """
 
     def __init__(self, bounds: ArrayLike, *, variant: str = 'ipso', generations: int = 50,
@@ -358,10 +396,8 @@ class SwarmOptimizer:
         self._variant = variant
         self._generations = int(generations)
         self._particles = int(particles)
-        self._rng = rng
+        self._rng = _check_generator(rng)
         self._options = options if options is not None else SwarmOptions()
-        if self._options.bound_velocity not in BOUND_VELOCITY_MODES:
-            raise ValueError(f'bound_velocity must be one of {BOUND_VELOCITY_MODES}')
 
     @property
     def bounds(self) -> NDArray[np.float64]:
@@ -542,7 +578,7 @@ class SwarmOptimizer:
             'personal_best_fitness': _array_to_json(self._pbest_f),
             'global_best_position': _array_to_json(self._gbest_u),
             'global_best_fitness': _finite_or_none(self._gbest_f),
-            'rng_state': self._rng.bit_generator.state,
+            'rng_state': _rng_state_to_json(self._rng.bit_generator.state),
             'history': [record.to_dict() for record in self._history],
         }
 
@@ -552,7 +588,11 @@ class SwarmOptimizer:
         if data.get('format') != STATE_FORMAT:
             raise ValueError(f'not a swarm state of format {STATE_FORMAT}')
         rng_state = data['rng_state']
-        bit_generator = getattr(np.random, rng_state['bit_generator'])()
+        if rng_state.get('bit_generator') not in BIT_GENERATORS:
+            raise ValueError(f'unknown bit generator {rng_state.get("bit_generator")!r}; '
+                             f'known: {", ".join(BIT_GENERATORS)}')
+        # Seeded with 0 only to avoid drawing OS entropy: the state is overwritten at once.
+        bit_generator = getattr(np.random, rng_state['bit_generator'])(0)
         bit_generator.state = rng_state
         solver = cls.__new__(cls)
         solver._configure(data['bounds'], data['variant'], data['generations'],
@@ -591,7 +631,8 @@ def minimize(fun: Callable[[NDArray[np.float64]], Any], bounds: ArrayLike, *,
     generations, particles : int
         ``N`` and ``L``; ``N * L`` evaluations.
     rng : numpy.random.Generator or int or None
-        The generator (or a seed for ``numpy.random.default_rng``).
+        The generator, or a seed (an int, or None for fresh OS entropy) for
+        ``numpy.random.default_rng``, like SciPy's ``rng`` argument.
     vectorized : bool
         Evaluate a whole generation in one call.
     callback : callable, optional
@@ -603,8 +644,19 @@ def minimize(fun: Callable[[NDArray[np.float64]], Any], bounds: ArrayLike, *,
     -------
     SwarmResult
 
+    Raises
+    ------
+    TypeError
+        If ``rng`` is none of these (e.g. the legacy ``numpy.random`` module, a bool).
+
     """
-    generator = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    if rng is None or (isinstance(rng, (int, np.integer)) and not isinstance(rng, bool)):
+        generator = np.random.default_rng(rng)
+    elif isinstance(rng, np.random.Generator):
+        generator = rng
+    else:
+        raise TypeError(f'rng must be a numpy.random.Generator, an int seed or None, not '
+                        f'{type(rng).__name__}')
     solver = SwarmOptimizer(bounds, variant=variant, generations=generations,
                             particles=particles, rng=generator,
                             options=from_mapping(SwarmOptions, options))

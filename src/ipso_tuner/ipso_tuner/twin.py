@@ -138,8 +138,9 @@ class TwinObjective:
     ----------
     nfev : int
         Gain sets evaluated so far.
-    simulated_time_s : float
-        Simulated motion so far, summed over the gain sets [s].
+    simulated_samples : int
+        Simulated motion so far, summed over the gain sets [samples of ``Ts``]; lead-in,
+        settle time and evaluated period of every gain set.
     last : GainEvaluation or None
         The most recent batch.
 
@@ -149,14 +150,24 @@ class TwinObjective:
         self.table = table
         self.settle_time = settle_time
         self.nfev = 0
-        self.simulated_time_s = 0.0
+        self.simulated_samples = 0
         self.last: GainEvaluation | None = None
 
+    @property
+    def simulated_time_s(self) -> float:
+        """Simulated motion so far, summed over the gain sets [s]."""
+        # One rounding, of the exact sample count.
+        return self.simulated_samples * self.table.trajectory.sample_period
+
     def evaluate(self, gains: ArrayLike) -> GainEvaluation:
-        """Evaluate a batch of gain sets (shape (B, 6)) and keep the count."""
+        """Evaluate a batch of gain sets (shape (B, 6)) and keep the counts."""
         evaluation = evaluate_gains(self.table, gains, settle_time=self.settle_time)
+        run = evaluation.run
         self.nfev += len(evaluation.fitness)
-        self.simulated_time_s += len(evaluation.fitness) * evaluation.run.simulated_time
+        # Whole samples, not seconds: an integer sum does not depend on how a run was split
+        # into batches or resumed, so the time in result.json is the same bit for bit.
+        self.simulated_samples += len(evaluation.fitness) * (run.first_seq
+                                                             + run.x_ref.shape[-1])
         self.last = evaluation
         return evaluation
 

@@ -59,6 +59,7 @@ TRIP_REASONS = (
     'runaway velocity above max_velocity',
     'following error above max_following_error',
     'drive output saturated longer than max_saturation_time',
+    'RMS motor torque above max_rms_torque (I2t overload)',
 )
 """Trip reason text by the kernel's trip code (0 = not tripped)."""
 
@@ -164,7 +165,13 @@ class AxisParameters:
     max_velocity: float = field(default=1000.0, metadata=spec(
         'Runaway monitor: largest admissible motor speed, as table speed', 'mm/s', 1.0, 1e5))
     max_saturation_time: float = field(default=0.2, metadata=spec(
-        'Longest time the drive output may stay saturated', 's', 1e-3, 100.0))
+        'Longest time the drive output may stay saturated without a break', 's', 1e-3, 100.0))
+    max_rms_torque: float = field(default=6.4, metadata=spec(
+        'I2t overload monitor: largest RMS motor torque over overload_time_constant; '
+        '0 = off', 'N*m', 0.0, 1000.0))
+    overload_time_constant: float = field(default=1.0, metadata=spec(
+        'Time constant of the I2t monitor\'s first-order filter of the squared torque', 's',
+        1e-3, 1000.0))
     seed: int = field(default=1, metadata=spec(
         'Seed of the measurement-noise generator (used by the node)', '-', 0, 2 ** 31 - 1))
 
@@ -320,14 +327,15 @@ class AxisTrace:
 # Layout of the kernel's per-axis state vector.
 _THETA, _OMEGA, _TABLE_X, _TABLE_V, _INTEGRAL, _CURRENT, _OUTPUT, _ENCODER_PREV = range(8)
 _SP_X, _SP_V, _SP_A, _DELAYED_X, _DELAYED_V, _DELAYED_A = range(8, 14)
-_FEEDBACK, _VELOCITY_FB, _SATURATED_TIME, _TRIP, _APPLIED = range(14, 19)
-_STATE_SIZE = 19
+_FEEDBACK, _VELOCITY_FB, _SATURATED_TIME, _TRIP, _APPLIED, _TORQUE_SQUARED = range(14, 20)
+_STATE_SIZE = 20
 
 # Layout of the kernel's constant vector.
 (_C_RG, _C_J1, _C_MASS, _C_JTOT, _C_STIFF, _C_DAMP, _C_BM, _C_TCM, _C_TSM, _C_WSM, _C_W0M,
  _C_BT, _C_FCT, _C_FST, _C_VST, _C_V0T, _C_KT, _C_ULIM, _C_CURRENT_ALPHA, _C_ENC_Q, _C_SCALE_Q,
- _C_NOISE, _C_MAX_FE, _C_MAX_V, _C_MAX_SAT, _C_DT) = range(26)
-_CONST_SIZE = 26
+ _C_NOISE, _C_MAX_FE, _C_MAX_V, _C_MAX_SAT, _C_DT, _C_OVERLOAD_ALPHA,
+ _C_MAX_TORQUE_SQUARED) = range(28)
+_CONST_SIZE = 28
 # Layout of the kernel's integer flags.
 _F_SUBSTEPS, _F_COMPLIANT, _F_LINEAR_SCALE, _F_DELAY, _F_NOISE, _F_COMPUTE_DELAY = range(6)
 
@@ -467,6 +475,9 @@ def _step_kernel(state, gains, feedforward, const, flags, x_ref, v_ref, a_ref, f
                         s[_SATURATED_TIME] = 0.0
                     s[_FEEDBACK] = position_fb
                     s[_VELOCITY_FB] = velocity_fb
+                    torque = const[_C_KT] * s[_CURRENT]
+                    s[_TORQUE_SQUARED] += (torque * torque - s[_TORQUE_SQUARED]) \
+                        * const[_C_OVERLOAD_ALPHA]
                     if not (math.isfinite(s[_THETA]) and math.isfinite(s[_OMEGA])
                             and math.isfinite(s[_TABLE_X]) and math.isfinite(s[_OUTPUT])):
                         trip = 1
@@ -474,6 +485,10 @@ def _step_kernel(state, gains, feedforward, const, flags, x_ref, v_ref, a_ref, f
                         trip = 2
                     elif s[_SATURATED_TIME] > const[_C_MAX_SAT]:
                         trip = 4
+                    elif 0.0 < const[_C_MAX_TORQUE_SQUARED] < s[_TORQUE_SQUARED]:
+                        # An unstable loop chattering between the torque limits never stays
+                        # saturated for long; the drive's I2t overload protection trips it.
+                        trip = 5
                     if trip:
                         break
                 s[_SP_X] = target_x
@@ -572,6 +587,8 @@ class AxisSimulator:
         const[_C_MAX_V] = p.max_velocity
         const[_C_MAX_SAT] = p.max_saturation_time
         const[_C_DT] = substep
+        const[_C_OVERLOAD_ALPHA] = -math.expm1(-substep / p.overload_time_constant)
+        const[_C_MAX_TORQUE_SQUARED] = p.max_rms_torque ** 2
         return const
 
     @property

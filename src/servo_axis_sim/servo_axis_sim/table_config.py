@@ -41,6 +41,11 @@ class TableConfig:
     trajectory : CircleTrajectory
         The circle the interpolator runs.
 
+    Notes
+    -----
+    The field defaults are the classes' own (two copies of the default table's X axis);
+    :func:`load_table_config` gives the default table with its heavier Y axis.
+
     """
 
     x: AxisParameters = dataclasses.field(default_factory=AxisParameters)
