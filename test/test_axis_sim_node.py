@@ -14,10 +14,12 @@ import test_trajectory_node
 from test_trajectory_node import (TABLE_YAML, assert_contiguous_and_exact, make_trajectory,
                                   spin_until)
 
+from ipso_tuner.graph import GRAPH_NODES, ros_arguments
 from servo_axis_sim.axis_model import AxisParameters
 from servo_axis_sim.axis_sim_node import AxisSimNode
 from servo_axis_sim.trajectory import CircleTrajectory
-from servo_axis_sim.trajectory_node import DATA_QOS, FEEDBACK_QOS, float64_array
+from servo_axis_sim.trajectory_node import (DATA_QOS, FEEDBACK_QOS, TrajectoryNode,
+                                            float64_array)
 
 graph = test_trajectory_node.graph
 """The executor-and-nodes fixture, shared with the trajectory node's tests."""
@@ -92,10 +94,12 @@ def test_gain_set_shows_in_the_feedback_from_the_next_block(ros_context, graph):
     x_axis.add_post_set_parameters_callback(lambda _: applied_at.append(x_axis.next_seq))
     client = AsyncParameterClient(add(Node('tuner', context=ros_context)), '/x/axis_sim')
     spin_until(executor, lambda: client.services_are_ready() and recorder.samples('x') >= 200)
-    future = client.set_parameters([Parameter('kpp', value=300.0),
+    # kpp as the integer `ros2 param set /x/axis_sim kpp 300` sends: taken as 300.0.
+    future = client.set_parameters([Parameter('kpp', value=300),
                                     Parameter('kvp', value=0.05)])
     spin_until(executor, future.done)
     assert all(result.successful for result in future.result().results)
+    assert x_axis.get_parameter('kpp').type_ == Parameter.Type.DOUBLE
     spin_until(executor, lambda: recorder.feedback['x'][-1].first_seq > applied_at[0] + 100)
     before = [m for m in recorder.feedback['x'] if m.first_seq < applied_at[0]]
     after = [m for m in recorder.feedback['x'] if m.first_seq >= applied_at[0]]
@@ -199,18 +203,39 @@ def test_seq_gap_resyncs_duplicate_is_dropped_and_reset_trip_recovers(ros_contex
     np.testing.assert_allclose(recovered.feedback_position, 55.0, atol=1e-3)
 
 
-def test_dropped_and_best_effort_feedback_do_not_stall_the_stream(ros_context, graph):
+def test_dropped_and_best_effort_feedback_do_not_stall_the_stream(ros_context, graph,
+                                                                  monkeypatch):
     executor, add = graph
+    # The flow control alone keeps the stream going: its timeout must never be needed.
+    timeouts = []
+    monkeypatch.setattr(TrajectoryNode, '_publish_after_timeout',
+                        lambda self, waited: timeouts.append(waited))
     recorder = add(Recorder(ros_context))
     x_axis = add(make_axis(ros_context, 'x', fault_drop_fraction=0.3, fault_seed=7,
                            feedback_reliability='best_effort'))
     add(make_axis(ros_context, 'y', fault_drop_fraction=0.3, fault_seed=8))
     node = add(make_trajectory(ros_context, real_time_factor=0.0, samples_per_message=10,
-                               max_blocks_in_flight=8, **SHORT_CIRCLE))
+                               max_blocks_in_flight=8, flow_control_timeout=3600.0,
+                               **SHORT_CIRCLE))
     spin_until(executor, lambda: node.next_seq >= 2000)
     spin_until(executor, lambda: x_axis.next_seq >= 2000)
     received = {m.first_seq for m in recorder.feedback['x']}
     assert 0 < len(received) < x_axis.next_seq // 10
+    assert timeouts == []
+
+
+def test_starts_with_the_overrides_the_graph_launcher_gives(ros_context, graph):
+    _, add = graph
+    (launch,) = [launch for launch in GRAPH_NODES if launch.key == '/x/axis_sim']
+    # 'off' would be YAML's false if the launcher did not quote it; 300 is an integer.
+    overrides = {'/x/axis_sim': {'feedforward_mode': 'off', 'kpp': 300, 'kvp': 0.05}}
+    node = add(AxisSimNode(context=ros_context,
+                           cli_args=ros_arguments(launch, None, overrides)))
+    assert node.get_fully_qualified_name() == '/x/axis_sim'
+    assert node.get_parameter('feedforward_mode').value == 'off'
+    kpp = node.get_parameter('kpp')
+    assert kpp.type_ == Parameter.Type.DOUBLE and kpp.value == 300.0
+    assert node.get_parameter('kvp').value == 0.05
 
 
 def test_starts_with_the_table_parameters_file(ros_context, graph):

@@ -181,3 +181,17 @@ def test_requests_beyond_the_limit_are_refused_with_a_reason(ros_context):
         assert '[samples]' in described.description
     finally:
         graph.destroy()
+
+
+def test_trajectory_restart_with_the_same_circle_starts_a_new_run(graph):
+    period_1 = CIRCLE_START + SAMPLES_PER_PERIOD
+    graph.publish_run(0, period_1 + 20)  # the first run stops in the middle of period 1
+    graph.spin_until(lambda: len(graph.results) >= 1)
+    graph.publish_run(0, CIRCLE_START + 2 * SAMPLES_PER_PERIOD)  # the trajectory restarted
+    graph.spin_until(lambda: len(graph.results) >= 4)
+    first, abandoned, *new_run = graph.results
+    assert first.valid and first.period_index == 0
+    assert not abandoned.valid and abandoned.period_index == 1
+    assert 'restarted from sample 0' in abandoned.reason
+    assert [(r.period_index, r.valid, r.sample_count) for r in new_run] \
+        == [(0, True, SAMPLES_PER_PERIOD), (1, True, SAMPLES_PER_PERIOD)]

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from servo_axis_sim.param_spec import from_mapping
+from servo_axis_sim.param_spec import field_specs, from_mapping
 from servo_axis_sim.trajectory import CircleTrajectory, TrajectoryBlock
 
 # A short circle keeps every test fast: R = 2 mm at 600 mm/min is 1257 samples per period.
@@ -151,3 +151,11 @@ def test_invalid_values_are_refused_with_a_reason():
     with pytest.raises(ValueError, match='first_seq'):
         SHORT.samples(-1, 10)
     assert from_mapping(CircleTrajectory, {'radius': 25}).radius == 25.0
+
+
+def test_every_geometry_parameter_is_read_only():
+    # Every consumer has the geometry of the running circle: it is fixed while the node runs.
+    specs = field_specs(CircleTrajectory)
+    assert set(specs) == {'radius', 'center_x', 'center_y', 'feed', 'direction',
+                          'sample_period', 'lead_in_time'}
+    assert all(param.read_only for _, param in specs.values())

@@ -39,26 +39,34 @@ def spin_for(executor: SingleThreadedExecutor, seconds: float) -> None:
         executor.spin_once(timeout_sec=0.01)
 
 
-class EchoAxes(Node):
-    """Stand-in for the two axis nodes: records the setpoints and answers chosen blocks."""
+class EchoAxis(Node):
+    """Stand-in for one axis node, named as the real one: records and answers chosen blocks."""
 
-    def __init__(self, context, answer: Callable[[str, int], bool] = lambda axis, seq: True):
-        super().__init__('echo_axes', context=context)
-        self.blocks: list[PathSetpoint] = []
+    def __init__(self, context, axis: str, answer: Callable[[str, int], bool]):
+        super().__init__('axis_sim', namespace=f'/{axis}', context=context)
+        self.axis = axis
         self.answer = answer
-        self.publishers_by_axis = {
-            axis: self.create_publisher(AxisFeedback, f'/{axis}/axis_feedback', DATA_QOS)
-            for axis in 'xy'}
-        # One subscription per axis, as the real graph has.
+        self.blocks: list[PathSetpoint] = []
         self.create_subscription(PathSetpoint, '/path_setpoint', self._record, DATA_QOS)
-        self.create_subscription(PathSetpoint, '/path_setpoint',
-                                 lambda message: None, DATA_QOS)
+        self.publisher = self.create_publisher(AxisFeedback, 'axis_feedback', DATA_QOS)
 
     def _record(self, message: PathSetpoint) -> None:
         self.blocks.append(message)
-        for axis, publisher in self.publishers_by_axis.items():
-            if self.answer(axis, message.first_seq):
-                publisher.publish(AxisFeedback(axis=axis, first_seq=message.first_seq))
+        if self.answer(self.axis, message.first_seq):
+            self.publisher.publish(AxisFeedback(axis=self.axis, first_seq=message.first_seq))
+
+
+class EchoAxes:
+    """Stand-ins for both axis nodes, added to the test's graph; ``blocks`` are those X got."""
+
+    def __init__(self, context, add: Callable[[Node], Node],
+                 answer: Callable[[str, int], bool] = lambda axis, seq: True):
+        self.axes = {axis: add(EchoAxis(context, axis, answer)) for axis in 'xy'}
+        self.publishers_by_axis = {axis: node.publisher for axis, node in self.axes.items()}
+
+    @property
+    def blocks(self) -> list[PathSetpoint]:
+        return self.axes['x'].blocks
 
     @property
     def samples(self) -> int:
@@ -107,7 +115,7 @@ def assert_contiguous_and_exact(blocks: list[PathSetpoint], trajectory: CircleTr
 
 def test_flow_controlled_stream_delivers_every_sample_in_order(ros_context, graph):
     executor, add = graph
-    echo = add(EchoAxes(ros_context))
+    echo = EchoAxes(ros_context, add)
     node = add(make_trajectory(ros_context, real_time_factor=0.0, samples_per_message=50,
                                radius=2.0, direction='cw'))
     spin_until(executor, lambda: echo.samples >= 2000)
@@ -118,7 +126,7 @@ def test_flow_controlled_stream_delivers_every_sample_in_order(ros_context, grap
 
 def test_real_time_stream_delivers_every_sample_in_order(ros_context, graph):
     executor, add = graph
-    echo = add(EchoAxes(ros_context))
+    echo = EchoAxes(ros_context, add)
     node = add(make_trajectory(ros_context, samples_per_message=5))
     spin_until(executor, lambda: echo.samples >= 300)
     assert_contiguous_and_exact(echo.blocks, node.trajectory)
@@ -127,7 +135,8 @@ def test_real_time_stream_delivers_every_sample_in_order(ros_context, graph):
 def test_flow_control_waits_for_the_slowest_axis(ros_context, graph):
     executor, add = graph
     y_answers = {'on': False}
-    echo = add(EchoAxes(ros_context, answer=lambda axis, seq: axis == 'x' or y_answers['on']))
+    echo = EchoAxes(ros_context, add,
+                    answer=lambda axis, seq: axis == 'x' or y_answers['on'])
     add(make_trajectory(ros_context, real_time_factor=0.0, samples_per_message=10,
                         max_blocks_in_flight=3, flow_control_timeout=3600.0))
     spin_until(executor, lambda: len(echo.blocks) >= 3)
@@ -142,16 +151,79 @@ def test_flow_control_waits_for_the_slowest_axis(ros_context, graph):
 def test_lost_feedback_does_not_stall_the_stream(ros_context, graph):
     executor, add = graph
     # Only every third block is answered: a later answer also answers the earlier blocks.
-    echo = add(EchoAxes(ros_context, answer=lambda axis, seq: seq % 30 == 0))
+    echo = EchoAxes(ros_context, add, answer=lambda axis, seq: seq % 30 == 0)
     add(make_trajectory(ros_context, real_time_factor=0.0, samples_per_message=10,
                         max_blocks_in_flight=4, flow_control_timeout=3600.0))
     spin_until(executor, lambda: len(echo.blocks) >= 60)
     assert_contiguous_and_exact(echo.blocks, CircleTrajectory())
 
 
+def test_start_waits_for_every_axis_node_not_just_any_subscriber(ros_context, graph):
+    executor, add = graph
+    x_axis = add(EchoAxis(ros_context, 'x', lambda axis, seq: True))
+    # A bag recorder subscribes to /path_setpoint too, and some node publishes Y feedback.
+    recorded = []
+    other = add(Node('bag_recorder', context=ros_context))
+    other.create_subscription(PathSetpoint, '/path_setpoint', recorded.append, DATA_QOS)
+    other.create_publisher(AxisFeedback, '/y/axis_feedback', DATA_QOS)
+    node = add(make_trajectory(ros_context, real_time_factor=0.0, samples_per_message=10))
+    spin_until(executor, lambda: node.count_subscribers('/path_setpoint') >= 2)
+    spin_for(executor, 0.5)
+    assert node.next_seq == 0 and not recorded
+    y_axis = add(EchoAxis(ros_context, 'y', lambda axis, seq: True))
+    spin_until(executor, lambda: len(y_axis.blocks) >= 3)
+    assert x_axis.blocks[0].first_seq == y_axis.blocks[0].first_seq == 0
+
+
+def test_flow_control_timeout_publishes_one_block_per_timeout(ros_context, graph,
+                                                              monkeypatch):
+    executor, add = graph
+    echo = EchoAxes(ros_context, add, answer=lambda axis, seq: False)
+    node = make_trajectory(ros_context, real_time_factor=0.0, samples_per_message=10,
+                           max_blocks_in_flight=4, flow_control_timeout=2.0)
+    # The node's monotonic time is the test's: no wait depends on the machine's speed.
+    now_ns = [0]
+    monkeypatch.setattr(node, '_now_ns', lambda: now_ns[0])
+    add(node)
+    spin_until(executor, lambda: len(echo.blocks) >= 4)
+    for forced in range(1, 4):
+        spin_for(executor, 0.3)  # monitor ticks, all before the timeout
+        assert len(echo.blocks) == 3 + forced
+        now_ns[0] += 2_100_000_000
+        spin_until(executor, lambda: len(echo.blocks) >= 4 + forced)
+    spin_for(executor, 0.3)
+    assert len(echo.blocks) == 7
+    assert_contiguous_and_exact(echo.blocks, CircleTrajectory())
+
+
+def test_publishing_changes_keep_the_blocks_in_flight(ros_context, graph):
+    executor, add = graph
+    echo = EchoAxes(ros_context, add, answer=lambda axis, seq: False)
+    add(make_trajectory(ros_context, real_time_factor=0.0, samples_per_message=10,
+                        max_blocks_in_flight=4, flow_control_timeout=3600.0))
+    client = AsyncParameterClient(add(Node('param_client', context=ros_context)), 'trajectory')
+    spin_until(executor, lambda: client.services_are_ready() and len(echo.blocks) >= 4)
+
+    def set_parameters(*parameters):
+        future = client.set_parameters(list(parameters))
+        spin_until(executor, future.done)
+        assert all(result.successful for result in future.result().results)
+        spin_for(executor, 0.3)  # what the change publishes has arrived by then
+
+    set_parameters(Parameter('publish_clock', value=True),
+                   Parameter('flow_control_timeout', value=1000.0))
+    assert len(echo.blocks) == 4
+    # A new block size re-anchors the pacing; the four blocks are still in flight.
+    set_parameters(Parameter('samples_per_message', value=20))
+    assert len(echo.blocks) == 4
+    set_parameters(Parameter('max_blocks_in_flight', value=6))
+    assert [len(block.x) for block in echo.blocks] == [10] * 4 + [20] * 2
+    assert_contiguous_and_exact(echo.blocks, CircleTrajectory())
+
+
 def test_clock_carries_the_time_of_the_newest_sample(ros_context, graph):
     executor, add = graph
-    echo = add(EchoAxes(ros_context))
+    echo = EchoAxes(ros_context, add)
     clocks = []
     listener = add(Node('clock_listener', context=ros_context))
     listener.create_subscription(ClockMsg, '/clock', clocks.append, 10)
@@ -168,7 +240,7 @@ def test_clock_carries_the_time_of_the_newest_sample(ros_context, graph):
 
 def test_geometry_is_fixed_and_pacing_can_change(ros_context, graph):
     executor, add = graph
-    add(EchoAxes(ros_context))
+    EchoAxes(ros_context, add)
     node = add(make_trajectory(ros_context, samples_per_message=10))
     client_node = add(Node('param_client', context=ros_context))
     client = AsyncParameterClient(client_node, 'trajectory')
@@ -180,13 +252,37 @@ def test_geometry_is_fixed_and_pacing_can_change(ros_context, graph):
         return future.result().results
 
     (refused,) = set_parameters(Parameter('radius', value=25.0))
-    assert not refused.successful and 'fixed' in refused.reason
+    assert not refused.successful and 'read-only' in refused.reason
     assert node.trajectory.radius == 10.0
     (nan,) = set_parameters(Parameter('real_time_factor', value=math.nan))
     assert not nan.successful and nan.reason
-    (accepted,) = set_parameters(Parameter('real_time_factor', value=0.0))
+    # An integer for a double parameter is that double (`ros2 param set ... 0` sends one).
+    (accepted,) = set_parameters(Parameter('real_time_factor', value=0))
     assert accepted.successful
+    assert node.get_parameter('real_time_factor').type_ == Parameter.Type.DOUBLE
     assert node.get_parameter('real_time_factor').value == 0.0
+    (out_of_range,) = set_parameters(Parameter('flow_control_timeout', value=0))
+    assert not out_of_range.successful and 'flow_control_timeout' in out_of_range.reason
+
+
+def test_geometry_parameters_are_read_only(ros_context, graph):
+    _, add = graph
+    node = add(make_trajectory(ros_context))
+    for name in ('radius', 'center_x', 'center_y', 'feed', 'direction', 'sample_period',
+                 'lead_in_time'):
+        assert node.describe_parameter(name).read_only, name
+    assert not node.describe_parameter('real_time_factor').read_only
+
+
+def test_integer_overrides_of_double_parameters_are_accepted_at_start_up(ros_context, graph):
+    _, add = graph
+    node = add(TrajectoryNode(context=ros_context, cli_args=[
+        '--ros-args', '-p', 'real_time_factor:=0', '-p', 'radius:=5'],
+        parameter_overrides=[Parameter('center_x', value=3)]))
+    for name, value in (('real_time_factor', 0.0), ('radius', 5.0), ('center_x', 3.0)):
+        parameter = node.get_parameter(name)
+        assert parameter.type_ == Parameter.Type.DOUBLE and parameter.value == value, name
+    assert node.trajectory.radius == 5.0 and node.trajectory.center_x == 3.0
 
 
 def test_starts_with_the_table_parameters_file(ros_context, graph):

@@ -34,7 +34,8 @@ def blocks(periods, streams=('setpoint', 'x', 'y')):
     return [(stream, first) for first in range(0, end, BLOCK) for stream in streams]
 
 
-def deliver(assembler, events, gains=lambda axis, first: GAINS, tripped=lambda a, f: False):
+def deliver(assembler, events, gains=lambda axis, first: GAINS, tripped=lambda a, f: False,
+            offset=OFFSET):
     """Feed blocks to the assembler; return every result it reported."""
     results = []
     for stream, first in events:
@@ -42,7 +43,7 @@ def deliver(assembler, events, gains=lambda axis, first: GAINS, tripped=lambda a
             x, y = circle(first)
             results += assembler.add_setpoint(first, x, y, GEOMETRY)
         else:
-            position = circle(first, RADIUS + OFFSET)['xy'.index(stream)]
+            position = circle(first, RADIUS + offset)['xy'.index(stream)]
             axis_gains = gains(stream, first)
             results += assembler.add_feedback(
                 stream, first, position, axis_gains, 1 if axis_gains == GAINS else 2,
@@ -213,6 +214,27 @@ def test_geometry_change_invalidates_pending_windows():
     assert sorted(r.window_id for r in results) == [0, window_id]
     assert all(not r.valid and 'geometry changed' in r.reason for r in results)
     assert assembler.geometry.radius == 5.0 and assembler.pending_windows == 0
+
+
+@pytest.mark.parametrize('first_stream', ['setpoint', 'x'])
+def test_restart_from_sample_0_with_the_same_circle_starts_a_new_run(first_stream):
+    assembler = WindowAssembler(CONFIG)
+    first_run = deliver(assembler, [e for e in blocks(2) if e[1] <= 80])  # into period 1
+    assert [r.period_index for r in first_run] == [0]
+    window_id = assembler.request_window(NEW_GAINS, NEW_GAINS, 0)
+    # The new run's first block may come from an axis before the setpoint (it answered it).
+    second_run = blocks(2)
+    second_run.remove((first_stream, 0))
+    results = deliver(assembler, [(first_stream, 0)] + second_run, offset=2 * OFFSET)
+    abandoned = [r for r in results if not r.valid]
+    assert sorted((r.window_id, r.period_index) for r in abandoned) == [(0, 1), (window_id, 1)]
+    assert all('restarted from sample 0' in r.reason for r in abandoned)
+    # Both periods of the new run are complete and hold its samples only.
+    new_periods = [r for r in results if r.valid]
+    assert [r.period_index for r in new_periods] == [0, 1]
+    for result in new_periods:
+        assert result.sample_count == SAMPLES_PER_PERIOD
+        np.testing.assert_allclose(result.metrics.fitness, 2 * OFFSET)
 
 
 def test_memory_stays_bounded_over_a_long_run_with_a_dead_axis():

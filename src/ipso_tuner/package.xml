@@ -8,13 +8,18 @@
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>interfaces_msgs</exec_depend>
   <exec_depend>servo_axis_sim</exec_depend>
   <exec_depend>contour_eval</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <!-- Also imported: rosbags (the bag writer and reader). It has no rosdep key, so it is
+       installed from PyPI with requirements.txt, not declared here. -->
 
   <test_depend>python3-pytest</test_depend>
 

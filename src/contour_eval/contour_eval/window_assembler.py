@@ -43,8 +43,18 @@ Memory
 Each ring holds ``capacity = 2 * samples_per_period + lateness_samples`` samples, allocated when
 the first setpoint block tells the circle geometry; at most ``max_pending_requests`` requests
 are outstanding; feedback blocks that arrive before any setpoint block are kept, at most
-``max_early_blocks`` of them, and replayed once the geometry is known. A setpoint block with a
-different geometry (a new run) invalidates every pending window and clears the rings.
+``max_early_blocks`` of them, and replayed once the geometry is known.
+
+New runs
+--------
+A setpoint block with a different geometry, or a block of any stream that jumps back to
+sample 0 (the trajectory restarted, with the same circle or not), starts a new run: every
+pending window is reported invalid and the rings are cleared, so no window mixes the samples
+of two runs. A jump back counts when the stream had already delivered a sample more than
+``lateness_samples`` past the end of the block; a nearer one is a reordered block (so a run
+that ended that early is not told apart from the next one). A feedback block can be the first
+to show a restart: an axis may answer the new run's first block before the evaluator has that
+block itself.
 
 """
 
@@ -70,6 +80,8 @@ NO_GAINS: GainTriple = (math.nan, math.nan, math.nan)
 AXES = ('x', 'y')
 STREAMS = ('setpoint',) + AXES
 PERIODIC_WINDOW_ID = 0
+GEOMETRY_CHANGED = 'the circle geometry changed (a new trajectory run)'
+RESTARTED = 'the trajectory restarted from sample 0 (a new run)'
 
 
 class RequestRefused(Exception):
@@ -290,14 +302,16 @@ class WindowAssembler:
         Returns
         -------
         list of WindowResult
-            Windows completed by this block (and, on a geometry change, every pending window
-            as invalid).
+            Windows completed by this block (and, when it starts a new run, every pending
+            window as invalid).
 
         """
         x, y = _block_arrays(x, y)
         results = []
         if geometry != self._geometry:
-            results += self._start_run(geometry, first_seq)
+            results += self._start_run(geometry, first_seq, GEOMETRY_CHANGED)
+        elif self._restarts('setpoint', first_seq, len(x)):
+            results += self._start_run(geometry, first_seq, RESTARTED)
         self._note_seen(first_seq, len(x))
         results += self._evaluate_before_overwrite(first_seq + len(x) - 1)
         self._rings['setpoint'].write(first_seq, len(x), {'x': x, 'y': y})
@@ -329,7 +343,8 @@ class WindowAssembler:
         Returns
         -------
         list of WindowResult
-            Windows completed by this block.
+            Windows completed by this block (and, when it starts a new run, every pending
+            window as invalid).
 
         """
         if axis not in AXES:
@@ -337,11 +352,14 @@ class WindowAssembler:
         (position,) = _block_arrays(position)
         block = {'position': position, 'kpp': gains[0], 'kvp': gains[1], 'kvi': gains[2],
                  'revision': gain_revision, 'tripped': tripped, 'trip_reason': trip_reason}
+        results = []
+        if self._geometry is not None and self._restarts(axis, first_seq, len(position)):
+            results += self._start_run(self._geometry, first_seq, RESTARTED)
         self._note_seen(first_seq, len(position))
         if self._geometry is None:
             self._early_blocks.append({'axis': axis, 'first_seq': first_seq, **block})
             return []
-        results = self._evaluate_before_overwrite(first_seq + len(position) - 1)
+        results += self._evaluate_before_overwrite(first_seq + len(position) - 1)
         self._rings[axis].write(first_seq, len(position), block)
         return results + self._advance()
 
@@ -385,12 +403,17 @@ class WindowAssembler:
             raise ValueError(f'first_seq must be >= 0, not {first_seq}')
         self._newest_seen = max(self._newest_seen, first_seq + count - 1)
 
-    def _start_run(self, geometry: CircleGeometry, first_seq: int) -> list[WindowResult]:
-        """Adopt a (new) geometry: report what was pending as invalid, rebuild the rings."""
+    def _restarts(self, stream: str, first_seq: int, count: int) -> bool:
+        """Whether a block jumps back to sample 0, further than a reordering is tolerated."""
+        return first_seq == 0 \
+            and self._rings[stream].newest > count - 1 + self.config.lateness_samples
+
+    def _start_run(self, geometry: CircleGeometry, first_seq: int,
+                   reason: str) -> list[WindowResult]:
+        """Start a (new) run: report what was pending as invalid for ``reason``, new rings."""
         results = []
         if self._geometry is not None:
-            results = [self._abandoned(w, 'the circle geometry changed (a new trajectory run)')
-                       for w in self._pending]
+            results = [self._abandoned(w, reason) for w in self._pending]
             self._pending = []
             self._newest_seen = -1  # a new run may count its samples from 0 again
         self._geometry = geometry

@@ -13,6 +13,7 @@ import ctypes
 import dataclasses
 import gc
 import importlib
+import json
 import os
 import signal
 import subprocess
@@ -85,6 +86,10 @@ GRAPH_NODES = (
 def _format_value(value: Any) -> str:
     if isinstance(value, bool):
         return 'true' if value else 'false'
+    if isinstance(value, str):
+        # rcl reads a -p value as YAML: unquoted, 'off' would be the boolean false and '5' an
+        # integer. A JSON string is a quoted YAML string.
+        return json.dumps(value)
     if isinstance(value, (list, tuple)):
         return '[' + ', '.join(_format_value(v) for v in value) + ']'
     return str(value)

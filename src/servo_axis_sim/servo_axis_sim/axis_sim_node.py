@@ -100,12 +100,16 @@ class AxisSimNode(Node):
                                   reliability=reliability)
         self._feedback = AxisFeedback(axis=axis)
         self._feedback.header.frame_id = axis
-        self._publisher = self.create_publisher(AxisFeedback, 'axis_feedback', feedback_qos)
+        # The trajectory starts the stream once this node subscribes to /path_setpoint and its
+        # feedback topic has a publisher. So the subscription comes first (no block is sent
+        # before this axis listens) and the publisher last, after the kernel warm-up (the
+        # stream does not start while this node cannot take it yet).
+        self.create_subscription(PathSetpoint, '/path_setpoint', self._on_setpoint, DATA_QOS)
         # Load the compiled stepping kernel now, not on the first setpoint block: a fresh
         # process takes about 2 s for it, during which a real-time stream would be lost.
         AxisSimulator(self._params).run(np.zeros(1), np.zeros(1), np.zeros(1))
-        self.create_subscription(PathSetpoint, '/path_setpoint', self._on_setpoint, DATA_QOS)
         self.create_service(Trigger, '~/reset_trip', self._on_reset_trip)
+        self._publisher = self.create_publisher(AxisFeedback, 'axis_feedback', feedback_qos)
 
     @property
     def gain_revision(self) -> int:

@@ -4,11 +4,16 @@ Map core dataclasses with :mod:`servo_axis_sim.param_spec` metadata onto ROS par
 Used by every node of the graph: each specified field becomes a declared parameter with a
 ``ParameterDescriptor`` (description with unit, ``FloatingPointRange``/``IntegerRange``), and
 :func:`check_parameters` gives the reason a set is refused, for an on-set-parameters callback.
+
+An integer given for a double parameter is taken as that double, both at start-up
+(``-p radius:=5``, ``radius: 5`` in a params file) and later through the parameter services
+(``ros2 param set /x/axis_sim kpp 300``); rclpy alone refuses it for having the wrong type.
 """
 
 from __future__ import annotations
 
 import math
+import weakref
 from collections.abc import Iterable
 from typing import Any
 
@@ -18,6 +23,16 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from servo_axis_sim.param_spec import ParamSpec, check_value, field_specs
+
+_INTEGER_TO_DOUBLE = {
+    Parameter.Type.INTEGER: (Parameter.Type.DOUBLE, float),
+    Parameter.Type.INTEGER_ARRAY: (Parameter.Type.DOUBLE_ARRAY, lambda v: [float(x) for x in v]),
+}
+"""Integer parameter type -> the double type that accepts it, and the value conversion."""
+
+_CONVERTING_NODES: weakref.WeakSet[Node] = weakref.WeakSet()
+"""Nodes that have the integer-to-double pre-set callback (rclpy concatenates the lists that
+several pre-set callbacks return, so a node must have it once)."""
 
 
 def _parameter_type(default: Any) -> int:
@@ -73,6 +88,55 @@ def descriptor(name: str, param: ParamSpec, default: Any) -> ParameterDescriptor
     return desc
 
 
+def as_declared_type(parameter: Parameter, declared_type: int) -> Parameter:
+    """
+    Return an integer (array) parameter as the double (array) its declared type asks for.
+
+    Parameters
+    ----------
+    parameter : rclpy.parameter.Parameter
+        A proposed value.
+    declared_type : int
+        The ``ParameterType`` the parameter was declared with.
+
+    Returns
+    -------
+    rclpy.parameter.Parameter
+        The converted parameter, or ``parameter`` itself when no conversion applies (another
+        type is left for the type check to refuse).
+
+    """
+    target = _INTEGER_TO_DOUBLE.get(parameter.type_)
+    if target is None or target[0].value != declared_type:
+        return parameter
+    double_type, convert = target
+    return Parameter(parameter.name, double_type, convert(parameter.value))
+
+
+def accept_integers_for_doubles(node: Node) -> None:
+    """
+    Make the parameter services take an integer for a double parameter of ``node``.
+
+    Registers (once per node) a pre-set-parameters callback that converts each integer value
+    proposed for a declared double (array) parameter; declaration does not call it.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        The node whose parameter sets are converted.
+
+    """
+    if node in _CONVERTING_NODES:
+        return
+    _CONVERTING_NODES.add(node)
+
+    def convert(parameters: list[Parameter]) -> list[Parameter]:
+        return [as_declared_type(p, node.describe_parameter(p.name).type)
+                if node.has_parameter(p.name) else p for p in parameters]
+
+    node.add_pre_set_parameters_callback(convert)
+
+
 def declare_dataclass_parameters(node: Node, instance: Any, *, prefix: str = '') -> None:
     """
     Declare one ROS parameter per specified field of a dataclass instance.
@@ -81,18 +145,29 @@ def declare_dataclass_parameters(node: Node, instance: Any, *, prefix: str = '')
     ----------
     node : rclpy.node.Node
         The node to declare on. Values given with ``--ros-args -p`` or a params file override
-        the instance's values; they must pass the range checks, else declaration raises.
+        the instance's values; they must pass the range checks, else declaration raises. An
+        integer override of a double parameter is taken as that double, and so is an integer
+        set later through the parameter services (:func:`accept_integers_for_doubles`).
     instance : dataclass instance
         Supplies the defaults (and the types).
     prefix : str
         Prepended to every field name, e.g. ``'bounds.'``.
 
     """
+    accept_integers_for_doubles(node)
     for name, (_, param) in field_specs(type(instance)).items():
         default = getattr(instance, name)
         value = list(default) if isinstance(default, tuple) else default
         full = prefix + name
-        node.declare_parameter(full, value, descriptor(full, param, default))
+        desc = descriptor(full, param, default)
+        # rclpy has no public access to the start-up overrides (rcl's parsed -p and
+        # --params-file values, merged with the constructor's parameter_overrides), and
+        # declare_parameter refuses an integer one for a double parameter: convert it in the
+        # node's override table, which declare_parameter reads.
+        override = node._parameter_overrides.get(full)
+        if override is not None:
+            node._parameter_overrides[full] = as_declared_type(override, desc.type)
+        node.declare_parameter(full, value, desc)
 
 
 def read_dataclass_parameters(node: Node, cls: type, *, prefix: str = '') -> dict[str, Any]:

@@ -80,22 +80,22 @@ class CircleTrajectory:
     """
 
     radius: float = field(default=10.0, metadata=spec(
-        'Circle radius', 'mm', 0.1, 1000.0))
+        'Circle radius', 'mm', 0.1, 1000.0, read_only=True))
     center_x: float = field(default=0.0, metadata=spec(
-        'Circle centre, X', 'mm', -1000.0, 1000.0))
+        'Circle centre, X', 'mm', -1000.0, 1000.0, read_only=True))
     center_y: float = field(default=0.0, metadata=spec(
-        'Circle centre, Y', 'mm', -1000.0, 1000.0))
+        'Circle centre, Y', 'mm', -1000.0, 1000.0, read_only=True))
     feed: float = field(default=600.0, metadata=spec(
         'Nominal path speed on the circle (adjusted slightly so that one period is a whole '
-        'number of samples)', 'mm/min', 1.0, 60000.0))
+        'number of samples)', 'mm/min', 1.0, 60000.0, read_only=True))
     direction: str = field(default='ccw', metadata=spec(
         'Direction of travel: ccw (counter-clockwise) or cw (clockwise) seen from +Z', '',
-        choices=('ccw', 'cw')))
+        choices=('ccw', 'cw'), read_only=True))
     sample_period: float = field(default=0.001, metadata=spec(
-        'Time between consecutive interpolator samples', 's', 1e-4, 0.01))
+        'Time between consecutive interpolator samples', 's', 1e-4, 0.01, read_only=True))
     lead_in_time: float = field(default=0.5, metadata=spec(
         'Duration of the jerk-limited ramp of the path speed from rest to feed (rounded to '
-        'whole samples)', 's', 0.001, 60.0))
+        'whole samples)', 's', 0.001, 60.0, read_only=True))
 
     def __post_init__(self) -> None:
         """Validate every field against its spec and the period against its minimum."""

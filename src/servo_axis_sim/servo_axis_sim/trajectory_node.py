@@ -2,12 +2,12 @@
 The CNC interpolator and time master of the graph: publishes the circle's path setpoints.
 
 Node ``trajectory`` (class :class:`TrajectoryNode`). Its parameters are the fields of
-:class:`servo_axis_sim.trajectory.CircleTrajectory` (the geometry; fixed once the node runs, a
-set is refused with a reason) and of :class:`PublishingSettings` (pacing; may change while
-running), plus the read-only ``axis_feedback_topics``. See ``docs/servo_axis_sim_nodes.md``.
+:class:`servo_axis_sim.trajectory.CircleTrajectory` (the geometry; read only, fixed once the
+node runs) and of :class:`PublishingSettings` (pacing; may change while running), plus the
+read-only ``axis_nodes`` and ``axis_feedback_topics``. See ``docs/servo_axis_sim_nodes.md``.
 
-Sample 0 is published once every axis listed in ``axis_feedback_topics`` subscribes to
-``/path_setpoint`` and publishes its feedback topic. Pacing:
+Sample 0 is published once every axis node listed in ``axis_nodes`` subscribes to
+``/path_setpoint`` and every topic in ``axis_feedback_topics`` has a publisher. Pacing:
 
 * ``real_time_factor > 0``: a steady-clock timer publishes every block that is due, where the
   number of samples due is computed from the monotonic time elapsed since an anchor, so the
@@ -16,6 +16,12 @@ Sample 0 is published once every axis listed in ``axis_feedback_topics`` subscri
   than ``max_blocks_in_flight`` published blocks are unanswered by the slowest axis (an axis
   answers a block by publishing ``AxisFeedback`` with the same ``first_seq``; a later answer
   also answers every earlier block, so a lost feedback message does not stall the stream).
+  After ``flow_control_timeout`` without any answer the next block is published anyway, one
+  block per timeout.
+
+Only a change of ``real_time_factor`` or ``samples_per_message`` re-anchors the pacing (at the
+next sample); the blocks in flight stay counted, so no change puts more than
+``max_blocks_in_flight`` blocks in flight.
 """
 
 from __future__ import annotations
@@ -95,6 +101,12 @@ class TrajectoryNode(Node):
         declare_dataclass_parameters(self, CircleTrajectory())
         declare_dataclass_parameters(self, PublishingSettings())
         self.declare_parameter(
+            'axis_nodes', ['/x/axis_sim', '/y/axis_sim'],
+            ParameterDescriptor(
+                description='Full names of the axis nodes that must subscribe to '
+                            '/path_setpoint before sample 0 is published (read only)',
+                read_only=True))
+        self.declare_parameter(
             'axis_feedback_topics', ['/x/axis_feedback', '/y/axis_feedback'],
             ParameterDescriptor(
                 description='AxisFeedback topics of the axes whose answers pace the stream '
@@ -111,6 +123,7 @@ class TrajectoryNode(Node):
         self._message = self._message_template()
         self._publisher = self.create_publisher(PathSetpoint, '/path_setpoint', DATA_QOS)
         self._clock_publisher = self.create_publisher(ClockMsg, '/clock', 10)
+        self._axis_nodes = set(self.get_parameter('axis_nodes').value)
         self._feedback_topics = list(self.get_parameter('axis_feedback_topics').value)
         self._feedback_subscriptions = [
             self.create_subscription(AxisFeedback, topic,
@@ -162,24 +175,24 @@ class TrajectoryNode(Node):
         return message
 
     def _check_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
-        geometry = set(field_specs(CircleTrajectory))
-        for parameter in parameters:
-            if parameter.name in geometry:
-                return SetParametersResult(
-                    successful=False,
-                    reason=f'{parameter.name} is fixed while the trajectory runs (every '
-                           'consumer has the geometry of the running circle); restart the '
-                           'node with the new value')
+        # The geometry needs no check here: its parameters are read only.
         return check_parameters(parameters, PublishingSettings, self._settings)
 
     def _apply_parameters(self, parameters: list[Parameter]) -> None:
         if not any(parameter.name in field_specs(PublishingSettings)
                    for parameter in parameters):
             return
+        previous = self._settings
         self._settings = PublishingSettings(
             **read_dataclass_parameters(self, PublishingSettings))
-        if self._started:
+        if not self._started:
+            return
+        if (self._settings.real_time_factor, self._settings.samples_per_message) \
+                != (previous.real_time_factor, previous.samples_per_message):
             self._start_pacing()
+        elif self._settings.real_time_factor == 0.0:
+            # A larger max_blocks_in_flight has room now; the other settings need nothing.
+            self._publish_within_flow_window()
 
     def _on_monitor(self) -> None:
         if not self._started:
@@ -191,17 +204,33 @@ class TrajectoryNode(Node):
         if self._settings.real_time_factor == 0.0 and self._unanswered:
             waited = (self._now_ns() - self._last_progress_ns) * 1e-9
             if waited > self._settings.flow_control_timeout:
-                self.get_logger().warning(
-                    f'no axis feedback for {waited:.1f} s with {len(self._unanswered)} blocks '
-                    f'unanswered; publishing the next block anyway', throttle_duration_sec=5.0)
-                self._unanswered.clear()
-                self._publish_within_flow_window()
+                self._publish_after_timeout(waited)
+
+    def _publish_after_timeout(self, waited: float) -> None:
+        self.get_logger().warning(
+            f'no axis feedback for {waited:.1f} s with {len(self._unanswered)} blocks '
+            f'unanswered; publishing the next block anyway', throttle_duration_sec=5.0)
+        # The unanswered blocks are given up on. The timeout starts again, so an axis that
+        # never answers gets one block per timeout, not a window per monitor tick.
+        self._unanswered.clear()
+        self._last_progress_ns = self._now_ns()
+        self._publish_flow_block()
+        self._publish_clock()
 
     def _consumers_ready(self) -> bool:
         # Sample 0 waits until every axis is connected both ways: a block published before an
-        # axis subscribed would be lost to it (and, with flow control, never answered).
-        return (self._publisher.get_subscription_count() >= len(self._feedback_topics)
+        # axis subscribed would be lost to it (and, with flow control, never answered). The
+        # axes are named: other nodes (the evaluator, a bag recorder) subscribe too. The
+        # matched count is the DDS-level match, which the graph listing can run ahead of.
+        subscribers = {self._full_name(info.node_namespace, info.node_name)
+                       for info in self.get_subscriptions_info_by_topic('/path_setpoint')}
+        return (self._axis_nodes <= subscribers
+                and self._publisher.get_subscription_count() >= len(self._axis_nodes)
                 and all(self.count_publishers(topic) > 0 for topic in self._feedback_topics))
+
+    @staticmethod
+    def _full_name(namespace: str, name: str) -> str:
+        return namespace.rstrip('/') + '/' + name
 
     def _start_pacing(self) -> None:
         if self._pacing_timer is not None:
@@ -212,7 +241,9 @@ class TrajectoryNode(Node):
         self._last_progress_ns = self._anchor_ns
         rtf = self._settings.real_time_factor
         if rtf == 0.0:
-            self._unanswered.clear()
+            # The blocks in flight stay counted; those the axes answered while the stream was
+            # paced in time (the list is not trimmed then) are dropped first.
+            self._drop_answered()
             self._publish_within_flow_window()
             return
         block_time = self._settings.samples_per_message * self._trajectory.sample_period / rtf
@@ -237,22 +268,29 @@ class TrajectoryNode(Node):
         self._answered[axis_index] = max(self._answered[axis_index], message.first_seq)
         if self._settings.real_time_factor != 0.0 or not self._started:
             return
-        slowest = min(self._answered)
-        progressed = False
-        while self._unanswered and self._unanswered[0] <= slowest:
-            self._unanswered.popleft()
-            progressed = True
-        if progressed:
+        if self._drop_answered():
             self._last_progress_ns = self._now_ns()
             self._publish_within_flow_window()
+
+    def _drop_answered(self) -> bool:
+        """Drop the blocks the slowest axis answered from the in-flight list; True if any."""
+        slowest = min(self._answered)
+        dropped = False
+        while self._unanswered and self._unanswered[0] <= slowest:
+            self._unanswered.popleft()
+            dropped = True
+        return dropped
 
     def _publish_within_flow_window(self) -> None:
         room = self._settings.max_blocks_in_flight - len(self._unanswered)
         for _ in range(min(room, MAX_BLOCKS_PER_TICK)):
-            self._unanswered.append(self._next_seq)
-            self._publish_block(self._settings.samples_per_message)
+            self._publish_flow_block()
         if room > 0:
             self._publish_clock()
+
+    def _publish_flow_block(self) -> None:
+        self._unanswered.append(self._next_seq)
+        self._publish_block(self._settings.samples_per_message)
 
     def _publish_block(self, count: int) -> None:
         first_seq = self._next_seq
