@@ -1,24 +1,30 @@
 """What the whole-graph tests share: bounded spinning, service calls, Tune goals, axis gains."""
 
+import time
+
 import pytest
 
 from interfaces_msgs.action import Tune
 from ipso_tuner.run_log import GAIN_NAMES
 
-MAX_SPINS = 400000
-"""Bounds every spin loop, so a broken graph fails the test instead of hanging it."""
+SPIN_DEADLINE_S = 300.0
+"""Bounds every spin loop, so a broken graph fails the test instead of hanging it [s].
+
+Generous: the longest wait of these tests, a whole short tuning, takes seconds.
+"""
 
 
 class SpinningClient:
     """Drive an in-process graph from a client; subclasses set ``executor`` and ``action``."""
 
     def spin_until(self, condition):
-        """Spin until ``condition()`` is true; fail after MAX_SPINS."""
-        for _ in range(MAX_SPINS):
-            if condition():
-                return
+        """Spin until ``condition()`` is true; fail after SPIN_DEADLINE_S."""
+        deadline = time.monotonic() + SPIN_DEADLINE_S
+        while not condition():
+            if time.monotonic() >= deadline:
+                pytest.fail(f'the graph did not get there within {SPIN_DEADLINE_S} s: '
+                            f'{getattr(condition, "__qualname__", condition)} stayed false')
             self.executor.spin_once(timeout_sec=0.01)
-        pytest.fail('the graph did not get there')
 
     def call(self, future):
         """Spin until ``future`` is done and return its result."""
@@ -26,10 +32,10 @@ class SpinningClient:
         return future.result()
 
     def send_tune_goal(self, feedback_callback=None, **goal):
-        """Send a Tune goal (seed -1 = the node's) and return its accepted goal handle."""
+        """Send a Tune goal (fields left out: the node's parameters); return its handle."""
         self.spin_until(self.action.server_is_ready)
         handle = self.call(self.action.send_goal_async(
-            Tune.Goal(seed=goal.pop('seed', -1), **goal), feedback_callback=feedback_callback))
+            Tune.Goal(**goal), feedback_callback=feedback_callback))
         assert handle.accepted
         return handle
 

@@ -9,15 +9,18 @@ rclpy = pytest.importorskip('rclpy')
 pytest.importorskip('interfaces_msgs.msg')
 
 from interfaces_msgs.action import Tune  # noqa: E402
-from interfaces_msgs.msg import EvaluationRecord  # noqa: E402
-from rclpy.action import ActionClient  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from interfaces_msgs.msg import AxisGains, ContourResult, EvaluationRecord  # noqa: E402
+from interfaces_msgs.srv import RequestWindow  # noqa: E402
+from rclpy.action import ActionClient, GoalResponse  # noqa: E402
+from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor  # noqa: E402
+from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
 
 from contour_eval.contour_evaluator_node import ContourEvaluatorNode  # noqa: E402
-from ipso_tuner.ipso_tuner_node import IpsoTunerNode  # noqa: E402
+from ipso_tuner.ipso_tuner_node import IpsoTunerNode, tune_goal_refusal  # noqa: E402
 from ipso_tuner.run_log import GAIN_NAMES  # noqa: E402
+from ipso_tuner.tuner_config import TunerSettings  # noqa: E402
 from graph_client import SpinningClient  # noqa: E402
 from servo_axis_sim.axis_sim_node import AxisSimNode  # noqa: E402
 from servo_axis_sim.trajectory_node import DATA_QOS, TrajectoryNode  # noqa: E402
@@ -25,13 +28,64 @@ from servo_axis_sim.trajectory_node import DATA_QOS, TrajectoryNode  # noqa: E40
 # A small fast circle: R = 2 mm at 2400 mm/min is a 0.31 s period (314 samples).
 CIRCLE = {'radius': 2.0, 'feed': 2400.0, 'lead_in_time': 0.1}
 INITIAL = {'x': (460.0, 0.03, 0.6), 'y': (460.0, 0.04, 0.56)}
+WHOLE_GRAPH = ('evaluator', 'axes', 'trajectory')
+STALE_FITNESS = 99.0
+"""Fitness of the stand-in evaluator's stale results: an evaluation must never show it."""
+FRESH_FITNESS = 1.0
+"""Fitness of the stand-in evaluator's results with the requested gains."""
+
+
+def _gains_message(triple):
+    return AxisGains(**dict(zip(GAIN_NAMES, map(float, triple))))
+
+
+class StandInEvaluator(Node):
+    """
+    The evaluator's interface without its work: a respawned evaluator that answers late.
+
+    Every window request is accepted as window 1 (its ids started again). With ``answer``
+    true, a stale result of window 1 (other gains) is published before the request is answered,
+    and after it another stale one and then the result with the requested gains; with
+    ``answer`` false no requested window ever gets a result. A periodic result tells the tuner
+    the table is on the circle.
+    """
+
+    def __init__(self, context, answer):
+        super().__init__('contour_evaluator', context=context)
+        self.answer = answer
+        self.requests = []
+        self._queued = []
+        self._publisher = self.create_publisher(ContourResult, '/contour_result', DATA_QOS)
+        self.create_service(RequestWindow, '~/request_window', self._on_request)
+        self.create_timer(0.02, self._publish_queued)
+
+    def _result(self, gains_x, gains_y, fitness):
+        return ContourResult(window_id=1, valid=True, gains_x=gains_x, gains_y=gains_y,
+                             gains_constant=True, fitness=fitness, contour_error_max=fitness)
+
+    def _on_request(self, request, response):
+        self.requests.append(request)
+        if self.answer:
+            other = _gains_message((1.0, 2.0, 3.0))
+            self._publisher.publish(self._result(other, other, STALE_FITNESS))
+            self._queued += [self._result(other, request.gains_y, STALE_FITNESS),
+                             self._result(request.gains_x, request.gains_y, FRESH_FITNESS)]
+        response.accepted, response.window_id = True, 1
+        return response
+
+    def _publish_queued(self):
+        self._publisher.publish(ContourResult(window_id=0, period_index=0))
+        for message in self._queued:
+            self._publisher.publish(message)
+        self._queued.clear()
 
 
 class Graph(SpinningClient):
-    """Trajectory, both axes, evaluator and tuner on one executor, plus a client node."""
+    """The tuner, the ``parts`` of the graph and a client node, on one executor."""
 
-    def __init__(self, context, tmp_path, **tuner_parameters):
-        self.executor = SingleThreadedExecutor(context=context)
+    def __init__(self, context, tmp_path, parts=WHOLE_GRAPH,
+                 executor_class=SingleThreadedExecutor, **tuner_parameters):
+        self.executor = executor_class(context=context)
         self.nodes = []
         tuner_parameters = {'generations': 2, 'particles': 3, 'settle_samples': 50,
                             'result_timeout': 30.0, 'output_dir': str(tmp_path),
@@ -39,15 +93,24 @@ class Graph(SpinningClient):
         self.tuner = IpsoTunerNode(context=context, parameter_overrides=[
             Parameter(name, value=value) for name, value in tuner_parameters.items()])
         self.nodes.append(self.tuner)
-        self.nodes.append(ContourEvaluatorNode(context=context))
-        for axis, gains in INITIAL.items():
-            self.nodes.append(AxisSimNode(context=context, namespace=axis, parameter_overrides=[
-                Parameter('axis', value=axis),
-                *(Parameter(name, value=value) for name, value in zip(GAIN_NAMES, gains))]))
-        self.nodes.append(TrajectoryNode(context=context, parameter_overrides=[
-            *(Parameter(name, value=value) for name, value in CIRCLE.items()),
-            Parameter('real_time_factor', value=0.0),
-            Parameter('samples_per_message', value=10)]))
+        if 'evaluator' in parts:
+            self.nodes.append(ContourEvaluatorNode(context=context))
+        for answer in (True, False):
+            if ('answering' if answer else 'silent') + ' stand-in evaluator' in parts:
+                self.evaluator = StandInEvaluator(context, answer)
+                self.nodes.append(self.evaluator)
+        if 'axes' in parts:
+            for axis, gains in INITIAL.items():
+                self.nodes.append(AxisSimNode(
+                    context=context, namespace=axis, parameter_overrides=[
+                        Parameter('axis', value=axis),
+                        *(Parameter(name, value=value) for name, value in zip(GAIN_NAMES,
+                                                                              gains))]))
+        if 'trajectory' in parts:
+            self.nodes.append(TrajectoryNode(context=context, parameter_overrides=[
+                *(Parameter(name, value=value) for name, value in CIRCLE.items()),
+                Parameter('real_time_factor', value=0.0),
+                Parameter('samples_per_message', value=10)]))
         self.client = rclpy.create_node('tuner_test_client', context=context)
         self.nodes.append(self.client)
         self.action = ActionClient(self.client, Tune, '/ipso_tuner/tune')
@@ -77,9 +140,15 @@ class Graph(SpinningClient):
             [Parameter(name, value=value) for name, value in values.items()]))
         return response.results
 
+    def run(self, coroutine):
+        """Run ``coroutine`` on the graph's executor and return its result."""
+        return self.call(self.executor.create_task(coroutine))
+
     def close(self):
-        """Destroy every node and the executor."""
+        """Destroy the action client, every node and the executor."""
         self.executor.shutdown()
+        # Node.destroy_node does not destroy action clients.
+        self.action.destroy()
         for node in self.nodes:
             node.destroy_node()
 
@@ -89,8 +158,8 @@ def graph(ros_context, tmp_path):
     """Yield a graph factory; every graph it made is closed afterwards."""
     made = []
 
-    def make(**tuner_parameters):
-        made.append(Graph(ros_context, tmp_path, **tuner_parameters))
+    def make(**kwargs):
+        made.append(Graph(ros_context, tmp_path, **kwargs))
         return made[-1]
     try:
         yield make
@@ -217,8 +286,113 @@ def test_invalid_windows_are_infeasible_and_the_tuning_goes_on(graph, tmp_path):
 
 
 @pytest.mark.graph
-def test_autostart_tunes_without_a_client(graph, tmp_path):
-    g = graph(autostart=True, generations=1, particles=2)
+def test_autostart_tunes_without_a_client_with_the_nodes_seed(graph, tmp_path):
+    # The autostart goal is a default Tune.Goal(): its seed must not replace the node's.
+    assert Tune.Goal().seed == -1
+    g = graph(autostart=True, generations=1, particles=2, seed=11)
     g.spin_until(lambda: (tmp_path / 'result.json').exists() and not g.tuner.tuning)
     document = json.loads((tmp_path / 'result.json').read_text())
     assert document['outcome'] == 'succeeded' and document['evaluations'] == 3
+    assert document['seed'] == 11
+
+
+@pytest.mark.graph
+def test_a_goal_sent_while_another_is_accepted_is_refused(graph, tmp_path):
+    # A multi-threaded executor runs the reentrant group's goal callbacks side by side. The
+    # tuner is alone: each accepted goal aborts after service_timeout, without the graph.
+    g = graph(parts=(), executor_class=MultiThreadedExecutor, service_timeout=0.2)
+    g.spin_until(g.action.server_is_ready)
+    futures = [g.action.send_goal_async(Tune.Goal()) for _ in range(2)]
+    handles = [g.call(future) for future in futures]
+    accepted = [handle for handle in handles if handle.accepted]
+    assert len(accepted) == 1
+    result = g.call(accepted[0].get_result_async()).result
+    assert result.outcome == Tune.Result.OUTCOME_ABORTED
+    assert 'are not all available' in result.message
+    document = json.loads((tmp_path / 'result.json').read_text())
+    assert document['outcome'] == 'aborted' and document['message'] == result.message
+    g.spin_until(lambda: not g.tuner.tuning)
+    # The reservation ends with the run: the next goal is accepted.
+    after = g.send_goal()
+    assert g.call(after.get_result_async()).result.outcome == Tune.Result.OUTCOME_ABORTED
+    g.spin_until(lambda: not g.tuner.tuning)
+    # The window of the race, held open: a goal accepted whose execution has not started yet.
+    responses = [g.tuner._on_goal(Tune.Goal()) for _ in range(2)]
+    assert responses == [GoalResponse.ACCEPT, GoalResponse.REJECT] and g.tuner.tuning
+
+
+@pytest.mark.graph
+def test_goals_beyond_the_parameter_ranges_are_refused_with_a_reason(graph):
+    g = graph(parts=())
+    highs = {name: g.tuner.describe_parameter(name).integer_range[0].to_value
+             for name in ('generations', 'particles')}
+    assert highs == {'generations': 100000, 'particles': 10000}
+    g.spin_until(g.action.server_is_ready)
+    for name, high in highs.items():
+        too_many = Tune.Goal(**{name: high + 1})
+        assert f'{name} {high + 1} is above the largest admissible {high}' \
+            in tune_goal_refusal(too_many, highs)
+        assert not g.call(g.action.send_goal_async(too_many)).accepted
+        assert tune_goal_refusal(Tune.Goal(**{name: high}), highs) == ''
+    assert 'unknown algorithm' in tune_goal_refusal(Tune.Goal(algorithm='ga'), highs)
+    assert not g.tuner.tuning
+
+
+@pytest.mark.graph
+def test_stale_results_of_a_respawned_evaluator_are_never_taken(graph, tmp_path):
+    # Every request is window 1 and stale window-1 results with other gains come before the
+    # answer and while the tuner waits: only the result with the requested gains may count.
+    g = graph(parts=('answering stand-in evaluator', 'axes'))
+    handle = g.send_goal(generations=1, particles=3, seed=2)
+    result = g.call(handle.get_result_async()).result
+    assert result.outcome == Tune.Result.OUTCOME_SUCCEEDED, result.message
+    lines = [json.loads(line) for line in
+             (tmp_path / 'evaluations.jsonl').read_text().splitlines()]
+    assert len(lines) == 4 == len(g.evaluator.requests)
+    assert [line['status'] for line in lines] == ['ok'] * 4
+    assert [line['fitness_mm'] for line in lines] == [FRESH_FITNESS] * 4
+
+
+@pytest.mark.graph
+@pytest.mark.parametrize('parts', [('axes',), ('silent stand-in evaluator', 'axes')],
+                         ids=['waiting-for-the-graph', 'waiting-for-a-result'])
+def test_cancel_stops_a_tuning_in_the_middle_of_a_wait(graph, tmp_path, parts):
+    # Waits that would outlast any test: only a cancel honoured inside them ends the goal.
+    g = graph(parts=parts, service_timeout=3600.0, result_timeout=86400.0,
+              reconnect_timeout=86400.0)
+    handle = g.send_goal()
+    if 'silent stand-in evaluator' in parts:
+        # The initial gains' window is registered: the tuner now waits for its result.
+        g.spin_until(lambda: g.tuner._waiting)
+    g.call(handle.cancel_goal_async())
+    result = g.call(handle.get_result_async()).result
+    assert result.outcome == Tune.Result.OUTCOME_CANCELED, result.message
+    assert result.evaluations == 0
+    assert g.axis_gains() == INITIAL
+    document = json.loads((tmp_path / 'result.json').read_text())
+    assert document['outcome'] == 'canceled' and document['evaluations'] == 0
+
+
+def _some_gains():
+    return {axis: dict(zip(GAIN_NAMES, gains)) for axis, gains in INITIAL.items()}
+
+
+@pytest.mark.graph
+def test_an_unanswered_window_request_is_not_left_pending(graph):
+    # No evaluator at all: every request times out.
+    g = graph(parts=())
+    settings = TunerSettings(service_timeout=0.05)
+    for _ in range(3):
+        measured, reason, window_id = g.run(g.tuner._measure(_some_gains(), settings))
+        assert measured is None and window_id == 0 and 'no answer from' in reason
+    # rclpy has no public count of a client's pending requests.
+    assert g.tuner._window_client._pending_requests == {}
+
+
+@pytest.mark.graph
+def test_reconnect_timeout_is_the_runs_not_the_live_parameter(graph):
+    # No axis nodes: setting gains waits reconnect_timeout, the one of the settings given.
+    g = graph(parts=(), reconnect_timeout=86400.0)
+    settings = TunerSettings(service_timeout=0.05, reconnect_timeout=0.05)
+    refusal = g.run(g.tuner._set_gains_reliably(_some_gains(), settings))
+    assert 'did not answer set_parameters' in refusal

@@ -16,16 +16,24 @@ Node ``ipso_tuner`` (class :class:`IpsoTunerNode`). A ``Tune`` goal on ``~/tune`
    candidate is set again, up to ``retries`` times. A missing answer (a node died, a result
    did not come within ``result_timeout``) is retried after waiting for the graph, for at
    least ``retries`` attempts and until ``reconnect_timeout`` has passed, then recorded as
-   failed. After any evaluation that is not ok, the last gains that evaluated ok are restored
-   and both axes' trips reset before the next candidate.
+   failed. A result answers a request only if it carries the request's ``window_id`` and the
+   requested gains (a respawned evaluator counts its ids from 1 again). After any evaluation
+   that is not ok, the last gains that evaluated ok are restored and both axes' trips reset
+   before the next candidate.
 3. Every evaluation is published on ``/evaluation_record``, appended to
    ``<output_dir>/evaluations.jsonl`` and reported as action feedback; each generation's
    summary is one line of the ROS log. ``<output_dir>/checkpoint.json`` (optimizer state and
    every evaluation so far) is replaced atomically after every evaluation; with ``resume:
    true`` a goal continues the run recorded there (same evaluations, not repeated).
 4. At the end the best gains (best of the initial gains and every feasible candidate) are
-   applied; on cancel or abort the gains given by ``restore_on_cancel`` are. ``result.json`` is
-   written in every case and says in ``final`` which gains were left on the axes.
+   applied; on cancel or abort the gains given by ``restore_on_cancel`` are. A cancel is
+   honoured within ``GRAPH_POLL_PERIOD`` also in the middle of an evaluation or of a wait for
+   the graph. ``result.json`` is written in every case and says in ``final`` which gains were
+   left on the axes.
+
+One tuning at a time: a goal is refused (the reason is logged; a goal response carries none)
+while another one is accepted or running, and when its ``generations`` or ``particles`` exceed
+the ranges of the node's parameters of those names.
 
 Everything is asynchronous: the execute callback is a coroutine awaiting futures (with
 steady-clock timeouts), so the node never blocks an executor, also when every node of the graph
@@ -36,8 +44,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import threading
 import time
-from collections.abc import Callable
+from collections import deque
+from collections.abc import Callable, Mapping
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -75,7 +85,9 @@ STATUS_CODES = {'ok': EvaluationRecord.STATUS_OK,
 GRAPH_POLL_PERIOD = 0.1
 """How often the tuner looks for the axis and evaluator services while waiting [s]."""
 EARLY_RESULTS_KEPT = 64
-"""Requested-window results kept that arrived before their request's answer was handled."""
+"""Requested-window results kept that no waiting request took (early ones, stale ones)."""
+GOAL_LIMITED_FIELDS = ('generations', 'particles')
+"""Tune goal fields that must lie within the range of the node parameter of the same name."""
 TRIP_MARKER = 'axis tripped'
 """Part of the evaluator's reason when an axis tripped in the window (docs/contour_eval.md)."""
 
@@ -88,8 +100,69 @@ def _stamp_seconds(message: ContourResult) -> float:
     return message.header.stamp.sec + message.header.stamp.nanosec * 1e-9
 
 
+def result_answers(message: ContourResult, gains: Gains) -> bool:
+    """
+    Tell whether ``message`` can be the result of a window requested with ``gains``.
+
+    Parameters
+    ----------
+    message : ContourResult
+        A result carrying the request's ``window_id``.
+    gains : dict
+        The gains sent with the request: axis -> gain -> value.
+
+    Returns
+    -------
+    bool
+        True when each axis's gains in the result are exactly the requested ones (the
+        evaluator reports the gains the axis echoed, which are the doubles sent), or all NaN:
+        the evaluator saw no sample of that axis in the window, so there is nothing to compare.
+        Such a result is invalid without a trip on that axis, so a stale one costs at most one
+        measurement more.
+
+    """
+    for axis, reported in (('x', message.gains_x), ('y', message.gains_y)):
+        values = [getattr(reported, name) for name in GAIN_NAMES]
+        if all(math.isnan(value) for value in values):
+            continue
+        if values != [float(gains[axis][name]) for name in GAIN_NAMES]:
+            return False
+    return True
+
+
+def tune_goal_refusal(goal: Tune.Goal, highs: Mapping[str, int]) -> str:
+    """
+    Say why a Tune goal is refused, or return ''.
+
+    Parameters
+    ----------
+    goal : Tune.Goal
+        The goal.
+    highs : mapping of str -> int
+        Largest admissible value of each of GOAL_LIMITED_FIELDS (0 in the goal means the
+        node's parameter, which is always admissible).
+
+    Returns
+    -------
+    str
+        A reason a user can read, naming the field, or '' when the goal is fine.
+
+    """
+    if goal.algorithm and goal.algorithm not in VARIANTS:
+        return f'unknown algorithm {goal.algorithm!r} (one of: {", ".join(VARIANTS)})'
+    for name in GOAL_LIMITED_FIELDS:
+        value = getattr(goal, name)
+        if value > highs[name]:
+            return f'{name} {value} is above the largest admissible {highs[name]}'
+    return ''
+
+
 class TuningAborted(Exception):
     """A tuning cannot go on (the graph is missing, the bounds are inadmissible)."""
+
+
+class TuningCanceled(Exception):
+    """The goal's cancel was requested while the tuning waited; the tuning stops there."""
 
 
 @dataclasses.dataclass
@@ -107,6 +180,14 @@ class _Tuning:
     resumed: int = 0
     first_result: ContourResult | None = None
     last_result: ContourResult | None = None
+    # A cancel stopped the run inside a wait (of an evaluation, a recovery, the preparation):
+    # the axes may hold an untested candidate or a trip, so the trips are reset after the
+    # final gains are set.
+    interrupted: bool = False
+
+    def cancel_requested(self) -> bool:
+        """Return whether the goal's cancel was requested (the waits of the run stop then)."""
+        return self.goal.is_cancel_requested
 
     def simulated_time_s(self) -> float:
         """Return the simulated time from the first evaluated window's start to the last's end."""
@@ -152,13 +233,20 @@ class IpsoTunerNode(Node):
                                  DATA_QOS, callback_group=self._group)
         self._record_publisher = self.create_publisher(EvaluationRecord, '/evaluation_record',
                                                        DATA_QOS)
-        self._waiting: dict[int, Future] = {}
-        self._early_results: dict[int, ContourResult] = {}
+        # The result subscription and the measuring coroutine may run on different threads
+        # (reentrant group, multi-threaded executor): both change under this lock only.
+        self._results_lock = threading.Lock()
+        self._waiting: dict[int, tuple[Gains, Future]] = {}
+        self._early_results: deque[ContourResult] = deque(maxlen=EARLY_RESULTS_KEPT)
         # Set by the first periodic result: the table is on the circle, past the lead-in.
         self._circle_running = False
         # Gain ranges the axis nodes admit, from their descriptors: axis -> gain -> (lo, hi).
         self._axis_limits: dict[str, dict[str, tuple[float, float]]] = {}
         self._tuning: _Tuning | None = None
+        # Taken by the goal callback and given back when the run ends: goal callbacks of the
+        # reentrant group may run at once, and _execute starts only after the goal is accepted.
+        self._reservation_lock = threading.Lock()
+        self._reserved = False
         self._action_server = ActionServer(
             self, Tune, '~/tune', execute_callback=self._execute,
             goal_callback=self._on_goal, cancel_callback=lambda _: CancelResponse.ACCEPT,
@@ -203,8 +291,8 @@ class IpsoTunerNode(Node):
 
     @property
     def tuning(self) -> bool:
-        """True while a tuning runs."""
-        return self._tuning is not None
+        """True from the acceptance of a goal until its tuning has ended."""
+        return self._reserved
 
     def _check_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
         checks: list[tuple[type, Any, str]] = [(TunerSettings, TunerSettings(), ''),
@@ -240,32 +328,56 @@ class IpsoTunerNode(Node):
 
     # Waiting without blocking ---------------------------------------------------------------
 
-    async def _wait(self, future: Future, timeout_s: float) -> Any:
-        """Await ``future`` for at most ``timeout_s`` of wall-clock time; None on timeout."""
-        if not future.done():
+    async def _wait(self, future: Future, timeout_s: float,
+                    stop: Callable[[], bool] | None = None) -> Any:
+        """
+        Await ``future`` for at most ``timeout_s`` of wall-clock time; None on timeout.
+
+        A future that is not done by then is canceled: a service client drops the request from
+        its pending requests (its own done callback), so an unanswered request leaks nothing.
+
+        Raises
+        ------
+        TuningCanceled
+            When ``stop()`` is true before, or becomes true while, the future is awaited
+            (checked every GRAPH_POLL_PERIOD).
+
+        """
+        deadline = time.monotonic() + timeout_s
+        if not future.done() and not (stop is not None and stop()):
             woken = Future()
 
             def wake(*_: Any) -> None:
                 if not woken.done():
                     woken.set_result(None)
-            timer = self.create_timer(timeout_s, wake, callback_group=self._group,
+
+            def poll() -> None:
+                if time.monotonic() >= deadline or (stop is not None and stop()):
+                    wake()
+            period = timeout_s if stop is None else min(timeout_s, GRAPH_POLL_PERIOD)
+            timer = self.create_timer(period, poll, callback_group=self._group,
                                       clock=self._steady_clock)
             future.add_done_callback(wake)
             try:
                 await woken
             finally:
                 self.destroy_timer(timer)
-        if not future.done() or future.cancelled():
+        if stop is not None and stop():
+            future.cancel()
+            raise TuningCanceled
+        if not future.done():
+            future.cancel()
             return None
         return future.result()
 
-    async def _wait_until(self, condition: Callable[[], bool], timeout_s: float) -> bool:
+    async def _wait_until(self, condition: Callable[[], bool], timeout_s: float,
+                          stop: Callable[[], bool] | None = None) -> bool:
         """Poll ``condition`` every GRAPH_POLL_PERIOD until true or ``timeout_s`` passed."""
         deadline = time.monotonic() + timeout_s
         while not condition():
             if time.monotonic() >= deadline:
                 return False
-            await self._wait(Future(), GRAPH_POLL_PERIOD)
+            await self._wait(Future(), GRAPH_POLL_PERIOD, stop)
         return True
 
     # Axis nodes --------------------------------------------------------------------------------
@@ -275,11 +387,12 @@ class IpsoTunerNode(Node):
                 and all(c.service_is_ready() for c in self._reset_clients.values())
                 and self._window_client.service_is_ready())
 
-    async def _read_axis_limits(self, timeout_s: float) -> None:
+    async def _read_axis_limits(self, timeout_s: float,
+                                stop: Callable[[], bool] | None = None) -> None:
         limits = {}
         for axis, client in self._parameter_clients.items():
             response = await self._wait(client.describe_parameters(list(GAIN_NAMES)),
-                                        timeout_s)
+                                        timeout_s, stop)
             if response is None:
                 raise TuningAborted(f'no answer from {self._axis_nodes[axis]} '
                                     f'describe_parameters within {timeout_s} s')
@@ -300,10 +413,12 @@ class IpsoTunerNode(Node):
         except TuningAborted as error:
             self.get_logger().warning(f'{error}; bounds are checked at the next tuning')
 
-    async def _read_gains(self, timeout_s: float) -> Gains:
+    async def _read_gains(self, timeout_s: float,
+                          stop: Callable[[], bool] | None = None) -> Gains:
         gains = {}
         for axis, client in self._parameter_clients.items():
-            response = await self._wait(client.get_parameters(list(GAIN_NAMES)), timeout_s)
+            response = await self._wait(client.get_parameters(list(GAIN_NAMES)), timeout_s,
+                                        stop)
             if response is None:
                 raise TuningAborted(f'no answer from {self._axis_nodes[axis]} get_parameters '
                                     f'within {timeout_s} s')
@@ -311,7 +426,8 @@ class IpsoTunerNode(Node):
                            for gain, value in zip(GAIN_NAMES, response.values)}
         return gains
 
-    async def _set_gains(self, gains: Gains, timeout_s: float) -> tuple[str, str]:
+    async def _set_gains(self, gains: Gains, timeout_s: float,
+                         stop: Callable[[], bool] | None = None) -> tuple[str, str]:
         """
         Set the gains on both axes at once.
 
@@ -326,21 +442,27 @@ class IpsoTunerNode(Node):
             [Parameter(gain, Parameter.Type.DOUBLE, float(gains[axis][gain]))
              for gain in GAIN_NAMES]) for axis, client in self._parameter_clients.items()}
         refusals, silent = [], []
-        for axis, future in futures.items():
-            response = await self._wait(future, timeout_s)
-            if response is None:
-                silent.append(f'{self._axis_nodes[axis]} did not answer set_parameters '
-                              f'within {timeout_s} s')
-            elif not response.result.successful:
-                refusals.append(f'{self._axis_nodes[axis]} refused the gains: '
-                                f'{response.result.reason}')
+        try:
+            for axis, future in futures.items():
+                response = await self._wait(future, timeout_s, stop)
+                if response is None:
+                    silent.append(f'{self._axis_nodes[axis]} did not answer set_parameters '
+                                  f'within {timeout_s} s')
+                elif not response.result.successful:
+                    refusals.append(f'{self._axis_nodes[axis]} refused the gains: '
+                                    f'{response.result.reason}')
+        finally:
+            # After a cancel the other axis's request is not awaited: drop it (no-op if done).
+            for future in futures.values():
+                future.cancel()
         return '; '.join(refusals), '; '.join(silent)
 
-    async def _set_gains_reliably(self, gains: Gains, settings: TunerSettings) -> str:
+    async def _set_gains_reliably(self, gains: Gains, settings: TunerSettings,
+                                  stop: Callable[[], bool] | None = None) -> str:
         """Set ``gains``, waiting for vanished axes up to reconnect_timeout; why not, or ''."""
-        deadline = time.monotonic() + self._settings().reconnect_timeout
+        deadline = time.monotonic() + settings.reconnect_timeout
         while True:
-            refusal, silent = await self._set_gains(gains, settings.service_timeout)
+            refusal, silent = await self._set_gains(gains, settings.service_timeout, stop)
             if refusal or not silent:
                 return refusal
             remaining = deadline - time.monotonic()
@@ -348,11 +470,12 @@ class IpsoTunerNode(Node):
                 return silent
             self.get_logger().warning(f'{silent}; waiting for the axis nodes to set the '
                                       'gains again')
-            await self._wait_until(self._graph_ready, remaining)
+            await self._wait_until(self._graph_ready, remaining, stop)
 
-    async def _reset_trips(self, timeout_s: float) -> None:
+    async def _reset_trips(self, timeout_s: float,
+                           stop: Callable[[], bool] | None = None) -> None:
         for axis, client in self._reset_clients.items():
-            response = await self._wait(client.call_async(Trigger.Request()), timeout_s)
+            response = await self._wait(client.call_async(Trigger.Request()), timeout_s, stop)
             if response is None or not response.success:
                 self.get_logger().warning(
                     f'{self._axis_nodes[axis]}/reset_trip failed: '
@@ -364,34 +487,54 @@ class IpsoTunerNode(Node):
         if message.window_id == 0:
             self._circle_running = self._circle_running or message.period_index >= 0
             return
-        future = self._waiting.pop(message.window_id, None)
+        with self._results_lock:
+            gains, future = self._waiting.get(message.window_id, (None, None))
+            if future is not None and result_answers(message, gains):
+                del self._waiting[message.window_id]
+            else:
+                # Early (its request's answer is not handled yet), or another request's: a
+                # stale result of an evaluator that counted its ids from 1 again.
+                future = None
+                self._early_results.append(message)
         if future is not None:
             future.set_result(message)
-            return
-        self._early_results[message.window_id] = message
-        while len(self._early_results) > EARLY_RESULTS_KEPT:
-            del self._early_results[next(iter(self._early_results))]
 
-    async def _measure(self, gains: Gains, settings: TunerSettings
+    def _take_early_result(self, window_id: int, gains: Gains) -> ContourResult | None:
+        """Remove and return the kept result answering the request; call under the lock."""
+        for message in self._early_results:
+            if message.window_id == window_id and result_answers(message, gains):
+                self._early_results.remove(message)
+                return message
+        return None
+
+    async def _measure(self, gains: Gains, settings: TunerSettings,
+                       stop: Callable[[], bool] | None = None
                        ) -> tuple[ContourResult | None, str, int]:
         """Request one window with ``gains`` and await it; (result or None, reason, id)."""
         request = RequestWindow.Request(gains_x=_axis_gains(gains['x']),
                                         gains_y=_axis_gains(gains['y']),
                                         settle_samples=settings.settle_samples)
         response = await self._wait(self._window_client.call_async(request),
-                                    settings.service_timeout)
+                                    settings.service_timeout, stop)
         if response is None:
             return None, f'no answer from {settings.evaluator_service} within ' \
                          f'{settings.service_timeout} s', 0
         if not response.accepted:
             return None, f'window request refused: {response.message}', 0
         window_id = response.window_id
-        result = self._early_results.pop(window_id, None)
+        future = Future()
+        with self._results_lock:
+            # Looked up and registered at once: a result arriving in between is not stranded.
+            result = self._take_early_result(window_id, gains)
+            if result is None:
+                self._waiting[window_id] = (gains, future)
         if result is None:
-            future = Future()
-            self._waiting[window_id] = future
-            result = await self._wait(future, settings.result_timeout)
-            self._waiting.pop(window_id, None)
+            try:
+                result = await self._wait(future, settings.result_timeout, stop)
+            finally:
+                with self._results_lock:
+                    if self._waiting.get(window_id, (None, None))[1] is future:
+                        del self._waiting[window_id]
         if result is None:
             return None, f'no result for window {window_id} within ' \
                          f'{settings.result_timeout} s', window_id
@@ -400,11 +543,18 @@ class IpsoTunerNode(Node):
     # The tuning --------------------------------------------------------------------------------
 
     def _on_goal(self, goal: Tune.Goal) -> GoalResponse:
-        if self._tuning is not None:
-            self.get_logger().warning('Tune goal refused: a tuning is already running')
-            return GoalResponse.REJECT
-        if goal.algorithm and goal.algorithm not in VARIANTS:
-            self.get_logger().warning(f'Tune goal refused: unknown algorithm {goal.algorithm!r}')
+        highs = {name: self.describe_parameter(name).integer_range[0].to_value
+                 for name in GOAL_LIMITED_FIELDS}
+        reason = tune_goal_refusal(goal, highs)
+        if not reason:
+            with self._reservation_lock:
+                if self._reserved:
+                    reason = 'a tuning is already running'
+                else:
+                    self._reserved = True
+        if reason:
+            # Only the log can say why: a goal response carries no reason.
+            self.get_logger().warning(f'Tune goal refused: {reason}')
             return GoalResponse.REJECT
         return GoalResponse.ACCEPT
 
@@ -413,7 +563,7 @@ class IpsoTunerNode(Node):
             return
         self._autostart_timer.cancel()
         self.get_logger().info('autostart: sending a Tune goal with the node\'s parameters')
-        self._autostart_client.send_goal_async(Tune.Goal(seed=-1))
+        self._autostart_client.send_goal_async(Tune.Goal())
 
     def _start(self, goal_handle: ServerGoalHandle) -> _Tuning:
         goal = goal_handle.request
@@ -426,7 +576,7 @@ class IpsoTunerNode(Node):
         bounds = self._bounds()
         output_dir = Path(settings.output_dir or
                           Path('runs') / datetime.now().strftime('%Y%m%d-%H%M%S'))
-        checkpoint = read_checkpoint(output_dir) if self._settings().resume else None
+        checkpoint = read_checkpoint(output_dir) if settings.resume else None
         if checkpoint is not None:
             return self._resume(goal_handle, settings, output_dir, checkpoint)
         solver = SwarmOptimizer(bounds_matrix(bounds), variant=settings.algorithm,
@@ -469,6 +619,13 @@ class IpsoTunerNode(Node):
 
     async def _execute(self, goal_handle: ServerGoalHandle) -> Tune.Result:
         try:
+            return await self._tune(goal_handle)
+        finally:
+            with self._reservation_lock:
+                self._reserved = False
+
+    async def _tune(self, goal_handle: ServerGoalHandle) -> Tune.Result:
+        try:
             run = self._start(goal_handle)
         except (OSError, ValueError) as error:
             goal_handle.abort()
@@ -485,6 +642,9 @@ class IpsoTunerNode(Node):
                     break
             else:
                 outcome = Tune.Result.OUTCOME_SUCCEEDED
+        except TuningCanceled:
+            outcome, message = Tune.Result.OUTCOME_CANCELED, 'canceled'
+            run.interrupted = True
         except TuningAborted as error:
             message = str(error)
         except Exception as error:  # noqa: B902 - any failure must still restore the axes
@@ -498,12 +658,12 @@ class IpsoTunerNode(Node):
         return self._result(run, outcome, message)
 
     async def _prepare(self, run: _Tuning) -> None:
-        timeout = run.settings.service_timeout
-        if not await self._wait_until(self._graph_ready, timeout):
+        timeout, stop = run.settings.service_timeout, run.cancel_requested
+        if not await self._wait_until(self._graph_ready, timeout, stop):
             raise TuningAborted(f'the axis nodes {", ".join(self._axis_nodes.values())} and '
                                 f'{run.settings.evaluator_service} are not all available '
                                 f'after {timeout} s')
-        await self._read_axis_limits(timeout)
+        await self._read_axis_limits(timeout, stop)
         reasons = [bounds_reason(f'bounds.{axis}.{gain}', pair,
                                  self._axis_limits[axis][gain])
                    for axis, axis_bounds in self._bounds().items()
@@ -513,18 +673,18 @@ class IpsoTunerNode(Node):
             raise TuningAborted('; '.join(reasons))
         if run.resumed:
             # Whatever the killed run left on the axes (perhaps an untested candidate) goes.
-            refusal = await self._set_gains_reliably(run.safe_gains, run.settings)
+            refusal = await self._set_gains_reliably(run.safe_gains, run.settings, stop)
             if refusal:
                 raise TuningAborted(f'setting the last safe gains of the resumed run failed: '
                                     f'{refusal}')
         else:
-            run.initial_gains = await self._read_gains(timeout)
+            run.initial_gains = await self._read_gains(timeout, stop)
             run.safe_gains = run.initial_gains
         # A window requested during the lead-in is invalid whatever the gains: wait until the
         # evaluator has reported a full circle period (it reports none with publish_periodic
         # false; then the wait ends after result_timeout).
         if not await self._wait_until(lambda: self._circle_running,
-                                      run.settings.result_timeout):
+                                      run.settings.result_timeout, stop):
             self.get_logger().warning('no periodic contour result seen; starting anyway')
         self.get_logger().info(
             f'tuning {run.settings.algorithm}: {run.settings.generations} generations x '
@@ -564,7 +724,8 @@ class IpsoTunerNode(Node):
 
     async def _evaluate(self, run: _Tuning, gains: Gains, generation: int,
                         particle: int) -> Evaluation:
-        status, reason, window_id, result = await self._measure_reliably(gains, run.settings)
+        status, reason, window_id, result = await self._measure_reliably(
+            gains, run.settings, run.cancel_requested)
         if result is not None:
             run.first_result = run.first_result or result
             run.last_result = result
@@ -587,7 +748,8 @@ class IpsoTunerNode(Node):
             await self._recover(run)
         return evaluation
 
-    async def _measure_reliably(self, gains: Gains, settings: TunerSettings
+    async def _measure_reliably(self, gains: Gains, settings: TunerSettings,
+                                stop: Callable[[], bool] | None = None
                                 ) -> tuple[str, str, int, ContourResult | None]:
         """
         Set ``gains`` and measure one valid window, retrying what is not the gains' fault.
@@ -597,15 +759,20 @@ class IpsoTunerNode(Node):
         (str, str, int, ContourResult or None)
             Status (ok / infeasible / failed), reason, window id, the last result.
 
+        Raises
+        ------
+        TuningCanceled
+            When ``stop()`` becomes true in any of the waits.
+
         """
         invalid_windows, silent_attempts, deadline = 0, 0, None
         result, window_id = None, 0
         while True:
-            refusal, reason = await self._set_gains(gains, settings.service_timeout)
+            refusal, reason = await self._set_gains(gains, settings.service_timeout, stop)
             if refusal:
                 return 'infeasible', refusal, window_id, result
             if not reason:
-                measured, reason, window_id = await self._measure(gains, settings)
+                measured, reason, window_id = await self._measure(gains, settings, stop)
                 if measured is not None:
                     result = measured
                     if result.valid:
@@ -624,20 +791,22 @@ class IpsoTunerNode(Node):
             # No answer: a node died or is slow. Wait for the graph, then set and measure again.
             silent_attempts += 1
             now = time.monotonic()
-            deadline = deadline or now + self._settings().reconnect_timeout
+            deadline = deadline or now + settings.reconnect_timeout
             if silent_attempts > settings.retries and now >= deadline:
                 return 'failed', f'{reason} (after {silent_attempts} attempts)', window_id, \
                     result
             self.get_logger().warning(f'{reason}; waiting for the graph and evaluating the '
                                       'candidate again')
-            await self._wait_until(self._graph_ready, max(deadline - now, GRAPH_POLL_PERIOD))
+            await self._wait_until(self._graph_ready, max(deadline - now, GRAPH_POLL_PERIOD),
+                                   stop)
 
     async def _recover(self, run: _Tuning) -> None:
         # Safe gains first: a trip reset with unstable gains would trip again at once.
-        refusal = await self._set_gains_reliably(run.safe_gains, run.settings)
+        refusal = await self._set_gains_reliably(run.safe_gains, run.settings,
+                                                 run.cancel_requested)
         if refusal:
             self.get_logger().error(f'restoring the last safe gains failed: {refusal}')
-        await self._reset_trips(run.settings.service_timeout)
+        await self._reset_trips(run.settings.service_timeout, run.cancel_requested)
 
     def _publish_record(self, evaluation: Evaluation) -> None:
         record = EvaluationRecord(
@@ -690,11 +859,14 @@ class IpsoTunerNode(Node):
         """
         gains, source, what = self._final_gains(run, outcome)
         if gains is not None:
+            # Not stoppable by the cancel: this is what a cancel must end with.
             refusal = await self._set_gains_reliably(gains, run.settings)
             if refusal:
                 what = f'setting the final gains failed: {refusal}'
                 source = 'unknown'
                 outcome = Tune.Result.OUTCOME_ABORTED
+            elif run.interrupted:
+                await self._reset_trips(run.settings.service_timeout)
         best, initial = run.log.best, run.log.initial
         summary = (f'{run.log.evaluations} evaluations; initial fitness '
                    f'{initial.fitness_mm if initial else math.nan:.6g} mm, best '

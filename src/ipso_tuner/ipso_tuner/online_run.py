@@ -31,7 +31,8 @@ from ipso_tuner.tuner_config import load_tuner_config
 from servo_axis_sim.table_config import default_config_path
 
 SERVER_WAIT_S = 60.0
-CANCEL_WAIT_S = 60.0
+CANCEL_MARGIN_S = 10.0
+"""Added to the longest time the tuner may take to put safe gains back after a cancel [s]."""
 
 
 class StopRequest:
@@ -116,6 +117,7 @@ def _tune_in_graph(args: argparse.Namespace, out: Path, params_file: Path,
                    stop: StopRequest) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     overrides = _overrides(args, out)
+    cancel_wait = _cancel_wait_s(params_file)
     start = time.monotonic()
     if args.processes:
         graph: InProcessGraph | ProcessGraph = ProcessGraph(
@@ -138,8 +140,9 @@ def _tune_in_graph(args: argparse.Namespace, out: Path, params_file: Path,
         if stop():
             raise KeyboardInterrupt
         goal = Tune.Goal(algorithm=args.algorithm or '', generations=args.generations or 0,
-                         particles=args.particles or 0,
-                         seed=-1 if args.seed is None else args.seed)
+                         particles=args.particles or 0)
+        if args.seed is not None:
+            goal.seed = args.seed
         goal_future = client.action_client.send_goal_async(
             goal, feedback_callback=client.on_feedback)
         graph.spin_until(goal_future, timeout_sec=SERVER_WAIT_S, stop=stop)
@@ -160,8 +163,8 @@ def _tune_in_graph(args: argparse.Namespace, out: Path, params_file: Path,
         except (KeyboardInterrupt, TimeoutError):
             # Cancel so the tuner leaves safe gains on the axes, then report what happened.
             cancel = handle.cancel_goal_async()
-            graph.spin_until(cancel, timeout_sec=CANCEL_WAIT_S)
-            graph.spin_until(result_future, timeout_sec=CANCEL_WAIT_S)
+            graph.spin_until(cancel, timeout_sec=cancel_wait)
+            graph.spin_until(result_future, timeout_sec=cancel_wait)
             if result_future.done():
                 print(f'xy_tune online: {result_future.result().result.message}')
             raise
@@ -184,6 +187,14 @@ def _tune_in_graph(args: argparse.Namespace, out: Path, params_file: Path,
                   real_time_factor=overrides['/trajectory']['real_time_factor'])
     outputs.write_json(out / 'result.json', result)
     return result
+
+
+def _cancel_wait_s(params_file: Path) -> float:
+    """Return how long to wait for the tuner to end a canceled goal [s]."""
+    # The tuner stops within a poll period, then sets the final gains on both axes (each set
+    # waited for up to service_timeout, retried until reconnect_timeout) and resets the trips.
+    settings = load_tuner_config(params_file).settings
+    return settings.reconnect_timeout + 4.0 * settings.service_timeout + CANCEL_MARGIN_S
 
 
 def _spin_until(graph: InProcessGraph | ProcessGraph, condition: Any, timeout: float) -> bool:
