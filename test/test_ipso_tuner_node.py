@@ -231,6 +231,15 @@ def test_bad_bounds_are_refused_with_a_reason(graph):
     assert list(g.tuner.get_parameter('bounds.x.kpp').value) == [50.0, 500.0]
 
 
+def test_inertia_weights_that_would_cross_are_refused_with_a_reason(graph):
+    g = graph()
+    (result,) = g.set_tuner_parameters(w_min=0.95)
+    assert not result.successful and 'w_min' in result.reason and 'w_max' in result.reason
+    assert g.tuner.get_parameter('w_min').value == 0.4
+    # Raising w_max first makes the same w_min admissible.
+    assert [r.successful for r in g.set_tuner_parameters(w_max=1.0, w_min=0.95)] == [True, True]
+
+
 @pytest.mark.graph
 def test_cancel_restores_the_initial_gains_and_bounds_wait_for_the_next_tuning(graph, tmp_path):
     g = graph()

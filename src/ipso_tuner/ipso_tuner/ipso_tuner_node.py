@@ -302,6 +302,14 @@ class IpsoTunerNode(Node):
             result = check_parameters(parameters, cls, defaults, prefix=prefix)
             if not result.successful:
                 return result
+        # Cross-field rules of the swarm settings (w_min <= w_max) hold for the values the
+        # node would have after this set, not only for each value alone.
+        updates = {p.name: p.value for p in parameters if p.name in field_specs(SwarmOptions)}
+        if updates:
+            try:
+                SwarmOptions(**{**read_dataclass_parameters(self, SwarmOptions), **updates})
+            except ValueError as refusal:
+                return SetParametersResult(successful=False, reason=str(refusal))
         bounds_changed = False
         for parameter in parameters:
             axis, gain = self._bounds_key(parameter.name)
