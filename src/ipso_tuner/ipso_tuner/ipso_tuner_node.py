@@ -672,10 +672,11 @@ class IpsoTunerNode(Node):
                                 f'{run.settings.evaluator_service} are not all available '
                                 f'after {timeout} s')
         await self._read_axis_limits(timeout, stop)
+        # The run's own bounds (a resumed run's are its checkpoint's), not the live parameters.
         reasons = [bounds_reason(f'bounds.{axis}.{gain}', pair,
                                  self._axis_limits[axis][gain])
-                   for axis, axis_bounds in self._bounds().items()
-                   for gain, pair in dataclasses.asdict(axis_bounds).items()]
+                   for axis, axis_bounds in run.log.header['bounds'].items()
+                   for gain, pair in axis_bounds.items()]
         reasons = [reason for reason in reasons if reason]
         if reasons:
             raise TuningAborted('; '.join(reasons))
