@@ -18,7 +18,8 @@ from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
 
 from contour_eval.contour_evaluator_node import ContourEvaluatorNode  # noqa: E402
-from ipso_tuner.ipso_tuner_node import IpsoTunerNode, tune_goal_refusal  # noqa: E402
+from ipso_tuner.ipso_tuner_node import (  # noqa: E402
+    GOAL_START_TIMEOUT_S, IpsoTunerNode, result_answers, tune_goal_refusal)
 from ipso_tuner.run_log import GAIN_NAMES  # noqa: E402
 from ipso_tuner.tuner_config import TunerSettings  # noqa: E402
 from graph_client import SpinningClient  # noqa: E402
@@ -328,6 +329,25 @@ def test_a_goal_sent_while_another_is_accepted_is_refused(graph, tmp_path):
     # The window of the race, held open: a goal accepted whose execution has not started yet.
     responses = [g.tuner._on_goal(Tune.Goal()) for _ in range(2)]
     assert responses == [GoalResponse.ACCEPT, GoalResponse.REJECT] and g.tuner.tuning
+    # An accepted goal that never starts (rclpy dropped it) does not block the node for ever.
+    g.tuner._reserved_at -= GOAL_START_TIMEOUT_S + 1.0
+    assert g.tuner._on_goal(Tune.Goal()) == GoalResponse.ACCEPT
+
+
+def test_a_result_must_carry_the_requested_gains_unless_it_is_measured_again():
+    requested = {'x': {'kpp': 460.0, 'kvp': 0.03, 'kvi': 0.6},
+                 'y': {'kpp': 460.0, 'kvp': 0.04, 'kvi': 0.56}}
+    other = AxisGains(kpp=100.0, kvp=0.02, kvi=0.0)
+    same_y = AxisGains(**requested['y'])
+    valid = ContourResult(window_id=1, valid=True, gains_x=other, gains_y=same_y)
+    tripped = ContourResult(window_id=1, valid=False, reason='x axis tripped: runaway',
+                            gains_x=other, gains_y=same_y)
+    mismatch = ContourResult(window_id=1, valid=False, gains_x=other, gains_y=same_y,
+                             reason='the gains in the window are not the requested ones')
+    assert not result_answers(valid, requested) and not result_answers(tripped, requested)
+    assert result_answers(mismatch, requested)
+    assert result_answers(ContourResult(window_id=1, valid=True, gains_x=AxisGains(
+        **requested['x']), gains_y=same_y), requested)
 
 
 @pytest.mark.graph

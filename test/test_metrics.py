@@ -98,6 +98,15 @@ def test_fit_circle_recovers_circles_far_from_the_origin_batched():
     np.testing.assert_allclose(radius, radii, rtol=1e-9)
 
 
+def test_a_window_of_a_tripped_axis_holding_still_is_evaluated_without_error():
+    # Before the fix, fit_circle's normal equations were singular here and the batch failed.
+    x_fb = np.vstack([circle(ANGLE)[0], np.full(SAMPLES, CENTER[0] + RADIUS)])
+    y_fb = np.vstack([circle(ANGLE)[1], np.full(SAMPLES, CENTER[1])])
+    result = evaluate_contour(X_REF, Y_REF, x_fb, y_fb, CENTER, RADIUS)
+    np.testing.assert_allclose(result.circular_deviation, [0.0, 0.0], atol=1e-9)
+    assert np.all(np.isfinite(result.fitness))
+
+
 def test_worst_contour_angle_finds_a_local_glitch():
     x_fb, y_fb = circle(ANGLE)
     glitch = SAMPLES // 4 + 7

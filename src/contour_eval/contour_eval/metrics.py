@@ -123,7 +123,8 @@ def fit_circle(x: ArrayLike, y: ArrayLike) -> tuple[FloatArray, FloatArray, Floa
     Parameters
     ----------
     x, y : array_like, shape (..., N)
-        Points [mm], ``N >= 3`` per circle, not all on one line.
+        Points [mm], ``N >= 3`` per circle. Points on one line give some finite circle (the
+        minimum-norm least-squares solution), not an error.
 
     Returns
     -------
@@ -138,9 +139,9 @@ def fit_circle(x: ArrayLike, y: ArrayLike) -> tuple[FloatArray, FloatArray, Floa
     u, v = x - x0, y - y0
     design = np.stack((2.0 * u, 2.0 * v, np.ones_like(u)), axis=-1)
     target = (u ** 2 + v ** 2)[..., np.newaxis]
-    normal = np.swapaxes(design, -1, -2) @ design
-    cu, cv, c = np.moveaxis(
-        np.linalg.solve(normal, np.swapaxes(design, -1, -2) @ target)[..., 0], -1, 0)
+    # The pseudo-inverse (batched, unlike lstsq) also answers for degenerate windows: an axis
+    # that tripped before the window holds still, its points lie on a line or coincide.
+    cu, cv, c = np.moveaxis((np.linalg.pinv(design) @ target)[..., 0], -1, 0)
     return x0[..., 0] + cu, y0[..., 0] + cv, np.sqrt(c + cu ** 2 + cv ** 2)
 
 

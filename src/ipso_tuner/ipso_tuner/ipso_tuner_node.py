@@ -90,6 +90,10 @@ GOAL_LIMITED_FIELDS = ('generations', 'particles')
 """Tune goal fields that must lie within the range of the node parameter of the same name."""
 TRIP_MARKER = 'axis tripped'
 """Part of the evaluator's reason when an axis tripped in the window (docs/contour_eval.md)."""
+GOAL_START_TIMEOUT_S = 10.0
+"""An accepted goal whose execution has not started after this long never will (rclpy drops
+it when its handle or the goal response fails, e.g. the client went away): its reservation is
+given up when the next goal arrives [s]."""
 
 
 def _axis_gains(gains: dict[str, float]) -> AxisGains:
@@ -116,11 +120,16 @@ def result_answers(message: ContourResult, gains: Gains) -> bool:
     bool
         True when each axis's gains in the result are exactly the requested ones (the
         evaluator reports the gains the axis echoed, which are the doubles sent), or all NaN:
-        the evaluator saw no sample of that axis in the window, so there is nothing to compare.
-        Such a result is invalid without a trip on that axis, so a stale one costs at most one
-        measurement more.
+        the evaluator saw no sample of that axis in the window, so there is nothing to compare;
+        or the window is invalid for another reason than a trip. Such a result is measured
+        again, so a stale one costs at most one measurement more; a valid or tripped result,
+        which decides the candidate's fate, must carry the candidate's gains.
 
     """
+    if not message.valid and TRIP_MARKER not in message.reason:
+        # E.g. "the gains in the window are not the requested ones": the evaluator reports the
+        # gains it saw, and the window is measured again anyway.
+        return True
     for axis, reported in (('x', message.gains_x), ('y', message.gains_y)):
         values = [getattr(reported, name) for name in GAIN_NAMES]
         if all(math.isnan(value) for value in values):
@@ -247,6 +256,8 @@ class IpsoTunerNode(Node):
         # reentrant group may run at once, and _execute starts only after the goal is accepted.
         self._reservation_lock = threading.Lock()
         self._reserved = False
+        self._reserved_at = 0.0
+        self._reservation_started = False
         self._action_server = ActionServer(
             self, Tune, '~/tune', execute_callback=self._execute,
             goal_callback=self._on_goal, cancel_callback=lambda _: CancelResponse.ACCEPT,
@@ -556,10 +567,18 @@ class IpsoTunerNode(Node):
         reason = tune_goal_refusal(goal, highs)
         if not reason:
             with self._reservation_lock:
+                now = time.monotonic()
+                if self._reserved and not self._reservation_started \
+                        and now - self._reserved_at > GOAL_START_TIMEOUT_S:
+                    self.get_logger().warning(
+                        'the goal accepted before never started (its client went away?); '
+                        'its reservation is given up')
+                    self._reserved = False
                 if self._reserved:
                     reason = 'a tuning is already running'
                 else:
-                    self._reserved = True
+                    self._reserved, self._reserved_at = True, now
+                    self._reservation_started = False
         if reason:
             # Only the log can say why: a goal response carries no reason.
             self.get_logger().warning(f'Tune goal refused: {reason}')
@@ -626,6 +645,8 @@ class IpsoTunerNode(Node):
                              resumed=run.resumed, wall_time_s=time.monotonic() - run.started)
 
     async def _execute(self, goal_handle: ServerGoalHandle) -> Tune.Result:
+        with self._reservation_lock:
+            self._reservation_started = True
         try:
             return await self._tune(goal_handle)
         finally:

@@ -59,6 +59,7 @@ def spin_node(node_class: type[Node], args: list[str] | None = None, *,
         logger.fatal(f'cannot start: {failure}')
         raise SystemExit(1) from failure
     node = None
+    executor = None
     try:
         try:
             node = node_class()
@@ -76,6 +77,11 @@ def spin_node(node_class: type[Node], args: list[str] | None = None, *,
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        # The executor lets go of the node before the node is destroyed (a C++ executor
+        # holding a destroyed node is a crash at exit).
+        if executor is not None:
+            executor.remove_node(node)
+            executor.shutdown()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

@@ -221,11 +221,12 @@ class TrajectoryNode(Node):
         # Sample 0 waits until every axis is connected both ways: a block published before an
         # axis subscribed would be lost to it (and, with flow control, never answered). The
         # axes are named: other nodes (the evaluator, a bag recorder) subscribe too. The
-        # matched count is the DDS-level match, which the graph listing can run ahead of.
-        subscribers = {self._full_name(info.node_namespace, info.node_name)
-                       for info in self.get_subscriptions_info_by_topic('/path_setpoint')}
+        # matched count is the DDS-level match, which the graph listing can run ahead of: it
+        # must cover every subscription listed, not just as many as there are axes.
+        listed = self.get_subscriptions_info_by_topic('/path_setpoint')
+        subscribers = {self._full_name(info.node_namespace, info.node_name) for info in listed}
         return (self._axis_nodes <= subscribers
-                and self._publisher.get_subscription_count() >= len(self._axis_nodes)
+                and self._publisher.get_subscription_count() >= len(listed)
                 and all(self.count_publishers(topic) > 0 for topic in self._feedback_topics))
 
     @staticmethod
