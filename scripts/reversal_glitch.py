@@ -46,8 +46,8 @@ def largest_damped_peak_per_torque(params: AxisParameters) -> float:
     so the peak is at most ``rg / (DAMPED_RATIO kpp^2 J)`` per N*m, whatever the drive's
     torque scaling.
     """
-    rg_m = params.transmission_ratio * 1e-3
-    return 1e3 * rg_m / (DAMPED_RATIO * params.kpp ** 2 * params.total_inertia)
+    return 1e3 * params.transmission_ratio_m / (
+        DAMPED_RATIO * params.kpp ** 2 * params.total_inertia)
 
 
 def main() -> None:

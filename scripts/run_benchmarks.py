@@ -1026,9 +1026,9 @@ def build_tasks(plan: Plan, generations: int) -> list[Task]:
 
 
 def comparison_section(results: Sequence[RunResult], reference: float,
-                       plan: Plan) -> tuple[str, dict[str, Summary]]:
+                       tests: dict[str, tuple[float, float, float]]
+                       ) -> tuple[str, dict[str, Summary]]:
     """Return the markdown of sections 1-2's optimizer table and the summaries."""
-    tests = twin_tests(results)
     rows = []
     summaries = {}
     for key in TWIN_OPTIMIZERS:
@@ -1060,10 +1060,11 @@ def reached_text(median: float, reached: int, runs: int) -> str:
     return f'{count} ({reached}/{runs})'
 
 
-def verdict(summaries: dict[str, Summary], results: Sequence[RunResult]) -> str:
-    """Return a plain-language statement of how IPSO compares, from the numbers."""
+def verdict(summaries: dict[str, Summary],
+            tests: dict[str, tuple[float, float, float]]) -> str:
+    """Return a plain-language statement of how IPSO compares, from :func:`twin_tests`."""
     lines = []
-    for key, (difference, p_less, p_greater) in twin_tests(results).items():
+    for key, (difference, p_less, p_greater) in tests.items():
         label = OPTIMIZERS[key].label
         if p_less < 0.05:
             word = 'IPSO is **better** than'
@@ -1161,7 +1162,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     twin_runs = [r for r in results if r.task.problem == 'twin']
     best_run = min(twin_runs, key=lambda r: r.best_fitness)
     reference = best_run.best_fitness
-    comparison, summaries = comparison_section(results, reference, plan)
+    tests = twin_tests(results)
+    comparison, summaries = comparison_section(results, reference, tests)
 
     plot_convergence([(OPTIMIZERS[k].label, select(results, 'twin', k))
                       for k in TWIN_OPTIMIZERS], reference, out / 'bench_convergence.png',
@@ -1283,7 +1285,7 @@ def main(argv: Sequence[str] | None = None) -> int:
            'not separate the optimizers; the 0.01 % column (added for that reason) and the '
            'final values do.' if worst_gap < 100 * WITHIN_FRACTION else ''),
         '',
-        verdict(summaries, results),
+        verdict(summaries, tests),
         '',
         '## 2. Reference optimum',
         '',

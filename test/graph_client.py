@@ -1,5 +1,6 @@
 """What the whole-graph tests share: bounded spinning, service calls, Tune goals, axis gains."""
 
+import contextlib
 import time
 
 import pytest
@@ -12,6 +13,21 @@ SPIN_DEADLINE_S = 300.0
 
 Generous: the longest wait of these tests, a whole short tuning, takes seconds.
 """
+
+
+@contextlib.contextmanager
+def closing_each(build):
+    """Yield a factory of ``build(...)`` objects; every object it made is closed on exit."""
+    made = []
+
+    def make(*args, **kwargs):
+        made.append(build(*args, **kwargs))
+        return made[-1]
+    try:
+        yield make
+    finally:
+        for each in made:
+            each.close()
 
 
 class SpinningClient:

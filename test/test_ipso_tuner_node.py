@@ -22,7 +22,7 @@ from ipso_tuner.ipso_tuner_node import (  # noqa: E402
     GOAL_START_TIMEOUT_S, IpsoTunerNode, result_answers, tune_goal_refusal)
 from ipso_tuner.run_log import GAIN_NAMES  # noqa: E402
 from ipso_tuner.tuner_config import TunerSettings  # noqa: E402
-from graph_client import SpinningClient  # noqa: E402
+from graph_client import closing_each, SpinningClient  # noqa: E402
 from servo_axis_sim.axis_sim_node import AxisSimNode  # noqa: E402
 from servo_axis_sim.trajectory_node import DATA_QOS, TrajectoryNode  # noqa: E402
 
@@ -157,16 +157,8 @@ class Graph(SpinningClient):
 @pytest.fixture
 def graph(ros_context, tmp_path):
     """Yield a graph factory; every graph it made is closed afterwards."""
-    made = []
-
-    def make(**kwargs):
-        made.append(Graph(ros_context, tmp_path, **kwargs))
-        return made[-1]
-    try:
+    with closing_each(lambda **kwargs: Graph(ros_context, tmp_path, **kwargs)) as make:
         yield make
-    finally:
-        for each in made:
-            each.close()
 
 
 def _gains_tuple(message):

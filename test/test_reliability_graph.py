@@ -19,7 +19,7 @@ from interfaces_msgs.msg import AxisFeedback, ContourResult  # noqa: E402
 from rclpy.action import ActionClient  # noqa: E402
 from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
 
-from graph_client import SpinningClient  # noqa: E402
+from graph_client import closing_each, SpinningClient  # noqa: E402
 from ipso_tuner.graph import InProcessGraph  # noqa: E402
 from ipso_tuner.run_log import GAIN_NAMES  # noqa: E402
 from servo_axis_sim.trajectory_node import DATA_QOS  # noqa: E402
@@ -76,16 +76,9 @@ class GraphClient(SpinningClient):
 @pytest.fixture
 def make_graph():
     """Yield a factory of GraphClients; all are closed afterwards."""
-    made = []
-
-    def make(params_file, **overrides):
-        made.append(GraphClient(params_file, {'/trajectory': FAST, **overrides}))
-        return made[-1]
-    try:
+    with closing_each(lambda params_file, **overrides: GraphClient(
+            params_file, {'/trajectory': FAST, **overrides})) as make:
         yield make
-    finally:
-        for each in made:
-            each.close()
 
 
 def _lines(out):

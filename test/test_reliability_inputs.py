@@ -255,6 +255,10 @@ def test_a_malformed_params_file_fails_with_a_clear_error(tmp_path, capsys, cont
     ['online', '--real-time-factor', 'inf'], ['offline', '--seed', 'abc'],
     ['offline', '--generations', '1.5'], ['online', '--particles', '0'],
     ['offline', '--resume', '/nonexistent', '--compare'],
+    ['offline', '--generations', '0'], ['offline', '--particles', '-3'],
+    ['evaluate', '--gains', '1', '2', '3'],
+    ['evaluate', '--gains', 'nan', '0.03', '0.6', '460', '0.04', '0.56'],
+    ['online', '--real-time-factor', '-1'], ['online', '--fast', '--real-time-factor', '2'],
 ])
 def test_bad_arguments_are_usage_errors(argv, capsys):
     with pytest.raises(SystemExit) as exit_info:

@@ -112,21 +112,6 @@ def test_evaluate_writes_metrics_and_samples(tmp_path):
     np.testing.assert_allclose(radius, 5.0, rtol=1e-9)
 
 
-@pytest.mark.parametrize('argv', [
-    ['offline', '--generations', '0'],
-    ['offline', '--particles', '-3'],
-    ['evaluate', '--gains', '1', '2', '3'],
-    ['evaluate', '--gains', 'nan', '0.03', '0.6', '460', '0.04', '0.56'],
-    ['online', '--real-time-factor', '-1'],
-    ['online', '--fast', '--real-time-factor', '2'],
-])
-def test_bad_arguments_are_refused_with_usage_errors(argv, capsys):
-    with pytest.raises(SystemExit) as exit_info:
-        xy_tune.main(argv)
-    assert exit_info.value.code == 2
-    assert 'error' in capsys.readouterr().err
-
-
 def test_a_malformed_params_file_fails_with_one_line(tmp_path, capsys):
     bad = tmp_path / 'bad.yaml'
     bad.write_text('/x/axis_sim:\n  ros__parameters:\n    kpp: -5.0\n')

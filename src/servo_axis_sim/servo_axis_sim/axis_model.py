@@ -185,10 +185,19 @@ class AxisParameters:
         return self.screw_lead / (2.0 * math.pi)
 
     @property
+    def transmission_ratio_m(self) -> float:
+        """``rg`` in SI units, table travel per motor radian [m/rad]."""
+        return self.transmission_ratio * 1e-3
+
+    @property
+    def motor_side_inertia(self) -> float:
+        """Inertia on the motor side of the axial spring, motor and screw, ``J1`` [kg*m^2]."""
+        return self.motor_inertia + self.screw_inertia
+
+    @property
     def total_inertia(self) -> float:
         """Inertia of motor, screw and reflected table mass, ``J1 + m rg^2`` [kg*m^2]."""
-        rg_m = self.transmission_ratio * 1e-3
-        return self.motor_inertia + self.screw_inertia + self.table_mass * rg_m * rg_m
+        return self.motor_side_inertia + self.table_mass * self.transmission_ratio_m ** 2
 
     def plant_constant(self) -> float:
         """Return ``E = J / (rg * Kt)`` of the paper's eq. 2 [V*s^2/mm]."""
@@ -226,11 +235,9 @@ class AxisParameters:
 
     def axial_mode_frequency(self) -> float:
         """Return the first axial (motor against table) natural frequency [Hz]."""
-        rg_m = self.transmission_ratio * 1e-3
-        motor_side = self.motor_inertia + self.screw_inertia
         stiffness = self.axial_stiffness * 1e6
-        return math.sqrt(stiffness * (1.0 / self.table_mass + rg_m * rg_m / motor_side)) \
-            / (2.0 * math.pi)
+        return math.sqrt(stiffness * (1.0 / self.table_mass + self.transmission_ratio_m ** 2
+                                      / self.motor_side_inertia)) / (2.0 * math.pi)
 
     def velocity_loop_bandwidth(self, kvp: float | None = None) -> float:
         """Return the rigid-plant velocity-loop bandwidth ``kvp / E`` [Hz]."""
@@ -245,8 +252,8 @@ class AxisParameters:
         Stribeck excess is left out: it lasts only while the speed is below
         ``stribeck_velocity``.
         """
-        rg_m = self.transmission_ratio * 1e-3
-        return 2.0 * (self.motor_coulomb_friction + rg_m * self.table_coulomb_friction)
+        return 2.0 * (self.motor_coulomb_friction
+                      + self.transmission_ratio_m * self.table_coulomb_friction)
 
     def reversal_following_error(self, kpp: float | None = None, kvp: float | None = None,
                                  kvi: float | None = None) -> float:
@@ -552,8 +559,8 @@ class AxisSimulator:
 
     @staticmethod
     def _constants(p: AxisParameters, sample_period: float) -> FloatArray:
-        rg = p.transmission_ratio * 1e-3
-        motor_side = p.motor_inertia + p.screw_inertia
+        rg = p.transmission_ratio_m
+        motor_side = p.motor_side_inertia
         stiffness = p.axial_stiffness * 1e6
         effective_mass = 1.0 / (1.0 / p.table_mass + rg * rg / motor_side)
         substep = sample_period / p.loop_rate_multiple
