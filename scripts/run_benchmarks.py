@@ -23,9 +23,11 @@ Usage: ``python scripts/run_benchmarks.py [--quick] [--out DIR] [--workers N]``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import datetime
 import functools
+import importlib.metadata
 import json
 import logging
 import math
@@ -279,15 +281,18 @@ setting)."""
 def run_pyswarms(objective: BudgetedObjective, bounds: FloatArray, rng: np.random.Generator,
                  budget: Budget) -> None:
     """Run pyswarms ``GlobalBestPSO`` in the unit box with the constriction setting."""
-    from pyswarms.single import GlobalBestPSO
     logging.getLogger('pyswarms').setLevel(logging.WARNING)
     # pyswarms draws from numpy's legacy global generator and takes no Generator: seed it
     # from this run's generator (each run is in its own worker call, nothing else uses it).
     np.random.seed(int(rng.integers(0, 2 ** 32 - 1)))
     dimensions = len(bounds)
-    optimizer = GlobalBestPSO(n_particles=budget.particles, dimensions=dimensions,
-                              options=dict(PYSWARMS_OPTIONS),
-                              bounds=(np.zeros(dimensions), np.ones(dimensions)))
+    # Its Reporters open report.log in the working directory, on import and when the
+    # optimizer is built, with no option against it: do both in a scratch directory.
+    with tempfile.TemporaryDirectory() as scratch, contextlib.chdir(scratch):
+        from pyswarms.single import GlobalBestPSO
+        optimizer = GlobalBestPSO(n_particles=budget.particles, dimensions=dimensions,
+                                  options=dict(PYSWARMS_OPTIONS),
+                                  bounds=(np.zeros(dimensions), np.ones(dimensions)))
     optimizer.optimize(lambda u: objective(from_unit(u, bounds)), iters=budget.generations,
                        verbose=False)
 
@@ -684,9 +689,10 @@ def machine_description() -> dict[str, str]:
     versions = {'python': platform.python_version(), 'numpy': np.__version__,
                 'scipy': scipy.__version__, 'numba': numba.__version__}
     for name in ('cma', 'pyswarms'):
+        # From the distribution's metadata: importing pyswarms writes a report.log.
         try:
-            versions[name] = __import__(name).__version__
-        except ImportError:
+            versions[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
             versions[name] = 'not installed'
     return {'nproc': str(os.cpu_count()), 'cpu': cpu, 'versions': ', '.join(
         f'{k} {v}' for k, v in versions.items()), 'git': git_revision()}

@@ -82,8 +82,10 @@ def test_unit_box_round_trip_and_clip(bench):
 
 @pytest.mark.parametrize('optimizer', ['ipso', 'pso', 'random', 'de', 'cma', 'pyswarms'])
 def test_every_optimizer_respects_the_budget_on_a_test_function(bench, optimizer):
-    if optimizer in ('cma', 'pyswarms'):
-        pytest.importorskip(optimizer)
+    # Looked up, not imported: importing pyswarms writes a report.log into the working
+    # directory (the harness imports it in a scratch directory).
+    if optimizer in ('cma', 'pyswarms') and importlib.util.find_spec(optimizer) is None:
+        pytest.skip(f'{optimizer} is not installed (requirements-bench.txt)')
     budget = bench.Budget(5, 6)
     result = bench.run_task(bench.Task('sphere', optimizer, 3, budget))
     assert 0 < result.nfev <= budget.evaluations
