@@ -211,6 +211,8 @@ def run(args: argparse.Namespace) -> int:
     table = outputs.check_params_file(params_file)
     settings = load_tuner_config(params_file).settings
     out = args.resume or args.out or outputs.default_run_dir()
+    if args.resume is None:
+        outputs.check_new_run_dir(out)
     seed = settings.seed if args.seed is None else args.seed
     generations = args.generations or settings.generations
     particles = args.particles or settings.particles
@@ -256,8 +258,9 @@ def evaluate(args: argparse.Namespace) -> int:
     """Run ``xy_tune evaluate``: one circle with fixed gains; return the exit code."""
     table = _evaluation_table(args)
     out = args.out or outputs.default_run_dir()
-    out.mkdir(parents=True, exist_ok=True)
+    outputs.check_new_run_dir(out)
     evaluation = evaluate_gains(table, args.gains)
+    out.mkdir(parents=True, exist_ok=True)
     metrics = evaluation.metrics_dict()
     outputs.write_json(out / 'metrics.json', metrics)
     outputs.write_samples_csv(out / 'samples.csv', *evaluation.samples())

@@ -214,15 +214,22 @@ def run(args: argparse.Namespace) -> int:
     out = args.resume or args.out or outputs.default_run_dir()
     if args.resume is not None:
         resume_header(args.resume)
+    else:
+        outputs.check_new_run_dir(out)
     variants = [args.algorithm or 'ipso']
     if args.compare:
         variants.append('pso' if variants[0] == 'ipso' else 'ipso')
+    bags = [None if args.record is None else
+            args.record if index == 0 else args.record.with_name(f'{args.record.name}_{variant}')
+            for index, variant in enumerate(variants)]
+    for bag in bags:
+        if bag is not None:
+            outputs.check_new_path(bag, '--record')
     results = []
     for index, variant in enumerate(variants):
         run_args = argparse.Namespace(**{**vars(args), 'algorithm': variant})
         run_out = out if index == 0 else out / f'compare_{variant}'
-        if index > 0 and args.record is not None:
-            run_args.record = args.record.with_name(args.record.name + f'_{variant}')
+        run_args.record = bags[index]
         if index > 0:
             run_args.resume = None
         try:

@@ -28,8 +28,56 @@ EVALUATION_FEED_MM_MIN = 600.0
 
 
 def default_run_dir() -> Path:
-    """Return ``runs/<timestamp>`` below the current directory."""
-    return Path('runs') / time.strftime('%Y%m%d-%H%M%S')
+    """
+    Return a new ``runs/<timestamp>`` below the current directory.
+
+    A second run started within the same second gets ``runs/<timestamp>-2`` (and so on), so
+    the default never names a directory that already exists.
+    """
+    base = Path('runs') / time.strftime('%Y%m%d-%H%M%S')
+    candidate, suffix = base, 2
+    while candidate.exists():
+        candidate, suffix = base.with_name(f'{base.name}-{suffix}'), suffix + 1
+    return candidate
+
+
+def check_new_run_dir(path: Path, option: str = '--out') -> None:
+    """
+    Refuse a run directory that holds anything: a run never overwrites or mixes another's.
+
+    Parameters
+    ----------
+    path : Path
+        The directory a new run will write; it may not exist yet or be empty.
+    option : str
+        The command-line option that named it (for the message).
+
+    Raises
+    ------
+    ValueError
+        When ``path`` is a file, or a directory that is not empty (nothing is touched).
+
+    """
+    if path.exists() and not path.is_dir():
+        raise ValueError(f'{option} {path}: is a file, not a run directory')
+    if path.is_dir() and any(path.iterdir()):
+        raise ValueError(f'{option} {path}: the directory is not empty (it may hold another '
+                         f'run); name a new or empty directory, or continue a run with '
+                         f'--resume {path}')
+
+
+def check_new_path(path: Path, option: str) -> None:
+    """
+    Refuse an output path that exists already (a bag directory, say).
+
+    Raises
+    ------
+    ValueError
+        Naming ``option`` and ``path`` when something is there.
+
+    """
+    if path.exists() or path.is_symlink():
+        raise ValueError(f'{option} {path}: exists already; name a new path')
 
 
 def install_base() -> Path:

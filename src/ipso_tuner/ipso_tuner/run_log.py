@@ -40,6 +40,8 @@ AXES = ('x', 'y')
 GAIN_NAMES = ('kpp', 'kvp', 'kvi')
 STATUSES = ('ok', 'infeasible', 'failed')
 CHECKPOINT_NAME = 'checkpoint.json'
+RUN_FILES = ('evaluations.jsonl', 'result.json', CHECKPOINT_NAME)
+"""Files whose presence means a directory holds a run (a new run refuses to start there)."""
 CHECKPOINT_FORMAT = 'xy-servo-tune-checkpoint-1'
 
 Gains = dict[str, dict[str, float]]
@@ -282,8 +284,13 @@ class RunLog:
     bounds : mapping of axis -> GainBounds
         The search box.
     output_dir : path or None
-        Where ``evaluations.jsonl`` (truncated at the start) and ``result.json`` go; None keeps
-        everything in memory.
+        Where ``evaluations.jsonl`` and ``result.json`` go; None keeps everything in memory.
+
+    Raises
+    ------
+    FileExistsError
+        When ``output_dir`` holds a run already (any of :data:`RUN_FILES`): nothing is
+        written.
 
     """
 
@@ -300,8 +307,14 @@ class RunLog:
         self._output_dir = Path(output_dir) if output_dir is not None else None
         self._jsonl: TextIO | None = None
         if self._output_dir is not None:
+            found = [name for name in RUN_FILES if (self._output_dir / name).exists()]
+            if found:
+                raise FileExistsError(
+                    f'{self._output_dir} holds a run already ({", ".join(found)}); a new run '
+                    f'needs a new or empty directory (or resume that run)')
             self._output_dir.mkdir(parents=True, exist_ok=True)
-            self._jsonl = open(self._output_dir / 'evaluations.jsonl', 'w', encoding='utf-8')
+            # Exclusive creation: a run that appeared meanwhile is not truncated either.
+            self._jsonl = open(self._output_dir / 'evaluations.jsonl', 'x', encoding='utf-8')
 
     @property
     def header(self) -> dict[str, Any]:
