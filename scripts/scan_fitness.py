@@ -1,11 +1,12 @@
 #!/usr/bin/env python3
 """Scan eq. 11 fitness and max contour error over the paper's bounds (issue 3, targets 4-5).
 
-Runs the default table (``config/table.yaml``) with the batched simulator:
+Runs the default table (``config/table.yaml``, or ``--params-file``) with the batched simulator:
 
 1. a grid over (kpp, kvp, kvi), the same gains on X and Y, on the R = 10 mm, 600 mm/min tuning
    circle: eq. 11 fitness (RMS tracking error), plotted to ``docs/fitness_scan.png``;
-2. the same grid on the R = 25 mm evaluation circle: max contour error;
+2. the same grid on the R = 25 mm evaluation circle: max contour error at the feedback and at
+   the table (the linear-scale reading of the table position, the ground truth);
 3. ``scipy.optimize.differential_evolution`` over all six gains, minimizing the max contour
    error on the R = 25 mm circle (vectorized: one batched simulation per generation).
 
@@ -43,13 +44,18 @@ EVALUATION_CIRCLE = CircleTrajectory(radius=25.0, feed=600.0)
 
 
 def metrics_of(table, gains, circle):
-    """Return contour metrics of a batch of six-gain sets on a circle (NaN where tripped)."""
+    """
+    Return fitness, max contour error at the feedback and at the table (NaN where tripped).
+
+    Each is an array of shape (B,) [mm] for a batch of six-gain sets on a circle.
+    """
     run = simulate_circle(table, gains, circle)
     metrics = evaluate_contour(run.x_ref, run.y_ref, run.x_feedback, run.y_feedback,
                                run.center, run.radius)
-    fitness = np.where(run.tripped, np.nan, metrics.fitness)
-    contour = np.where(run.tripped, np.nan, metrics.contour_error_max)
-    return fitness, contour
+    at_table = evaluate_contour(run.x_ref, run.y_ref, run.x_table, run.y_table,
+                                run.center, run.radius)
+    return tuple(np.where(run.tripped, np.nan, values) for values in (
+        metrics.fitness, metrics.contour_error_max, at_table.contour_error_max))
 
 
 def um(value_mm: float, decimals: int) -> str:
@@ -67,8 +73,10 @@ def main() -> None:
     parser.add_argument('--transport-delay', action='store_true',
                         help='switch the one-cycle command delay on on both axes '
                              '(docs/plant.md §4, "Why the default has no transport delay")')
+    parser.add_argument('--params-file', type=Path, default=None,
+                        help='the table to scan (default: config/table.yaml)')
     args = parser.parse_args()
-    table = load_table_config()
+    table = load_table_config(args.params_file)
     if args.transport_delay:
         table = TableConfig(x=dataclasses.replace(table.x, transport_delay=True),
                             y=dataclasses.replace(table.y, transport_delay=True),
@@ -79,7 +87,7 @@ def main() -> None:
     grid = np.array(list(itertools.product(KPP, KVP, KVI)))
     equal_gains = np.concatenate([grid, grid], axis=1)
     reference = np.vstack([BEFORE, CORNER])
-    fitness, _ = metrics_of(table, np.vstack([reference, equal_gains]), table.trajectory)
+    fitness, _, _ = metrics_of(table, np.vstack([reference, equal_gains]), table.trajectory)
     fit_before, fit_corner, fit_grid = fitness[0], fitness[1], fitness[2:]
     best = int(np.nanargmin(fit_grid))
     # A tripped corner (NaN) is worse than every feasible grid point.
@@ -92,9 +100,18 @@ def main() -> None:
           f'({rank} grid points are better), grid best {fit_grid[best] * 1e3:.5f} um at '
           f'kpp={grid[best, 0]:g} kvp={grid[best, 1]:g} kvi={grid[best, 2]:g}')
 
-    _, contour = metrics_of(table, np.vstack([reference, equal_gains]), EVALUATION_CIRCLE)
+    _, contour, table_contour = metrics_of(table, np.vstack([reference, equal_gains]),
+                                           EVALUATION_CIRCLE)
     cont_before, cont_corner, cont_grid = contour[0], contour[1], contour[2:]
     best_c = int(np.nanargmin(cont_grid))
+    table_grid = table_contour[2:]
+    best_t = int(np.nanargmin(table_grid))
+    print(f'[evaluation circle R = {EVALUATION_CIRCLE.radius} mm] max contour error at the '
+          f'table: before {table_contour[0] * 1e3:.4f} um, corner {um(table_contour[1], 4)}, '
+          f'grid best {table_grid[best_t] * 1e3:.4f} um at kpp={grid[best_t, 0]:g} '
+          f'kvp={grid[best_t, 1]:g} kvi={grid[best_t, 2]:g}; at the grid fitness optimum '
+          f'{table_grid[best] * 1e3:.4f} um '
+          f'({100 * (1 - table_grid[best] / table_contour[0]):.0f} % below before)')
     print(f'[evaluation circle R = {EVALUATION_CIRCLE.radius} mm] max contour error: before '
           f'{cont_before * 1e3:.4f} um, corner {um(cont_corner, 4)}, grid best '
           f'{cont_grid[best_c] * 1e3:.4f} um at kpp={grid[best_c, 0]:g} '
@@ -104,7 +121,7 @@ def main() -> None:
           f'({100 * (1 - cont_grid[best] / cont_before):.0f} % below before)')
 
     def objective(population: np.ndarray) -> np.ndarray:
-        _, values = metrics_of(table, population.T, EVALUATION_CIRCLE)
+        _, values, _ = metrics_of(table, population.T, EVALUATION_CIRCLE)
         return np.where(np.isnan(values), 1.0, values)
 
     population = 8 * len(BOUNDS)
@@ -131,7 +148,8 @@ def main() -> None:
         axis.legend(loc='lower left', fontsize=8)
     axes[0].set_ylabel('kpp [1/s]')
     figure.colorbar(image, ax=axes, label='eq. 11 fitness (RMS tracking error) [um]')
-    figure.suptitle(f'Default table, R = {table.trajectory.radius:g} mm at '
+    name = args.params_file.stem if args.params_file else 'Default table'
+    figure.suptitle(f'{name}, R = {table.trajectory.radius:g} mm at '
                     f'{table.trajectory.feed:g} mm/min (colour clipped at the 95th percentile)')
     args.output.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(args.output, dpi=110)

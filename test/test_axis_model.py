@@ -1,11 +1,13 @@
 """Pure-core tests of the feed-axis model (no ROS)."""
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from servo_axis_sim.axis_model import AxisParameters, AxisSimulator
+from servo_axis_sim.table_config import load_table_config
 from servo_axis_sim.trajectory import CircleTrajectory
 
 SHORT_CIRCLE = CircleTrajectory(radius=2.0, feed=600.0, lead_in_time=0.1)
@@ -17,10 +19,35 @@ def circle_commands(samples=600):
     return block.x, block.vx, block.ax
 
 
-def test_defaults_match_the_scaling_in_plant_md():
+HEAVY_TABLE_X = dict(motor_inertia=1.0e-3, screw_inertia=8.1e-4, table_mass=150.0,
+                     screw_lead=10.0, axial_stiffness=150.0, torque_constant=100.0)
+"""The heavy table's X axis (docs/plant.md §2: E = 1.38e-5 V*s^2/mm, first axial mode 175 Hz)."""
+
+
+@pytest.mark.parametrize('plant', [{}, HEAVY_TABLE_X], ids=['defaults', 'heavy'])
+def test_plant_constant_and_axial_mode_follow_their_formulas(plant):
+    params = AxisParameters(**plant)
+    # rg = lead / 2 pi [m/rad]; J = J1 + m rg^2; E = J / (rg[mm/rad] Kt) (the paper's eq. 2);
+    # f = sqrt(k (1/m + rg^2/J1)) / 2 pi. Leaving the table out of J is -17 % on the heavy
+    # table, halving k -29 % on f: the 1e-5..1e-4 and 100..400 Hz bands this replaces let
+    # both through.
+    rg = params.screw_lead * 1e-3 / (2.0 * np.pi)
+    motor_side = params.motor_inertia + params.screw_inertia
+    inertia = motor_side + params.table_mass * rg ** 2
+    assert params.plant_constant() == pytest.approx(
+        inertia / (rg * 1e3 * params.torque_constant), rel=1e-12)
+    assert params.axial_mode_frequency() == pytest.approx(
+        np.sqrt(params.axial_stiffness * 1e6 * (1.0 / params.table_mass + rg ** 2 / motor_side))
+        / (2.0 * np.pi), rel=1e-12)
+    if plant:
+        # The same numbers by hand: J = 1.81e-3 + 150 * (1.5915e-3)^2 = 2.18995e-3 kg*m^2.
+        assert params.plant_constant() == pytest.approx(2.18995e-3 / (1.59155 * 100.0),
+                                                        rel=1e-4)
+        assert params.axial_mode_frequency() == pytest.approx(175.06, rel=1e-4)
+
+
+def test_feedforward_gains_follow_the_mode():
     params = AxisParameters()
-    assert 1e-5 < params.plant_constant() < 1e-4
-    assert 100.0 < params.axial_mode_frequency() < 400.0
     kvf, kaf = params.feedforward_gains()
     assert kvf == 1.0
     assert kaf == pytest.approx(params.plant_constant())
@@ -95,7 +122,8 @@ def test_rigid_frictionless_axis_follows_a_ramp_with_the_velocity_lag():
     t = np.arange(n) * 1e-3
     trace = sim.run(speed * t, np.full(n, speed), np.zeros(n))
     # P position loop, P velocity loop on a rigid plant: ramp error v/kpp in steady state.
-    np.testing.assert_allclose(trace.following_error[0, -50:], speed / params.kpp, rtol=0.01)
+    # Met to 3e-4 (the 9.5 nm encoder count against the 21.7 um lag at the default kpp).
+    np.testing.assert_allclose(trace.following_error[0, -50:], speed / params.kpp, rtol=2e-3)
 
 
 def test_set_gains_refuses_bad_values_and_changes_nothing():
@@ -156,9 +184,11 @@ def test_saturation_held_too_long_trips():
 
 
 def test_a_loop_chattering_between_the_torque_limits_trips_the_i2t_monitor():
-    # kvp = 0.06 puts the velocity loop's crossover above the axial mode: moving, the drive
-    # switches between +-torque_limit every few drive cycles, never saturated for long.
-    unstable = AxisParameters(kpp=500.0, kvp=0.06, kvi=1.0)
+    # On the heavy table kvp = 0.06 puts the velocity loop's crossover above the axial mode
+    # (its cliff is kvp = 0.053, test_loop_margins.py): moving, the drive switches between
+    # +-torque_limit every few drive cycles, never saturated for long.
+    heavy = load_table_config(Path(__file__).resolve().parents[1] / 'config' / 'table_heavy.yaml')
+    unstable = dataclasses.replace(heavy.x, kpp=500.0, kvp=0.06, kvi=1.0)
     n = 3000
     x = 5.0 * 1e-3 * np.arange(n)
     runs = {}

@@ -1,34 +1,51 @@
-"""The five calibration targets of the plant (issue 3), on the default table.
+"""
+The calibration targets of the plant, on the default (lab) table and the heavy table.
 
-Numbers behind these tests and the full scan: ``docs/plant.md``, ``scripts/scan_fitness.py``.
+Targets (docs/plant.md §1): 1. the ideal plant follows eq. 1-2; 2. eq. 4 feedforward removes
+the ideal plant's tracking error; 3. the before gains give a following error of a few
+micrometres with visible reversal glitches, and a fitness of many feedback counts; 4. the before
+gains and the paper's tuned gains have stability margins an engineer would commission (at least
+4 dB and 30 deg on every loop) and run without a trip; 5. a full offline tuning cuts the max
+contour error at the feedback by at least 30 % and at the table by at least 20 %. On the heavy
+table targets 1 and 2 (its stability cliff: ``test_loop_margins.py``). Numbers behind these
+tests and the scans: ``docs/plant.md``, ``scripts/scan_fitness.py``.
 """
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy import signal
 
 from contour_eval.metrics import evaluate_contour, radial_error
+from ipso_tuner.offline_run import tune
 from servo_axis_sim.axis_model import AxisParameters, AxisSimulator
+from servo_axis_sim.loop_margins import axis_margins
 from servo_axis_sim.table_config import TableConfig, load_table_config
 from servo_axis_sim.trajectory import CircleTrajectory
 from servo_axis_sim.xy_table import simulate_circle
 
 BEFORE = np.array([460.0, 0.03, 0.6, 460.0, 0.04, 0.56])
 """The paper's gains before tuning (Table 2): kxpp, kxvp, kxvi, kypp, kyvp, kyvi."""
-CORNER = np.array([500.0, 0.06, 1.0, 500.0, 0.06, 1.0])
-"""All gains at the maxima of the paper's bounds (Table 1)."""
-GOOD_FITNESS = np.array([500.0, 0.045, 1.0, 500.0, 0.05, 1.0])
-"""Near the best eq. 11 fitness on the R = 10 mm tuning circle (scripts/scan_fitness.py)."""
-GOOD_CONTOUR = np.array([500.0, 0.045, 0.0, 500.0, 0.05, 0.0])
-"""Near the smallest max contour error on the R = 25 mm circle (scripts/scan_fitness.py)."""
+PAPER_TUNED = np.array([492.368, 0.0584, 0.9546, 493.012, 0.0586, 0.9625])
+"""The paper's gains after IPSO (Table 2), which ran on its real table."""
 
 EVALUATION_CIRCLE = CircleTrajectory(radius=25.0, feed=600.0)
 
 
+HEAVY_TABLE = Path(__file__).resolve().parents[1] / 'config' / 'table_heavy.yaml'
+
+
+@pytest.fixture(scope='module', params=['default', 'heavy'])
+def any_table(request):
+    """Both tables: targets 1 and 2 hold on each."""
+    return load_table_config() if request.param == 'default' else load_table_config(HEAVY_TABLE)
+
+
 @pytest.fixture(scope='module')
 def table():
+    """The default table."""
     return load_table_config()
 
 
@@ -50,8 +67,8 @@ def relative_rms(difference, reference):
 @pytest.mark.parametrize('feedforward', [dict(feedforward_mode='off'),
                                          dict(feedforward_mode='manual', kvf=0.5, kaf=0.0)])
 @pytest.mark.parametrize('axis', ['x', 'y'])
-def test_1_ideal_plant_matches_the_paper_transfer_function(table, axis, feedforward):
-    params = dataclasses.replace(getattr(table, axis).ideal(), **feedforward)
+def test_1_ideal_plant_matches_the_paper_transfer_function(any_table, axis, feedforward):
+    params = dataclasses.replace(getattr(any_table, axis).ideal(), **feedforward)
     if params.feedforward_mode == 'manual':
         params = dataclasses.replace(params, kaf=0.5 * params.plant_constant())
     system = paper_transfer_function(params)
@@ -79,31 +96,50 @@ def test_1_ideal_plant_matches_the_paper_transfer_function(table, axis, feedforw
     assert relative_rms(error_sim - error_tf, error_tf) < 1e-3
 
 
-def test_2_ideal_plant_with_eq4_feedforward_tracks_the_circle(table):
+def test_2_ideal_plant_with_eq4_feedforward_tracks_the_circle(any_table):
+    table = any_table
     circle = CircleTrajectory(radius=10.0, feed=600.0)
     block = circle.samples(0, circle.circle_start_seq + circle.samples_per_period)
-    for params in (table.x, table.y):
+    for name, params in (('x', table.x), ('y', table.y)):
         errors = {}
         for mode in ('paper', 'off'):
             ideal = dataclasses.replace(params.ideal(), feedforward_mode=mode)
-            name = 'x' if params is table.x else 'y'
             errors[mode] = simulate_axis(ideal, getattr(block, name), getattr(block, 'v' + name),
                                          getattr(block, 'a' + name))
         assert relative_rms(errors['paper'], errors['off']) < 0.01
 
 
-def test_3_before_gains_reversal_glitch_on_the_default_table(table):
-    run = simulate_circle(table, BEFORE, EVALUATION_CIRCLE)
-    metrics = evaluate_contour(run.x_ref, run.y_ref, run.x_feedback, run.y_feedback,
-                               run.center, run.radius)
-    radial = radial_error(run.x_feedback[0], run.y_feedback[0], run.center, run.radius)
-    angle = np.arctan2(run.y_feedback[0] - run.center[1], run.x_feedback[0] - run.center[0])
+def _reversal_glitch(run, row=0):
+    """Return the largest |radial error| near the axis reversals and the 95th percentile away."""
+    radial = radial_error(run.x_feedback[row], run.y_feedback[row], run.center, run.radius)
+    angle = np.arctan2(run.y_feedback[row] - run.center[1], run.x_feedback[row] - run.center[0])
     # Distance of every sample's angle from the nearest axis reversal (0, 90, 180, 270 deg).
     from_reversal = np.abs((angle + np.pi / 4) % (np.pi / 2) - np.pi / 4)
     near = np.abs(radial[from_reversal < np.radians(5.0)])
     far = np.abs(radial[from_reversal > np.radians(20.0)])
-    assert near.max() > 5.0 * np.percentile(far, 95)
-    assert float(metrics.contour_error_max[0]) == pytest.approx(near.max())
+    return near.max(), np.percentile(far, 95)
+
+
+def test_3_before_gains_follow_within_micrometres_with_reversal_glitches(table):
+    run = simulate_circle(table, BEFORE, EVALUATION_CIRCLE)
+    assert not run.tripped.any()
+    metrics = evaluate_contour(run.x_ref, run.y_ref, run.x_feedback, run.y_feedback,
+                               run.center, run.radius)
+    for peak in (metrics.follow_error_max_x, metrics.follow_error_max_y):
+        assert 0.002 <= float(peak[0]) <= 0.010
+    near, far = _reversal_glitch(run)
+    assert near > 5.0 * far
+    assert float(metrics.contour_error_max[0]) == pytest.approx(near)
+
+
+def test_3_fitness_is_many_counts_of_the_position_feedback(table):
+    run = simulate_circle(table, BEFORE, table.trajectory)
+    fitness = float(evaluate_contour(run.x_ref, run.y_ref, run.x_feedback, run.y_feedback,
+                                     run.center, run.radius).fitness[0])
+    for params in (table.x, table.y):
+        assert params.position_feedback == 'motor_encoder'
+        resolution = params.screw_lead / params.motor_encoder_counts
+        assert fitness >= 30.0 * resolution
 
 
 SOFT = np.array([100.0, 0.02, 0.2, 100.0, 0.02, 0.2])
@@ -112,52 +148,42 @@ SOFT = np.array([100.0, 0.02, 0.2, 100.0, 0.02, 0.2])
 
 @pytest.mark.parametrize('gains', [BEFORE, SOFT], ids=['before', 'soft'])
 def test_3_reversal_peak_is_the_quasi_static_servo_stiffness_estimate(table, gains):
-    # Why target 3's 5-50 um cannot hold on this plant with eq. 4 feedforward: the only
-    # following error left at 10 mm/s is the friction step at the reversals over the
-    # cascade's stiffness (docs/plant.md §4), and the simulator agrees with that estimate.
+    # With eq. 4 feedforward the only following error left at 10 mm/s is the friction step
+    # at the reversals over the cascade's stiffness (docs/plant.md §4).
     run = simulate_circle(table, gains, EVALUATION_CIRCLE)
     metrics = evaluate_contour(run.x_ref, run.y_ref, run.x_feedback, run.y_feedback,
                                run.center, run.radius)
     for axis, peak, axis_gains in (('x', metrics.follow_error_max_x, gains[:3]),
                                    ('y', metrics.follow_error_max_y, gains[3:])):
         estimate = getattr(table, axis).reversal_following_error(*axis_gains)
-        assert float(peak[0]) == pytest.approx(estimate, rel=0.1)
+        # Quasi-static, so an upper bound: by the time of the peak the velocity integrator
+        # has taken over part of the step (on this light table 10-12 % of it).
+        assert 0.85 * estimate <= float(peak[0]) <= estimate
 
 
-@pytest.mark.parametrize('variant', [{'transport_delay': True}, {'feedforward_mode': 'off'}])
-def test_3_before_gains_following_error_in_the_order_of_the_paper(table, variant):
-    # With eq. 4 feedforward and the stiff loops the paper's gains imply, the default table
-    # follows within about 0.3 um (docs/plant.md). The paper's Fig. 4 magnitude (20-40 um)
-    # is the lag of a 1 ms CNC-to-drive cycle (v * Ts) or of a loop without effective
-    # feedforward (v / Kpp): both are reproduced here.
-    varied = dataclasses.replace(table, x=dataclasses.replace(table.x, **variant),
-                                 y=dataclasses.replace(table.y, **variant))
-    run = simulate_circle(varied, BEFORE, EVALUATION_CIRCLE)
-    metrics = evaluate_contour(run.x_ref, run.y_ref, run.x_feedback, run.y_feedback,
-                               run.center, run.radius)
-    for peak in (metrics.follow_error_max_x, metrics.follow_error_max_y):
-        assert 0.005 <= float(peak[0]) <= 0.050
+@pytest.mark.parametrize('gains', [BEFORE, PAPER_TUNED], ids=['before', 'paper_tuned'])
+def test_4_the_paper_s_gains_have_commissioning_margins_and_run_without_a_trip(table, gains):
+    for index, params in enumerate((table.x, table.y)):
+        margins = axis_margins(params, gains[3 * index:3 * index + 3])
+        for loop in (margins.velocity_loop, margins.position_loop):
+            assert loop.gain_margin_db >= 4.0
+            assert loop.phase_margin_deg >= 30.0
+    for circle in (table.trajectory, EVALUATION_CIRCLE):
+        run = simulate_circle(table, gains, circle)
+        assert not run.tripped.any(), run.trip_reason
 
 
-def test_4_corner_of_the_bounds_is_not_the_best_point(table):
-    # At kvp = 0.06 the velocity loop is unstable (its crossover is above the axial mode,
-    # where the encoder sees only the motor-side inertia): the drive chatters between its
-    # torque limits and the I2t monitor trips it, so the corner is not even feasible.
-    run = simulate_circle(table, [CORNER, GOOD_FITNESS, BEFORE], table.trajectory)
-    assert run.tripped.tolist() == [True, False, False]
-    assert 'I2t overload' in run.trip_reason[0]
-    fitness = evaluate_contour(run.x_ref, run.y_ref, run.x_feedback, run.y_feedback,
-                               run.center, run.radius).fitness
-    assert fitness[1] <= fitness[2]
-
-
-def test_5_best_gains_cut_max_contour_error_by_30_percent(table):
-    run = simulate_circle(table, [BEFORE, GOOD_CONTOUR, GOOD_FITNESS], EVALUATION_CIRCLE)
+def test_5_a_full_offline_tuning_cuts_the_contour_error_at_feedback_and_table(table):
+    result = tune(table, algorithm='ipso', generations=50, particles=6, seed=0,
+                  params_file=None, out=None)
+    best = [result['best']['gains'][axis][gain] for axis in ('x', 'y')
+            for gain in ('kpp', 'kvp', 'kvi')]
+    run = simulate_circle(table, [BEFORE, best], EVALUATION_CIRCLE)
     assert not run.tripped.any()
-    contour = evaluate_contour(run.x_ref, run.y_ref, run.x_feedback, run.y_feedback,
-                               run.center, run.radius).contour_error_max
-    assert contour[1] <= 0.7 * contour[0]
-    assert contour[2] < contour[0]
+    for x, y, cut in ((run.x_feedback, run.y_feedback, 0.30), (run.x_table, run.y_table, 0.20)):
+        contour = evaluate_contour(run.x_ref, run.y_ref, x, y, run.center,
+                                   run.radius).contour_error_max
+        assert contour[1] <= (1.0 - cut) * contour[0]
 
 
 def test_linear_scale_feedback_is_more_demanding(table):

@@ -59,6 +59,10 @@ def test_chain_gives_one_valid_result_per_period_with_the_axis_gains(ros_context
             for axis, gains in zip('xy', (result.gains_x, result.gains_y)):
                 assert (gains.kpp, gains.kvp, gains.kvi) == GAINS[axis]
             assert np.isfinite(result.fitness) and result.fitness > 0.0
+            # The axes report their table position too: the ground truth at the table.
+            assert np.isfinite(result.table_fitness) and result.table_fitness > 0.0
+            assert result.table_contour_error_max >= result.table_contour_error_rms > 0.0
+            assert result.table_fitness != result.fitness
     finally:
         executor.shutdown()
         for node in nodes:

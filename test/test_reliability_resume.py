@@ -145,8 +145,8 @@ def _files(out):
 
 
 @pytest.mark.parametrize('edit, named', [
-    (lambda text: text.replace('table_mass: 150.0', 'table_mass: 160.0', 1),
-     'x.table_mass (run 150.0, now 160.0)'),
+    (lambda text: text.replace('table_mass: 30.0', 'table_mass: 32.0', 1),
+     'x.table_mass (run 30.0, now 32.0)'),
     (lambda text: text.replace('radius: 2.0', 'radius: 3.0'),
      'trajectory.radius (run 2.0, now 3.0)'),
     (lambda text: text + '\n/ipso_tuner:\n  ros__parameters:\n    settle_samples: 150\n',
@@ -249,3 +249,22 @@ def test_online_tuner_killed_mid_generation_resumes_and_records_every_evaluation
     asked, recorded = _replay(out, small_circle)
     np.testing.assert_array_equal(asked, recorded)
     assert result['final']['source'] in ('best', 'initial')
+
+
+def test_offline_resume_with_measurement_noise_gives_exactly_the_uninterrupted_result(
+        small_circle, tmp_path, monkeypatch):  # noqa: F811
+    noisy = tmp_path / 'noisy.yaml'
+    noisy.write_text(small_circle.read_text().replace('measurement_noise: 0.0',
+                                                      'measurement_noise: 2.0e-5'))
+    assert 'measurement_noise: 2.0e-5' in noisy.read_text()
+    arguments = ['--generations', '3', '--particles', '3', '--seed', '5', '--no-figures',
+                 '--params-file', str(noisy)]
+    whole, resumed = tmp_path / 'whole', tmp_path / 'resumed'
+    assert xy_tune.main(['offline', *arguments, '--out', str(whole)]) == 0
+    monkeypatch.setattr(outputs, 'ProgressBar', lambda total: StopAfter(total, 2))
+    assert xy_tune.main(['offline', *arguments, '--out', str(resumed)]) == 130
+    monkeypatch.undo()
+    assert xy_tune.main(['offline', '--resume', str(resumed), '--no-figures',
+                         '--params-file', str(noisy)]) == 0
+    assert _records(resumed) == _records(whole)
+    assert _comparable(resumed) == {**_comparable(whole), 'resumed': 1}

@@ -90,7 +90,7 @@ def test_write_report_writes_every_figure_and_table(tmp_path: Path, traces) -> N
         assert f'| {value} |' in table
     assert '| KXpp [1/s] |' in table and '| KYvi [V/mm] |' in table
     assert 'after IPSO' in table
-    assert '| max contour error |' in table
+    assert '| max contour error, at the feedback |' in table
 
 
 def test_write_report_without_traces_has_fig3_and_table(tmp_path: Path) -> None:

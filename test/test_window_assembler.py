@@ -275,3 +275,28 @@ def test_requested_window_waits_for_a_late_sample_that_may_carry_the_gains():
                       gains=lambda axis, first: NEW_GAINS if first >= 60 else GAINS)
     result, = [r for r in results if r.window_id == window_id]
     assert result.valid and result.first_seq == 60
+
+
+def test_table_positions_give_the_table_side_metrics_and_their_absence_nan():
+    assembler = WindowAssembler(CONFIG)
+    table_offset = 0.003  # the table sits 3 um further out than the feedback says
+    with_table, without = [], []
+    for stream, first in blocks(2):
+        if stream == 'setpoint':
+            x, y = circle(first)
+            with_table += assembler.add_setpoint(first, x, y, GEOMETRY)
+            continue
+        index = 'xy'.index(stream)
+        with_table += assembler.add_feedback(
+            stream, first, circle(first, RADIUS + OFFSET)[index], GAINS, 1, False,
+            table_position=circle(first, RADIUS + OFFSET + table_offset)[index])
+    assert [r.valid for r in with_table] == [True, True]
+    for result in with_table:
+        np.testing.assert_allclose(result.metrics.contour_error_max, OFFSET)
+        np.testing.assert_allclose(result.table_metrics.contour_error_max, OFFSET + table_offset)
+        np.testing.assert_allclose(result.table_metrics.fitness, OFFSET + table_offset)
+    without = deliver(WindowAssembler(CONFIG), blocks(1))
+    assert without[0].valid and np.isnan(without[0].table_metrics.fitness)
+    with pytest.raises(ValueError):
+        assembler.add_feedback('x', 1000, np.zeros(BLOCK), GAINS, 1, False,
+                               table_position=np.zeros(BLOCK - 1))

@@ -106,10 +106,22 @@ def test_evaluate_writes_metrics_and_samples(tmp_path):
     assert set(metrics['follow_error_max_mm']) == {'x', 'y'}
     assert metrics['plant_constant_E_V_s2_per_mm']['y'] > \
         metrics['plant_constant_E_V_s2_per_mm']['x']
+    # Ground truth at the table beside the loop feedback: the table lags the motor encoder by
+    # the screw's elastic lost motion, so its contour error is the larger one here.
+    assert metrics['table']['contour_error_max_mm'] > metrics['contour_error_max_mm']
+    assert set(metrics['table']['follow_error_max_mm']) == {'x', 'y'}
+    for axis in ('x', 'y'):
+        for loop in ('velocity_loop', 'position_loop'):
+            margin = metrics['margins'][axis][loop]
+            assert margin['gain_margin_db'] > 0.0 and margin['phase_margin_deg'] > 0.0
+            assert margin['crossover_hz'] > 0.0
     samples = np.loadtxt(out / 'samples.csv', delimiter=',', skiprows=1)
-    assert samples.shape[1] == 5
+    assert samples.shape[1] == 7
     radius = np.hypot(samples[:, 1], samples[:, 2])
     np.testing.assert_allclose(radius, 5.0, rtol=1e-9)
+    # Table columns: the scale reading, within a few micrometres of the feedback.
+    np.testing.assert_allclose(samples[:, 5:7], samples[:, 3:5], atol=0.01)
+    assert not np.array_equal(samples[:, 5:7], samples[:, 3:5])
 
 
 def test_a_malformed_params_file_fails_with_one_line(tmp_path, capsys):

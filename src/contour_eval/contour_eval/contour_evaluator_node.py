@@ -71,7 +71,10 @@ def result_message(result: WindowResult) -> ContourResult:
         sample_count=result.sample_count, valid=result.valid, reason=result.reason,
         gains_x=gains_message(result.gains_x), gains_y=gains_message(result.gains_y),
         gains_constant=result.gains_constant,
-        **{name: float(value) for name, value in result.metrics.as_dict().items()})
+        **{name: float(value) for name, value in result.metrics.as_dict().items()},
+        table_fitness=float(result.table_metrics.fitness),
+        table_contour_error_max=float(result.table_metrics.contour_error_max),
+        table_contour_error_rms=float(result.table_metrics.contour_error_rms))
     message.header.stamp = Time(sec=nanoseconds // 1_000_000_000,
                                 nanosec=nanoseconds % 1_000_000_000)
     message.header.frame_id = 'table'
@@ -139,7 +142,9 @@ class ContourEvaluatorNode(Node):
             results = self._assembler.add_feedback(
                 axis, message.first_seq, np.asarray(message.feedback_position),
                 gain_triple(message.gains), message.gain_revision,
-                message.status == AxisFeedback.STATUS_TRIPPED, message.trip_reason)
+                message.status == AxisFeedback.STATUS_TRIPPED, message.trip_reason,
+                table_position=np.asarray(message.table_position) if len(
+                    message.table_position) else None)
         except ValueError as error:
             self.get_logger().error(f'{axis} feedback block {message.first_seq} dropped: '
                                     f'{error}', throttle_duration_sec=5.0)

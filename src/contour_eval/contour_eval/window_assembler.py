@@ -182,7 +182,10 @@ class WindowResult:
     gains_constant : bool
         True when neither axis's gains changed inside the window.
     metrics : ContourMetrics
-        Tracking and contour error of the window (0-d arrays).
+        Tracking and contour error of the window (0-d arrays), at the loop feedback.
+    table_metrics : ContourMetrics
+        The same at the table (the axes' table-position readings); NaN when an axis did not
+        report its table position.
     last_sample_time : float
         Time of the last sample, ``last_seq * sample_period`` [s].
 
@@ -199,6 +202,7 @@ class WindowResult:
     gains_y: GainTriple
     gains_constant: bool
     metrics: ContourMetrics
+    table_metrics: ContourMetrics
     last_sample_time: float
 
 
@@ -318,8 +322,8 @@ class WindowAssembler:
         return results + self._advance()
 
     def add_feedback(self, axis: str, first_seq: int, position: ArrayLike, gains: GainTriple,
-                     gain_revision: int, tripped: bool, trip_reason: str = '') \
-            -> list[WindowResult]:
+                     gain_revision: int, tripped: bool, trip_reason: str = '', *,
+                     table_position: ArrayLike | None = None) -> list[WindowResult]:
         """
         Take one feedback block of one axis.
 
@@ -339,6 +343,9 @@ class WindowAssembler:
             True when the drive is tripped for the block.
         trip_reason : str
             Why it tripped.
+        table_position : array_like, shape (n,), optional
+            Table position per sample (the linear-scale reading) [mm]; None when the axis does
+            not measure it (the window's table metrics are then NaN).
 
         Returns
         -------
@@ -349,9 +356,14 @@ class WindowAssembler:
         """
         if axis not in AXES:
             raise ValueError(f'axis must be one of {AXES}, not {axis!r}')
-        (position,) = _block_arrays(position)
-        block = {'position': position, 'kpp': gains[0], 'kvp': gains[1], 'kvi': gains[2],
-                 'revision': gain_revision, 'tripped': tripped, 'trip_reason': trip_reason}
+        if table_position is None:
+            (position,) = _block_arrays(position)
+            table_position = np.full(position.shape, np.nan)
+        else:
+            position, table_position = _block_arrays(position, table_position)
+        block = {'position': position, 'table': table_position, 'kpp': gains[0],
+                 'kvp': gains[1], 'kvi': gains[2], 'revision': gain_revision,
+                 'tripped': tripped, 'trip_reason': trip_reason}
         results = []
         if self._geometry is not None and self._restarts(axis, first_seq, len(position)):
             results += self._start_run(self._geometry, first_seq, RESTARTED)
@@ -421,7 +433,7 @@ class WindowAssembler:
         self._rings = {'setpoint': _SampleRing(capacity, {'x': float, 'y': float})}
         for axis in AXES:
             self._rings[axis] = _SampleRing(capacity, {
-                'position': float, 'kpp': float, 'kvp': float, 'kvi': float,
+                'position': float, 'table': float, 'kpp': float, 'kvp': float, 'kvi': float,
                 'revision': np.int64, 'tripped': bool, 'trip_reason': object})
         first_seq = min([first_seq] + [block['first_seq'] for block in self._early_blocks])
         self._next_period = max(0, geometry.period_index(first_seq))
@@ -546,12 +558,15 @@ class WindowAssembler:
         valid = not reasons
         if valid:
             setpoint, ring_x, ring_y = (self._rings[name] for name in STREAMS)
-            metrics = evaluate_contour(
+            metrics, table_metrics = (evaluate_contour(
                 setpoint.take('x', seqs), setpoint.take('y', seqs),
-                ring_x.take('position', seqs), ring_y.take('position', seqs),
+                ring_x.take(column, seqs), ring_y.take(column, seqs),
                 (geometry.center_x, geometry.center_y), geometry.radius)
+                if np.all(np.isfinite(ring_x.take(column, seqs)))
+                and np.all(np.isfinite(ring_y.take(column, seqs)))
+                else ContourMetrics.invalid() for column in ('position', 'table'))
         else:
-            metrics = ContourMetrics.invalid()
+            metrics = table_metrics = ContourMetrics.invalid()
         last_seq = int(seqs[-1])
         return WindowResult(
             window_id=window.window_id, period_index=geometry.period_index(window.first_seq),
@@ -559,7 +574,7 @@ class WindowAssembler:
             sample_count=int(np.sum(present['setpoint'] & present['x'] & present['y'])),
             valid=valid, reason='; '.join(reasons), gains_x=first_gains['x'],
             gains_y=first_gains['y'], gains_constant=gains_constant, metrics=metrics,
-            last_sample_time=last_seq * geometry.sample_period)
+            table_metrics=table_metrics, last_sample_time=last_seq * geometry.sample_period)
 
     def _abandoned(self, window: _Window, reason: str) -> WindowResult:
         """Report a window that can no longer be evaluated."""
@@ -571,7 +586,8 @@ class WindowAssembler:
             window_id=window.window_id, period_index=geometry.period_index(first_seq),
             first_seq=first_seq, last_seq=last_seq, sample_count=0, valid=False, reason=reason,
             gains_x=NO_GAINS, gains_y=NO_GAINS, gains_constant=False,
-            metrics=ContourMetrics.invalid(), last_sample_time=last_seq * geometry.sample_period)
+            metrics=ContourMetrics.invalid(), table_metrics=ContourMetrics.invalid(),
+            last_sample_time=last_seq * geometry.sample_period)
 
 
 def _block_arrays(*arrays: ArrayLike) -> tuple[NDArray[np.float64], ...]:

@@ -9,6 +9,8 @@ float64 sample_period           # time between consecutive samples [s]
 float64[] command_position      # position command per sample [mm]
 float64[] feedback_position     # measured feedback position per sample (encoder or scale) [mm]
 float64[] following_error       # command_position - feedback_position per sample [mm]
+float64[] table_position        # table position per sample as a linear scale reads it (the
+                                # ground truth at the table, whatever the loop's feedback) [mm]
 float64[] velocity              # measured feedback velocity per sample [mm/s]
 float64[] drive_output          # velocity-loop output (torque command) per sample, saturated [V]
 AxisGains gains                 # feedback gains in effect for every sample of this block

@@ -21,3 +21,7 @@ float64 follow_error_max_x      # max |following error|, X axis [mm]
 float64 follow_error_max_y      # max |following error|, Y axis [mm]
 float64 follow_error_rms_x      # RMS following error, X axis [mm]
 float64 follow_error_rms_y      # RMS following error, Y axis [mm]
+float64 table_fitness           # eq. 11 as RMS, with the table position (linear-scale reading)
+                                # in place of the loop feedback [mm]; NaN when not measured
+float64 table_contour_error_max # max |radial deviation| of the table from the circle [mm]
+float64 table_contour_error_rms # RMS radial deviation of the table [mm]

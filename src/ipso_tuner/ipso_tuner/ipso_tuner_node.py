@@ -759,10 +759,16 @@ class IpsoTunerNode(Node):
         if result is not None:
             run.first_result = run.first_result or result
             run.last_result = result
+        fitness = math.nan
+        if status == 'ok':
+            fitness = result.fitness if run.settings.objective == 'feedback' \
+                else result.table_fitness
+            if not math.isfinite(fitness):
+                status, reason = 'infeasible', (f'no {run.settings.objective} fitness in the '
+                                                f'window (the axes report no table position)')
         evaluation = Evaluation(
             evaluation=run.log.evaluations + 1, generation=generation, particle=particle,
-            gains=gains, status=status,
-            fitness_mm=result.fitness if status == 'ok' else math.nan,
+            gains=gains, status=status, fitness_mm=fitness,
             contour_error_max_mm=result.contour_error_max if status == 'ok' else math.nan,
             reason=reason, window_id=window_id, wall_time_s=time.monotonic() - run.started)
         run.log.add(evaluation)

@@ -65,7 +65,8 @@ def objective_fingerprint(table: TableConfig, config: TunerConfig) -> dict[str, 
 
     """
     settings = {**_flat('', dataclasses.asdict(table)),
-                'settle_samples': config.settings.settle_samples}
+                'settle_samples': config.settings.settle_samples,
+                'objective': config.settings.objective}
     text = json.dumps(settings, sort_keys=True, separators=(',', ':'), allow_nan=False)
     return {'sha256': hashlib.sha256(text.encode('utf-8')).hexdigest(), 'settings': settings}
 
@@ -155,7 +156,8 @@ def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int
 
     """
     config = load_tuner_config(params_file)
-    objective = TwinObjective(table, settle_time=config.settle_time(table.trajectory))
+    objective = TwinObjective(table, settle_time=config.settle_time(table.trajectory),
+                              objective=config.settings.objective, seed=seed)
     fingerprint = objective_fingerprint(table, config)
     checkpoint = read_checkpoint(out) if resume and out is not None else None
     start = time.monotonic()
@@ -165,6 +167,9 @@ def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int
         run_log = RunLog.restore(checkpoint['log'], out)
         objective.simulated_samples, resumed = (checkpoint['simulated_samples'],
                                                 checkpoint['resumed'] + 1)
+        # The evaluation count decides each evaluation's measurement noise (TwinObjective).
+        objective.nfev = run_log.evaluations
+        objective.seed = run_log.header['seed']
         start -= checkpoint['wall_time_s']
     else:
         solver = SwarmOptimizer(bounds_matrix(config.bounds), variant=algorithm,
@@ -198,6 +203,8 @@ def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int
         result = run_log.result(wall_time_s=time.monotonic() - start,
                                 simulated_time_s=objective.simulated_time_s,
                                 resumed=resumed)
+        result['objective'] = config.settings.objective
+        outputs.add_margins(result, table)
         if out is not None:
             outputs.write_json(out / 'result.json', result)
         return result
@@ -267,8 +274,14 @@ def evaluate(args: argparse.Namespace) -> int:
     if not metrics['feasible']:
         print(f'xy_tune evaluate: the axis tripped: {metrics["reason"]}')
         return 1
+    margins = metrics['margins']
     print(f'fitness {metrics["fitness_mm"] * 1e3:.3f} um, max contour error '
-          f'{metrics["contour_error_max_mm"] * 1e3:.3f} um, peak following error X '
-          f'{metrics["follow_error_max_mm"]["x"] * 1e3:.3f} um, Y '
-          f'{metrics["follow_error_max_mm"]["y"] * 1e3:.3f} um -> {out}')
+          f'{metrics["contour_error_max_mm"] * 1e3:.3f} um at the feedback, '
+          f'{metrics["table"]["contour_error_max_mm"] * 1e3:.3f} um at the table, peak '
+          f'following error X {metrics["follow_error_max_mm"]["x"] * 1e3:.3f} um, Y '
+          f'{metrics["follow_error_max_mm"]["y"] * 1e3:.3f} um; velocity-loop margins X '
+          f'{margins["x"]["velocity_loop"]["gain_margin_db"]:.1f} dB / '
+          f'{margins["x"]["velocity_loop"]["phase_margin_deg"]:.0f} deg, Y '
+          f'{margins["y"]["velocity_loop"]["gain_margin_db"]:.1f} dB / '
+          f'{margins["y"]["velocity_loop"]["phase_margin_deg"]:.0f} deg -> {out}')
     return 0

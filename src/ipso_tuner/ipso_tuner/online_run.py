@@ -184,7 +184,9 @@ def _tune_in_graph(args: argparse.Namespace, out: Path, params_file: Path,
     result = json.loads((out / 'result.json').read_text())
     result.update(mode='online', wall_time_s=wall, simulated_time_s=client.last_sim_time_s,
                   graph='processes' if args.processes else 'in-process',
-                  real_time_factor=overrides['/trajectory']['real_time_factor'])
+                  real_time_factor=overrides['/trajectory']['real_time_factor'],
+                  objective=load_tuner_config(params_file).settings.objective)
+    outputs.add_margins(result, outputs.check_params_file(params_file))
     outputs.write_json(out / 'result.json', result)
     return result
 

@@ -163,13 +163,29 @@ class ProgressBar:
             self.stream.flush()
 
 
-def write_samples_csv(path: Path, t_s: np.ndarray, x_ref: np.ndarray, y_ref: np.ndarray,
-                      x: np.ndarray, y: np.ndarray) -> None:
-    """Write ``t_s, x_ref_mm, y_ref_mm, x_mm, y_mm`` rows (all arrays shape (N,))."""
+def write_samples_csv(path: Path, *columns: np.ndarray) -> None:
+    """Write rows of the ``twin.SAMPLES_CSV_COLUMNS`` (each array shape (N,), in that order)."""
+    from ipso_tuner.twin import SAMPLES_CSV_COLUMNS
+
     with open(path, 'w', newline='') as stream:
         writer = csv.writer(stream)
-        writer.writerow(['t_s', 'x_ref_mm', 'y_ref_mm', 'x_mm', 'y_mm'])
-        writer.writerows(np.column_stack([t_s, x_ref, y_ref, x, y]).tolist())
+        writer.writerow(SAMPLES_CSV_COLUMNS)
+        writer.writerows(np.column_stack(columns).tolist())
+
+
+def add_margins(result: dict[str, Any], table: TableConfig) -> dict[str, Any]:
+    """
+    Add the stability margins of the initial and the best gains to a ``result.json`` dict.
+
+    Each of ``initial`` and ``best`` (where present) gets ``margins``: both loops of both axes
+    of the linearized model (:func:`ipso_tuner.twin.table_margins`). Returns ``result``.
+    """
+    from ipso_tuner.twin import table_margins
+
+    for key in ('initial', 'best'):
+        if result.get(key):
+            result[key]['margins'] = table_margins(table, gains_to_vector(result[key]['gains']))
+    return result
 
 
 def evaluation_circle(table: TableConfig) -> TableConfig:
@@ -324,8 +340,20 @@ def print_summary(out: Path, result: dict[str, Any], stream: TextIO | None = Non
                  f'{result["best"]["fitness_mm"]} mm, {result["evaluations"]} evaluations\n')
     if evaluation.exists():
         data = json.loads(evaluation.read_text())
-        stream.write(
-            f'max contour error (R = {EVALUATION_RADIUS_MM:g} mm, {EVALUATION_FEED_MM_MIN:g} '
-            f'mm/min): {data["before"]["contour_error_max_mm"] * 1e3:.2f} um -> '
-            f'{data["after"]["contour_error_max_mm"] * 1e3:.2f} um\n')
+        for where, before, after in (
+                ('feedback', data['before'], data['after']),
+                ('table', data['before']['table'], data['after']['table'])):
+            stream.write(
+                f'max contour error at the {where} (R = {EVALUATION_RADIUS_MM:g} mm, '
+                f'{EVALUATION_FEED_MM_MIN:g} mm/min): {before["contour_error_max_mm"] * 1e3:.3g}'
+                f' um -> {after["contour_error_max_mm"] * 1e3:.3g} um\n')
+    for axis in AXES:
+        margins = [result[key].get('margins', {}).get(axis, {}).get('velocity_loop')
+                   for key in ('initial', 'best')]
+        if all(margins):
+            stream.write(f'{axis.upper()} velocity-loop margins: '
+                         f'{margins[0]["gain_margin_db"]:.1f} dB / '
+                         f'{margins[0]["phase_margin_deg"]:.0f} deg -> '
+                         f'{margins[1]["gain_margin_db"]:.1f} dB / '
+                         f'{margins[1]["phase_margin_deg"]:.0f} deg\n')
     stream.write(f'run directory: {out}\n')

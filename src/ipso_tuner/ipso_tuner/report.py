@@ -38,6 +38,8 @@ FloatArray = NDArray[np.float64]
 #: Table 2 row labels with units (docs/architecture.md, "Units used everywhere").
 GAIN_LABELS = {'kpp': 'pp [1/s]', 'kvp': 'vp [V·s/mm]', 'kvi': 'vi [V/mm]'}
 SAMPLE_COLUMNS = ('t_s', 'x_ref_mm', 'y_ref_mm', 'x_mm', 'y_mm')
+TABLE_COLUMNS = ('x_table_mm', 'y_table_mm')
+"""Optional columns: the table position (linear-scale reading), the ground truth."""
 
 FIGURE_DPI = 120
 BEFORE_STYLE = {'color': 'tab:red', 'label': 'before tuning'}
@@ -71,6 +73,8 @@ class TraceSamples:
         Commanded circle radius [mm].
     feed_mm_min : float
         Commanded path speed on the circle [mm/min].
+    x_table_mm, y_table_mm : ndarray, shape (N,), or None
+        Table position (the linear-scale reading) [mm]; None when not recorded.
 
     """
 
@@ -82,6 +86,8 @@ class TraceSamples:
     center_mm: tuple[float, float]
     radius_mm: float
     feed_mm_min: float
+    x_table_mm: FloatArray | None = None
+    y_table_mm: FloatArray | None = None
 
     @classmethod
     def from_columns(cls, columns: Mapping[str, ArrayLike],
@@ -94,7 +100,8 @@ class TraceSamples:
         Parameters
         ----------
         columns : mapping of str to array_like, each shape (N,)
-            ``t_s``, ``x_ref_mm``, ``y_ref_mm``, ``x_mm``, ``y_mm``.
+            ``t_s``, ``x_ref_mm``, ``y_ref_mm``, ``x_mm``, ``y_mm``, and optionally
+            ``x_table_mm``, ``y_table_mm``.
         center_mm, radius_mm : optional
             Commanded circle; by default the least-squares circle through the commanded
             points (exact: the lead-in runs along the circle too).
@@ -115,8 +122,8 @@ class TraceSamples:
         missing = [name for name in SAMPLE_COLUMNS if name not in columns]
         if missing:
             raise ValueError(f'sample columns missing: {", ".join(missing)}')
-        arrays = {name: np.asarray(columns[name], dtype=float).reshape(-1)
-                  for name in SAMPLE_COLUMNS}
+        present = SAMPLE_COLUMNS + tuple(name for name in TABLE_COLUMNS if name in columns)
+        arrays = {name: np.asarray(columns[name], dtype=float).reshape(-1) for name in present}
         if len({a.size for a in arrays.values()}) != 1 or arrays['t_s'].size < 3:
             raise ValueError('sample columns must have one common length of at least 3')
         if center_mm is None or radius_mm is None:
@@ -144,6 +151,21 @@ class TraceSamples:
         """Signed radial deviation from the commanded circle per sample [mm], shape (N,)."""
         return radial_error(self.x_mm, self.y_mm, self.center_mm, self.radius_mm)
 
+    @property
+    def table_contour_error_mm(self) -> FloatArray | None:
+        """Signed radial deviation of the table per sample [mm], shape (N,); None if absent."""
+        if self.x_table_mm is None or self.y_table_mm is None:
+            return None
+        return radial_error(self.x_table_mm, self.y_table_mm, self.center_mm, self.radius_mm)
+
+    def contour_metrics(self, at_table: bool = False) -> Any:
+        """Return the :class:`ContourMetrics` at the feedback, or at the table (None if absent)."""
+        x, y = (self.x_table_mm, self.y_table_mm) if at_table else (self.x_mm, self.y_mm)
+        if x is None or y is None:
+            return None
+        return evaluate_contour(self.x_ref_mm, self.y_ref_mm, x, y, self.center_mm,
+                                self.radius_mm)
+
     def describe_circle(self) -> str:
         """Return e.g. ``'R = 25 mm, 600 mm/min'`` for titles."""
         return f'R = {self.radius_mm:g} mm, {self.feed_mm_min:.0f} mm/min'
@@ -165,7 +187,8 @@ def read_samples_csv(path: Path | str) -> TraceSamples:
 
     """
     table = np.genfromtxt(path, delimiter=',', names=True)
-    return TraceSamples.from_columns({name: table[name] for name in SAMPLE_COLUMNS})
+    names = SAMPLE_COLUMNS + tuple(n for n in TABLE_COLUMNS if n in table.dtype.names)
+    return TraceSamples.from_columns({name: table[name] for name in names})
 
 
 def _float_or_nan(value: Any) -> float:
@@ -327,7 +350,8 @@ def plot_contour_polar(path: Path | str, before: TraceSamples, after: TraceSampl
     """
     radius = after.radius_mm
     errors = [samples.contour_error_mm for samples in (before, after)]
-    largest = max(float(np.max(np.abs(e))) for e in errors)
+    table_errors = [samples.table_contour_error_mm for samples in (before, after)]
+    largest = max(float(np.max(np.abs(e))) for e in errors + table_errors if e is not None)
     magnification = polar_magnification(largest, radius)
     figure, axes = _new_figure(7.0, 7.0, polar=True)
     theta = np.linspace(0.0, 2.0 * np.pi, 721)
@@ -340,8 +364,18 @@ def plot_contour_polar(path: Path | str, before: TraceSamples, after: TraceSampl
         metrics = evaluate_contour(samples.x_ref_mm, samples.y_ref_mm, samples.x_mm,
                                    samples.y_mm, samples.center_mm, samples.radius_mm)
         axes.plot(angle, radius + magnification * error, linewidth=0.9, color=style['color'],
-                  label=f"{style['label']} (max |e| {1000 * float(metrics.contour_error_max):.3g}"
-                        f' µm, circular dev. {1000 * float(metrics.circular_deviation):.3g} µm)')
+                  label=f"{style['label']}, feedback (max |e| "
+                        f'{1000 * float(metrics.contour_error_max):.3g} µm, circular dev. '
+                        f'{1000 * float(metrics.circular_deviation):.3g} µm)')
+        table_error = samples.table_contour_error_mm
+        if table_error is not None:
+            table_metrics = samples.contour_metrics(at_table=True)
+            axes.plot(angle, radius + magnification * table_error, linewidth=0.9,
+                      linestyle=':', color=style['color'],
+                      label=f"{style['label']}, table (max |e| "
+                            f'{1000 * float(table_metrics.contour_error_max):.3g} µm, '
+                            f'circular dev. {1000 * float(table_metrics.circular_deviation):.3g}'
+                            ' µm)')
     step_mm = _nice_step(largest) if largest > 0.0 else 0.001
     tick_errors = step_mm * np.arange(-math.ceil(largest / step_mm),
                                       math.ceil(largest / step_mm) + 1)
@@ -390,24 +424,49 @@ def gains_table_markdown(result: Mapping[str, Any], before: TraceSamples | None 
             lines.append(f'| K{axis.upper()}{GAIN_LABELS[gain]} | '
                          f'{_format_number(initial["gains"][axis][gain])} | '
                          f'{_format_number(best["gains"][axis][gain])} |')
-    lines.append(f'| fitness, RMS tracking error [mm] | '
-                 f'{_format_number(initial.get("fitness_mm"))} | '
-                 f'{_format_number(best.get("fitness_mm"))} |')
+    lines.append(f'| fitness on the tuning circle ({result.get("objective", "feedback")}), '
+                 f'RMS tracking error [µm] | {_format_um(initial.get("fitness_mm"))} | '
+                 f'{_format_um(best.get("fitness_mm"))} |')
+    for axis in AXES:
+        for loop in ('velocity_loop', 'position_loop'):
+            cells = [_format_margin(evaluation.get('margins', {}).get(axis, {}).get(loop))
+                     for evaluation in (initial, best)]
+            if any(cell != 'n/a' for cell in cells):
+                lines.append(f'| {axis.upper()} {loop.replace("_", " ")}: gain margin / phase '
+                             f'margin / crossover | {cells[0]} | {cells[1]} |')
     if before is not None and after is not None:
         lines += ['', f'Circle test {after.describe_circle()}:', '',
-                  '| error [mm] | before | after | change |', '|---|---|---|---|']
-        metrics = [evaluate_contour(s.x_ref_mm, s.y_ref_mm, s.x_mm, s.y_mm, s.center_mm,
-                                    s.radius_mm) for s in (before, after)]
-        for name, label in (('contour_error_max', 'max contour error'),
-                            ('contour_error_rms', 'RMS contour error'),
-                            ('circular_deviation', 'circular deviation (ISO 230-4)'),
-                            ('follow_error_max_x', 'max X following error'),
-                            ('follow_error_max_y', 'max Y following error'),
-                            ('fitness', 'RMS tracking error')):
-            old, new = (float(getattr(m, name)) for m in metrics)
-            change = f'{100.0 * (new - old) / old:+.1f} %' if old else 'n/a'
-            lines.append(f'| {label} | {old:.6g} | {new:.6g} | {change} |')
+                  '| error [µm] | before | after | change |', '|---|---|---|---|']
+        rows = (('contour_error_max', 'max contour error'),
+                ('contour_error_rms', 'RMS contour error'),
+                ('circular_deviation', 'circular deviation (ISO 230-4)'),
+                ('follow_error_max_x', 'max X following error'),
+                ('follow_error_max_y', 'max Y following error'),
+                ('fitness', 'RMS tracking error'))
+        for at_table, where in ((False, 'feedback'), (True, 'table')):
+            metrics = [s.contour_metrics(at_table) for s in (before, after)]
+            if any(m is None for m in metrics):
+                continue
+            for name, label in rows:
+                old, new = (1000.0 * float(getattr(m, name)) for m in metrics)
+                change = f'{100.0 * (new - old) / old:+.1f} %' if old else 'n/a'
+                lines.append(f'| {label}, at the {where} | {old:.3g} | {new:.3g} | {change} |')
     return '\n'.join(lines) + '\n'
+
+
+def _format_um(value_mm: Any) -> str:
+    number = _float_or_nan(value_mm)
+    return f'{1000.0 * number:.4g}' if math.isfinite(number) else 'n/a'
+
+
+def _format_margin(margin: Mapping[str, Any] | None) -> str:
+    """Return ``'11.6 dB / 51 deg / 112 Hz'`` for one loop's margins (None: 'n/a')."""
+    if not margin:
+        return 'n/a'
+    values = [_float_or_nan(margin.get(key))
+              for key in ('gain_margin_db', 'phase_margin_deg', 'crossover_hz')]
+    return ' / '.join(f'{v:.3g} {unit}' if math.isfinite(v) else f'inf {unit}'
+                      for v, unit in zip(values, ('dB', 'deg', 'Hz')))
 
 
 def write_report(out_dir: Path | str, result: Mapping[str, Any],

@@ -23,6 +23,7 @@ from servo_axis_sim.trajectory import CircleTrajectory
 
 NODE_KEY = '/ipso_tuner'
 RESTORE_CHOICES = ('initial', 'best')
+OBJECTIVES = ('feedback', 'table')
 IGNORED_PARAMETERS = frozenset({'use_sim_time'})
 
 
@@ -71,6 +72,10 @@ class TunerSettings:
         'A Tune goal continues the run recorded in output_dir/checkpoint.json (optimizer '
         'state, evaluations done) instead of starting a new one; without a checkpoint there '
         'it starts a new run', ''))
+    objective: str = dataclasses.field(default='feedback', metadata=spec(
+        'What the fitness measures: feedback = the loop\'s position feedback (the paper\'s '
+        'eq. 11, what the drive sees), table = the table position of a linear scale or other '
+        'table-side measurement', '', choices=OBJECTIVES))
     reconnect_timeout: float = dataclasses.field(default=60.0, metadata=spec(
         'Wall-clock time to keep waiting for a vanished axis node or evaluator (and trying '
         'the evaluation again) before the evaluation is recorded as failed', 's',

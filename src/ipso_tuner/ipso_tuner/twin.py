@@ -11,6 +11,7 @@ candidate's gains, then evaluates one full period (see ``docs/architecture.md``)
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -18,10 +19,15 @@ from numpy.typing import ArrayLike, NDArray
 
 from contour_eval.metrics import ContourMetrics, evaluate_contour
 from ipso_tuner.run_log import gains_to_dict
+from ipso_tuner.tuner_config import OBJECTIVES
+from servo_axis_sim.loop_margins import axis_margins
 from servo_axis_sim.table_config import TableConfig
 from servo_axis_sim.xy_table import CircleRun, simulate_circle
 
 FloatArray = NDArray[np.float64]
+
+SAMPLES_CSV_COLUMNS = ('t_s', 'x_ref_mm', 'y_ref_mm', 'x_mm', 'y_mm', 'x_table_mm', 'y_table_mm')
+"""Columns of ``samples.csv``: time [s], command, feedback and table position [mm]."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,7 +46,11 @@ class GainEvaluation:
     reasons : list of str
         Why each infeasible row is infeasible ('' where feasible).
     metrics : ContourMetrics
-        All metrics, arrays of shape (B,) (NaN where infeasible).
+        All metrics at the loop feedback, arrays of shape (B,) (NaN where infeasible).
+    table_metrics : ContourMetrics
+        The same at the table (the linear-scale reading of the table position).
+    objective : {'feedback', 'table'}
+        Which of the two ``fitness`` is taken from.
     run : CircleRun
         The simulated samples.
     table : TableConfig
@@ -53,34 +63,61 @@ class GainEvaluation:
     feasible: NDArray[np.bool_]
     reasons: list[str]
     metrics: ContourMetrics
+    table_metrics: ContourMetrics
+    objective: str
     run: CircleRun
     table: TableConfig
 
     def samples(self, index: int = 0) -> tuple[FloatArray, ...]:
-        """Return ``(t_s, x_ref_mm, y_ref_mm, x_mm, y_mm)`` of one row, each shape (N,)."""
+        """
+        Return one row's samples, each shape (N,).
+
+        ``(t_s, x_ref_mm, y_ref_mm, x_mm, y_mm, x_table_mm, y_table_mm)``: time, command,
+        loop feedback and the table's linear-scale reading.
+        """
         run = self.run
         t = (run.first_seq + np.arange(run.x_ref.shape[-1])) * self.table.trajectory.sample_period
-        return t, run.x_ref, run.y_ref, run.x_feedback[index], run.y_feedback[index]
+        return (t, run.x_ref, run.y_ref, run.x_feedback[index], run.y_feedback[index],
+                run.x_table[index], run.y_table[index])
 
     def samples_table(self, index: int = 0) -> dict[str, FloatArray]:
         """Return the samples of one row as a column mapping (the samples.csv columns)."""
-        return dict(zip(('t_s', 'x_ref_mm', 'y_ref_mm', 'x_mm', 'y_mm'), self.samples(index)))
+        return dict(zip(SAMPLES_CSV_COLUMNS, self.samples(index)))
 
     def metrics_dict(self, index: int = 0) -> dict[str, Any]:
-        """Return one row's metrics with units in the key names (``metrics.json``)."""
+        """
+        Return one row's metrics with units in the key names (``metrics.json``).
+
+        The top-level contour and following errors are those of the loop feedback (what the
+        drive and the paper's tuner see); ``table`` holds the same at the table, and
+        ``margins`` the stability margins of both loops of both axes with the row's gains.
+        """
         m = {name: float(np.asarray(value)[index])
              for name, value in self.metrics.as_dict().items()}
+        table = {name: float(np.asarray(value)[index])
+                 for name, value in self.table_metrics.as_dict().items()}
         return {
             'gains': gains_to_dict(self.gains[index]),
             'feasible': bool(self.feasible[index]),
             'reason': self.reasons[index],
-            'fitness_mm': m['fitness'],
+            'objective': self.objective,
+            'fitness_mm': float(self.fitness[index]),
+            'feedback_fitness_mm': m['fitness'],
             'contour_error_max_mm': m['contour_error_max'],
             'contour_error_rms_mm': m['contour_error_rms'],
             'circular_deviation_mm': m['circular_deviation'],
             'worst_contour_angle_rad': m['worst_contour_angle'],
             'follow_error_max_mm': {'x': m['follow_error_max_x'], 'y': m['follow_error_max_y']},
             'follow_error_rms_mm': {'x': m['follow_error_rms_x'], 'y': m['follow_error_rms_y']},
+            'table': {
+                'fitness_mm': table['fitness'],
+                'contour_error_max_mm': table['contour_error_max'],
+                'contour_error_rms_mm': table['contour_error_rms'],
+                'circular_deviation_mm': table['circular_deviation'],
+                'follow_error_max_mm': {'x': table['follow_error_max_x'],
+                                        'y': table['follow_error_max_y']},
+            },
+            'margins': table_margins(self.table, self.gains[index]),
             'plant_constant_E_V_s2_per_mm': {'x': self.table.x.plant_constant(),
                                              'y': self.table.y.plant_constant()},
             'circle': {'radius_mm': self.table.trajectory.radius,
@@ -88,8 +125,39 @@ class GainEvaluation:
         }
 
 
+def table_margins(table: TableConfig, gains: ArrayLike) -> dict[str, Any]:
+    """
+    Return the stability margins of both axes for one gain set (``metrics.json`` layout).
+
+    Parameters
+    ----------
+    table : TableConfig
+        Both axes' plant and drive.
+    gains : array_like, shape (6,)
+        ``[kxpp, kxvp, kxvi, kypp, kyvp, kyvi]`` [1/s, V*s/mm, V/mm].
+
+    Returns
+    -------
+    dict
+        ``{'x': {...}, 'y': {...}}``, each :meth:`LoopMargins.to_dict` of the axis's linearized
+        velocity and position loops (:mod:`servo_axis_sim.loop_margins`).
+
+    """
+    vector = np.asarray(gains, dtype=float)
+    return {axis: axis_margins(params, tuple(vector[3 * index:3 * index + 3])).to_dict()
+            for index, (axis, params) in enumerate((('x', table.x), ('y', table.y)))}
+
+
+def _masked(metrics: ContourMetrics, feasible: NDArray[np.bool_]) -> ContourMetrics:
+    """Return ``metrics`` with NaN wherever a row is infeasible."""
+    invalid = ContourMetrics.invalid(shape=feasible.shape).as_dict()
+    return ContourMetrics(**{name: np.where(feasible, value, invalid[name])
+                             for name, value in metrics.as_dict().items()})
+
+
 def evaluate_gains(table: TableConfig, gains: ArrayLike, *,
-                   settle_time: float | None = None) -> GainEvaluation:
+                   settle_time: float | None = None, objective: str = 'feedback',
+                   rng: Sequence[np.random.Generator] | None = None) -> GainEvaluation:
     """
     Simulate gain sets on the table's circle and compute their metrics.
 
@@ -102,24 +170,37 @@ def evaluate_gains(table: TableConfig, gains: ArrayLike, *,
     settle_time : float, optional
         Time with the candidate gains after the lead-in before the evaluated period [s];
         None = the simulator's default.
+    objective : {'feedback', 'table'}
+        Fitness at the loop feedback (the paper's eq. 11, default) or at the table.
+    rng : sequence of B numpy.random.Generator, optional
+        One measurement-noise generator per gain set; needed only when an axis has
+        ``measurement_noise > 0``.
 
     Returns
     -------
     GainEvaluation
 
     """
+    if objective not in OBJECTIVES:
+        raise ValueError(f'objective must be one of {OBJECTIVES}, not {objective!r}')
     gains = np.atleast_2d(np.asarray(gains, dtype=float))
     options = {} if settle_time is None else {'settle_time': settle_time}
-    run = simulate_circle(table, gains, table.trajectory, **options)
-    metrics = evaluate_contour(run.x_ref, run.y_ref, run.x_feedback, run.y_feedback,
-                               run.center, run.radius)
+    if rng is None and (table.x.measurement_noise > 0.0 or table.y.measurement_noise > 0.0):
+        # A fixed evaluation (xy_tune evaluate, the before/after circles) draws its noise
+        # from the axes' own seeds, row by row: the same gains give the same samples.
+        rng = [np.random.default_rng([table.x.seed, table.y.seed, row])
+               for row in range(gains.shape[0])]
+    run = simulate_circle(table, gains, table.trajectory, rng=rng, **options)
     feasible = ~np.asarray(run.tripped, dtype=bool)
-    invalid = ContourMetrics.invalid(shape=feasible.shape)
-    metrics = ContourMetrics(**{name: np.where(feasible, value, invalid.as_dict()[name])
-                                for name, value in metrics.as_dict().items()})
+    metrics, table_metrics = (_masked(evaluate_contour(run.x_ref, run.y_ref, x, y, run.center,
+                                                       run.radius), feasible)
+                              for x, y in ((run.x_feedback, run.y_feedback),
+                                           (run.x_table, run.y_table)))
     reasons = [reason if not ok else '' for reason, ok in zip(run.trip_reason, feasible)]
-    return GainEvaluation(gains=gains, fitness=np.asarray(metrics.fitness, dtype=float),
-                          feasible=feasible, reasons=reasons, metrics=metrics, run=run,
+    chosen = metrics if objective == 'feedback' else table_metrics
+    return GainEvaluation(gains=gains, fitness=np.asarray(chosen.fitness, dtype=float),
+                          feasible=feasible, reasons=reasons, metrics=metrics,
+                          table_metrics=table_metrics, objective=objective, run=run,
                           table=table)
 
 
@@ -133,6 +214,12 @@ class TwinObjective:
         The simulated table and tuning circle.
     settle_time : float, optional
         See :func:`evaluate_gains`.
+    objective : {'feedback', 'table'}
+        See :func:`evaluate_gains`.
+    seed : int
+        With measurement noise on an axis: evaluation ``i`` (0-based, counted over the
+        whole run, :attr:`nfev`) draws its noise from ``default_rng([seed, i])``, so a run
+        is reproducible bit for bit and a resumed one (``nfev`` restored) continues it.
 
     Attributes
     ----------
@@ -146,9 +233,13 @@ class TwinObjective:
 
     """
 
-    def __init__(self, table: TableConfig, *, settle_time: float | None = None) -> None:
+    def __init__(self, table: TableConfig, *, settle_time: float | None = None,
+                 objective: str = 'feedback', seed: int = 0) -> None:
         self.table = table
         self.settle_time = settle_time
+        self.objective = objective
+        self.seed = seed
+        self._noisy = table.x.measurement_noise > 0.0 or table.y.measurement_noise > 0.0
         self.nfev = 0
         self.simulated_samples = 0
         self.last: GainEvaluation | None = None
@@ -161,7 +252,11 @@ class TwinObjective:
 
     def evaluate(self, gains: ArrayLike) -> GainEvaluation:
         """Evaluate a batch of gain sets (shape (B, 6)) and keep the counts."""
-        evaluation = evaluate_gains(self.table, gains, settle_time=self.settle_time)
+        rows = np.atleast_2d(np.asarray(gains, dtype=float)).shape[0]
+        rng = [np.random.default_rng([self.seed, self.nfev + row]) for row in range(rows)] \
+            if self._noisy else None
+        evaluation = evaluate_gains(self.table, gains, settle_time=self.settle_time,
+                                    objective=self.objective, rng=rng)
         run = evaluation.run
         self.nfev += len(evaluation.fitness)
         # Whole samples, not seconds: an integer sum does not depend on how a run was split

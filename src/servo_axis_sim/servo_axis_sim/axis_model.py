@@ -36,6 +36,7 @@ stops integrating and holds until :meth:`AxisSimulator.reset`.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -103,28 +104,28 @@ class AxisParameters:
     kaf: float = field(default=0.0, metadata=spec(
         'Acceleration feedforward gain, used in manual mode', 'V*s^2/mm', 0.0, 0.01))
     # Mechanics.
-    motor_inertia: float = field(default=1.0e-3, metadata=spec(
+    motor_inertia: float = field(default=1.2e-4, metadata=spec(
         'Rotor inertia of the servo motor (with coupling)', 'kg*m^2', 1e-6, 1.0))
-    screw_inertia: float = field(default=8.1e-4, metadata=spec(
+    screw_inertia: float = field(default=7.4e-5, metadata=spec(
         'Ball screw inertia (on the motor side of the axial spring)', 'kg*m^2', 0.0, 1.0))
-    table_mass: float = field(default=150.0, metadata=spec(
+    table_mass: float = field(default=30.0, metadata=spec(
         'Moving mass driven by the nut (table, or table plus the axis it carries)', 'kg',
         0.1, 10000.0))
     screw_lead: float = field(default=10.0, metadata=spec(
         'Ball screw lead (table travel per motor revolution)', 'mm', 0.1, 100.0))
     compliant_screw: bool = field(default=True, metadata=spec(
         'Model the screw/nut axial compliance (two-mass); false: rigid single body'))
-    axial_stiffness: float = field(default=150.0, metadata=spec(
+    axial_stiffness: float = field(default=50.0, metadata=spec(
         'Axial stiffness of screw, nut and thrust bearing in series', 'N/um', 1.0, 10000.0))
     axial_damping_ratio: float = field(default=0.03, metadata=spec(
         'Damping ratio of the first axial mode', '-', 0.0, 1.0))
-    motor_viscous_friction: float = field(default=2.0e-3, metadata=spec(
+    motor_viscous_friction: float = field(default=1.0e-3, metadata=spec(
         'Viscous friction of motor, bearings and nut', 'N*m*s/rad', 0.0, 10.0))
-    motor_coulomb_friction: float = field(default=0.15, metadata=spec(
+    motor_coulomb_friction: float = field(default=0.12, metadata=spec(
         'Coulomb friction torque of motor, bearings and nut', 'N*m', 0.0, 100.0))
-    table_viscous_friction: float = field(default=200.0, metadata=spec(
+    table_viscous_friction: float = field(default=100.0, metadata=spec(
         'Viscous friction of the guideways', 'N*s/m', 0.0, 1e6))
-    table_coulomb_friction: float = field(default=35.0, metadata=spec(
+    table_coulomb_friction: float = field(default=25.0, metadata=spec(
         'Coulomb friction force of the guideways (rolling guides plus seals)', 'N', 0.0, 1e5))
     stribeck_ratio: float = field(default=1.3, metadata=spec(
         'Static over Coulomb friction (Stribeck peak); 1 = no Stribeck effect', '-', 1.0, 5.0))
@@ -135,12 +136,12 @@ class AxisParameters:
         'Table speed of the tanh that smooths the friction sign through zero velocity',
         'mm/s', 1e-4, 10.0))
     # Drive.
-    torque_constant: float = field(default=100.0, metadata=spec(
+    torque_constant: float = field(default=5.0, metadata=spec(
         'Motor torque per unit of drive output (the paper\'s volt is the drive\'s scaled '
         'torque command, see docs/plant.md)', 'N*m/V', 0.01, 1e4))
-    torque_limit: float = field(default=10.0, metadata=spec(
+    torque_limit: float = field(default=7.2, metadata=spec(
         'Peak motor torque (amplifier current limit); 0 = no saturation', 'N*m', 0.0, 1e4))
-    current_loop_bandwidth: float = field(default=1000.0, metadata=spec(
+    current_loop_bandwidth: float = field(default=2000.0, metadata=spec(
         'Bandwidth of the current loop, modelled as a first-order lag; 0 = ideal', 'Hz',
         0.0, 1e5))
     computation_delay: bool = field(default=True, metadata=spec(
@@ -166,7 +167,7 @@ class AxisParameters:
         'Runaway monitor: largest admissible motor speed, as table speed', 'mm/s', 1.0, 1e5))
     max_saturation_time: float = field(default=0.2, metadata=spec(
         'Longest time the drive output may stay saturated without a break', 's', 1e-3, 100.0))
-    max_rms_torque: float = field(default=6.4, metadata=spec(
+    max_rms_torque: float = field(default=4.8, metadata=spec(
         'I2t overload monitor: largest RMS motor torque over overload_time_constant; '
         '0 = off', 'N*m', 0.0, 1000.0))
     overload_time_constant: float = field(default=1.0, metadata=spec(
@@ -314,6 +315,10 @@ class AxisTrace:
         Saturated velocity-loop output (torque command) [V].
     table_position : ndarray, shape (B, N)
         True table position [mm].
+    table_scale_position : ndarray, shape (B, N)
+        The table position as a linear scale of ``scale_resolution`` reads it (the second
+        encoder of a dual-feedback drive, or a grid encoder or ballbar at the table): the
+        ground truth the contour is judged by [mm].
     tripped : ndarray, shape (B,)
         Whether each axis is tripped at the end of the run.
     trip_reason : list of str, length B
@@ -327,6 +332,7 @@ class AxisTrace:
     velocity: FloatArray
     drive_output: FloatArray
     table_position: FloatArray
+    table_scale_position: FloatArray
     tripped: NDArray[np.bool_]
     trip_reason: list[str]
 
@@ -523,8 +529,11 @@ class AxisSimulator:
         Number of independent axes ``B``.
     sample_period : float
         Command sample period ``Ts`` [s].
-    rng : numpy.random.Generator, optional
-        Source of the measurement noise; required when ``params.measurement_noise > 0``.
+    rng : numpy.random.Generator or sequence of B Generators, optional
+        Source of the measurement noise; required when ``params.measurement_noise > 0``. With
+        one generator per axis of the batch, each axis's noise depends on its own generator
+        only, not on which other axes share the batch (the twin's evaluations stay
+        reproducible however a run is split into batches).
 
     Notes
     -----
@@ -533,13 +542,18 @@ class AxisSimulator:
     """
 
     def __init__(self, params: AxisParameters, batch_size: int = 1, *,
-                 sample_period: float = 1e-3, rng: np.random.Generator | None = None) -> None:
+                 sample_period: float = 1e-3,
+                 rng: np.random.Generator | Sequence[np.random.Generator] | None = None) -> None:
         if batch_size < 1:
             raise ValueError(f'batch_size must be at least 1, got {batch_size}')
         if not (math.isfinite(sample_period) and sample_period > 0.0):
             raise ValueError(f'sample_period must be positive, got {sample_period}')
         if params.measurement_noise > 0.0 and rng is None:
             raise ValueError('measurement_noise > 0 needs a numpy.random.Generator (rng)')
+        if rng is not None and not isinstance(rng, np.random.Generator) \
+                and len(rng) != batch_size:
+            raise ValueError(f'rng must be one Generator or {batch_size} of them, got '
+                             f'{len(rng)}')
         self.params = params
         self.batch_size = batch_size
         self.sample_period = sample_period
@@ -715,8 +729,11 @@ class AxisSimulator:
             stop = min(first + chunk, n_samples)
             noise = self._no_noise
             if noisy:
-                noise = self._rng.standard_normal(
-                    (self.batch_size, stop - first, self.params.loop_rate_multiple))
+                noise_shape = (stop - first, self.params.loop_rate_multiple)
+                if isinstance(self._rng, np.random.Generator):
+                    noise = self._rng.standard_normal((self.batch_size, *noise_shape))
+                else:
+                    noise = np.stack([g.standard_normal(noise_shape) for g in self._rng])
             _step_kernel(self._state, self._gains, self._feedforward, self._const,
                          self._flags, commands[0], commands[1], commands[2], first, stop,
                          noise, feedback, velocity, output, table)
@@ -728,6 +745,7 @@ class AxisSimulator:
             velocity=velocity,
             drive_output=output,
             table_position=table,
+            table_scale_position=_quantize_array(table, self._const[_C_SCALE_Q]),
             tripped=self.tripped,
             trip_reason=self.trip_reasons,
         )

@@ -223,6 +223,7 @@ class AxisSimNode(Node):
         feedback.command_position = float64_array(trace.command_position[0])
         feedback.feedback_position = float64_array(trace.feedback_position[0])
         feedback.following_error = float64_array(trace.following_error[0])
+        feedback.table_position = float64_array(trace.table_scale_position[0])
         feedback.velocity = float64_array(trace.velocity[0])
         feedback.drive_output = float64_array(trace.drive_output[0])
         kpp, kvp, kvi = self._simulator.gains[0]

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -39,7 +41,7 @@ class CircleRun:
     x_following_error, y_following_error : ndarray, shape (B, N)
         Command minus feedback [mm].
     x_table, y_table : ndarray, shape (B, N)
-        True table position [mm].
+        Table position as the linear scale reads it (the ground truth at the table) [mm].
     tripped : ndarray of bool, shape (B,)
         Whether either axis tripped at any time of the run.
     trip_reason : list of str, length B
@@ -73,7 +75,9 @@ class CircleRun:
 
 def simulate_circle(table: TableConfig, gains: ArrayLike,
                     trajectory: CircleTrajectory | None = None, *, settle_time: float = 0.5,
-                    periods: int = 1, rng: np.random.Generator | None = None) -> CircleRun:
+                    periods: int = 1,
+                    rng: np.random.Generator | Sequence[np.random.Generator] | None = None
+                    ) -> CircleRun:
     """
     Run the circle test for a batch of gain sets.
 
@@ -90,8 +94,10 @@ def simulate_circle(table: TableConfig, gains: ArrayLike,
         periods [s] (rounded to whole samples).
     periods : int
         Number of full circle periods evaluated.
-    rng : numpy.random.Generator, optional
+    rng : numpy.random.Generator or sequence of B Generators, optional
         Source of measurement noise; needed only when an axis has ``measurement_noise > 0``.
+        One generator per candidate makes each candidate's noise its own (independent of the
+        batch it runs in): each is split into an X and a Y stream.
 
     Returns
     -------
@@ -121,20 +127,28 @@ def simulate_circle(table: TableConfig, gains: ArrayLike,
     table_position = {axis: np.empty(shape) for axis in 'xy'}
     tripped = np.zeros(n_candidates, dtype=bool)
     reasons = [''] * n_candidates
-    axis_rngs = rng.spawn(2) if rng is not None else (None, None)
+    if rng is None or isinstance(rng, np.random.Generator):
+        axis_rngs: list[Any] = list(rng.spawn(2)) if rng is not None else [None, None]
+    else:
+        if len(rng) != n_candidates:
+            raise ValueError(f'rng must be one Generator or {n_candidates} of them')
+        per_candidate = [g.spawn(2) for g in rng]
+        axis_rngs = [[pair[index] for pair in per_candidate] for index in range(2)]
     for first in range(0, n_candidates, BATCH_CHUNK):
         rows = slice(first, min(first + BATCH_CHUNK, n_candidates))
         chunk_reasons: list[list[str]] = [[] for _ in range(rows.stop - first)]
         for index, (axis, params) in enumerate((('x', table.x), ('y', table.y))):
+            axis_rng = axis_rngs[index]
             sim = AxisSimulator(params, rows.stop - first, sample_period=sample_period,
-                                rng=axis_rngs[index])
+                                rng=axis_rng if not isinstance(axis_rng, list)
+                                else axis_rng[rows])
             sim.set_gains(candidates[rows, 3 * index:3 * index + 3])
             sim.reset(start[index])
             sim.run(getattr(lead, axis), getattr(lead, 'v' + axis), getattr(lead, 'a' + axis))
             trace = sim.run(getattr(window, axis), getattr(window, 'v' + axis),
                             getattr(window, 'a' + axis))
             feedback[axis][rows] = trace.feedback_position
-            table_position[axis][rows] = trace.table_position
+            table_position[axis][rows] = trace.table_scale_position
             tripped[rows] |= trace.tripped
             for row, reason in enumerate(trace.trip_reason):
                 if reason:

@@ -1,0 +1,840 @@
+r"""
+Linearized loops of one feed axis as the simulator implements them, and their margins.
+
+Plain numpy + scipy, no ROS. Everything is evaluated at the drive rate: the drive output is
+held over each drive sub-step ``dt = Ts / loop_rate_multiple`` (125 us at the defaults), so the
+plant the controller sees is a discrete-time system in ``z = exp(j w dt)``.
+
+* Plant (:func:`model_plant_response`): the linear part of
+  :func:`servo_axis_sim.axis_model._step_kernel`: current-loop lag, two-mass (or rigid)
+  mechanics with viscous friction (Coulomb and Stribeck friction, quantization, saturation and
+  the monitors are left out). ``method='kernel'`` (default) composes the kernel's own
+  integrator (``MECHANICS_SUBSTEPS`` symplectic-Euler steps with the friction slope implicit,
+  the current lag updated first) into the exact linear map of one drive sub-step;
+  ``method='zoh'`` instead discretizes the continuous model with an exact zero-order hold
+  (the kernel's first-order integrator runs about one mechanics step, ~31 us, ahead of it:
+  ~4 deg more phase at 650 Hz, ~1 dB more gain margin). The result is a
+  :class:`PlantResponse`, which may as well come from a measurement.
+* Controller (:func:`loop_responses`), per drive sub-step as in the kernel: velocity feedback
+  ``(1 - z^-1) / dt`` of the sampled motor encoder (already in
+  :attr:`PlantResponse.motor_velocity`), computation delay ``z^-1`` (when on), parallel PI
+  ``kvp + kvi dt / (1 - z^-1)`` (the integral includes the current error), position loop P
+  ``kpp``. Feedforward does not enter the loops.
+* Margins (:func:`loop_margins`): velocity loop broken at the drive output (with the position
+  loop closed, so that its 0 dB gain margin is the stability limit of the whole cascade;
+  ``velocity_loop_alone=True`` opens the position loop, the textbook velocity-loop margin),
+  position loop broken at the position feedback with the velocity loop closed; gain margin,
+  phase margin, gain crossover and closed-loop -3 dB bandwidth of each (:class:`LoopMargins`).
+  :func:`velocity_loop_cliff` finds the ``kvp`` of a 0 dB gain margin.
+* Cross-checks for the modelled plant: :func:`closed_loop_state_space` steps like the
+  simulator to rounding error, :func:`closed_loop_spectral_radius` gives its stability.
+
+Units at the controller: mm, mm/s, V (the drive output, ``torque_constant`` N*m per V).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy import linalg, optimize
+
+from servo_axis_sim.axis_model import AxisParameters, MECHANICS_SUBSTEPS
+
+FloatArray = NDArray[np.float64]
+ComplexArray = NDArray[np.complex128]
+
+DEFAULT_POINTS = 4000
+"""Points of the default log frequency grid, 1 Hz to the drive rate's Nyquist frequency."""
+
+LOWEST_FREQUENCY_HZ = 1.0
+"""Lowest frequency of the default grid [Hz]."""
+
+PLANT_METHODS = ('kernel', 'zoh')
+
+_HALF_POWER = 1.0 / math.sqrt(2.0)
+
+
+@dataclass(frozen=True)
+class PlantResponse:
+    """
+    Frequency response of the plant seen by the drive, from the applied drive output.
+
+    The input is the drive output applied (held) during a drive sub-step [V]; a one-cycle
+    computation delay is not part of the plant (the loop functions add it). The outputs are
+    sampled at the end of each sub-step, as the kernel measures them. Modelled by
+    :func:`model_plant_response`, or measured (e.g. an H1 estimate from excitation records).
+
+    Attributes
+    ----------
+    frequency_hz : ndarray, shape (F,)
+        Frequencies, positive and increasing, at most the Nyquist frequency ``1 / (2 dt)``
+        [Hz].
+    motor_velocity : ndarray of complex, shape (F,)
+        Drive output to the velocity feedback as the drive computes it: the backward difference
+        of the sampled motor encoder over ``dt``, as table speed ``rg * omega`` [mm/s per V].
+    position_feedback : ndarray of complex, shape (F,)
+        Drive output to the position-loop feedback (motor encoder ``rg * theta`` or linear
+        scale) [mm per V].
+    table_position : ndarray of complex, shape (F,), optional
+        Drive output to the true table position [mm per V] (not used by the loops).
+    drive_period : float
+        Drive sub-step ``dt`` the outputs are sampled at and the controller runs at [s].
+
+    """
+
+    frequency_hz: FloatArray
+    motor_velocity: ComplexArray
+    position_feedback: ComplexArray
+    table_position: ComplexArray | None = None
+    drive_period: float = 1e-3 / 8
+
+    def __post_init__(self) -> None:
+        """Check shapes and the frequency grid; store read-only arrays."""
+        frequency = np.array(self.frequency_hz, dtype=np.float64)
+        if frequency.ndim != 1 or frequency.size < 2:
+            raise ValueError('frequency_hz must be 1-D with at least two points')
+        if not (math.isfinite(self.drive_period) and self.drive_period > 0.0):
+            raise ValueError(f'drive_period must be positive, got {self.drive_period}')
+        nyquist = 0.5 / self.drive_period
+        if not (np.all(np.isfinite(frequency)) and frequency[0] > 0.0
+                and np.all(np.diff(frequency) > 0.0) and frequency[-1] <= nyquist * (1 + 1e-9)):
+            raise ValueError('frequency_hz must be positive, increasing and at most the '
+                             f'Nyquist frequency {nyquist:g} Hz')
+        frequency.setflags(write=False)
+        object.__setattr__(self, 'frequency_hz', frequency)
+        for name in ('motor_velocity', 'position_feedback', 'table_position'):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            response = np.array(value, dtype=np.complex128)
+            if response.shape != frequency.shape:
+                raise ValueError(f'{name} must have the shape of frequency_hz '
+                                 f'{frequency.shape}, got {response.shape}')
+            response.setflags(write=False)
+            object.__setattr__(self, name, response)
+
+
+@dataclass(frozen=True)
+class LoopMargin:
+    """
+    Stability margins of one loop.
+
+    Attributes
+    ----------
+    gain_margin_db : float
+        ``-20 log10 |L|`` at the phase crossovers (phase of ``L`` falling through -180 deg
+        mod 360, see :func:`open_loop_margin`), the smallest [dB]; ``inf`` without one on the
+        grid; negative: unstable.
+    phase_margin_deg : float
+        ``180 deg + phase of L`` (wrapped to (-180, 180]) at the gain crossovers
+        (``|L| = 1``), the one closest to 0 [deg]; ``inf`` without a gain crossover on the
+        grid.
+    crossover_hz : float
+        Gain crossover frequency at which the phase margin is taken [Hz]; ``nan`` without one.
+    bandwidth_hz : float
+        Lowest frequency at which the closed loop ``|L / (1 + L)|`` falls below -3 dB [Hz];
+        ``inf`` if it does not on the grid, ``nan`` if it is below it at the lowest frequency.
+    phase_crossover_hz : float
+        Phase crossover frequency at which the gain margin is taken [Hz]; ``nan`` without one.
+
+    """
+
+    gain_margin_db: float
+    phase_margin_deg: float
+    crossover_hz: float
+    bandwidth_hz: float
+    phase_crossover_hz: float = math.nan
+
+    def to_dict(self) -> dict[str, float]:
+        """Return the margins as plain floats (non-finite values kept as ``inf`` / ``nan``)."""
+        return {'gain_margin_db': float(self.gain_margin_db),
+                'phase_margin_deg': float(self.phase_margin_deg),
+                'crossover_hz': float(self.crossover_hz),
+                'bandwidth_hz': float(self.bandwidth_hz)}
+
+
+@dataclass(frozen=True)
+class LoopMargins:
+    """
+    Margins of both loops of one axis at one gain set.
+
+    Attributes
+    ----------
+    velocity_loop : LoopMargin
+        Loop broken at the drive output (with the position loop closed, unless computed with
+        ``velocity_loop_alone``).
+    position_loop : LoopMargin
+        Loop broken at the position feedback with the velocity loop closed. Meaningful only
+        while the velocity loop is stable.
+
+    """
+
+    velocity_loop: LoopMargin
+    position_loop: LoopMargin
+
+    def to_dict(self) -> dict[str, dict[str, float]]:
+        """Return ``{'velocity_loop': {...}, 'position_loop': {...}}`` of plain floats."""
+        return {'velocity_loop': self.velocity_loop.to_dict(),
+                'position_loop': self.position_loop.to_dict()}
+
+
+@dataclass(frozen=True)
+class LoopResponses:
+    """
+    Open- and closed-loop frequency responses for one or several gain sets.
+
+    Every response has shape ``(F,)`` for one gain set or ``(G, F)`` for ``G`` gain sets.
+
+    Attributes
+    ----------
+    frequency_hz : ndarray, shape (F,)
+        Frequencies [Hz].
+    velocity_open : ndarray of complex
+        Loop gain at the drive output: ``D C_v (G_v + kpp P_x)``, or ``D C_v G_v`` with the
+        position loop open (``velocity_loop_alone``) [-].
+    velocity_closed : ndarray of complex
+        Velocity command to velocity feedback with the position loop open,
+        ``D C_v G_v / (1 + D C_v G_v)`` [-].
+    position_open : ndarray of complex
+        Loop gain at the position feedback with the velocity loop closed,
+        ``kpp D C_v P_x / (1 + D C_v G_v)`` [-].
+    position_closed : ndarray of complex
+        ``position_open / (1 + position_open)``, position command to feedback without
+        feedforward [-].
+
+    Notes
+    -----
+    ``G_v`` is :attr:`PlantResponse.motor_velocity`, ``P_x`` its ``position_feedback``,
+    ``C_v = kvp + kvi dt / (1 - z^-1)`` and ``D = z^-1`` with the computation delay, else 1.
+
+    """
+
+    frequency_hz: FloatArray
+    velocity_open: ComplexArray
+    velocity_closed: ComplexArray
+    position_open: ComplexArray
+    position_closed: ComplexArray
+
+
+def frequency_grid(drive_period: float = 1e-3 / 8, points: int = DEFAULT_POINTS,
+                   lowest_hz: float = LOWEST_FREQUENCY_HZ) -> FloatArray:
+    """
+    Return a log-spaced grid from ``lowest_hz`` to the drive rate's Nyquist frequency.
+
+    Parameters
+    ----------
+    drive_period : float
+        Drive sub-step ``dt`` [s].
+    points : int
+        Number of points ``F``.
+    lowest_hz : float
+        First frequency [Hz].
+
+    Returns
+    -------
+    ndarray, shape (F,)
+        Frequencies [Hz]; the last one is exactly ``1 / (2 dt)``.
+
+    """
+    nyquist = 0.5 / drive_period
+    grid = np.logspace(math.log10(lowest_hz), math.log10(nyquist), points)
+    grid[-1] = nyquist
+    return grid
+
+
+def drive_period(params: AxisParameters, sample_period: float = 1e-3) -> float:
+    """Return the drive sub-step ``dt = sample_period / loop_rate_multiple`` [s]."""
+    return sample_period / params.loop_rate_multiple
+
+
+def plant_state_space(params: AxisParameters, sample_period: float = 1e-3,
+                      method: str = 'kernel') -> tuple[FloatArray, FloatArray, FloatArray]:
+    """
+    Return the discrete-time linear plant of one drive sub-step.
+
+    State ``s = [i, theta, omega, x, v]`` (two-mass) or ``[i, theta, omega]``
+    (``compliant_screw`` false): current [V], motor angle [rad], motor speed [rad/s], table
+    position [m], table speed [m/s]. ``s[n+1] = A s[n] + B u[n]`` with ``u`` the drive output
+    applied (held) during the sub-step [V]; ``y[n] = C s[n]`` sampled at its end.
+
+    Parameters
+    ----------
+    params : AxisParameters
+        The axis; Coulomb/Stribeck friction, quantization and saturation are ignored.
+    sample_period : float
+        Command sample period ``Ts`` [s].
+    method : {'kernel', 'zoh'}
+        ``kernel``: the simulator's integrator composed over ``MECHANICS_SUBSTEPS`` steps;
+        ``zoh``: exact zero-order-hold discretization of the continuous model.
+
+    Returns
+    -------
+    A : ndarray, shape (n, n)
+    B : ndarray, shape (n,)
+    C : ndarray, shape (2, n)
+        Rows: motor encoder ``rg * theta`` [mm] and table position [mm].
+
+    """
+    if method not in PLANT_METHODS:
+        raise ValueError(f'method must be one of {PLANT_METHODS}, got {method!r}')
+    dt = drive_period(params, sample_period)
+    h = dt / MECHANICS_SUBSTEPS
+    rg = params.transmission_ratio_m
+    rg_mm = rg * 1e3
+    kt = params.torque_constant
+    bm = params.motor_viscous_friction
+    bt = params.table_viscous_friction
+    bandwidth = 2.0 * math.pi * params.current_loop_bandwidth
+    compliant = params.compliant_screw
+    n = 5 if compliant else 3
+    if compliant:
+        j1 = params.motor_side_inertia
+        mass = params.table_mass
+        stiffness = params.axial_stiffness * 1e6
+        effective_mass = 1.0 / (1.0 / mass + rg * rg / j1)
+        damping = 2.0 * params.axial_damping_ratio * math.sqrt(stiffness * effective_mass)
+        # Force F = k (rg theta - x) + c (rg omega - v) as a row over the state.
+        force = np.array([0.0, stiffness * rg, damping * rg, -stiffness, -damping])
+    else:
+        jt = params.total_inertia
+        slope = bm + rg * rg * bt
+    c = np.zeros((2, n))
+    c[0, 1] = rg_mm
+    if compliant:
+        c[1, 3] = 1e3
+    else:
+        c[1, 1] = rg_mm
+    if method == 'zoh':
+        ac = np.zeros((n, n))
+        bc = np.zeros(n)
+        if bandwidth > 0.0:
+            ac[0, 0] = -bandwidth
+            bc[0] = bandwidth
+        ac[1, 2] = 1.0
+        if compliant:
+            ac[2] = -rg * force / j1
+            ac[2, 2] -= bm / j1
+            ac[3, 4] = 1.0
+            ac[4] = force / mass
+            ac[4, 4] -= bt / mass
+            current_row = np.array([kt / j1, 0.0, 0.0, 0.0, 0.0])
+        else:
+            ac[2, 2] = -slope / jt
+            current_row = np.array([kt / jt, 0.0, 0.0])
+        if bandwidth > 0.0:
+            ac[2] += current_row
+        else:
+            # Ideal current loop: the current is the input; keep a dummy decaying state.
+            ac[0, 0] = -1.0
+            bc[2] = current_row[0]
+        block = np.zeros((n + 1, n + 1))
+        block[:n, :n] = ac * dt
+        block[:n, n] = bc * dt
+        phi = linalg.expm(block)
+        return phi[:n, :n], phi[:n, n].copy(), c
+    # The kernel: current lag first, torque from the new current, then symplectic Euler with
+    # the viscous friction implicit.
+    alpha = 1.0 if bandwidth == 0.0 else -math.expm1(-bandwidth * h)
+    a_h = np.zeros((n, n))
+    b_h = np.zeros(n)
+    a_h[0, 0] = 1.0 - alpha
+    b_h[0] = alpha
+    torque_row = kt * a_h[0]          # torque = kt * i_new = kt ((1 - alpha) i + alpha u)
+    torque_in = kt * alpha
+    if compliant:
+        motor = 1.0 + h * bm / j1
+        omega_row = (np.eye(n)[2] + h * (torque_row - rg * force) / j1) / motor
+        omega_in = h * torque_in / j1 / motor
+        table = 1.0 + h * bt / mass
+        v_row = (np.eye(n)[4] + h * force / mass) / table
+        a_h[2] = omega_row
+        b_h[2] = omega_in
+        a_h[4] = v_row
+        a_h[1] = np.eye(n)[1] + h * omega_row
+        b_h[1] = h * omega_in
+        a_h[3] = np.eye(n)[3] + h * v_row
+    else:
+        rigid = 1.0 + h * slope / jt
+        omega_row = (np.eye(n)[2] + h * torque_row / jt) / rigid
+        omega_in = h * torque_in / jt / rigid
+        a_h[2] = omega_row
+        b_h[2] = omega_in
+        a_h[1] = np.eye(n)[1] + h * omega_row
+        b_h[1] = h * omega_in
+    a = np.eye(n)
+    b = np.zeros(n)
+    for _ in range(MECHANICS_SUBSTEPS):
+        a, b = a_h @ a, a_h @ b + b_h
+    return a, b, c
+
+
+def _transfer(a: FloatArray, b: FloatArray, c: FloatArray, z: ComplexArray) -> ComplexArray:
+    """Evaluate ``C (z I - A)^-1 B`` for every ``z`` (F,): shape (outputs, F)."""
+    n = a.shape[0]
+    matrices = z[:, None, None] * np.eye(n) - a
+    states = np.linalg.solve(matrices, np.broadcast_to(b[:, None], (z.size, n, 1)))
+    return (c @ states[..., 0].T).astype(np.complex128)
+
+
+def model_plant_response(params: AxisParameters, frequency_hz: ArrayLike | None = None,
+                         sample_period: float = 1e-3, *,
+                         method: str = 'kernel') -> PlantResponse:
+    """
+    Return the modelled plant response seen by the drive (:class:`PlantResponse`).
+
+    Parameters
+    ----------
+    params : AxisParameters
+        The axis (gains and feedforward are not used).
+    frequency_hz : array_like, shape (F,), optional
+        Frequencies [Hz], at most the drive's Nyquist frequency; default
+        :func:`frequency_grid`.
+    sample_period : float
+        Command sample period ``Ts`` [s]; the drive runs at ``Ts / loop_rate_multiple``.
+    method : {'kernel', 'zoh'}
+        Discretization, see :func:`plant_state_space`.
+
+    Returns
+    -------
+    PlantResponse
+        Drive output to velocity feedback (backward difference of the sampled encoder),
+        position feedback and table position.
+
+    """
+    dt = drive_period(params, sample_period)
+    frequency = frequency_grid(dt) if frequency_hz is None \
+        else np.asarray(frequency_hz, dtype=np.float64)
+    a, b, c = plant_state_space(params, sample_period, method)
+    z = np.exp(2j * math.pi * frequency * dt)
+    encoder, table = _transfer(a, b, c, z)
+    velocity = encoder * (1.0 - 1.0 / z) / dt
+    feedback = table if params.position_feedback == 'linear_scale' else encoder
+    return PlantResponse(frequency_hz=frequency, motor_velocity=velocity,
+                         position_feedback=feedback, table_position=table, drive_period=dt)
+
+
+def loop_responses(plant: PlantResponse, gains: ArrayLike, *, computation_delay: bool = True,
+                   velocity_loop_alone: bool = False) -> LoopResponses:
+    """
+    Return the open and closed loops of the cascade on ``plant`` for one or more gain sets.
+
+    Parameters
+    ----------
+    plant : PlantResponse
+        Modelled or measured plant from the applied drive output.
+    gains : array_like, shape (3,) or (G, 3)
+        ``[kpp 1/s, kvp V*s/mm, kvi V/mm]``.
+    computation_delay : bool
+        Whether the drive applies its output one sub-step late (``z^-1``, as the kernel with
+        ``computation_delay``); false if ``plant`` already contains that delay.
+    velocity_loop_alone : bool
+        Break the velocity loop with the position loop open (``D C_v G_v``) instead of the
+        whole cascade at the drive output.
+
+    Returns
+    -------
+    LoopResponses
+        Responses of shape (F,) for gains (3,), (G, F) for gains (G, 3).
+
+    """
+    values = np.asarray(gains, dtype=np.float64)
+    if values.shape[-1:] != (3,) or values.ndim > 2:
+        raise ValueError(f'gains must have shape (3,) or (G, 3), got {values.shape}')
+    kpp, kvp, kvi = (values[..., i, None] for i in range(3))
+    dt = plant.drive_period
+    z_inv = np.exp(-2j * math.pi * plant.frequency_hz * dt)
+    controller = kvp + kvi * dt / (1.0 - z_inv)
+    if computation_delay:
+        controller = controller * z_inv
+    velocity = controller * plant.motor_velocity
+    position = controller * plant.position_feedback
+    velocity_closed = velocity / (1.0 + velocity)
+    position_open = kpp * position / (1.0 + velocity)
+    drive_open = velocity if velocity_loop_alone else velocity + kpp * position
+    return LoopResponses(frequency_hz=plant.frequency_hz, velocity_open=drive_open,
+                         velocity_closed=velocity_closed, position_open=position_open,
+                         position_closed=position_open / (1.0 + position_open))
+
+
+def open_loop_margin(frequency_hz: FloatArray, open_loop: ComplexArray,
+                     closed_loop: ComplexArray | None = None) -> LoopMargin:
+    """
+    Return gain and phase margins, crossover and bandwidth of one loop.
+
+    Crossings are located between grid points by linear interpolation of ``log |L|`` and the
+    unwrapped phase over ``log f``. The gain margin is the smallest among the phase
+    crossovers where the phase falls through -180 deg (mod 360) with rising frequency: there
+    the Nyquist curve crosses the negative real axis clockwise, and a larger gain that moves
+    the crossing beyond -1 adds unstable closed-loop poles. Where the phase rises through
+    -180 deg (e.g. out of the -270 deg low-frequency phase of the whole P-PI cascade broken at
+    the drive output, ``|L| >> 1`` there) a crossover bounds a gain reduction instead and is
+    left out. The last grid point counts as a phase crossover if ``L`` is real and negative
+    there (the Nyquist frequency of a discrete loop) and the phase falls into it. The phase
+    margin is the one closest to 0 among the gain crossovers.
+
+    Parameters
+    ----------
+    frequency_hz : ndarray, shape (F,)
+        Increasing frequencies [Hz].
+    open_loop : ndarray of complex, shape (F,)
+        Loop gain ``L`` (negative feedback) [-].
+    closed_loop : ndarray of complex, shape (F,), optional
+        Closed loop for the bandwidth; default ``L / (1 + L)``.
+
+    Returns
+    -------
+    LoopMargin
+
+    """
+    log_f = np.log(frequency_hz)
+    magnitude = np.abs(open_loop)
+    log_mag = np.log(np.maximum(magnitude, 1e-300))
+    phase = np.unwrap(np.angle(open_loop))
+    d_log_f = np.diff(log_f)
+    # Gain crossovers: log|L| changes sign.
+    above = log_mag > 0.0
+    index = np.flatnonzero(above[:-1] != above[1:])
+    phase_margin = math.inf
+    crossover = math.nan
+    if index.size:
+        t = log_mag[index] / (log_mag[index] - log_mag[index + 1])
+        crossing_phase = phase[index] + t * (phase[index + 1] - phase[index])
+        margins = 180.0 - (-np.degrees(crossing_phase)) % 360.0
+        worst = int(np.argmin(np.abs(margins)))
+        phase_margin = float(margins[worst])
+        crossover = float(np.exp(log_f[index[worst]] + t[worst] * d_log_f[index[worst]]))
+    # Phase crossovers: the phase falls through -180 deg + k 360 deg (a rising phase bounds a
+    # gain reduction, not an increase).
+    turns = (phase + math.pi) / (2.0 * math.pi)
+    level = np.floor(turns)
+    index = np.flatnonzero(level[1:] < level[:-1])
+    candidates_db: list[float] = []
+    candidates_hz: list[float] = []
+    if index.size:
+        target = np.maximum(level[index], level[index + 1])
+        t = (target - turns[index]) / (turns[index + 1] - turns[index])
+        crossing_mag = log_mag[index] + t * (log_mag[index + 1] - log_mag[index])
+        candidates_db.extend(-20.0 / math.log(10.0) * crossing_mag)
+        candidates_hz.extend(np.exp(log_f[index] + t * d_log_f[index]))
+    last = open_loop[-1]
+    if last.real < 0.0 and abs(last.imag) <= 1e-9 * abs(last) and open_loop[-2].imag < 0.0 \
+            and not (index.size and index[-1] == open_loop.size - 2):
+        candidates_db.append(-20.0 * math.log10(abs(last)))
+        candidates_hz.append(float(frequency_hz[-1]))
+    gain_margin = math.inf
+    phase_crossover = math.nan
+    if candidates_db:
+        smallest = int(np.argmin(candidates_db))
+        gain_margin = float(candidates_db[smallest])
+        phase_crossover = float(candidates_hz[smallest])
+    closed = open_loop / (1.0 + open_loop) if closed_loop is None else closed_loop
+    return LoopMargin(gain_margin_db=gain_margin, phase_margin_deg=phase_margin,
+                      crossover_hz=crossover, bandwidth_hz=_bandwidth(frequency_hz, closed),
+                      phase_crossover_hz=phase_crossover)
+
+
+def _bandwidth(frequency_hz: FloatArray, closed_loop: ComplexArray) -> float:
+    """Return the lowest frequency at which ``|T|`` falls below -3 dB [Hz]."""
+    below = np.abs(closed_loop) < _HALF_POWER
+    if not below.any():
+        return math.inf
+    first = int(np.argmax(below))
+    if first == 0:
+        return math.nan
+    log_mag = np.log(np.abs(closed_loop[first - 1:first + 1]) / _HALF_POWER)
+    t = log_mag[0] / (log_mag[0] - log_mag[1])
+    log_f = np.log(frequency_hz[first - 1:first + 1])
+    return float(np.exp(log_f[0] + t * (log_f[1] - log_f[0])))
+
+
+def loop_margins_batch(plant: PlantResponse, gains: ArrayLike, *,
+                       computation_delay: bool = True,
+                       velocity_loop_alone: bool = False) -> list[LoopMargins]:
+    """
+    Return the margins of both loops for ``G`` gain sets on one plant.
+
+    Parameters
+    ----------
+    plant : PlantResponse
+        Modelled or measured plant.
+    gains : array_like, shape (G, 3)
+        ``[kpp 1/s, kvp V*s/mm, kvi V/mm]`` per gain set.
+    computation_delay, velocity_loop_alone : bool
+        See :func:`loop_responses`.
+
+    Returns
+    -------
+    list of LoopMargins
+        Length ``G``.
+
+    """
+    rows = np.atleast_2d(np.asarray(gains, dtype=np.float64))
+    loops = loop_responses(plant, rows, computation_delay=computation_delay,
+                           velocity_loop_alone=velocity_loop_alone)
+    frequency = plant.frequency_hz
+    results = []
+    for g in range(rows.shape[0]):
+        velocity = open_loop_margin(frequency, loops.velocity_open[g], loops.velocity_closed[g])
+        position = open_loop_margin(frequency, loops.position_open[g], loops.position_closed[g])
+        results.append(LoopMargins(velocity_loop=velocity, position_loop=position))
+    return results
+
+
+def loop_margins(plant: PlantResponse, gains: ArrayLike, *, computation_delay: bool = True,
+                 velocity_loop_alone: bool = False) -> LoopMargins:
+    """
+    Return the margins of both loops for one gain set on one plant.
+
+    Parameters
+    ----------
+    plant : PlantResponse
+        Modelled or measured plant.
+    gains : array_like, shape (3,)
+        ``[kpp 1/s, kvp V*s/mm, kvi V/mm]``.
+    computation_delay, velocity_loop_alone : bool
+        See :func:`loop_responses`.
+
+    Returns
+    -------
+    LoopMargins
+
+    """
+    values = np.asarray(gains, dtype=np.float64)
+    if values.shape != (3,):
+        raise ValueError(f'gains must have shape (3,), got {values.shape}')
+    return loop_margins_batch(plant, values[None], computation_delay=computation_delay,
+                              velocity_loop_alone=velocity_loop_alone)[0]
+
+
+@functools.lru_cache(maxsize=64)
+def _cached_plant(params: AxisParameters, sample_period: float, method: str) -> PlantResponse:
+    return model_plant_response(params, None, sample_period, method=method)
+
+
+def axis_plant_response(params: AxisParameters, sample_period: float = 1e-3,
+                        method: str = 'kernel') -> PlantResponse:
+    """Return :func:`model_plant_response` on the default grid, cached per axis (read-only)."""
+    return _cached_plant(params, float(sample_period), method)
+
+
+def _axis_gains(params: AxisParameters, gains: ArrayLike | None) -> FloatArray:
+    if gains is None:
+        return np.array([params.kpp, params.kvp, params.kvi])
+    return np.asarray(gains, dtype=np.float64)
+
+
+def axis_margins(params: AxisParameters, gains: ArrayLike | None = None,
+                 sample_period: float = 1e-3, *, method: str = 'kernel',
+                 velocity_loop_alone: bool = False) -> LoopMargins:
+    """
+    Return the margins of both loops of the modelled axis.
+
+    Parameters
+    ----------
+    params : AxisParameters
+        The axis; its ``computation_delay`` is used.
+    gains : array_like, shape (3,), optional
+        ``(kpp 1/s, kvp V*s/mm, kvi V/mm)``; ``None`` takes the axis's own.
+    sample_period : float
+        Command sample period ``Ts`` [s].
+    method : {'kernel', 'zoh'}
+        Plant discretization, see :func:`plant_state_space`.
+    velocity_loop_alone : bool
+        See :func:`loop_responses`.
+
+    Returns
+    -------
+    LoopMargins
+
+    """
+    return loop_margins(axis_plant_response(params, sample_period, method),
+                        _axis_gains(params, gains), computation_delay=params.computation_delay,
+                        velocity_loop_alone=velocity_loop_alone)
+
+
+def axis_margins_batch(params: AxisParameters, gains: ArrayLike, sample_period: float = 1e-3,
+                       **options: Any) -> list[LoopMargins]:
+    """
+    Return :func:`axis_margins` for ``G`` gain sets, shape (G, 3), in one evaluation.
+
+    ``options`` are ``method`` and ``velocity_loop_alone`` as in :func:`axis_margins`.
+    """
+    method = options.pop('method', 'kernel')
+    return loop_margins_batch(axis_plant_response(params, sample_period, method), gains,
+                              computation_delay=params.computation_delay, **options)
+
+
+def velocity_loop_cliff(plant: PlantResponse, kpp: float, kvi: float, *,
+                        computation_delay: bool = True, velocity_loop_alone: bool = False,
+                        bracket: tuple[float, float] = (1e-3, 1.0),
+                        scan_points: int = 61, rtol: float = 1e-5) -> float:
+    """
+    Return the ``kvp`` at which the velocity-loop gain margin falls to 0 dB.
+
+    Scans ``kvp`` log-spaced over ``bracket``; from the first scan point with positive gain
+    and phase margins upwards, the first one whose gain margin is not positive brackets the
+    cliff, which Brent's method then refines. (The P-PI cascade also has a lower ``kvp``
+    limit, on a rigid plant ``kvp (kvi + kvp kpp) = E kpp kvi``; it is not the one sought.)
+
+    Parameters
+    ----------
+    plant : PlantResponse
+        Modelled or measured plant.
+    kpp : float
+        Position loop gain [1/s].
+    kvi : float
+        Velocity loop integral gain [V/mm].
+    computation_delay, velocity_loop_alone : bool
+        See :func:`loop_responses`.
+    bracket : tuple of float
+        Lowest and highest ``kvp`` searched [V*s/mm] (may exceed the hard gain limits).
+    scan_points : int
+        Points of the initial scan.
+    rtol : float
+        Relative tolerance of the result.
+
+    Returns
+    -------
+    float
+        The cliff ``kvp`` [V*s/mm]; ``inf`` if the margin stays positive up to the top of the
+        bracket, ``nan`` if it is nowhere positive on the scan.
+
+    """
+    def margins(kvp: ArrayLike) -> FloatArray:
+        """Gain [dB] and phase [deg] margins, shape (K, 2)."""
+        values = np.atleast_1d(np.asarray(kvp, dtype=np.float64))
+        rows = np.column_stack([np.full(values.shape, kpp), values, np.full(values.shape, kvi)])
+        loops = loop_responses(plant, rows, computation_delay=computation_delay,
+                               velocity_loop_alone=velocity_loop_alone)
+        found = [open_loop_margin(plant.frequency_hz, row, row) for row in loops.velocity_open]
+        return np.array([[m.gain_margin_db, m.phase_margin_deg] for m in found])
+
+    scan = np.geomspace(bracket[0], bracket[1], scan_points)
+    scanned = margins(scan)
+    stable = np.flatnonzero((scanned[:, 0] > 0.0) & (scanned[:, 1] > 0.0))
+    if not stable.size:
+        return math.nan
+    first = int(stable[0])
+    negative = first + np.flatnonzero(~(scanned[first:, 0] > 0.0))
+    if not negative.size:
+        return math.inf
+    high = int(negative[0])
+    return float(optimize.brentq(lambda k: float(margins(k)[0, 0]), float(scan[high - 1]),
+                                 float(scan[high]), rtol=rtol, xtol=1e-12))
+
+
+def axis_velocity_loop_cliff(params: AxisParameters, kpp: float | None = None,
+                             kvi: float | None = None, sample_period: float = 1e-3,
+                             **options: Any) -> float:
+    """
+    Return :func:`velocity_loop_cliff` of the modelled axis [V*s/mm].
+
+    ``kpp``, ``kvi`` default to the axis's own; ``options`` are ``method`` (plant
+    discretization) and the keyword options of :func:`velocity_loop_cliff`.
+    """
+    method = options.pop('method', 'kernel')
+    return velocity_loop_cliff(axis_plant_response(params, sample_period, method),
+                               params.kpp if kpp is None else kpp,
+                               params.kvi if kvi is None else kvi,
+                               computation_delay=params.computation_delay, **options)
+
+
+def closed_loop_state_space(params: AxisParameters, gains: ArrayLike | None = None,
+                            sample_period: float = 1e-3,
+                            method: str = 'kernel') -> tuple[FloatArray, FloatArray, FloatArray]:
+    """
+    Return the whole linearized drive at its sub-step as one discrete-time system.
+
+    Plant (:func:`plant_state_space`), encoder differentiation, PI integral, computation delay
+    and position loop, stepped as the kernel steps them: ``q[n+1] = A q[n] + B r[n+1]``,
+    ``y[n] = C q[n]``, with ``r`` the position setpoint of the sub-step as the drive
+    interpolates it [mm] (velocity and acceleration setpoints zero, no transport delay). The
+    state after :meth:`~servo_axis_sim.axis_model.AxisSimulator.reset` at 0 is zero.
+
+    Parameters
+    ----------
+    params : AxisParameters
+        The axis.
+    gains : array_like, shape (3,), optional
+        ``(kpp 1/s, kvp V*s/mm, kvi V/mm)``; ``None`` takes the axis's own.
+    sample_period : float
+        Command sample period ``Ts`` [s].
+    method : {'kernel', 'zoh'}
+        Plant discretization, see :func:`plant_state_space`.
+
+    Returns
+    -------
+    A : ndarray, shape (N, N)
+        ``N = n + 4``: the plant states, then the previous encoder reading [mm], the velocity
+        integral [mm], the drive output [V] and the output applied last [V].
+    B : ndarray, shape (N,)
+    C : ndarray, shape (3, N)
+        Rows: position feedback [mm], drive output [V], table position [mm].
+
+    """
+    kpp, kvp, kvi = _axis_gains(params, gains)
+    a, b, c = plant_state_space(params, sample_period, method)
+    dt = drive_period(params, sample_period)
+    encoder = c[0]
+    feedback = c[1] if params.position_feedback == 'linear_scale' else c[0]
+    n = a.shape[0]
+    size = n + 4
+    enc, integ, out, prev = n, n + 1, n + 2, n + 3
+    applied = np.zeros(size)
+    applied[prev if params.computation_delay else out] = 1.0
+    plant = np.zeros((n, size))
+    plant[:, :n] = a
+    plant += np.outer(b, applied)
+    encoder_next = encoder @ plant
+    error = -kpp * (feedback @ plant) - encoder_next / dt
+    error[enc] += 1.0 / dt
+    integral_next = error * dt
+    integral_next[integ] += 1.0
+    a_cl = np.zeros((size, size))
+    a_cl[:n] = plant
+    a_cl[enc] = encoder_next
+    a_cl[integ] = integral_next
+    a_cl[out] = kvp * error + kvi * integral_next
+    a_cl[prev, out] = 1.0
+    b_cl = np.zeros(size)
+    b_cl[integ] = kpp * dt
+    b_cl[out] = kvp * kpp + kvi * kpp * dt
+    c_cl = np.zeros((3, size))
+    c_cl[0, :n] = feedback
+    c_cl[1, out] = 1.0
+    c_cl[2, :n] = c[1]
+    return a_cl, b_cl, c_cl
+
+
+def closed_loop_spectral_radius(params: AxisParameters, gains: ArrayLike | None = None,
+                                sample_period: float = 1e-3, method: str = 'kernel') -> float:
+    """
+    Return the largest closed-loop eigenvalue magnitude of the linearized drive.
+
+    Of :func:`closed_loop_state_space`; below 1 is stable. An independent check of the
+    margins for the modelled plant.
+
+    Parameters
+    ----------
+    params : AxisParameters
+        The axis.
+    gains : array_like, shape (3,), optional
+        ``(kpp, kvp, kvi)``; ``None`` takes the axis's own.
+    sample_period : float
+        Command sample period ``Ts`` [s].
+    method : {'kernel', 'zoh'}
+        Plant discretization, see :func:`plant_state_space`.
+
+    Returns
+    -------
+    float
+        Spectral radius [-].
+
+    """
+    a_cl = closed_loop_state_space(params, gains, sample_period, method)[0]
+    return float(np.max(np.abs(np.linalg.eigvals(a_cl))))

@@ -1,0 +1,232 @@
+"""Tests of the linearized axis loops and their stability margins (no ROS)."""
+
+import dataclasses
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from servo_axis_sim import loop_margins as lm
+from servo_axis_sim.axis_model import AxisSimulator
+from servo_axis_sim.table_config import load_table_config
+
+CONFIG = Path(__file__).resolve().parents[1] / 'config'
+LIGHT = load_table_config(CONFIG / 'table.yaml')
+HEAVY = load_table_config(CONFIG / 'table_heavy.yaml')
+AXES = {'light x': LIGHT.x, 'light y': LIGHT.y, 'heavy x': HEAVY.x, 'heavy y': HEAVY.y}
+
+LINEAR = dict(motor_coulomb_friction=0.0, table_coulomb_friction=0.0, motor_encoder_counts=0,
+              scale_resolution=0.0, torque_limit=0.0, max_rms_torque=0.0)
+"""Friction, quantization, saturation and the I2t monitor off: the simulator is linear."""
+
+LIGHT_SCALE = 2.0
+"""The light table's cliffs lie above kvp's hard limit 0.1; torque_constant x 2 with kvp and
+kvi / 2 is exactly the same loop (only kvp * Kt and kvi * Kt enter) with the cliff in range."""
+
+
+def rigid_plant_constant(params):
+    """Return ``E = J / (rg Kt)`` [V*s^2/mm] from inertias, lead, mass and torque constant."""
+    rg_m = params.screw_lead * 1e-3 / (2.0 * math.pi)
+    inertia = params.motor_inertia + params.screw_inertia + params.table_mass * rg_m ** 2
+    return inertia / (rg_m * 1e3 * params.torque_constant)
+
+
+def simulated_instability(params, kpp, kvps, kvi, samples=500):
+    """Return whether the linear simulated axis diverges from a 1 um step, per kvp (K,)."""
+    sim = AxisSimulator(params, batch_size=len(kvps))
+    sim.set_gains(np.column_stack([np.full(len(kvps), kpp), kvps, np.full(len(kvps), kvi)]))
+    sim.reset(0.0)
+    zeros = np.zeros(samples)
+    trace = sim.run(np.full(samples, 1e-3), zeros, zeros)
+    change = np.abs(np.diff(trace.drive_output, axis=1))
+    early = change[:, 50:150].max(axis=1)
+    late = change[:, -100:].max(axis=1)
+    # A diverging axis trips the runaway or following-error monitor, or is still growing.
+    return trace.tripped | (late > early)
+
+
+def simulated_cliff(params, kpp, kvi, kvps):
+    """Return the kvp interval in which the simulated axis turns unstable."""
+    unstable = simulated_instability(params, kpp, kvps, kvi)
+    assert not unstable[0] and unstable[-1], 'no stability cliff in the kvp grid'
+    first = int(np.argmax(unstable))
+    assert unstable[first:].all(), 'the simulated axis is not unstable above its cliff'
+    return kvps[first - 1], kvps[first]
+
+
+@pytest.mark.parametrize('name', list(AXES))
+def test_predicted_cliff_is_within_10_percent_of_the_simulated_one(name):
+    params = dataclasses.replace(AXES[name], **LINEAR)
+    kpp, kvi = params.kpp, params.kvi
+    predicted_own = lm.axis_velocity_loop_cliff(params, kpp, kvi)
+    scale = LIGHT_SCALE if name.startswith('light') else 1.0
+    if scale != 1.0:
+        # The light table's cliff is above the hard limit: the whole kvp range is stable.
+        assert predicted_own > 0.1
+        assert lm.axis_margins(params, (kpp, 0.1, kvi)).velocity_loop.gain_margin_db > 0.0
+        assert not simulated_instability(params, kpp, np.array([0.1]), kvi)[0]
+        params = dataclasses.replace(params, torque_constant=params.torque_constant * scale)
+        kvi = kvi / scale
+    predicted = lm.axis_velocity_loop_cliff(params, kpp, kvi)
+    assert predicted * scale == pytest.approx(predicted_own, rel=1e-4)
+    low, high = simulated_cliff(params, kpp, kvi, np.geomspace(0.02, 0.1, 161))
+    simulated = 0.5 * (low + high)
+    assert abs(predicted - simulated) < 0.1 * simulated, (predicted, low, high)
+
+
+@pytest.mark.parametrize('name', ['heavy x', 'heavy y'])
+def test_cliff_is_where_the_closed_loop_eigenvalues_leave_the_unit_circle(name):
+    params = AXES[name]
+    cliff = lm.axis_velocity_loop_cliff(params)
+    below = lm.closed_loop_spectral_radius(params, (params.kpp, 0.995 * cliff, params.kvi))
+    above = lm.closed_loop_spectral_radius(params, (params.kpp, 1.005 * cliff, params.kvi))
+    assert below < 1.0 < above
+
+
+def test_linear_model_steps_exactly_like_the_simulator():
+    for extra in ({}, dict(compliant_screw=False),
+                  dict(computation_delay=False, current_loop_bandwidth=0.0),
+                  dict(position_feedback='linear_scale', kpp=50.0)):
+        params = dataclasses.replace(HEAVY.y, **LINEAR, **extra)
+        a, b, c = lm.closed_loop_state_space(params)
+        samples, step, substeps = 120, 1e-3, params.loop_rate_multiple
+        sim = AxisSimulator(params)
+        sim.reset(0.0)
+        zeros = np.zeros(samples)
+        trace = sim.run(np.full(samples, step), zeros, zeros)
+        state = np.zeros(a.shape[0])
+        outputs = np.empty((samples, 3))
+        for k in range(samples):
+            start = 0.0 if k == 0 else step   # the drive ramps to each sample over its sub-steps
+            for j in range(1, substeps + 1):
+                state = a @ state + b * (start + (step - start) * j / substeps)
+            outputs[k] = c @ state
+        for column, reference in enumerate((trace.feedback_position[0], trace.drive_output[0],
+                                            trace.table_position[0])):
+            np.testing.assert_allclose(outputs[:, column], reference, rtol=0.0,
+                                       atol=1e-11 * np.abs(reference).max())
+
+
+def test_frequency_responses_match_the_closed_loop_state_space():
+    params = HEAVY.x
+    gains = (params.kpp, params.kvp, params.kvi)
+    frequency = np.geomspace(2.0, 3000.0, 40)
+    plant = lm.model_plant_response(params, frequency)
+    loops = lm.loop_responses(plant, gains, computation_delay=True)
+    a, b, c = lm.closed_loop_state_space(params, gains)
+    z = np.exp(2j * np.pi * frequency * plant.drive_period)
+    states = np.linalg.solve(z[:, None, None] * np.eye(a.shape[0]) - a,
+                             np.broadcast_to(b[:, None], (z.size, a.shape[0], 1)))[..., 0]
+    np.testing.assert_allclose(z * (states @ c[0]), loops.position_closed, rtol=1e-8)
+
+
+def test_the_kernel_plant_leads_the_exact_zoh_plant_by_one_mechanics_step():
+    # The kernel's integrator (current updated before it is used, symplectic Euler) is a
+    # first-order method: it runs about one mechanics step h = dt / 4 ahead of the continuous
+    # model it integrates, ~4 deg at 650 Hz, which moves the velocity-loop cliff by ~13 %.
+    params = HEAVY.y
+    frequency = np.concatenate([np.geomspace(1.0, 50.0, 10), np.geomspace(300.0, 2000.0, 10)])
+    kernel = lm.model_plant_response(params, frequency)
+    zoh = lm.model_plant_response(params, frequency, method='zoh')
+    step = kernel.drive_period / lm.MECHANICS_SUBSTEPS
+    for name in ('motor_velocity', 'position_feedback'):
+        ratio = getattr(kernel, name) / getattr(zoh, name)
+        np.testing.assert_allclose(np.abs(ratio), 1.0, atol=1e-2)
+        lead = np.angle(ratio) / (2.0 * np.pi * frequency * step)
+        assert np.all((lead > 0.95) & (lead < 1.0)), lead
+
+
+@pytest.mark.parametrize('method', lm.PLANT_METHODS)
+@pytest.mark.parametrize('kvp', [0.002, 0.005, 0.01])
+def test_rigid_velocity_loop_crosses_over_at_kvp_over_e(method, kvp):
+    params = HEAVY.x.ideal()     # rigid, no friction, current-loop lag or computation delay
+    expected = kvp / rigid_plant_constant(params) / (2.0 * math.pi)
+    for alone in (True, False):
+        margins = lm.axis_margins(params, (1.0, kvp, 0.0), method=method,
+                                  velocity_loop_alone=alone)
+        assert margins.velocity_loop.crossover_hz == pytest.approx(expected, rel=2e-3)
+
+
+@pytest.mark.parametrize('kpp', [20.0, 50.0])
+def test_position_loop_crosses_over_at_kpp_with_a_fast_velocity_loop(kpp):
+    params = HEAVY.x.ideal()
+    margins = lm.axis_margins(params, (kpp, 0.05, 0.0))
+    assert margins.position_loop.crossover_hz == pytest.approx(kpp / (2.0 * math.pi), rel=1e-3)
+    assert margins.position_loop.phase_margin_deg == pytest.approx(90.0, abs=1.0)
+
+
+@pytest.mark.parametrize('name', list(AXES))
+def test_margins_drop_as_kvp_rises(name):
+    params = AXES[name]
+    kvps = np.linspace(0.01, 0.1, 19)
+    gains = np.column_stack([np.full(kvps.size, params.kpp), kvps, np.full(kvps.size, params.kvi)])
+    batch = lm.axis_margins_batch(params, gains)
+    gain_margin = np.array([m.velocity_loop.gain_margin_db for m in batch])
+    phase_margin = np.array([m.velocity_loop.phase_margin_deg for m in batch])
+    assert np.all(np.diff(gain_margin) < 0.0)
+    assert np.all(np.diff(phase_margin[kvps >= 0.04]) < 0.0)
+    for row, margins in zip(gains, batch):
+        assert lm.axis_margins(params, row) == margins
+
+
+def test_a_measured_plant_response_gives_the_same_margins():
+    for params in AXES.values():
+        model = lm.model_plant_response(params)
+        measured = lm.PlantResponse(
+            frequency_hz=model.frequency_hz.tolist(),
+            motor_velocity=np.array(model.motor_velocity),
+            position_feedback=np.array(model.position_feedback),
+            drive_period=1e-3 / params.loop_rate_multiple)
+        for gains in ((460.0, 0.03, 0.6), (500.0, 0.06, 1.0)):
+            expected = lm.axis_margins(params, gains)
+            assert lm.loop_margins(model, gains) == expected
+            assert lm.loop_margins(measured, gains,
+                                   computation_delay=params.computation_delay) == expected
+            assert lm.velocity_loop_cliff(measured, gains[0], gains[2]) \
+                == lm.axis_velocity_loop_cliff(params, gains[0], gains[2])
+
+
+def test_no_crossover_gives_infinite_margins_and_plain_floats():
+    frequency = lm.frequency_grid(1.25e-4, 500)
+    flat = np.full(frequency.shape, 1.0 + 0.0j)   # a loop of constant, real gain
+    plant = lm.PlantResponse(frequency_hz=frequency, motor_velocity=flat,
+                             position_feedback=0.0 * flat)
+    margins = lm.loop_margins(plant, (1.0, 0.5, 0.0), computation_delay=False)
+    assert margins.velocity_loop.gain_margin_db == math.inf
+    assert margins.velocity_loop.phase_margin_deg == math.inf
+    assert math.isnan(margins.velocity_loop.crossover_hz)
+    assert math.isnan(margins.velocity_loop.bandwidth_hz)   # |L / (1 + L)| = 1/3 throughout
+    assert math.isnan(margins.position_loop.bandwidth_hz)   # no position feedback at all
+    assert margins.position_loop.gain_margin_db == math.inf
+    result = lm.axis_margins(HEAVY.x).to_dict()
+    assert set(result) == {'velocity_loop', 'position_loop'}
+    for loop in result.values():
+        assert set(loop) == {'gain_margin_db', 'phase_margin_deg', 'crossover_hz',
+                             'bandwidth_hz'}
+        assert all(type(value) is float and math.isfinite(value) for value in loop.values())
+
+
+def test_plant_response_refuses_bad_arrays():
+    frequency = lm.frequency_grid(1.25e-4, 100)
+    ones = np.ones(frequency.shape, dtype=complex)
+    with pytest.raises(ValueError, match='motor_velocity'):
+        lm.PlantResponse(frequency_hz=frequency, motor_velocity=ones[:-1],
+                         position_feedback=ones)
+    with pytest.raises(ValueError, match='Nyquist'):
+        lm.PlantResponse(frequency_hz=frequency * 2.0, motor_velocity=ones,
+                         position_feedback=ones)
+    with pytest.raises(ValueError, match='gains'):
+        lm.axis_margins(HEAVY.x, (1.0, 2.0))
+
+
+def test_one_uncached_evaluation_is_fast():
+    lm.axis_margins(HEAVY.x)
+    best = math.inf
+    for mass in (151.0, 152.0, 153.0):
+        params = dataclasses.replace(HEAVY.x, table_mass=mass)   # not in the cache
+        start = time.perf_counter()
+        lm.axis_margins(params)
+        best = min(best, time.perf_counter() - start)
+    assert best < 0.05
