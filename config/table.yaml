@@ -2,13 +2,14 @@
 # X-Y worktable like the paper's (Huang et al. 2016, Fig. 2): light tables on 20 mm ball screws,
 # 750 W-class servo motors. The heavy machine-tool variant is config/table_heavy.yaml.
 # Nodes: --ros-args --params-file config/table.yaml; offline: servo_axis_sim.table_config.
+# The keys (/**/x/axis_sim, ...) apply in any namespace: one file for every table of a shop.
 # Every value: unit, and where it comes from. The model and the sources: docs/plant.md.
 # "EA2001" = Erkorkmaz & Altintas, IJMTM 41 (2001) 1487-1509 (feed-drive model structure and
 # identification); "cat." = typical catalogue value for a 750 W low-inertia servo motor (rated
 # 2.4 N*m at 3000 rpm) and a 20 mm x 10 mm-lead ball screw; "calib." = chosen so that the
 # calibration targets hold (docs/plant.md §1, test/test_calibration.py).
 
-/x/axis_sim:
+/**/x/axis_sim:
   ros__parameters:
     axis: 'x'
     # Feedback gains: the paper's "before" values (Huang et al. 2016, Table 2).
@@ -49,7 +50,7 @@
     overload_time_constant: 1.0 # [s] I2t filter time constant: 3x rated trips in 0.6 s (cat. order)
     seed: 1                     # [-] noise generator seed
 
-/y/axis_sim:
+/**/y/axis_sim:
   ros__parameters:
     axis: 'y'
     kpp: 460.0                  # [1/s] paper Table 2, before
@@ -89,7 +90,7 @@
     overload_time_constant: 1.0 # [s] as X
     seed: 2                     # [-] noise generator seed
 
-/trajectory:
+/**/trajectory:
   ros__parameters:
     radius: 10.0                # [mm] paper: tuning circle R = 10 mm
     center_x: 0.0               # [mm]

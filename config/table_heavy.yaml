@@ -8,7 +8,7 @@
 # identification); "cat." = typical catalogue value for a 1 kW servo motor and a
 # 32 mm x 10 mm-lead ball screw; "calib." = chosen for the paper's gain box (docs/plant.md).
 
-/x/axis_sim:
+/**/x/axis_sim:
   ros__parameters:
     axis: 'x'
     # Feedback gains: the paper's "before" values (Huang et al. 2016, Table 2).
@@ -49,7 +49,7 @@
     overload_time_constant: 1.0 # [s] I2t filter time constant: 3x rated trips in 0.6 s (cat. order)
     seed: 1                     # [-] noise generator seed
 
-/y/axis_sim:
+/**/y/axis_sim:
   ros__parameters:
     axis: 'y'
     kpp: 460.0                  # [1/s] paper Table 2, before
@@ -89,7 +89,7 @@
     overload_time_constant: 1.0 # [s] as X
     seed: 2                     # [-] noise generator seed
 
-/trajectory:
+/**/trajectory:
   ros__parameters:
     radius: 10.0                # [mm] paper: tuning circle R = 10 mm
     center_x: 0.0               # [mm]

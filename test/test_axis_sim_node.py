@@ -243,7 +243,7 @@ def test_starts_with_the_table_parameters_file(ros_context, graph):
     with open(TABLE_YAML, encoding='utf-8') as stream:
         table = yaml.safe_load(stream)
     for axis in 'xy':
-        expected = table[f'/{axis}/axis_sim']['ros__parameters']
+        expected = table[f'/**/{axis}/axis_sim']['ros__parameters']
         node = add(AxisSimNode(context=ros_context, namespace=f'/{axis}',
                                cli_args=['--ros-args', '--params-file', TABLE_YAML]))
         for name, value in expected.items():

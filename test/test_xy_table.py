@@ -105,10 +105,10 @@ def test_minimal_file_fills_defaults_and_ignores_node_only_keys(tmp_path):
 @pytest.mark.parametrize('old, new, message', [
     ('kpp: 100', 'kpp: 5000', r'node /x/axis_sim: kpp = 5000.0 is above its maximum'),
     ('kpp: 100', 'kpp: fast', r'node /x/axis_sim: kpp must be a number'),
-    ('kpp: 100', 'kp: 100', r'node /x/axis_sim: unknown parameter\(s\) for AxisParameters: kp'),
+    ('kpp: 100', 'kp: 100', r'/x/axis_sim: unknown parameter kp \(node /x/axis_sim\)'),
     ('axis: y,', 'axis: x,', r'node /y/axis_sim: axis is'),
     ('radius: 25.0', 'radius: -1.0', r'node /trajectory: radius = -1.0 is below'),
-    ('/y/axis_sim:', '/z/axis_sim:', r'node /y/axis_sim is missing'),
+    ('/y/axis_sim:', '/z/axis_sim:', r'no entry applies to node /y/axis_sim'),
 ])
 def test_bad_files_are_refused_naming_file_node_and_parameter(tmp_path, old, new, message):
     path = write(tmp_path, MINIMAL.replace(old, new))

@@ -10,21 +10,20 @@ bounds. No ROS import.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
-
-import yaml
 
 from ipso_tuner.run_log import AXES, GainBounds, bounds_reason
 from ipso_tuner.swarm import VARIANTS, SwarmOptions
 from servo_axis_sim.param_spec import field_specs, from_mapping, spec
+from servo_axis_sim.params_file import (is_ros_own_parameter, join_name, node_parameters,
+                                        read_params_file)
 from servo_axis_sim.trajectory import CircleTrajectory
 
-NODE_KEY = '/ipso_tuner'
+NODE_NAME = 'ipso_tuner'
+"""Name of the tuner node relative to the table's namespace."""
 RESTORE_CHOICES = ('initial', 'best')
 OBJECTIVES = ('feedback', 'table')
-IGNORED_PARAMETERS = frozenset({'use_sim_time'})
 
 
 @dataclasses.dataclass(frozen=True)
@@ -105,25 +104,18 @@ class TunerConfig:
         return self.settings.settle_samples * trajectory.sample_period
 
 
-def _flatten(values: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
-    flat: dict[str, Any] = {}
-    for key, value in values.items():
-        if isinstance(value, Mapping):
-            flat.update(_flatten(value, f'{prefix}{key}.'))
-        else:
-            flat[prefix + str(key)] = value
-    return flat
-
-
-def load_tuner_config(path: str | Path | None) -> TunerConfig:
+def load_tuner_config(path: str | Path | None, namespace: str = '/') -> TunerConfig:
     """
-    Read the ``/ipso_tuner`` parameters of a ROS 2 params file.
+    Read the parameters a params file gives the tuner node in ``namespace``.
 
     Parameters
     ----------
     path : path or None
-        The params file; None or a file without an ``/ipso_tuner`` section gives the defaults
-        (the paper's Table 1).
+        The params file; None, or a file none of whose entries applies to
+        ``<namespace>/ipso_tuner`` (rcl's rules, :mod:`servo_axis_sim.params_file`), gives
+        the defaults (the paper's Table 1).
+    namespace : str
+        The table's namespace.
 
     Returns
     -------
@@ -137,9 +129,8 @@ def load_tuner_config(path: str | Path | None) -> TunerConfig:
     """
     if path is None:
         return TunerConfig()
-    document = yaml.safe_load(Path(path).read_text()) or {}
-    section = document.get(NODE_KEY, {}) if isinstance(document, Mapping) else {}
-    values = _flatten(section.get('ros__parameters', {}) if isinstance(section, Mapping) else {})
+    node = join_name(namespace, NODE_NAME)
+    values, sources = node_parameters(read_params_file(path), node)
     groups: dict[str, dict[str, Any]] = {'settings': {}, 'options': {},
                                          **{axis: {} for axis in AXES}}
     settings_names, option_names = field_specs(TunerSettings), field_specs(SwarmOptions)
@@ -151,17 +142,17 @@ def load_tuner_config(path: str | Path | None) -> TunerConfig:
             groups['options'][name] = value
         elif name.startswith('bounds.') and axis in AXES:
             groups[axis][gain] = tuple(value) if isinstance(value, list) else value
-        elif name not in IGNORED_PARAMETERS:
-            raise ValueError(f'{path}: {NODE_KEY}: unknown parameter {name}')
+        elif not is_ros_own_parameter(name):
+            raise ValueError(f'{sources[name]}: unknown parameter {name} (node {node})')
     for axis in AXES:
         for gain, pair in groups[axis].items():
             reason = bounds_reason(f'bounds.{axis}.{gain}', pair)
             if reason:
-                raise ValueError(f'{path}: {NODE_KEY}: {reason}')
+                raise ValueError(f'{path}: {node}: {reason}')
     try:
         return TunerConfig(settings=from_mapping(TunerSettings, groups['settings']),
                            options=from_mapping(SwarmOptions, groups['options']),
                            bounds={axis: from_mapping(GainBounds, groups[axis])
                                    for axis in AXES})
     except ValueError as error:
-        raise ValueError(f'{path}: {NODE_KEY}: {error}') from None
+        raise ValueError(f'{path}: {node}: {error}') from None

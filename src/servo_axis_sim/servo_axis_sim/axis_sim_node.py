@@ -29,8 +29,6 @@ reset at rest at its first setpoint).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import numpy as np
 from interfaces_msgs.msg import AxisFeedback, AxisGains, PathSetpoint
 from rcl_interfaces.msg import SetParametersResult
@@ -41,30 +39,14 @@ from std_srvs.srv import Trigger
 
 from servo_axis_sim.axis_model import AxisParameters, AxisSimulator, AxisTrace
 from servo_axis_sim.node_runner import spin_node
-from servo_axis_sim.param_spec import field_specs, from_mapping, spec
+from servo_axis_sim.node_settings import AxisNodeSettings
+from servo_axis_sim.param_spec import field_specs, from_mapping
 from servo_axis_sim.ros_parameters import (check_parameters, declare_dataclass_parameters,
                                            read_dataclass_parameters)
 from servo_axis_sim.trajectory_node import DATA_QOS, float64_array
 
 GAIN_NAMES = ('kpp', 'kvp', 'kvi')
 """The feedback gains, changeable while the axis runs."""
-
-
-@dataclass(frozen=True)
-class AxisNodeSettings:
-    """Node-level settings of an axis node; the field names are ROS parameters."""
-
-    axis: str = field(default='x', metadata=spec(
-        'Which axis of the table this node simulates (selects the setpoint fields)', '',
-        choices=('x', 'y'), read_only=True))
-    feedback_reliability: str = field(default='reliable', metadata=spec(
-        'Reliability QoS of the axis_feedback publisher', '',
-        choices=('reliable', 'best_effort'), read_only=True))
-    fault_drop_fraction: float = field(default=0.0, metadata=spec(
-        'Test fault: fraction of feedback messages silently not published', '-', 0.0, 1.0))
-    fault_seed: int = field(default=0, metadata=spec(
-        'Seed of the random generator that picks the dropped feedback messages', '-',
-        0, 2 ** 31 - 1, read_only=True))
 
 
 class AxisSimNode(Node):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 import signal
+import sys
 
 import rclpy
 from rclpy.exceptions import ParameterException
@@ -12,6 +13,8 @@ from rclpy.experimental import EventsExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.signals import install_signal_handlers, SignalHandlerOptions
+
+from servo_axis_sim.ros_parameters import unknown_start_up_parameters
 
 SHUTDOWN_POLL_PERIOD = 0.2
 """Longest wait of one ``spin_once`` [s]: the ``EventsExecutor`` does not return from an
@@ -47,7 +50,8 @@ def spin_node(node_class: type[Node], args: list[str] | None = None, *,
     SystemExit
         With status 1 when rcl cannot parse the arguments (a ``--params-file`` that is not
         valid YAML) or the node refuses its parameters at start-up (a value out of range or
-        of the wrong type): the reason is logged in one line instead of a traceback.
+        of the wrong type, not one of its choices, or a key of its params-file entries that
+        it does not declare): the reason is logged in one line instead of a traceback.
 
     """
     interrupted: list[int] = []
@@ -63,6 +67,9 @@ def spin_node(node_class: type[Node], args: list[str] | None = None, *,
     try:
         try:
             node = node_class()
+            unknown = unknown_start_up_parameters(node, sys.argv if args is None else args)
+            if unknown:
+                raise ValueError('; '.join(unknown))
         except (ParameterException, ValueError) as refusal:
             logger.fatal(f'cannot start: {refusal}')
             raise SystemExit(1) from refusal

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 import weakref
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from typing import Any
 
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
@@ -23,6 +23,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from servo_axis_sim.param_spec import ParamSpec, check_value, field_specs
+from servo_axis_sim.params_file import node_parameters, read_params_file, unknown_parameters
 
 _INTEGER_TO_DOUBLE = {
     Parameter.Type.INTEGER: (Parameter.Type.DOUBLE, float),
@@ -167,7 +168,56 @@ def declare_dataclass_parameters(node: Node, instance: Any, *, prefix: str = '')
         override = node._parameter_overrides.get(full)
         if override is not None:
             node._parameter_overrides[full] = as_declared_type(override, desc.type)
-        node.declare_parameter(full, value, desc)
+        declared = node.declare_parameter(full, value, desc).value
+        # rclpy checks a start-up value against the descriptor's numeric range only; the
+        # spec's choices and lengths are checked here, so that a node refuses at start-up what
+        # its on-set callback would refuse later (e.g. algorithm:=ga).
+        if hasattr(declared, 'tolist'):
+            declared = declared.tolist()
+        reason = check_value(full, param, declared, default)
+        if reason:
+            raise ValueError(reason)
+
+
+def params_files_in(args: Sequence[str]) -> list[str]:
+    """Return the ``--params-file`` paths of the ROS arguments in ``args``, in order."""
+    files, inside = [], False
+    for index, token in enumerate(args):
+        if token == '--ros-args':
+            inside = True
+        elif token == '--':
+            inside = False
+        elif inside and token == '--params-file' and index + 1 < len(args):
+            files.append(args[index + 1])
+    return files
+
+
+def unknown_start_up_parameters(node: Node, args: Sequence[str]) -> list[str]:
+    """
+    Return a reason for every params-file entry of ``node`` that it does not declare.
+
+    The files are read by :mod:`servo_axis_sim.params_file`, the loader the twin and
+    ``xy_tune`` use, with the node's fully qualified name; rclpy's own parameters are allowed.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        The node, after it declared its parameters.
+    args : sequence of str
+        The process's command line (its ``--ros-args`` give the params files).
+
+    Returns
+    -------
+    list of str
+        ``'<file>: <entry>: unknown parameter <name>'``, empty when every key is known.
+
+    """
+    entries = [entry for path in params_files_in(args) for entry in read_params_file(path)]
+    values, sources = node_parameters(entries, node.get_fully_qualified_name())
+    declared = [name for name in values if node.has_parameter(name)]
+    return [f'{sources[name]}: unknown parameter {name} (node '
+            f'{node.get_fully_qualified_name()})'
+            for name in unknown_parameters(values, declared)]
 
 
 def read_dataclass_parameters(node: Node, cls: type, *, prefix: str = '') -> dict[str, Any]:

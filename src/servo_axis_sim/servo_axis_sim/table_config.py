@@ -2,10 +2,12 @@
 Read the table's ROS 2 parameters file into the core dataclasses (no ROS import).
 
 The nodes read ``config/table.yaml`` with ``--ros-args --params-file``; the offline twin reads
-the same file here, so both run the same machine. Node keys used: ``/x/axis_sim`` and
-``/y/axis_sim`` (:class:`~servo_axis_sim.axis_model.AxisParameters`) and ``/trajectory``
-(:class:`~servo_axis_sim.trajectory.CircleTrajectory`), each with ``ros__parameters``; other
-nodes' keys are ignored. Every value is validated through
+the same file here, with the same rules (:mod:`servo_axis_sim.params_file`: exact names,
+``*`` and ``**`` wildcards, later entries override), so both run the same machine. The nodes:
+``<ns>/x/axis_sim`` and ``<ns>/y/axis_sim``
+(:class:`~servo_axis_sim.axis_model.AxisParameters` and the node settings) and
+``<ns>/trajectory`` (:class:`~servo_axis_sim.trajectory.CircleTrajectory` and its publishing
+settings); other nodes' entries are ignored. Every value is validated through
 :func:`servo_axis_sim.param_spec.from_mapping`.
 """
 
@@ -16,17 +18,18 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from servo_axis_sim.axis_model import AxisParameters
+from servo_axis_sim.node_settings import (AXIS_NODES, TRAJECTORY_LIST_PARAMETERS,
+                                          TRAJECTORY_NODE, AxisNodeSettings,
+                                          PublishingSettings)
 from servo_axis_sim.param_spec import field_specs, from_mapping
+from servo_axis_sim.params_file import (ParamsEntry, join_name, matching_entries,
+                                        node_parameters, read_params_file,
+                                        unknown_parameters)
 from servo_axis_sim.trajectory import CircleTrajectory
 
 PACKAGE_NAME = 'servo_axis_sim'
 CONFIG_FILE = Path('config') / 'table.yaml'
-
-AXIS_NODE_ONLY_PARAMETERS = frozenset({'axis', 'use_sim_time'})
-"""Parameters of the axis nodes that are not plant parameters (ignored here)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,13 +91,16 @@ def default_config_path() -> Path:
         f'no {CONFIG_FILE} found; looked at {", ".join(str(p) for p in candidates)}')
 
 
-def _node_parameters(document: Mapping[str, Any], node: str, path: Path) -> dict[str, Any]:
-    entry = document.get(node)
-    if entry is None:
-        raise ValueError(f'{path}: node {node} is missing')
-    if not isinstance(entry, Mapping) or not isinstance(entry.get('ros__parameters'), Mapping):
-        raise ValueError(f'{path}: node {node} has no ros__parameters mapping')
-    return dict(entry['ros__parameters'])
+def _entry_parameters(entries: list[ParamsEntry], node: str, path: Path,
+                      allowed: set[str]) -> dict[str, Any]:
+    """Return the parameters the node ``node`` gets from ``entries``, refusing unknown ones."""
+    if not matching_entries(entries, node):
+        raise ValueError(f'{path}: no entry applies to node {node}')
+    values, sources = node_parameters(entries, node)
+    unknown = unknown_parameters(values, allowed)
+    if unknown:
+        raise ValueError(f'{sources[unknown[0]]}: unknown parameter {unknown[0]} (node {node})')
+    return values
 
 
 def _build(cls: type, values: Mapping[str, Any], path: Path, node: str) -> Any:
@@ -104,14 +110,18 @@ def _build(cls: type, values: Mapping[str, Any], path: Path, node: str) -> Any:
         raise ValueError(f'{path}: node {node}: {error}') from None
 
 
-def load_table_config(path: str | Path | None = None) -> TableConfig:
+def load_table_config(path: str | Path | None = None, namespace: str = '/') -> TableConfig:
     """
-    Read a table parameters file.
+    Read a table parameters file as the table's nodes in ``namespace`` would.
 
     Parameters
     ----------
     path : str or pathlib.Path, optional
         The ROS 2 parameters YAML; :func:`default_config_path` when omitted.
+    namespace : str
+        The namespace of the table's graph: its axis nodes are ``<namespace>/x/axis_sim``
+        and ``<namespace>/y/axis_sim``, its trajectory ``<namespace>/trajectory``; the
+        file's entries apply to them by rcl's rules (:mod:`servo_axis_sim.params_file`).
 
     Returns
     -------
@@ -120,29 +130,28 @@ def load_table_config(path: str | Path | None = None) -> TableConfig:
     Raises
     ------
     ValueError
-        Naming the file, the node and the parameter, for a missing node, an unknown
-        parameter, a value out of its range or of the wrong type, or an axis node whose
-        ``axis`` parameter does not match its name.
+        Naming the file, the node and the parameter, for a node no entry applies to, an
+        unknown parameter, a value out of its range or of the wrong type, or an axis node
+        whose ``axis`` parameter does not match its name.
 
     """
     path = Path(path) if path is not None else default_config_path()
-    try:
-        document = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as error:
-        raise ValueError(f'{path}: not valid YAML: {error}') from None
-    if not isinstance(document, Mapping):
-        raise ValueError(f'{path}: expected a mapping of node names')
+    entries = read_params_file(path)
+    axis_allowed = set(field_specs(AxisParameters)) | set(field_specs(AxisNodeSettings))
     axes = {}
-    for name in ('x', 'y'):
-        node = f'/{name}/axis_sim'
-        values = _node_parameters(document, node, path)
+    for name, relative in AXIS_NODES.items():
+        node = join_name(namespace, relative)
+        values = _entry_parameters(entries, node, path, axis_allowed)
         if values.get('axis', name) != name:
             raise ValueError(f'{path}: node {node}: axis is {values["axis"]!r}, expected '
                              f'{name!r}')
-        plant = {k: v for k, v in values.items() if k not in AXIS_NODE_ONLY_PARAMETERS}
+        plant = {k: v for k, v in values.items() if k in field_specs(AxisParameters)}
         axes[name] = _build(AxisParameters, plant, path, node)
-    values = _node_parameters(document, '/trajectory', path)
+    node = join_name(namespace, TRAJECTORY_NODE)
     circle_fields = field_specs(CircleTrajectory)
+    values = _entry_parameters(entries, node, path,
+                               set(circle_fields) | set(field_specs(PublishingSettings))
+                               | set(TRAJECTORY_LIST_PARAMETERS))
     circle = {k: v for k, v in values.items() if k in circle_fields}
-    trajectory = _build(CircleTrajectory, circle, path, '/trajectory')
+    trajectory = _build(CircleTrajectory, circle, path, node)
     return TableConfig(x=axes['x'], y=axes['y'], trajectory=trajectory)

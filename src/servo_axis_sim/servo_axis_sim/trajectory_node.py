@@ -29,8 +29,6 @@ from __future__ import annotations
 import array
 import collections
 import time
-from dataclasses import dataclass, field
-
 import numpy as np
 from builtin_interfaces.msg import Time
 from interfaces_msgs.msg import AxisFeedback, PathSetpoint
@@ -42,7 +40,8 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from servo_axis_sim.node_runner import spin_node
-from servo_axis_sim.param_spec import field_specs, spec
+from servo_axis_sim.node_settings import PublishingSettings
+from servo_axis_sim.param_spec import field_specs
 from servo_axis_sim.ros_parameters import (check_parameters, declare_dataclass_parameters,
                                            read_dataclass_parameters)
 from servo_axis_sim.trajectory import CircleTrajectory
@@ -64,25 +63,6 @@ MAX_BLOCKS_PER_TICK = 1000
 
 MONITOR_PERIOD = 0.05
 """Period of the timer that starts the run and watches the flow control [s]."""
-
-
-@dataclass(frozen=True)
-class PublishingSettings:
-    """How the setpoint stream is paced; the field names are ROS parameters of the node."""
-
-    real_time_factor: float = field(default=1.0, metadata=spec(
-        'Simulated time per wall-clock time: 1 = 1 kHz in real time, > 1 faster, 0 = as fast '
-        'as the axes answer (flow control)', '-', 0.0, 1000.0))
-    samples_per_message: int = field(default=1, metadata=spec(
-        'Consecutive samples carried by one PathSetpoint message', 'samples', 1, 10000))
-    max_blocks_in_flight: int = field(default=4, metadata=spec(
-        'With real_time_factor 0: most published blocks not yet answered by the slowest axis',
-        'blocks', 1, 1000))
-    flow_control_timeout: float = field(default=2.0, metadata=spec(
-        'With real_time_factor 0: publish the next block anyway (with a warning) after this '
-        'long without any answer', 's', 0.1, 3600.0))
-    publish_clock: bool = field(default=False, metadata=spec(
-        'Publish /clock (rosgraph_msgs/Clock) with the simulated time of the newest sample', ''))
 
 
 def float64_array(values: np.ndarray) -> array.array:

@@ -1,0 +1,203 @@
+"""
+Read ROS 2 parameters files by rcl's rules (no ROS import).
+
+One reader for everything that looks into a params file without being a node: the offline
+twin's table (:mod:`servo_axis_sim.table_config`), the tuner's settings
+(:mod:`ipso_tuner.tuner_config`), ``xy_tune``'s checks before it starts anything, and every
+node executable's start-up check for unknown keys. It gives a node the parameters rcl gives
+it:
+
+* a file is a mapping of node names to ``ros__parameters``; the node name is the path of keys
+  above ``ros__parameters`` joined by ``/`` (``/x/axis_sim:`` and ``x: {axis_sim: ...}`` are
+  the same node), with a leading ``/`` added where it is missing;
+* a name may use the wildcards of ROS 2 remapping: ``*`` matches one token of the node's
+  fully qualified name, ``**`` zero or more (``/**`` every node, ``/**/axis_sim`` every node
+  called ``axis_sim`` in any namespace); other names match the fully qualified name exactly;
+* every entry that matches applies, in the order of the file: a later entry overrides an
+  earlier one parameter by parameter; several files apply in the order given;
+* nested mappings inside ``ros__parameters`` are parameter namespaces: ``bounds: {x: {kpp:
+  [...]}}`` is the parameter ``bounds.x.kpp``.
+
+The rules are those of ``rcl_yaml_param_parser`` and of rclpy's matching of parameter
+overrides to a node (``test/test_params_file.py`` compares them with live nodes).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+PARAMETERS_KEY = 'ros__parameters'
+
+ROS_OWN_PARAMETERS = frozenset({'use_sim_time', 'start_type_description_service'})
+"""Parameters rclpy declares on every node; a params file may set them for any node."""
+
+ROS_OWN_PREFIXES = ('qos_overrides.',)
+"""Parameter name prefixes that rclpy reads itself (QoS overrides of publishers)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ParamsEntry:
+    """
+    One node entry of a parameters file.
+
+    Attributes
+    ----------
+    node : str
+        The node name pattern, e.g. ``/x/axis_sim``, ``/**`` or ``/**/trajectory``.
+    parameters : dict
+        Parameter name (dotted) -> value.
+    source : str
+        The file it comes from (for messages).
+
+    """
+
+    node: str
+    parameters: dict[str, Any]
+    source: str
+
+
+def is_ros_own_parameter(name: str) -> bool:
+    """Return whether rclpy itself declares or reads the parameter ``name``."""
+    return name in ROS_OWN_PARAMETERS or name.startswith(ROS_OWN_PREFIXES)
+
+
+def _flatten(values: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
+    flat: dict[str, Any] = {}
+    for key, value in values.items():
+        if isinstance(value, Mapping):
+            flat.update(_flatten(value, f'{prefix}{key}.'))
+        else:
+            flat[f'{prefix}{key}'] = value
+    return flat
+
+
+def _collect(tree: Mapping[Any, Any], path: list[str], source: str,
+             entries: list[ParamsEntry]) -> None:
+    for key, value in tree.items():
+        if not isinstance(value, Mapping):
+            raise ValueError(f'{source}: {"/".join(path + [str(key)]) or "/"}: expected a '
+                             f'mapping of node names to {PARAMETERS_KEY}')
+        if key == PARAMETERS_KEY:
+            tokens = [token for part in path for token in str(part).split('/') if token]
+            entries.append(ParamsEntry('/' + '/'.join(tokens), _flatten(value), source))
+        else:
+            _collect(value, path + [str(key)], source, entries)
+
+
+def read_params_file(path: str | Path) -> list[ParamsEntry]:
+    """
+    Return the node entries of a parameters file, in the file's order.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The YAML file.
+
+    Returns
+    -------
+    list of ParamsEntry
+
+    Raises
+    ------
+    ValueError
+        For a file that is not YAML or not a parameters file (naming the file).
+    OSError
+        When the file cannot be read.
+
+    """
+    text = Path(path).read_text()
+    try:
+        document = yaml.safe_load(text)
+    except yaml.YAMLError as error:
+        raise ValueError(f'{path}: not valid YAML: {error}') from None
+    if not isinstance(document, Mapping):
+        raise ValueError(f'{path}: expected a mapping of node names')
+    entries: list[ParamsEntry] = []
+    _collect(document, [], str(path), entries)
+    return entries
+
+
+def _match_tokens(pattern: Sequence[str], name: Sequence[str]) -> bool:
+    if not pattern:
+        return not name
+    head, rest = pattern[0], pattern[1:]
+    if head == '**':
+        return any(_match_tokens(rest, name[skip:]) for skip in range(len(name) + 1))
+    if not name:
+        return False
+    return (head == '*' or head == name[0]) and _match_tokens(rest, name[1:])
+
+
+def node_name_matches(pattern: str, fully_qualified_name: str) -> bool:
+    """
+    Return whether a params-file node name applies to a node.
+
+    Parameters
+    ----------
+    pattern : str
+        The entry's node name, with ``*`` / ``**`` wildcards allowed as whole tokens.
+    fully_qualified_name : str
+        The node's namespace and name, e.g. ``/machine1/x/axis_sim``.
+
+    """
+    return _match_tokens([t for t in pattern.split('/') if t],
+                         [t for t in fully_qualified_name.split('/') if t])
+
+
+def node_parameters(entries: Iterable[ParamsEntry], fully_qualified_name: str
+                    ) -> tuple[dict[str, Any], dict[str, str]]:
+    """
+    Return the parameters a node gets from parameter-file entries, and where each came from.
+
+    Parameters
+    ----------
+    entries : iterable of ParamsEntry
+        From :func:`read_params_file`, several files concatenated in their order.
+    fully_qualified_name : str
+        The node's fully qualified name.
+
+    Returns
+    -------
+    values : dict
+        Parameter name -> value, later entries overriding earlier ones.
+    sources : dict
+        Parameter name -> ``'<file>: <entry node name>'`` of the entry that set it.
+
+    """
+    values: dict[str, Any] = {}
+    sources: dict[str, str] = {}
+    for entry in entries:
+        if node_name_matches(entry.node, fully_qualified_name):
+            values.update(entry.parameters)
+            sources.update({name: f'{entry.source}: {entry.node}' for name in entry.parameters})
+    return values, sources
+
+
+def matching_entries(entries: Iterable[ParamsEntry], fully_qualified_name: str
+                     ) -> list[ParamsEntry]:
+    """Return the entries that apply to a node, in order."""
+    return [e for e in entries if node_name_matches(e.node, fully_qualified_name)]
+
+
+def join_name(namespace: str, name: str) -> str:
+    """
+    Return the fully qualified name of ``name`` in ``namespace`` (``name`` may be absolute).
+
+    ``join_name('/machine1', 'x/axis_sim')`` is ``'/machine1/x/axis_sim'``;
+    ``join_name('/machine1', '/x/axis_sim')`` is ``'/x/axis_sim'``.
+    """
+    if name.startswith('/'):
+        return '/' + '/'.join(t for t in name.split('/') if t)
+    return '/' + '/'.join(t for t in f'{namespace}/{name}'.split('/') if t)
+
+
+def unknown_parameters(values: Mapping[str, Any], known: Iterable[str]) -> list[str]:
+    """Return the names in ``values`` that are neither in ``known`` nor rclpy's own, sorted."""
+    allowed = set(known)
+    return sorted(name for name in values
+                  if name not in allowed and not is_ros_own_parameter(name))
