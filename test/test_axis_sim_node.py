@@ -14,7 +14,8 @@ import test_trajectory_node
 from test_trajectory_node import (TABLE_YAML, assert_contiguous_and_exact, make_trajectory,
                                   spin_until)
 
-from ipso_tuner.graph import GRAPH_NODES, ros_arguments
+from ipso_tuner.graph import ros_arguments
+from ipso_tuner.graph_description import graph_nodes
 from servo_axis_sim.axis_model import AxisParameters
 from servo_axis_sim.axis_sim_node import AxisSimNode
 from servo_axis_sim.trajectory import CircleTrajectory
@@ -226,7 +227,7 @@ def test_dropped_and_best_effort_feedback_do_not_stall_the_stream(ros_context, g
 
 def test_starts_with_the_overrides_the_graph_launcher_gives(ros_context, graph):
     _, add = graph
-    (launch,) = [launch for launch in GRAPH_NODES if launch.key == '/x/axis_sim']
+    (launch,) = [launch for launch in graph_nodes() if launch.key == '/x/axis_sim']
     # 'off' would be YAML's false if the launcher did not quote it; 300 is an integer.
     overrides = {'/x/axis_sim': {'feedforward_mode': 'off', 'kpp': 300, 'kvp': 0.05}}
     node = add(AxisSimNode(context=ros_context,

@@ -11,7 +11,6 @@
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>interfaces_msgs</exec_depend>
   <exec_depend>servo_axis_sim</exec_depend>
-  <exec_depend>std_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

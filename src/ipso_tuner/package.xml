@@ -15,12 +15,16 @@
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <!-- rosdep has only a pip key for rosbags (the bag writer and reader) -->
+  <exec_depend>python3-rosbags-pip</exec_depend>
   <!-- Also imported: rosbags (the bag writer and reader). It has no rosdep key, so it is
        installed from PyPI with requirements.txt, not declared here. -->
 
+  <!-- launch/xy_tune.launch.py -->
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

@@ -1,4 +1,6 @@
 """Install the ipso_tuner ament_python package."""
+from glob import glob
+
 from setuptools import find_packages, setup
 
 package_name = 'ipso_tuner'
@@ -10,6 +12,7 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

@@ -1,16 +1,17 @@
 """
 Bring up the whole node graph, in one process or as one OS process per node.
 
-What a launch file would do in a real ROS install: the trajectory, both axis simulators, the
-contour evaluator and the tuner, each given the same ``--ros-args`` (namespace, params file,
-parameter overrides) as ``ros2 run`` would. :class:`InProcessGraph` constructs the node classes
-in one ``Context`` on one executor; :class:`ProcessGraph` starts the installed executables.
+What the launch file ``launch/xy_tune.launch.py`` does in a real ROS install, from the same
+description (:func:`ipso_tuner.graph_description.graph_nodes`): the trajectory, both axis
+simulators, the contour evaluator and the tuner of one table's namespace, each given the same
+``--ros-args`` (namespace, role parameters, remappings, params file, parameter overrides) as
+``ros2 run`` would. :class:`InProcessGraph` constructs the node classes in one ``Context`` on
+one executor; :class:`ProcessGraph` starts the installed executables.
 """
 
 from __future__ import annotations
 
 import ctypes
-import dataclasses
 import gc
 import importlib
 import json
@@ -29,58 +30,11 @@ from rclpy.executors import Executor, SingleThreadedExecutor
 from rclpy.logging import LoggingSeverity
 from rclpy.node import Node
 
+from ipso_tuner.graph_description import TUNER_NODE, NodeLaunch, graph_nodes
+
 PR_SET_PDEATHSIG = 1  # prctl option, <linux/prctl.h>
 MAX_RESPAWNS = 5
 """Restarts of one ``respawn`` node before its exit is an error (no endless crash loop)."""
-
-
-@dataclasses.dataclass(frozen=True)
-class NodeLaunch:
-    """
-    How to start one node of the graph.
-
-    Parameters
-    ----------
-    package, executable : str
-        Where ``ros2 run`` finds it (``install/<package>/lib/<package>/<executable>``).
-    node_class : str
-        ``module:Class`` of the Node subclass, for the in-process graph.
-    key : str
-        The node's full name, e.g. ``/x/axis_sim``; also the key of parameter overrides.
-    namespace : str
-        Namespace the node is started in.
-    arguments : tuple of str
-        Extra ROS arguments (parameters that select the node's role).
-    respawn : bool
-        :class:`ProcessGraph` starts the process again when it exits (a launch file's
-        ``respawn``): the tuner waits for the node and evaluates the candidate again.
-
-    """
-
-    package: str
-    executable: str
-    node_class: str
-    key: str
-    namespace: str = '/'
-    arguments: tuple[str, ...] = ()
-    respawn: bool = False
-
-
-TUNER_KEY = '/ipso_tuner'
-
-GRAPH_NODES = (
-    NodeLaunch('servo_axis_sim', 'trajectory', 'servo_axis_sim.trajectory_node:TrajectoryNode',
-               '/trajectory'),
-    NodeLaunch('servo_axis_sim', 'axis_sim', 'servo_axis_sim.axis_sim_node:AxisSimNode',
-               '/x/axis_sim', '/x', ('-p', "axis:='x'"), respawn=True),
-    NodeLaunch('servo_axis_sim', 'axis_sim', 'servo_axis_sim.axis_sim_node:AxisSimNode',
-               '/y/axis_sim', '/y', ('-p', "axis:='y'"), respawn=True),
-    NodeLaunch('contour_eval', 'contour_evaluator',
-               'contour_eval.contour_evaluator_node:ContourEvaluatorNode', '/contour_evaluator',
-               respawn=True),
-    NodeLaunch('ipso_tuner', 'ipso_tuner', 'ipso_tuner.ipso_tuner_node:IpsoTunerNode',
-               TUNER_KEY),
-)
 
 
 def _format_value(value: Any) -> str:
@@ -107,7 +61,8 @@ def ros_arguments(launch: NodeLaunch, params_file: Path | None,
     params_file : Path or None
         A ROS 2 parameters YAML given to every node.
     overrides : Mapping
-        Node key (e.g. ``'/trajectory'``) -> parameter name -> value, applied after the file.
+        Node key (its fully qualified name, e.g. ``'/trajectory'``) -> parameter name ->
+        value, applied after the file and the node's role parameters.
 
     Returns
     -------
@@ -117,10 +72,11 @@ def ros_arguments(launch: NodeLaunch, params_file: Path | None,
     args = ['--ros-args']
     if launch.namespace != '/':
         args += ['-r', f'__ns:={launch.namespace}']
-    args += list(launch.arguments)
+    for source, target in launch.remappings:
+        args += ['-r', f'{source}:={target}']
     if params_file is not None:
         args += ['--params-file', str(params_file)]
-    for name, value in overrides.get(launch.key, {}).items():
+    for name, value in (*launch.parameters, *overrides.get(launch.key, {}).items()):
         args += ['-p', f'{name}:={_format_value(value)}']
     return args
 
@@ -140,23 +96,25 @@ class InProcessGraph:
     quiet : bool
         Log only warnings and errors of every node but the tuner (whose one line per
         generation is the run's progress): in one process they all share the console.
+    namespace : str
+        The table's namespace.
 
     """
 
     def __init__(self, params_file: Path | None, overrides: Mapping[str, Mapping[str, Any]],
                  *, executor_class: type[Executor] = SingleThreadedExecutor,
-                 quiet: bool = False) -> None:
+                 quiet: bool = False, namespace: str = '/') -> None:
         self.context = Context()
         rclpy.init(context=self.context)
         self.executor = executor_class(context=self.context)
         self.nodes: list[Node] = []
         try:
-            for launch in GRAPH_NODES:
+            for launch in graph_nodes(namespace):
                 module_name, class_name = launch.node_class.split(':')
                 node_class = getattr(importlib.import_module(module_name), class_name)
                 node = node_class(context=self.context,
                                   cli_args=ros_arguments(launch, params_file, overrides))
-                if quiet and launch.key != TUNER_KEY:
+                if quiet and launch.name != TUNER_NODE:
                     node.get_logger().set_level(LoggingSeverity.WARN)
                 self.nodes.append(node)
                 self.executor.add_node(node)
@@ -232,11 +190,13 @@ class ProcessGraph:
         The colcon install directory (``install/``).
     log_dir : Path
         Each node's stdout/stderr goes to ``<log_dir>/<node>.log``.
+    namespace : str
+        The table's namespace.
 
     """
 
     def __init__(self, params_file: Path | None, overrides: Mapping[str, Mapping[str, Any]],
-                 *, install_base: Path, log_dir: Path) -> None:
+                 *, install_base: Path, log_dir: Path, namespace: str = '/') -> None:
         self.processes: dict[str, subprocess.Popen] = {}
         self.respawns: dict[str, int] = {}
         self._launches: dict[str, tuple] = {}
@@ -246,7 +206,7 @@ class ProcessGraph:
         rclpy.init(context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         try:
-            for launch in GRAPH_NODES:
+            for launch in graph_nodes(namespace):
                 self.start(launch, params_file, overrides, install_base, log_dir)
         except BaseException:
             self.shutdown()

@@ -1,0 +1,147 @@
+"""
+The node graph of one table, described once (no ROS import).
+
+Both ways of bringing a table's graph up derive from :func:`graph_nodes`: ``xy_tune``'s
+:class:`~ipso_tuner.graph.InProcessGraph` and :class:`~ipso_tuner.graph.ProcessGraph` (through
+:func:`ipso_tuner.graph.ros_arguments`) and the launch file ``launch/xy_tune.launch.py`` of a
+real ROS 2 install (through :func:`launch_parameters`). Every name the nodes use is relative,
+so one namespace moves a whole table: the trajectory, the evaluator and the tuner run in the
+table's namespace, the axis nodes in its ``x`` and ``y`` sub-namespaces, each subscribing to
+the table's ``path_setpoint`` through a remapping.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from typing import Any
+
+from servo_axis_sim.node_settings import AXIS_NODES, TRAJECTORY_NODE
+from servo_axis_sim.params_file import join_name
+
+SETPOINT_TOPIC = 'path_setpoint'
+"""The trajectory's setpoint stream, relative to the table's namespace."""
+
+EVALUATOR_NODE = 'contour_evaluator'
+TUNER_NODE = 'ipso_tuner'
+
+
+@dataclasses.dataclass(frozen=True)
+class NodeLaunch:
+    """
+    How to start one node of a table's graph.
+
+    Attributes
+    ----------
+    package, executable : str
+        Where ``ros2 run`` finds it (``install/<package>/lib/<package>/<executable>``).
+    node_class : str
+        ``module:Class`` of the Node subclass, for the in-process graph.
+    name : str
+        The node's name.
+    namespace : str
+        The node's (absolute) namespace.
+    parameters : tuple of (str, object)
+        Parameters that give the node its role in the graph (e.g. ``axis: 'x'``).
+    remappings : tuple of (str, str)
+        Topic remappings ``from -> to``.
+    respawn : bool
+        Started again when it exits (a launch file's ``respawn``): the tuner waits for the
+        node and evaluates the candidate again.
+
+    """
+
+    package: str
+    executable: str
+    node_class: str
+    name: str
+    namespace: str
+    parameters: tuple[tuple[str, Any], ...] = ()
+    remappings: tuple[tuple[str, str], ...] = ()
+    respawn: bool = False
+
+    @property
+    def key(self) -> str:
+        """The node's fully qualified name, e.g. ``/machine1/x/axis_sim``."""
+        return join_name(self.namespace, self.name)
+
+
+def graph_nodes(namespace: str = '/') -> tuple[NodeLaunch, ...]:
+    """
+    Return the nodes of the table whose graph runs in ``namespace``, in start-up order.
+
+    Parameters
+    ----------
+    namespace : str
+        The table's namespace, e.g. ``/`` or ``/machine1``.
+
+    Returns
+    -------
+    tuple of NodeLaunch
+        Trajectory, X and Y axis, evaluator, tuner.
+
+    """
+    table = join_name(namespace, '')
+    setpoint = ((SETPOINT_TOPIC, join_name(table, SETPOINT_TOPIC)),)
+    axes = tuple(
+        NodeLaunch('servo_axis_sim', 'axis_sim', 'servo_axis_sim.axis_sim_node:AxisSimNode',
+                   relative.rsplit('/', 1)[1], join_name(table, relative.rsplit('/', 1)[0]),
+                   (('axis', axis),), setpoint, respawn=True)
+        for axis, relative in AXIS_NODES.items())
+    return (
+        NodeLaunch('servo_axis_sim', 'trajectory',
+                   'servo_axis_sim.trajectory_node:TrajectoryNode', TRAJECTORY_NODE, table),
+        *axes,
+        NodeLaunch('contour_eval', 'contour_evaluator',
+                   'contour_eval.contour_evaluator_node:ContourEvaluatorNode', EVALUATOR_NODE,
+                   table, respawn=True),
+        NodeLaunch('ipso_tuner', 'ipso_tuner', 'ipso_tuner.ipso_tuner_node:IpsoTunerNode',
+                   TUNER_NODE, table),
+    )
+
+
+LAUNCH_ARGUMENTS = {
+    'namespace': ('/', 'Namespace of the table\'s graph (one table per namespace)'),
+    'params_file': ('', 'ROS 2 parameters file of the table (default: the installed '
+                        'config/table.yaml of servo_axis_sim)'),
+    'real_time_factor': ('1.0', 'Simulated time per wall-clock time of the trajectory; 0 = as '
+                                'fast as the axes answer'),
+    'samples_per_message': ('1', 'Samples per PathSetpoint message'),
+    'use_sim_time': ('false', 'Every node uses /clock (set the trajectory\'s publish_clock)'),
+    'autostart': ('false', 'The tuner starts one tuning with its parameters once it is up'),
+}
+"""The launch file's arguments: name -> (default, description)."""
+
+
+def launch_parameters(node: NodeLaunch, arguments: Mapping[str, str]) -> dict[str, Any]:
+    """
+    Return the parameters the launch file gives ``node`` besides the params file.
+
+    Parameters
+    ----------
+    node : NodeLaunch
+        One node of :func:`graph_nodes`.
+    arguments : mapping of str to str
+        The launch arguments' values (:data:`LAUNCH_ARGUMENTS`), as text.
+
+    Returns
+    -------
+    dict
+        Parameter name -> value: the node's role parameters, ``use_sim_time``, and the
+        trajectory's pacing or the tuner's ``autostart``.
+
+    """
+    parameters: dict[str, Any] = dict(node.parameters)
+    parameters['use_sim_time'] = _boolean(arguments['use_sim_time'])
+    if node.name == TRAJECTORY_NODE:
+        parameters['real_time_factor'] = float(arguments['real_time_factor'])
+        parameters['samples_per_message'] = int(arguments['samples_per_message'])
+    if node.name == TUNER_NODE:
+        parameters['autostart'] = _boolean(arguments['autostart'])
+    return parameters
+
+
+def _boolean(text: str) -> bool:
+    if text.lower() not in ('true', 'false'):
+        raise ValueError(f'expected true or false, got {text!r}')
+    return text.lower() == 'true'
