@@ -8,6 +8,10 @@ import pytest
 from interfaces_msgs.action import Tune
 from ipso_tuner.run_log import GAIN_NAMES
 
+AXIS_SETPOINT_REMAP = ['--ros-args', '-r', 'path_setpoint:=/path_setpoint']
+"""What the graph gives an axis node of a root-namespace table: its relative ``path_setpoint``
+is the table's ``/path_setpoint`` (ipso_tuner.graph_description)."""
+
 SPIN_DEADLINE_S = 300.0
 """Bounds every spin loop, so a broken graph fails the test instead of hanging it [s].
 

@@ -10,6 +10,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from std_srvs.srv import Trigger
+from graph_client import AXIS_SETPOINT_REMAP
 import test_trajectory_node
 from test_trajectory_node import (TABLE_YAML, assert_contiguous_and_exact, make_trajectory,
                                   spin_until)
@@ -51,7 +52,7 @@ def make_axis(ros_context, axis: str, **parameters) -> AxisSimNode:
     overrides = [Parameter('axis', value=axis)]
     overrides += [Parameter(name, value=value) for name, value in parameters.items()]
     return AxisSimNode(context=ros_context, namespace=f'/{axis}',
-                       parameter_overrides=overrides)
+                       cli_args=AXIS_SETPOINT_REMAP, parameter_overrides=overrides)
 
 
 def assert_feedback_answers_every_sample(feedback: list[AxisFeedback], axis: str,

@@ -10,17 +10,20 @@ rclpy = pytest.importorskip('rclpy')
 interfaces = pytest.importorskip('interfaces_msgs.msg')
 
 from ament_index_python.packages import get_package_share_directory  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.qos import QoSProfile  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from rosbags.rosbag2 import Reader  # noqa: E402
 import yaml  # noqa: E402
 
 from ipso_tuner.bag_recorder import BagRecorder, read_bag, RECORDED_TOPICS  # noqa: E402
 
 MESSAGES_PER_TOPIC = 3
-# The graph's topics under a test prefix: a graph left running in the same domain cannot leak in.
-TEST_PREFIX = '/bag_recorder_test'
-TOPICS = {TEST_PREFIX + topic: msgtype for topic, msgtype in RECORDED_TOPICS.items()}
+# The recorder and the publishers in a test namespace, as a table's graph: a graph left
+# running in the same domain cannot leak in, and the relative names resolve in it.
+TEST_NAMESPACE = '/bag_recorder_test'
+TOPICS = {f'{TEST_NAMESPACE}/{topic}': msgtype for topic, msgtype in RECORDED_TOPICS.items()}
+"""The fully qualified names the bag holds."""
 # Bounds the spin loops so a broken graph fails the test instead of hanging it.
 MAX_SPINS = 500
 
@@ -31,7 +34,7 @@ def _gains(offset: float) -> 'interfaces.AxisGains':
 
 def _make_message(topic: str, index: int):
     """Return message ``index`` of ``topic`` with distinct, non-default field values."""
-    topic = topic.removeprefix(TEST_PREFIX)
+    topic = topic.removeprefix(TEST_NAMESPACE)
     samples = np.linspace(0.0, 1.0, 4) + index
     if topic == '/path_setpoint':
         msg = interfaces.PathSetpoint(first_seq=4 * index, sample_period=0.001, radius=10.0,
@@ -61,6 +64,10 @@ def _make_message(topic: str, index: int):
                                        worst_contour_angle=1.0, follow_error_max_x=0.04,
                                        follow_error_max_y=0.05, follow_error_rms_x=0.02,
                                        follow_error_rms_y=0.03)
+    elif topic == '/diagnostics':
+        msg = DiagnosticArray(status=[DiagnosticStatus(
+            level=DiagnosticStatus.WARN, name='/x/axis_sim', message=f'report {index}',
+            hardware_id='x axis', values=[KeyValue(key='tripped', value='False')])])
     else:
         msg = interfaces.EvaluationRecord(generation=1, particle=index, evaluation=index + 1,
                                           gains_x=_gains(index), gains_y=_gains(index),
@@ -74,12 +81,24 @@ def _make_message(topic: str, index: int):
     return msg
 
 
+def _message_type(msgtype: str) -> type:
+    package, _, name = msgtype.split('/')
+    return getattr(__import__(f'{package}.msg', fromlist=[name]), name)
+
+
 def _assert_same(published, recorded, where: str) -> None:
     """Compare an rclpy message with its rosbags dataclass field by field."""
     for name in published.get_fields_and_field_types():
         expected, actual = getattr(published, name), getattr(recorded, name)
         if hasattr(expected, 'get_fields_and_field_types'):
             _assert_same(expected, actual, f'{where}.{name}')
+        elif isinstance(expected, list) and expected and hasattr(
+                expected[0], 'get_fields_and_field_types'):
+            assert len(actual) == len(expected), f'{where}.{name}'
+            for index, (item, back) in enumerate(zip(expected, actual)):
+                _assert_same(item, back, f'{where}.{name}[{index}]')
+        elif isinstance(expected, bytes):  # an rclpy byte field is an int in rosbags
+            assert ord(expected) == actual, f'{where}.{name}'
         elif isinstance(expected, float) and np.isnan(expected):
             assert np.isnan(actual), f'{where}.{name}'
         elif isinstance(expected, (str, int, float, bool)):
@@ -92,21 +111,31 @@ def _assert_same(published, recorded, where: str) -> None:
 def test_recorder_writes_every_message_of_every_topic(ros_context, tmp_path: Path) -> None:
     bag_dir = tmp_path / 'bag'
     executor = SingleThreadedExecutor(context=ros_context)
-    node = rclpy.create_node('bag_recorder_test', context=ros_context)
-    publisher_node = rclpy.create_node('bag_publisher_test', context=ros_context)
+    node = rclpy.create_node('bag_recorder_test', namespace=TEST_NAMESPACE, context=ros_context)
+    publisher_node = rclpy.create_node('bag_publisher_test', namespace=TEST_NAMESPACE,
+                                       context=ros_context)
     recorder = None
     try:
         executor.add_node(node)
         executor.add_node(publisher_node)
-        recorder = BagRecorder(node, bag_dir, TOPICS)
+        recorder = BagRecorder(node, bag_dir)
+        # The X axis publishes best effort: the recorder subscribes best effort to it, as
+        # rosbag2 adapts its request to what a topic's publishers offer.
         publishers = {
             topic: publisher_node.create_publisher(
-                getattr(interfaces, msgtype.rsplit('/', 1)[1]), topic, QoSProfile(depth=1000))
+                _message_type(msgtype), topic, QoSProfile(
+                    depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT
+                    if topic.endswith('/x/axis_feedback') else ReliabilityPolicy.RELIABLE))
             for topic, msgtype in TOPICS.items()}
         for _ in range(MAX_SPINS):
             if all(p.get_subscription_count() > 0 for p in publishers.values()):
                 break
             executor.spin_once(timeout_sec=0.01)
+        assert set(recorder.subscribed) == set(TOPICS)
+        for topic, qos in recorder.subscribed.items():
+            assert qos.reliability == (ReliabilityPolicy.BEST_EFFORT
+                                       if topic.endswith('/x/axis_feedback')
+                                       else ReliabilityPolicy.RELIABLE), topic
         sent = {topic: [_make_message(topic, i) for i in range(MESSAGES_PER_TOPIC)]
                 for topic in TOPICS}
         for topic, messages in sent.items():
@@ -135,13 +164,13 @@ def test_recorder_writes_every_message_of_every_topic(ros_context, tmp_path: Pat
         assert info['version'] == 9
         assert info['message_count'] == MESSAGES_PER_TOPIC * len(TOPICS)
         assert (bag_dir / info['relative_file_paths'][0]).suffix == '.mcap'
-        share = Path(get_package_share_directory('interfaces_msgs')) / 'msg'
         for entry in info['topics_with_message_count']:
             topic_info = entry['topic_metadata']
             assert topic_info['type'] == TOPICS[topic_info['name']]
             assert topic_info['serialization_format'] == 'cdr'
-            description = json.loads(
-                (share / (topic_info['type'].rsplit('/', 1)[1] + '.json')).read_text())
+            package, _, name = topic_info['type'].split('/')
+            share = Path(get_package_share_directory(package)) / 'msg'
+            description = json.loads((share / (name + '.json')).read_text())
             assert topic_info['type_description_hash'] == description['type_hashes'][0][
                 'hash_string']
             live_hash = publisher_node.get_publishers_info_by_topic(
@@ -150,7 +179,8 @@ def test_recorder_writes_every_message_of_every_topic(ros_context, tmp_path: Pat
                 f'RIHS{live_hash.version:02d}_{live_hash.value.hex()}')
             offered = topic_info['offered_qos_profiles']
             assert len(offered) == 1
-            assert offered[0]['reliability'] == 'reliable'
+            assert offered[0]['reliability'] == (
+                'best_effort' if topic_info['name'].endswith('/x/axis_feedback') else 'reliable')
             assert offered[0]['durability'] == 'volatile'
 
         with Reader(bag_dir) as reader:
@@ -159,7 +189,9 @@ def test_recorder_writes_every_message_of_every_topic(ros_context, tmp_path: Pat
                 definition = connection.msgdef.data
                 assert 'std_msgs/Header header' in definition
                 assert 'MSG: std_msgs/Header' in definition
-                if connection.msgtype != 'interfaces_msgs/msg/PathSetpoint':
+                if connection.msgtype == 'diagnostic_msgs/msg/DiagnosticArray':
+                    assert 'MSG: diagnostic_msgs/KeyValue' in definition
+                elif connection.msgtype != 'interfaces_msgs/msg/PathSetpoint':
                     assert 'MSG: interfaces_msgs/AxisGains' in definition
     finally:
         if recorder is not None:

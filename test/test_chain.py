@@ -10,6 +10,7 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
 from contour_eval.contour_evaluator_node import ContourEvaluatorNode  # noqa: E402
+from graph_client import AXIS_SETPOINT_REMAP  # noqa: E402
 from servo_axis_sim.axis_sim_node import AxisSimNode  # noqa: E402
 from servo_axis_sim.trajectory import CircleTrajectory  # noqa: E402
 from servo_axis_sim.trajectory_node import DATA_QOS, TrajectoryNode  # noqa: E402
@@ -30,9 +31,10 @@ def test_chain_gives_one_valid_result_per_period_with_the_axis_gains(ros_context
     try:
         nodes.append(ContourEvaluatorNode(context=ros_context))
         for axis, (kpp, kvp, kvi) in GAINS.items():
-            nodes.append(AxisSimNode(context=ros_context, namespace=axis, parameter_overrides=[
-                Parameter('axis', value=axis), Parameter('kpp', value=kpp),
-                Parameter('kvp', value=kvp), Parameter('kvi', value=kvi)]))
+            overrides = [Parameter('axis', value=axis), Parameter('kpp', value=kpp),
+                         Parameter('kvp', value=kvp), Parameter('kvi', value=kvi)]
+            nodes.append(AxisSimNode(context=ros_context, namespace=axis,
+                                     cli_args=AXIS_SETPOINT_REMAP, parameter_overrides=overrides))
         listener = rclpy.create_node('chain_test_listener', context=ros_context)
         nodes.append(listener)
         results = []

@@ -11,6 +11,7 @@ pytest.importorskip('interfaces_msgs.msg')
 from interfaces_msgs.action import Tune  # noqa: E402
 from interfaces_msgs.msg import AxisGains, ContourResult, EvaluationRecord  # noqa: E402
 from interfaces_msgs.srv import RequestWindow  # noqa: E402
+from rcl_interfaces.msg import SetParametersResult  # noqa: E402
 from rclpy.action import ActionClient, GoalResponse  # noqa: E402
 from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
@@ -22,7 +23,7 @@ from ipso_tuner.ipso_tuner_node import (  # noqa: E402
     GOAL_START_TIMEOUT_S, IpsoTunerNode, result_answers, tune_goal_refusal)
 from ipso_tuner.run_log import GAIN_NAMES  # noqa: E402
 from ipso_tuner.tuner_config import TunerSettings  # noqa: E402
-from graph_client import closing_each, SpinningClient  # noqa: E402
+from graph_client import AXIS_SETPOINT_REMAP, closing_each, SpinningClient  # noqa: E402
 from servo_axis_sim.axis_sim_node import AxisSimNode  # noqa: E402
 from servo_axis_sim.trajectory_node import DATA_QOS, TrajectoryNode  # noqa: E402
 
@@ -31,13 +32,30 @@ CIRCLE = {'radius': 2.0, 'feed': 2400.0, 'lead_in_time': 0.1}
 INITIAL = {'x': (460.0, 0.03, 0.6), 'y': (460.0, 0.04, 0.56)}
 WHOLE_GRAPH = ('evaluator', 'axes', 'trajectory')
 STALE_FITNESS = 99.0
-"""Fitness of the stand-in evaluator's stale results: an evaluation must never show it."""
-FRESH_FITNESS = 1.0
-"""Fitness of the stand-in evaluator's results with the requested gains."""
+"""Fitness (and every error) of the stand-in evaluator's stale results: never recorded."""
+
+
+def fresh_metrics(gains_x, gains_y):
+    """
+    Return the stand-in evaluator's metrics for a window with these gains [mm].
+
+    Each metric is a different function of the gains, ranking the candidates differently
+    (the contour error in the opposite order of the fitness), so a tuner that records or tells
+    one metric in place of another, or picks the best by the wrong one, is caught.
+    """
+    return {'fitness': 1.0 + gains_x.kpp / 1000.0,
+            'contour_error_max': 2.0 + (1000.0 - gains_x.kpp) / 1000.0,
+            'table_fitness': 4.0 + gains_y.kvi,
+            'table_contour_error_max': 6.0 + gains_y.kvp}
 
 
 def _gains_message(triple):
     return AxisGains(**dict(zip(GAIN_NAMES, map(float, triple))))
+
+
+def _gains_messages(gains):
+    """Return ``{axis: {gain: value}}`` as the (x, y) AxisGains messages."""
+    return tuple(AxisGains(**gains[axis]) for axis in ('x', 'y'))
 
 
 class StandInEvaluator(Node):
@@ -46,9 +64,9 @@ class StandInEvaluator(Node):
 
     Every window request is accepted as window 1 (its ids started again). With ``answer``
     true, a stale result of window 1 (other gains) is published before the request is answered,
-    and after it another stale one and then the result with the requested gains; with
-    ``answer`` false no requested window ever gets a result. A periodic result tells the tuner
-    the table is on the circle.
+    and after it another stale one and then the result with the requested gains, whose metrics
+    are :func:`fresh_metrics` of them; with ``answer`` false no requested window ever gets a
+    result. A periodic result tells the tuner the table is on the circle.
     """
 
     def __init__(self, context, answer):
@@ -60,17 +78,19 @@ class StandInEvaluator(Node):
         self.create_service(RequestWindow, '~/request_window', self._on_request)
         self.create_timer(0.02, self._publish_queued)
 
-    def _result(self, gains_x, gains_y, fitness):
+    def _result(self, gains_x, gains_y, stale=False):
+        metrics = dict.fromkeys(fresh_metrics(gains_x, gains_y), STALE_FITNESS) if stale \
+            else fresh_metrics(gains_x, gains_y)
         return ContourResult(window_id=1, valid=True, gains_x=gains_x, gains_y=gains_y,
-                             gains_constant=True, fitness=fitness, contour_error_max=fitness)
+                             gains_constant=True, **metrics)
 
     def _on_request(self, request, response):
         self.requests.append(request)
         if self.answer:
             other = _gains_message((1.0, 2.0, 3.0))
-            self._publisher.publish(self._result(other, other, STALE_FITNESS))
-            self._queued += [self._result(other, request.gains_y, STALE_FITNESS),
-                             self._result(request.gains_x, request.gains_y, FRESH_FITNESS)]
+            self._publisher.publish(self._result(other, other, stale=True))
+            self._queued += [self._result(other, request.gains_y, stale=True),
+                             self._result(request.gains_x, request.gains_y)]
         response.accepted, response.window_id = True, 1
         return response
 
@@ -103,7 +123,8 @@ class Graph(SpinningClient):
         if 'axes' in parts:
             for axis, gains in INITIAL.items():
                 self.nodes.append(AxisSimNode(
-                    context=context, namespace=axis, parameter_overrides=[
+                    context=context, namespace=axis, cli_args=AXIS_SETPOINT_REMAP,
+                    parameter_overrides=[
                         Parameter('axis', value=axis),
                         *(Parameter(name, value=value) for name, value in zip(GAIN_NAMES,
                                                                               gains))]))
@@ -183,7 +204,12 @@ def test_a_short_tuning_records_everything_and_leaves_the_best_gains(graph, tmp_
     assert [f.evaluations_done for f in g.feedback] == list(range(1, total + 1))
     assert _gains_tuple(result.initial_gains_x) == INITIAL['x']
     assert math.isfinite(result.initial_fitness)
-    assert result.best_fitness <= result.initial_fitness
+    assert result.initial_fitness == lines[0]['fitness_mm']
+    # The best of every feasible evaluation, the initial one included, with its gains.
+    best = min((line for line in lines if line['status'] == 'ok'),
+               key=lambda line: line['fitness_mm'])
+    assert result.best_fitness == best['fitness_mm']
+    assert _gains_messages(best['gains']) == (result.best_gains_x, result.best_gains_y)
     assert g.axis_gains() == {'x': _gains_tuple(result.best_gains_x),
                               'y': _gains_tuple(result.best_gains_y)}
     document = json.loads((tmp_path / 'result.json').read_text())
@@ -359,6 +385,11 @@ def test_goals_beyond_the_parameter_ranges_are_refused_with_a_reason(graph):
     assert not g.tuner.tuning
 
 
+def _lines(tmp_path):
+    return [json.loads(line) for line in
+            (tmp_path / 'evaluations.jsonl').read_text().splitlines()]
+
+
 @pytest.mark.graph
 def test_stale_results_of_a_respawned_evaluator_are_never_taken(graph, tmp_path):
     # Every request is window 1 and stale window-1 results with other gains come before the
@@ -367,11 +398,95 @@ def test_stale_results_of_a_respawned_evaluator_are_never_taken(graph, tmp_path)
     handle = g.send_goal(generations=1, particles=3, seed=2)
     result = g.call(handle.get_result_async()).result
     assert result.outcome == Tune.Result.OUTCOME_SUCCEEDED, result.message
-    lines = [json.loads(line) for line in
-             (tmp_path / 'evaluations.jsonl').read_text().splitlines()]
+    lines = _lines(tmp_path)
     assert len(lines) == 4 == len(g.evaluator.requests)
     assert [line['status'] for line in lines] == ['ok'] * 4
-    assert [line['fitness_mm'] for line in lines] == [FRESH_FITNESS] * 4
+    assert [line['fitness_mm'] for line in lines] == [
+        fresh_metrics(*_gains_messages(line['gains']))['fitness'] for line in lines]
+    assert STALE_FITNESS not in [line['contour_error_max_mm'] for line in lines]
+
+
+@pytest.mark.graph
+@pytest.mark.parametrize('objective', ['feedback', 'table'])
+def test_the_fitness_is_the_objectives_and_the_contour_error_is_recorded_beside_it(
+        graph, tmp_path, objective):
+    # The stand-in's fitness, contour error and table fitness all differ and rank the
+    # candidates differently: each record must carry each one in its own field.
+    g = graph(parts=('answering stand-in evaluator', 'axes'), objective=objective)
+    handle = g.send_goal(generations=2, particles=3, seed=5)
+    result = g.call(handle.get_result_async()).result
+    assert result.outcome == Tune.Result.OUTCOME_SUCCEEDED, result.message
+    lines = _lines(tmp_path)
+    assert [line['status'] for line in lines] == ['ok'] * 7
+    fitness_key = 'fitness' if objective == 'feedback' else 'table_fitness'
+    expected = [fresh_metrics(*_gains_messages(line['gains'])) for line in lines]
+    assert [line['fitness_mm'] for line in lines] == [m[fitness_key] for m in expected]
+    if objective == 'feedback':
+        assert [line['contour_error_max_mm'] for line in lines] == \
+            [m['contour_error_max'] for m in expected]
+    g.spin_until(lambda: len(g.records) == 7)
+    assert [(r.fitness, r.contour_error_max) for r in g.records] == \
+        [(line['fitness_mm'], line['contour_error_max_mm']) for line in lines]
+    assert [f.last_fitness for f in g.feedback] == [line['fitness_mm'] for line in lines]
+    # The best is the lowest fitness of the objective, not of any other metric.
+    best = min(lines, key=lambda line: line['fitness_mm'])
+    assert result.best_fitness == best['fitness_mm']
+    assert _gains_messages(best['gains']) == (result.best_gains_x, result.best_gains_y)
+    assert [f.best_fitness for f in g.feedback] == [
+        min(line['fitness_mm'] for line in lines[:count]) for count in range(1, 8)]
+    document = json.loads((tmp_path / 'result.json').read_text())
+    assert document['best']['evaluation'] == best['evaluation']
+    assert [[p['fitness_mm'] for p in h['particles']] for h in document['history']] == \
+        [[line['fitness_mm'] for line in lines[1:4]], [line['fitness_mm'] for line in lines[4:]]]
+
+
+@pytest.mark.graph
+def test_an_axis_that_refuses_the_gains_makes_the_candidate_infeasible_and_the_tuning_goes_on(
+        graph, tmp_path):
+    # The y axis node refuses kpp above 470 1/s (a stricter check than its range, as a real
+    # drive might have): the tuner's search box reaches 500.
+    g = graph()
+    (y_axis,) = [node for node in g.nodes
+                 if isinstance(node, AxisSimNode) and node.get_namespace() == '/y']
+    refusal = 'kpp above 470 1/s is refused by this test axis'
+
+    def refuse_high_kpp(parameters):
+        if any(p.name == 'kpp' and p.value > 470.0 for p in parameters):
+            return SetParametersResult(successful=False, reason=refusal)
+        return SetParametersResult(successful=True)
+    y_axis.add_on_set_parameters_callback(refuse_high_kpp)
+    assert all(r.successful for r in g.set_tuner_parameters(**{'bounds.y.kpp': [400.0, 500.0]}))
+    handle = g.send_goal(generations=2, particles=3, seed=0)
+    result = g.call(handle.get_result_async()).result
+    assert result.outcome == Tune.Result.OUTCOME_SUCCEEDED, result.message
+    assert result.evaluations == 7
+    lines = _lines(tmp_path)
+    refused = [line for line in lines if line['gains']['y']['kpp'] > 470.0]
+    accepted = [line for line in lines if line['gains']['y']['kpp'] <= 470.0]
+    # Seed 0 draws y kpp 401.7, 493.5 and 417.6 in generation 1: both kinds are there.
+    assert refused and len(accepted) >= 3, 'the test proves nothing'
+    for line in refused:
+        assert line['status'] == 'infeasible', line
+        assert line['reason'] == f'/y/axis_sim refused the gains: {refusal}', line
+        # Refused before any window was requested: nothing was measured.
+        assert line['window_id'] == 0 and line['fitness_mm'] is None, line
+    # After a refusal the last safe gains are restored on both axes: the next candidate
+    # is measured as usual.
+    assert all(line['status'] == 'ok' and line['fitness_mm'] is not None
+               for line in accepted), accepted
+    g.spin_until(lambda: len(g.records) == 7)
+    by_evaluation = {r.evaluation: r for r in g.records}
+    for line in refused:
+        record = by_evaluation[line['evaluation']]
+        assert record.status == EvaluationRecord.STATUS_INFEASIBLE
+        assert record.reason == line['reason'] and math.isnan(record.fitness)
+    assert result.best_fitness == min(line['fitness_mm'] for line in accepted)
+    assert result.best_gains_y.kpp <= 470.0
+    assert g.axis_gains() == {'x': _gains_tuple(result.best_gains_x),
+                              'y': _gains_tuple(result.best_gains_y)}
+    document = json.loads((tmp_path / 'result.json').read_text())
+    assert [p['status'] for h in document['history'] for p in h['particles']] == \
+        [line['status'] for line in lines[1:]]
 
 
 @pytest.mark.graph

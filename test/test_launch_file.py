@@ -100,7 +100,8 @@ def test_the_launch_file_starts_the_process_graph(launch_module, namespace, tmp_
     assert tuner['autostart'] is True
     for axis_node in nodes[1:3]:
         assert axis_node.kwargs['remappings'] == [
-            ('path_setpoint', f'{namespace.rstrip("/")}/path_setpoint')]
+            (topic, f'{namespace.rstrip("/")}/{topic}')
+            for topic in ('path_setpoint', 'diagnostics')]
 
 
 def test_the_launch_file_is_installed():

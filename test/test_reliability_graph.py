@@ -121,10 +121,12 @@ def test_unstable_candidates_are_infeasible_the_axis_recovers_and_the_tuning_goe
         if 'tripped' in before['reason'] and after['gains']['x']['kpp'] < 600.0:
             assert after['status'] == 'ok', after
     document = json.loads((tmp_path / 'result.json').read_text())
+    best = min((line for line in lines if line['status'] == 'ok'),
+               key=lambda line: line['fitness_mm'])
+    assert document['best']['fitness_mm'] == best['fitness_mm']
+    assert document['final'] == {'source': 'initial' if best['generation'] == 0 else 'best',
+                                 'gains': best['gains']}
     assert document['final']['gains'] == g.axis_gains()
-    assert document['final']['source'] in ('best', 'initial')
-    assert document['best']['fitness_mm'] == min(
-        line['fitness_mm'] for line in lines if line['status'] == 'ok')
     g.spin_until(lambda: g.status.get('x') is not None)
     assert g.status['x'] == AxisFeedback.STATUS_OK
 
@@ -180,6 +182,6 @@ def test_cancel_with_restore_best_leaves_the_best_gains_so_far_and_says_so(
     assert document['outcome'] == 'canceled'
     assert document['final']['gains'] == best['gains'] == g.axis_gains()
     assert document['final']['source'] == ('initial' if best['generation'] == 0 else 'best')
-    # Never an untested candidate: the gains left were evaluated ok (or are the initial ones).
-    assert g.axis_gains() in [line['gains'] for line in lines if line['status'] == 'ok'] + \
-        [initial]
+    # Never an untested candidate: the gains left were evaluated ok (the assertion above, the
+    # best is an ok evaluation) and, unless the best is the initial evaluation, changed.
+    assert (g.axis_gains() == initial) == (best['generation'] == 0)

@@ -248,7 +248,9 @@ def test_online_tuner_killed_mid_generation_resumes_and_records_every_evaluation
     assert [h['generation'] for h in result['history']] == list(range(1, generations + 1))
     asked, recorded = _replay(out, small_circle)
     np.testing.assert_array_equal(asked, recorded)
-    assert result['final']['source'] in ('best', 'initial')
+    best = min((r for r in records if r['status'] == 'ok'), key=lambda r: r['fitness_mm'])
+    assert result['final'] == {'source': 'initial' if best['generation'] == 0 else 'best',
+                               'gains': best['gains']}
 
 
 def test_offline_resume_with_measurement_noise_gives_exactly_the_uninterrupted_result(

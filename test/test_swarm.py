@@ -64,10 +64,16 @@ def test_history_records_the_schedule_of_each_generation():
     result = minimize(sphere, PROBLEMS['sphere'][1], generations=5, particles=3, rng=1,
                       vectorized=True)
     assert [r.generation for r in result.history] == [1, 2, 3, 4, 5]
-    for record in result.history:
-        expected = schedule(record.generation, 5, 'ipso', SwarmOptions())
-        assert (record.w, record.c1, record.c2, record.vmax_scale) == \
-            (expected.w, expected.c1, expected.c2, expected.vmax_scale)
+    # The paper's formulas for N = 5, not the schedule function the optimizer itself calls.
+    fraction = np.arange(1, 6) / 5.0
+    np.testing.assert_allclose([r.w for r in result.history], 0.9 - 0.5 * fraction,
+                               rtol=1e-12)
+    np.testing.assert_allclose([r.c1 for r in result.history], 2.5 - 2.0 * fraction,
+                               rtol=1e-12)
+    np.testing.assert_allclose([r.c2 for r in result.history], 0.5 + 2.0 * fraction,
+                               rtol=1e-12)
+    np.testing.assert_allclose([r.vmax_scale for r in result.history],
+                               np.maximum(0.8 - fraction ** 1.2, 0.05), rtol=1e-12)
 
 
 @pytest.mark.parametrize('variant', ['ipso', 'pso'])

@@ -32,11 +32,15 @@ def spin_until(executor: SingleThreadedExecutor, done: Callable[[], bool]) -> No
         executor.spin_once(timeout_sec=0.01)
 
 
-def spin_for(executor: SingleThreadedExecutor, seconds: float) -> None:
-    """Spin for a while (to show that something does not happen)."""
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        executor.spin_once(timeout_sec=0.01)
+def spin_until_delivered(executor: SingleThreadedExecutor, node: TrajectoryNode,
+                         echo: 'EchoAxes', also: Callable[[], bool] = lambda: True) -> None:
+    """
+    Spin until X has received every sample ``node`` published (and ``also()`` holds).
+
+    The proof that a block the node must not publish was not: the node publishes in order on
+    one reliable topic, so once its newest block has arrived every earlier one has too.
+    """
+    spin_until(executor, lambda: also() and echo.samples == node.next_seq)
 
 
 class EchoAxis(Node):
@@ -137,11 +141,20 @@ def test_flow_control_waits_for_the_slowest_axis(ros_context, graph):
     y_answers = {'on': False}
     echo = EchoAxes(ros_context, add,
                     answer=lambda axis, seq: axis == 'x' or y_answers['on'])
-    add(make_trajectory(ros_context, real_time_factor=0.0, samples_per_message=10,
-                        max_blocks_in_flight=3, flow_control_timeout=3600.0))
+    node = add(make_trajectory(ros_context, real_time_factor=0.0, samples_per_message=10,
+                               max_blocks_in_flight=3, flow_control_timeout=3600.0))
     spin_until(executor, lambda: len(echo.blocks) >= 3)
-    spin_for(executor, 0.3)
+    # The node has taken X's answers to all three blocks: a stream paced by the fastest axis
+    # would have published more by now. (No public view of the answers a node has taken.)
+    spin_until(executor, lambda: node._answered[0] == 20)
+    # Delivered (or, when the stream wrongly goes on, a fourth block: fail now, not at the
+    # spin limit).
+    spin_until(executor, lambda: echo.samples == node.next_seq or len(echo.blocks) > 3)
     assert len(echo.blocks) == 3
+    # Y answers the first block: there is room for exactly one more.
+    echo.publishers_by_axis['y'].publish(AxisFeedback(axis='y', first_seq=0))
+    spin_until_delivered(executor, node, echo, also=lambda: node._answered[1] == 0)
+    assert [block.first_seq for block in echo.blocks] == [0, 10, 20, 30]
     y_answers['on'] = True
     echo.publishers_by_axis['y'].publish(AxisFeedback(axis='y', first_seq=20))
     spin_until(executor, lambda: len(echo.blocks) >= 30)
@@ -166,9 +179,23 @@ def test_start_waits_for_every_axis_node_not_just_any_subscriber(ros_context, gr
     other = add(Node('bag_recorder', context=ros_context))
     other.create_subscription(PathSetpoint, '/path_setpoint', recorded.append, DATA_QOS)
     other.create_publisher(AxisFeedback, '/y/axis_feedback', DATA_QOS)
-    node = add(make_trajectory(ros_context, real_time_factor=0.0, samples_per_message=10))
-    spin_until(executor, lambda: node.count_subscribers('/path_setpoint') >= 2)
-    spin_for(executor, 0.5)
+    node = make_trajectory(ros_context, real_time_factor=0.0, samples_per_message=10)
+    # Each monitor tick asks whether to start: record what it answered, and whether the node
+    # could see the recorder's subscription and the Y feedback publisher at the time.
+    checks = []
+    consumers_ready = node._consumers_ready
+
+    def checked():
+        ready = consumers_ready()
+        checks.append((ready, node.count_subscribers('/path_setpoint') >= 2
+                       and node.count_publishers('/y/axis_feedback') >= 1))
+        return ready
+    node._consumers_ready = checked
+    add(node)
+    # Three decisions with the impostors in sight: the node had its chances to start.
+    spin_until(executor, lambda: sum(seen for _, seen in checks) >= 3
+               or any(ready for ready, _ in checks))
+    assert not any(ready for ready, _ in checks)
     assert node.next_seq == 0 and not recorded
     y_axis = add(EchoAxis(ros_context, 'y', lambda axis, seq: True))
     spin_until(executor, lambda: len(y_axis.blocks) >= 3)
@@ -181,17 +208,29 @@ def test_flow_control_timeout_publishes_one_block_per_timeout(ros_context, graph
     echo = EchoAxes(ros_context, add, answer=lambda axis, seq: False)
     node = make_trajectory(ros_context, real_time_factor=0.0, samples_per_message=10,
                            max_blocks_in_flight=4, flow_control_timeout=2.0)
-    # The node's monotonic time is the test's: no wait depends on the machine's speed.
+    # The node's monotonic time is the test's: no wait depends on the machine's speed. Each
+    # monitor tick with blocks in flight reads it, so the reads count the node's checks.
     now_ns = [0]
-    monkeypatch.setattr(node, '_now_ns', lambda: now_ns[0])
+    reads = []
+
+    def now():
+        reads.append(now_ns[0])
+        return now_ns[0]
+    monkeypatch.setattr(node, '_now_ns', now)
     add(node)
+
+    def after_three_more_checks():
+        # Three more looks at the clock, and all the node published has arrived.
+        seen = len(reads)
+        spin_until_delivered(executor, node, echo, also=lambda: len(reads) >= seen + 3)
+
     spin_until(executor, lambda: len(echo.blocks) >= 4)
     for forced in range(1, 4):
-        spin_for(executor, 0.3)  # monitor ticks, all before the timeout
+        after_three_more_checks()  # all before the timeout
         assert len(echo.blocks) == 3 + forced
         now_ns[0] += 2_100_000_000
         spin_until(executor, lambda: len(echo.blocks) >= 4 + forced)
-    spin_for(executor, 0.3)
+    after_three_more_checks()
     assert len(echo.blocks) == 7
     assert_contiguous_and_exact(echo.blocks, CircleTrajectory())
 
@@ -199,8 +238,8 @@ def test_flow_control_timeout_publishes_one_block_per_timeout(ros_context, graph
 def test_publishing_changes_keep_the_blocks_in_flight(ros_context, graph):
     executor, add = graph
     echo = EchoAxes(ros_context, add, answer=lambda axis, seq: False)
-    add(make_trajectory(ros_context, real_time_factor=0.0, samples_per_message=10,
-                        max_blocks_in_flight=4, flow_control_timeout=3600.0))
+    node = add(make_trajectory(ros_context, real_time_factor=0.0, samples_per_message=10,
+                               max_blocks_in_flight=4, flow_control_timeout=3600.0))
     client = AsyncParameterClient(add(Node('param_client', context=ros_context)), 'trajectory')
     spin_until(executor, lambda: client.services_are_ready() and len(echo.blocks) >= 4)
 
@@ -208,7 +247,9 @@ def test_publishing_changes_keep_the_blocks_in_flight(ros_context, graph):
         future = client.set_parameters(list(parameters))
         spin_until(executor, future.done)
         assert all(result.successful for result in future.result().results)
-        spin_for(executor, 0.3)  # what the change publishes has arrived by then
+        # The node applies a change (and publishes what it allows) before it answers the set:
+        # once all it published has arrived, nothing more will.
+        spin_until_delivered(executor, node, echo)
 
     set_parameters(Parameter('publish_clock', value=True),
                    Parameter('flow_control_timeout', value=1000.0))
@@ -288,7 +329,7 @@ def test_integer_overrides_of_double_parameters_are_accepted_at_start_up(ros_con
 def test_starts_with_the_table_parameters_file(ros_context, graph):
     executor, add = graph
     with open(TABLE_YAML, encoding='utf-8') as stream:
-        expected = yaml.safe_load(stream)['/trajectory']['ros__parameters']
+        expected = yaml.safe_load(stream)['/**/trajectory']['ros__parameters']
     node = add(TrajectoryNode(context=ros_context,
                               cli_args=['--ros-args', '--params-file', TABLE_YAML]))
     for name, value in expected.items():

@@ -6,12 +6,17 @@ import math
 import os
 import re
 import subprocess
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
+from interfaces_msgs.msg import AxisFeedback, EvaluationRecord
 from ipso_tuner import xy_tune
+from ipso_tuner.outputs import FAST_SAMPLES_PER_MESSAGE
+from ipso_tuner.run_log import GAIN_NAMES
 
 ROOT = Path(__file__).resolve().parents[1]
 SHORT = ['--generations', '3', '--particles', '3', '--seed', '7', '--no-figures']
@@ -31,6 +36,16 @@ def small_circle(tmp_path_factory) -> Path:
     return path
 
 
+@pytest.fixture(scope='module')
+def soft_start(small_circle, tmp_path_factory) -> Path:
+    """The small circle, with the axes starting at kpp = 100 1/s: a candidate beats them."""
+    text, count = re.subn(r'(?m)^(    kpp: )[0-9.]+', r'\g<1>100.0', small_circle.read_text())
+    assert count == 2
+    path = tmp_path_factory.mktemp('params') / 'soft_start.yaml'
+    path.write_text(text)
+    return path
+
+
 def _check_run_directory(out: Path, generations: int = 3, particles: int = 3) -> dict:
     result = json.loads((out / 'result.json').read_text())
     lines = (out / 'evaluations.jsonl').read_text().splitlines()
@@ -41,7 +56,12 @@ def _check_run_directory(out: Path, generations: int = 3, particles: int = 3) ->
     assert len(result['history']) == generations
     assert [h['generation'] for h in result['history']] == list(range(1, generations + 1))
     assert all(len(h['particles']) == particles for h in result['history'])
-    assert result['best']['fitness_mm'] <= result['initial']['fitness_mm']
+    # Initial: the first evaluation; best: the lowest feasible fitness of all, the initial one
+    # included (a best that is always <= the initial would hold for any choice).
+    keys = ('gains', 'fitness_mm', 'evaluation')
+    best = min((r for r in records if r['status'] == 'ok'), key=lambda r: r['fitness_mm'])
+    for which, record in (('initial', records[0]), ('best', best)):
+        assert {key: result[which][key] for key in keys} == {key: record[key] for key in keys}
     for axis in ('x', 'y'):
         for gain, (low, high) in result['bounds'][axis].items():
             for record in records[1:]:
@@ -68,15 +88,53 @@ def test_online_tuning_in_process_matches_the_offline_schedule(small_circle, tmp
     offline_result = _check_run_directory(offline)
     assert online_result['mode'] == 'online'
     assert online_result['graph'] == 'in-process'
-    for name in ('w', 'c1', 'c2', 'vmax_scale'):
-        assert [h[name] for h in online_result['history']] == \
-            [h[name] for h in offline_result['history']]
+    # The paper's schedule for N = 3 (docs/ipso.md), written out: w = 0.9 - 0.5 t/N,
+    # c1 = 2.5 - 2 t/N, c2 = 0.5 + 2 t/N, vmax_scale = max(0.8 - (t/N)^1.2, 0.05).
+    for run in (online_result, offline_result):
+        fraction = np.arange(1, 4) / 3.0
+        np.testing.assert_allclose([h['w'] for h in run['history']], 0.9 - 0.5 * fraction,
+                                   rtol=1e-12)
+        np.testing.assert_allclose([h['c1'] for h in run['history']], 2.5 - 2.0 * fraction,
+                                   rtol=1e-12)
+        np.testing.assert_allclose([h['c2'] for h in run['history']], 0.5 + 2.0 * fraction,
+                                   rtol=1e-12)
+        np.testing.assert_allclose([h['vmax_scale'] for h in run['history']],
+                                   np.maximum(0.8 - fraction ** 1.2, 0.05), rtol=1e-12)
     # Same seed, same first generation: drawn before any fitness is known.
     np.testing.assert_array_equal(
         [[p['gains'][a][g] for a in 'xy' for g in ('kpp', 'kvp', 'kvi')]
          for p in online_result['history'][0]['particles']],
         [[p['gains'][a][g] for a in 'xy' for g in ('kpp', 'kvp', 'kvi')]
          for p in offline_result['history'][0]['particles']])
+    # Both are the same optimizer throughout: fed the fitness values each run recorded, a
+    # fresh one with the seed and the params file's options asks exactly the candidates that
+    # run evaluated (the later generations differ between the runs, the fitness does).
+    for out in (online, offline):
+        asked, recorded = _replay(out, small_circle)
+        np.testing.assert_array_equal(asked, recorded)
+
+
+def _replay(out, params_file):
+    """Feed a run's recorded fitness values to a fresh optimizer; return (asked, recorded)."""
+    from ipso_tuner.run_log import bounds_matrix, GainBounds
+    from ipso_tuner.swarm import SwarmOptimizer
+    from ipso_tuner.tuner_config import load_tuner_config
+
+    result = json.loads((out / 'result.json').read_text())
+    bounds = {axis: GainBounds(**{gain: tuple(pair) for gain, pair in gains.items()})
+              for axis, gains in result['bounds'].items()}
+    solver = SwarmOptimizer(bounds_matrix(bounds), variant=result['algorithm'],
+                            generations=result['generations'], particles=result['particles'],
+                            rng=np.random.default_rng(result['seed']),
+                            options=load_tuner_config(params_file).options)
+    asked, recorded = [], []
+    for entry in result['history']:
+        asked.append(solver.ask())
+        recorded.append([[p['gains'][a][g] for a in 'xy' for g in GAIN_NAMES]
+                         for p in entry['particles']])
+        solver.tell([math.nan if p['fitness_mm'] is None else p['fitness_mm']
+                     for p in entry['particles']])
+    return np.array(asked), np.array(recorded)
 
 
 @pytest.mark.graph
@@ -163,18 +221,177 @@ def test_evaluate_on_the_ideal_plant_matches_the_paper_transfer_function(tmp_pat
         assert difference < 0.05 * np.sqrt(np.mean(expected ** 2))
 
 
-def test_a_recorded_bag_holds_every_evaluation_and_redraws_the_report(small_circle, tmp_path):
+def _stamp_ns(message) -> int:
+    return message.header.stamp.sec * 1_000_000_000 + message.header.stamp.nanosec
+
+
+def _triple(gains) -> tuple:
+    return (gains.kpp, gains.kvp, gains.kvi)
+
+
+def _nan_or(value):
+    """Return a recorded float as evaluations.jsonl writes it: NaN as None."""
+    return None if math.isnan(value) else value
+
+
+CHECKED_STREAMS = ('/path_setpoint', '/x/axis_feedback', '/y/axis_feedback', '/contour_result',
+                   '/evaluation_record', '/diagnostics')
+"""The recorded topics :func:`_check_streams` compares with each other and the run directory."""
+
+
+def _check_streams(messages: dict, records: list, sample_period: float = 0.001) -> None:
+    """Check every recorded stream against the others and against evaluations.jsonl."""
+    setpoints = [m for _, m in messages['/path_setpoint']]
+    sizes = [len(m.x) for m in setpoints]
+    # The stream is contiguous from sample 0, in order, each sample once.
+    assert [m.first_seq for m in setpoints] == [0, *np.cumsum(sizes)[:-1]]
+    assert set(sizes) == {FAST_SAMPLES_PER_MESSAGE}
+    for m in setpoints:
+        assert _stamp_ns(m) == m.first_seq * 1_000_000
+        assert (m.radius, m.sample_period) == (2.0, sample_period)
+        # The feed rounded to a whole number of samples per period.
+        assert m.feed == pytest.approx(2400.0, rel=1e-3)
+        assert m.feed / 60.0 * m.samples_per_period * sample_period == \
+            pytest.approx(2.0 * math.pi * 2.0, rel=1e-12)
+    start = setpoints[0].circle_start_seq
+    x = np.concatenate([m.x for m in setpoints])
+    y = np.concatenate([m.y for m in setpoints])
+    # On the circle after the lead-in (the small circle's geometry, not the trajectory core's).
+    np.testing.assert_allclose(np.hypot(x[start:] - setpoints[0].center_x,
+                                        y[start:] - setpoints[0].center_y), 2.0, rtol=1e-12)
+
+    by_gains = {axis: {tuple(r['gains'][axis][g] for g in GAIN_NAMES) for r in records}
+                for axis in 'xy'}
+    for axis, command in (('x', x), ('y', y)):
+        feedback = [m for _, m in messages[f'/{axis}/axis_feedback']]
+        # Each block answers the setpoint block of its first_seq; the last few setpoint
+        # blocks may be unanswered when the recording stops (flow control keeps at most
+        # max_blocks_in_flight = 4 in flight).
+        assert [m.first_seq for m in feedback] == [m.first_seq for m in setpoints[:len(feedback)]]
+        assert 0 <= len(setpoints) - len(feedback) <= 4
+        assert {m.axis for m in feedback} == {axis}
+        for m in feedback:
+            assert _stamp_ns(m) == m.first_seq * 1_000_000 and m.sample_period == sample_period
+            window = slice(m.first_seq, m.first_seq + len(m.command_position))
+            np.testing.assert_array_equal(m.command_position, command[window])
+            np.testing.assert_array_equal(m.following_error,
+                                          m.command_position - m.feedback_position)
+            assert len(m.table_position) == len(m.velocity) == len(m.command_position)
+            # Only gains the tuner set (the initial ones or a candidate's) ever ran.
+            assert _triple(m.gains) in by_gains[axis], (axis, m.first_seq, m.gains)
+        revisions = [m.gain_revision for m in feedback]
+        changed = [_triple(a.gains) != _triple(b.gains) for a, b in zip(feedback, feedback[1:])]
+        assert list(np.diff(revisions)) == [int(c) for c in changed]
+        tripped = any(m.status == AxisFeedback.STATUS_TRIPPED for m in feedback)
+        assert tripped == any(f'{axis} axis tripped' in r['reason'] for r in records)
+
+    results = [m for _, m in messages['/contour_result']]
+    periodic = [m for m in results if m.window_id == 0]
+    requested = {m.window_id: m for m in results if m.window_id != 0}
+    assert [m.period_index for m in periodic] == list(range(len(periodic))) and periodic
+    assert len(requested) == len([m for m in results if m.window_id != 0])
+    fb = {axis: np.concatenate([m.feedback_position
+                                for _, m in messages[f'/{axis}/axis_feedback']])
+          for axis in 'xy'}
+    for m in results:
+        assert _stamp_ns(m) == m.last_seq * 1_000_000
+    for record in records:
+        result = requested[record['window_id']]
+        assert (_triple(result.gains_x), _triple(result.gains_y)) == tuple(
+            tuple(record['gains'][axis][g] for g in GAIN_NAMES) for axis in 'xy')
+        assert result.valid == (record['status'] == 'ok'), (record, result.reason)
+        assert _nan_or(result.fitness) == record['fitness_mm']
+        assert _nan_or(result.contour_error_max) == record['contour_error_max_mm']
+        if record['status'] != 'ok':
+            continue
+        # The window's numbers from its samples in the bag, by the formulas of the messages.
+        window = slice(result.first_seq, result.last_seq + 1)
+        assert result.sample_count == result.last_seq + 1 - result.first_seq
+        ex, ey = x[window] - fb['x'][window], y[window] - fb['y'][window]
+        assert result.fitness == pytest.approx(np.sqrt(np.mean(ex ** 2 + ey ** 2)), rel=1e-9)
+        radial = np.hypot(fb['x'][window] - setpoints[0].center_x,
+                          fb['y'][window] - setpoints[0].center_y) - 2.0
+        assert result.contour_error_max == pytest.approx(np.max(np.abs(radial)), rel=1e-9)
+
+    evaluation_records = [m for _, m in messages['/evaluation_record']]
+    assert len(evaluation_records) == len(records)
+    codes = {'ok': EvaluationRecord.STATUS_OK, 'infeasible': EvaluationRecord.STATUS_INFEASIBLE,
+             'failed': EvaluationRecord.STATUS_FAILED}
+    for message, record in zip(evaluation_records, records):
+        assert (message.evaluation, message.generation, message.particle, message.window_id,
+                message.status, message.reason) == (
+            record['evaluation'], record['generation'], record['particle'],
+            record['window_id'], codes[record['status']], record['reason'])
+        assert (_nan_or(message.fitness), _nan_or(message.contour_error_max)) == (
+            record['fitness_mm'], record['contour_error_max_mm'])
+        assert (_triple(message.gains_x), _triple(message.gains_y)) == tuple(
+            tuple(record['gains'][axis][g] for g in GAIN_NAMES) for axis in 'xy')
+
+    # /diagnostics: the axes' and the evaluator's status agrees with what they published.
+    statuses = [s for _, m in messages['/diagnostics'] for s in m.status]
+    assert {s.name for s in statuses} >= {'/x/axis_sim', '/y/axis_sim', '/contour_evaluator',
+                                          '/ipso_tuner'}
+    feedback = {axis: [m for _, m in messages[f'/{axis}/axis_feedback']] for axis in 'xy'}
+    tripped = {axis: any(m.status == AxisFeedback.STATUS_TRIPPED for m in feedback[axis])
+               for axis in 'xy'}
+    for axis in 'xy':
+        reports = [s for s in statuses if s.name == f'/{axis}/axis_sim']
+        values = [{kv.key: kv.value for kv in s.values} for s in reports]
+        answered = [int(v['samples_answered']) for v in values]
+        assert answered == sorted(answered) and answered[-1] <= sum(
+            len(m.command_position) for m in feedback[axis])
+        for status, value in zip(reports, values):
+            assert (status.level == 2) == (value['tripped'] == 'True')
+            assert value['tripped'] != 'True' or tripped[axis]
+    invalid = sum(1 for _, m in messages['/contour_result'] if not m.valid)
+    requested = sum(1 for _, m in messages['/contour_result'] if not m.valid and m.window_id)
+    evaluator = [{kv.key: kv.value for kv in s.values} for s in statuses
+                 if s.name == '/contour_evaluator']
+    assert int(evaluator[-1]['invalid_windows']) <= invalid
+    assert int(evaluator[-1]['invalid_requested_windows']) <= requested
+
+
+def test_a_recorded_bag_holds_every_stream_and_redraws_the_report(soft_start, tmp_path):
+    from ipso_tuner import report
     from ipso_tuner.bag_recorder import read_bag
 
     out, bag = tmp_path / 'run', tmp_path / 'bag'
-    assert xy_tune.main(['online', *SHORT, '--params-file', str(small_circle), '--out', str(out),
+    started_ns = time.time_ns()
+    assert xy_tune.main(['online', *SHORT, '--params-file', str(soft_start), '--out', str(out),
                          '--record', str(bag)]) == 0
+    ended_ns = time.time_ns()
     records = [json.loads(line) for line in (out / 'evaluations.jsonl').read_text().splitlines()]
+    result = _check_run_directory(out)
+    # Else Fig. 4 and Table 2 would compare the initial window with itself.
+    assert result['best']['evaluation'] != 1, 'no candidate beat the initial gains'
     messages = read_bag(bag)
-    recorded = messages['/evaluation_record']
-    assert [m.evaluation for _, m in recorded] == [r['evaluation'] for r in records]
-    assert [m.fitness for _, m in recorded] == pytest.approx(
-        [r['fitness_mm'] for r in records], nan_ok=True)
-    assert (bag / 'metadata.yaml').is_file()
-    assert xy_tune.main(['report', str(bag), '--out', str(tmp_path / 'report')]) == 0
-    assert (tmp_path / 'report' / 'fig3_best_fitness.png').stat().st_size > 10_000
+    # Every stream in the bag is checked below: a stream recorded but not checked fails here.
+    assert set(messages) == set(CHECKED_STREAMS)
+    info = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert {entry['topic_metadata']['name']: entry['message_count']
+            for entry in info['topics_with_message_count']} == {
+        topic: len(stream) for topic, stream in messages.items()}
+    for topic, stream in messages.items():
+        received = [timestamp for timestamp, _ in stream]
+        assert received == sorted(received) and started_ns < received[0], topic
+        assert received[-1] < ended_ns, topic
+    _check_streams(messages, records)
+
+    # The report of the real bag: every figure, and Table 2 with the run's initial and best
+    # gains and the errors of their own evaluation windows.
+    rebuilt = report.run_from_bag(messages)
+    for which in ('initial', 'best'):
+        assert rebuilt[which]['gains'] == result[which]['gains']
+        assert rebuilt[which]['fitness_mm'] == result[which]['fitness_mm']
+    assert [h['best_fitness_mm'] for h in rebuilt['history']] == \
+        [h['best_fitness_mm'] for h in result['history']]
+    drawn = tmp_path / 'report'
+    assert xy_tune.main(['report', str(bag), '--out', str(drawn)]) == 0
+    for name in (report.FIG3_FILE, report.FIG4A_FILE, report.FIG4B_FILE, report.FIG4C_FILE):
+        data = (drawn / name).read_bytes()
+        assert data.startswith(b'\x89PNG\r\n\x1a\n') and len(data) > 10_000, name
+    table = (drawn / report.TABLE2_FILE).read_text()
+    assert f'| KXpp [1/s] | {result["initial"]["gains"]["x"]["kpp"]:.6g} | ' \
+        f'{result["best"]["gains"]["x"]["kpp"]:.6g} |' in table
+    initial_um, best_um = (1000.0 * result[which]['fitness_mm'] for which in ('initial', 'best'))
+    assert f'| RMS tracking error, at the feedback | {initial_um:.3g} | {best_um:.3g} |' in table

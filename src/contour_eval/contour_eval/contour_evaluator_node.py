@@ -9,7 +9,10 @@ publishes a ``ContourResult`` for every window the assembler completes: one per 
 the ``~/request_window`` service. The circle geometry comes from the setpoint messages
 themselves, so the node has no geometry parameter that could disagree with the trajectory.
 Its parameters (all read-only) are the fields of
-:class:`contour_eval.window_assembler.AssemblerConfig` and of :class:`EvaluatorTopics`.
+:class:`contour_eval.window_assembler.AssemblerConfig` and of :class:`EvaluatorSettings`. Its
+names are relative (``path_setpoint``, ``x/axis_feedback``, ``y/axis_feedback``,
+``contour_result``, ``~/request_window``): it runs in the table's namespace, and a remap moves
+any of them.
 See ``docs/contour_eval.md``.
 """
 
@@ -26,7 +29,9 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from contour_eval.window_assembler import (AssemblerConfig, CircleGeometry, GainTriple,
                                            RequestRefused, WindowAssembler, WindowResult)
+from servo_axis_sim.diagnostics import OK, WARN, DiagnosticsPublisher, NodeStatus
 from servo_axis_sim.node_runner import spin_node
+from servo_axis_sim.node_settings import AXIS_NODES, SETPOINT_TOPIC
 from servo_axis_sim.param_spec import from_mapping, spec
 from servo_axis_sim.ros_parameters import (declare_dataclass_parameters,
                                            read_dataclass_parameters)
@@ -34,18 +39,9 @@ from servo_axis_sim.trajectory_node import DATA_QOS
 
 
 @dataclass(frozen=True)
-class EvaluatorTopics:
-    """Topics the evaluator connects to; the field names are read-only ROS parameters."""
+class EvaluatorSettings:
+    """Node-level settings of the evaluator; the field names are read-only ROS parameters."""
 
-    setpoint_topic: str = field(default='/path_setpoint', metadata=spec(
-        'PathSetpoint topic of the trajectory (commanded circle and its geometry)', '',
-        read_only=True))
-    x_feedback_topic: str = field(default='/x/axis_feedback', metadata=spec(
-        'AxisFeedback topic of the X axis', '', read_only=True))
-    y_feedback_topic: str = field(default='/y/axis_feedback', metadata=spec(
-        'AxisFeedback topic of the Y axis', '', read_only=True))
-    result_topic: str = field(default='/contour_result', metadata=spec(
-        'ContourResult topic the evaluations are published on', '', read_only=True))
     feedback_reliability: str = field(default='reliable', metadata=spec(
         'Reliability QoS of the feedback subscriptions: reliable, or best_effort to receive '
         'axes that publish best effort (a reliable subscription does not match them)', '',
@@ -88,27 +84,46 @@ class ContourEvaluatorNode(Node):
         """Declare the parameters, the subscriptions, the publisher and the service."""
         super().__init__('contour_evaluator', **kwargs)
         declare_dataclass_parameters(self, AssemblerConfig())
-        declare_dataclass_parameters(self, EvaluatorTopics())
+        declare_dataclass_parameters(self, EvaluatorSettings())
         config = from_mapping(AssemblerConfig, read_dataclass_parameters(self, AssemblerConfig))
-        topics = from_mapping(EvaluatorTopics, read_dataclass_parameters(self, EvaluatorTopics))
+        settings = from_mapping(EvaluatorSettings,
+                                read_dataclass_parameters(self, EvaluatorSettings))
         self._assembler = WindowAssembler(config)
-        self._publisher = self.create_publisher(ContourResult, topics.result_topic, DATA_QOS)
+        self._publisher = self.create_publisher(ContourResult, 'contour_result', DATA_QOS)
         feedback_qos = QoSProfile(
             history=DATA_QOS.history, depth=DATA_QOS.depth,
-            reliability=(ReliabilityPolicy.RELIABLE if topics.feedback_reliability == 'reliable'
+            reliability=(ReliabilityPolicy.RELIABLE
+                         if settings.feedback_reliability == 'reliable'
                          else ReliabilityPolicy.BEST_EFFORT))
         self._subscriptions = [
-            self.create_subscription(PathSetpoint, topics.setpoint_topic, self._on_setpoint,
-                                     DATA_QOS),
-            self.create_subscription(AxisFeedback, topics.x_feedback_topic,
-                                     lambda message: self._on_feedback('x', message),
-                                     feedback_qos),
-            self.create_subscription(AxisFeedback, topics.y_feedback_topic,
-                                     lambda message: self._on_feedback('y', message),
-                                     feedback_qos),
+            self.create_subscription(PathSetpoint, SETPOINT_TOPIC, self._on_setpoint, DATA_QOS),
+            *(self.create_subscription(
+                AxisFeedback, f'{axis}/axis_feedback',
+                lambda message, axis=axis: self._on_feedback(axis, message), feedback_qos)
+              for axis in AXIS_NODES)
         ]
         self._service = self.create_service(RequestWindow, '~/request_window',
                                             self._on_request_window)
+        self._windows = {'valid': 0, 'invalid': 0}
+        self._invalid_requested = 0
+        self._invalid_since_report = 0
+        self._last_invalid_reason = ''
+        self._diagnostics = DiagnosticsPublisher(self, 'contour evaluator', self._status)
+
+    def _status(self) -> NodeStatus:
+        """Return the windows evaluated and invalid (with the last reason), for /diagnostics."""
+        values = {'valid_windows': self._windows['valid'],
+                  'invalid_windows': self._windows['invalid'],
+                  'invalid_requested_windows': self._invalid_requested,
+                  'last_invalid_reason': self._last_invalid_reason,
+                  'pending_windows': self._assembler.pending_windows,
+                  'pending_requests': self._assembler.pending_requests}
+        invalid, self._invalid_since_report = self._invalid_since_report, 0
+        if invalid:
+            return NodeStatus(WARN, f'{invalid} requested window(s) invalid: '
+                                    f'{self._last_invalid_reason}', values)
+        return NodeStatus(OK, 'evaluating' if self._assembler.geometry else
+                          'waiting for the circle', values)
 
     @property
     def assembler(self) -> WindowAssembler:
@@ -125,8 +140,11 @@ class ContourEvaluatorNode(Node):
                 self.get_logger().warning(
                     f'the circle geometry changed to {geometry}: every pending window is '
                     'reported invalid')
+            first = self._assembler.geometry is None
             results = self._assembler.add_setpoint(
                 message.first_seq, np.asarray(message.x), np.asarray(message.y), geometry)
+            if first:
+                self._diagnostics.publish()
         except ValueError as error:
             self.get_logger().error(f'setpoint block {message.first_seq} dropped: {error}',
                                     throttle_duration_sec=5.0)
@@ -165,7 +183,14 @@ class ContourEvaluatorNode(Node):
 
     def _publish(self, results: list[WindowResult]) -> None:
         for result in results:
-            if not result.valid:
+            self._windows['valid' if result.valid else 'invalid'] += 1
+            # A periodic window across a gain switch is invalid by design while a tuning
+            # runs; a requested window that is invalid means lost samples or a trip.
+            if not result.valid and result.window_id:
+                self._invalid_requested += 1
+                self._invalid_since_report += 1
+                self._last_invalid_reason = result.reason
+                self._diagnostics.publish()
                 self.get_logger().info(
                     f'window {result.window_id} (period {result.period_index}, samples '
                     f'{result.first_seq}..{result.last_seq}) is invalid: {result.reason}')

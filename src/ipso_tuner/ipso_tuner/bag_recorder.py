@@ -38,19 +38,38 @@ from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import get_types_from_msg, get_typestore, Stores
 from rosbags.typesys.store import Typestore
 
-#: Topics of the tuning graph and their message types (docs/architecture.md, "The graph").
+#: Topics of a table's tuning graph, relative to the table's namespace (the recorder node's),
+#: and their message types (docs/architecture.md, "The graph").
 RECORDED_TOPICS: dict[str, str] = {
-    '/path_setpoint': 'interfaces_msgs/msg/PathSetpoint',
-    '/x/axis_feedback': 'interfaces_msgs/msg/AxisFeedback',
-    '/y/axis_feedback': 'interfaces_msgs/msg/AxisFeedback',
-    '/contour_result': 'interfaces_msgs/msg/ContourResult',
-    '/evaluation_record': 'interfaces_msgs/msg/EvaluationRecord',
+    'path_setpoint': 'interfaces_msgs/msg/PathSetpoint',
+    'x/axis_feedback': 'interfaces_msgs/msg/AxisFeedback',
+    'y/axis_feedback': 'interfaces_msgs/msg/AxisFeedback',
+    'contour_result': 'interfaces_msgs/msg/ContourResult',
+    'evaluation_record': 'interfaces_msgs/msg/EvaluationRecord',
+    'diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
 }
 
-#: Subscription QoS: reliable, volatile, keep-last 1000, as every publisher of the graph offers.
-RECORDER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                          reliability=ReliabilityPolicy.RELIABLE,
-                          durability=DurabilityPolicy.VOLATILE)
+#: How often topics without a subscription are looked for in the graph [s].
+DISCOVERY_PERIOD_S = 0.05
+
+
+def recorder_qos(offered: Iterable[QoSProfile]) -> QoSProfile:
+    """
+    Return the subscription QoS ``ros2 bag record`` would choose for these publishers.
+
+    Reliable only when every publisher offers reliable (a reliable subscription does not
+    match a best-effort publisher), transient local only when every one offers it; keep-last
+    1000.
+    """
+    offered = list(offered)
+    reliable = all(p.reliability == ReliabilityPolicy.RELIABLE for p in offered)
+    latched = bool(offered) and all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                                    for p in offered)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=1000,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
 
 #: rosbag2 metadata version written by Jazzy's ``ros2 bag record``.
 BAG_VERSION = 9
@@ -221,9 +240,12 @@ class BagRecorder:
     """
     Subscribe a node to the graph's topics and write every message into a bag.
 
-    A topic's connection is added when its first message arrives, with the QoS profiles its
-    publishers offer at that time, as ``ros2 bag record`` does on discovery. Callbacks may run
-    on several threads: writes are serialized by a lock.
+    As ``ros2 bag record`` does on discovery, a topic is subscribed once it has a publisher,
+    with a QoS that matches every publisher it offers (:func:`recorder_qos`: best effort when
+    any publisher offers only best effort), and its connection is added when its first message
+    arrives, with the QoS profiles the publishers offer. Topic names are resolved in the
+    node's namespace (with its remappings): the bag holds the fully qualified names. Callbacks
+    may run on several threads: writes are serialized by a lock.
 
     Parameters
     ----------
@@ -232,7 +254,8 @@ class BagRecorder:
     path : pathlib.Path or str
         Bag directory to create; it must not exist.
     topics : mapping of str to str
-        Topic name -> message type; :data:`RECORDED_TOPICS` by default.
+        Topic name (relative or absolute) -> message type; :data:`RECORDED_TOPICS` by
+        default.
     typestore : rosbags.typesys.store.Typestore, optional
         :func:`interfaces_typestore` by default.
 
@@ -243,14 +266,32 @@ class BagRecorder:
                  typestore: Typestore | None = None) -> None:
         self._node = node
         self._bag = BagWriter(path, typestore)
-        self._topics = dict(topics)
+        self._topics = {node.resolve_topic_name(topic): msgtype
+                        for topic, msgtype in topics.items()}
         self._lock = threading.Lock()
         self._closed = False
-        self._subscriptions: list[Subscription] = []
+        self._subscriptions: dict[str, Subscription] = {}
+        self._discovery = node.create_timer(DISCOVERY_PERIOD_S, self._subscribe_discovered)
+        self._subscribe_discovered()
+
+    def _subscribe_discovered(self) -> None:
+        """Subscribe to every topic that has publishers now (once)."""
         for topic, msgtype in self._topics.items():
-            self._subscriptions.append(node.create_subscription(
-                _message_class(msgtype), topic, self._callback_for(topic), RECORDER_QOS,
-                raw=True))
+            if topic in self._subscriptions:
+                continue
+            publishers = self._node.get_publishers_info_by_topic(topic)
+            if not publishers:
+                continue
+            qos = recorder_qos(info.qos_profile for info in publishers)
+            self._subscriptions[topic] = self._node.create_subscription(
+                _message_class(msgtype), topic, self._callback_for(topic), qos, raw=True)
+        if len(self._subscriptions) == len(self._topics):
+            self._discovery.cancel()
+
+    @property
+    def subscribed(self) -> dict[str, QoSProfile]:
+        """Topics subscribed so far, with the QoS of their subscription."""
+        return {topic: s.qos_profile for topic, s in self._subscriptions.items()}
 
     @property
     def path(self) -> Path:
@@ -293,7 +334,8 @@ class BagRecorder:
             if self._closed:
                 return
             self._closed = True
-            for subscription in self._subscriptions:
+            self._node.destroy_timer(self._discovery)
+            for subscription in self._subscriptions.values():
                 self._node.destroy_subscription(subscription)
             self._subscriptions.clear()
             self._bag.close()

@@ -7,7 +7,8 @@ Both ways of bringing a table's graph up derive from :func:`graph_nodes`: ``xy_t
 real ROS 2 install (through :func:`launch_parameters`). Every name the nodes use is relative,
 so one namespace moves a whole table: the trajectory, the evaluator and the tuner run in the
 table's namespace, the axis nodes in its ``x`` and ``y`` sub-namespaces, each subscribing to
-the table's ``path_setpoint`` through a remapping.
+the table's ``path_setpoint`` and publishing on the table's ``diagnostics`` through
+remappings.
 """
 
 from __future__ import annotations
@@ -16,11 +17,9 @@ import dataclasses
 from collections.abc import Mapping
 from typing import Any
 
-from servo_axis_sim.node_settings import AXIS_NODES, TRAJECTORY_NODE
+from servo_axis_sim.node_settings import (AXIS_NODES, DIAGNOSTICS_TOPIC, SETPOINT_TOPIC,
+                                          TRAJECTORY_NODE)
 from servo_axis_sim.params_file import join_name
-
-SETPOINT_TOPIC = 'path_setpoint'
-"""The trajectory's setpoint stream, relative to the table's namespace."""
 
 EVALUATOR_NODE = 'contour_evaluator'
 TUNER_NODE = 'ipso_tuner'
@@ -82,11 +81,14 @@ def graph_nodes(namespace: str = '/') -> tuple[NodeLaunch, ...]:
 
     """
     table = join_name(namespace, '')
-    setpoint = ((SETPOINT_TOPIC, join_name(table, SETPOINT_TOPIC)),)
+    # The axes sit one level below the table: the table's setpoint stream and diagnostics
+    # topic reach them by remapping their relative names.
+    shared = tuple((topic, join_name(table, topic))
+                   for topic in (SETPOINT_TOPIC, DIAGNOSTICS_TOPIC))
     axes = tuple(
         NodeLaunch('servo_axis_sim', 'axis_sim', 'servo_axis_sim.axis_sim_node:AxisSimNode',
                    relative.rsplit('/', 1)[1], join_name(table, relative.rsplit('/', 1)[0]),
-                   (('axis', axis),), setpoint, respawn=True)
+                   (('axis', axis),), shared, respawn=True)
         for axis, relative in AXIS_NODES.items())
     return (
         NodeLaunch('servo_axis_sim', 'trajectory',

@@ -73,7 +73,9 @@ from ipso_tuner.run_log import (AXES, GAIN_NAMES, Evaluation, GainBounds, Gains,
                                 write_checkpoint)
 from ipso_tuner.swarm import VARIANTS, GenerationRecord, SwarmOptimizer, SwarmOptions
 from ipso_tuner.tuner_config import TunerSettings
+from servo_axis_sim.diagnostics import OK, WARN, DiagnosticsPublisher, NodeStatus
 from servo_axis_sim.node_runner import spin_node
+from servo_axis_sim.params_file import join_name
 from servo_axis_sim.param_spec import field_specs
 from servo_axis_sim.ros_parameters import (check_parameters, declare_dataclass_parameters,
                                            read_dataclass_parameters)
@@ -229,7 +231,9 @@ class IpsoTunerNode(Node):
 
         self._group = ReentrantCallbackGroup()
         self._steady_clock = Clock(clock_type=ClockType.STEADY_TIME)
-        self._axis_nodes = {'x': settings.x_axis_node, 'y': settings.y_axis_node}
+        # Resolved in this node's namespace: a tuner in /machine1 tunes /machine1/x/axis_sim.
+        self._axis_nodes = {axis: join_name(self.get_namespace(), name) for axis, name in
+                            (('x', settings.x_axis_node), ('y', settings.y_axis_node))}
         self._parameter_clients = {
             axis: AsyncParameterClient(self, name, callback_group=self._group)
             for axis, name in self._axis_nodes.items()}
@@ -238,9 +242,9 @@ class IpsoTunerNode(Node):
             for axis, name in self._axis_nodes.items()}
         self._window_client = self.create_client(RequestWindow, settings.evaluator_service,
                                                  callback_group=self._group)
-        self.create_subscription(ContourResult, settings.result_topic, self._on_result,
+        self.create_subscription(ContourResult, 'contour_result', self._on_result,
                                  DATA_QOS, callback_group=self._group)
-        self._record_publisher = self.create_publisher(EvaluationRecord, '/evaluation_record',
+        self._record_publisher = self.create_publisher(EvaluationRecord, 'evaluation_record',
                                                        DATA_QOS)
         # The result subscription and the measuring coroutine may run on different threads
         # (reentrant group, multi-threaded executor): both change under this lock only.
@@ -265,6 +269,8 @@ class IpsoTunerNode(Node):
         self._limits_timer = self.create_timer(GRAPH_POLL_PERIOD * 5, self._on_limits_timer,
                                                callback_group=self._group,
                                                clock=self._steady_clock)
+        self._last_run_summary = 'no tuning yet'
+        self._diagnostics = DiagnosticsPublisher(self, 'tuner', self._status)
         self._autostart_client: ActionClient | None = None
         if settings.autostart:
             self._autostart_client = ActionClient(self, Tune, '~/tune',
@@ -585,6 +591,25 @@ class IpsoTunerNode(Node):
             return GoalResponse.REJECT
         return GoalResponse.ACCEPT
 
+    def _status(self) -> NodeStatus:
+        """Return the tuning's progress for /diagnostics (idle: the last run's summary)."""
+        run = self._tuning
+        if run is None:
+            return NodeStatus(OK, f'idle; {self._last_run_summary}', {})
+        evaluations = run.log.evaluations
+        infeasible = sum(1 for generation in range(run.solver.generations + 1)
+                         for e in run.log.evaluations_of(generation) if not e.ok)
+        best = run.log.best
+        values = {'algorithm': run.settings.algorithm,
+                  'generation': f'{run.solver.generation}/{run.solver.generations}',
+                  'evaluations': f'{evaluations}/{run.total}',
+                  'infeasible_evaluations': infeasible,
+                  'best_fitness_um': f'{best.fitness_mm * 1e3:.4g}' if best else 'none',
+                  'output_dir': str(run.log.output_dir or '')}
+        level = WARN if infeasible else OK
+        return NodeStatus(level, f'tuning: {evaluations} of {run.total} evaluations, '
+                                 f'{infeasible} infeasible', values)
+
     def _on_autostart_timer(self) -> None:
         if not self._autostart_client.server_is_ready():
             return
@@ -662,6 +687,7 @@ class IpsoTunerNode(Node):
                                outcome=Tune.Result.OUTCOME_ABORTED,
                                message=f'the tuning could not start: {error}')
         self._tuning = run
+        self._diagnostics.publish()
         outcome, message = Tune.Result.OUTCOME_ABORTED, ''
         try:
             await self._prepare(run)
@@ -684,6 +710,7 @@ class IpsoTunerNode(Node):
         finally:
             run.log.close()
             self._tuning = None
+            self._diagnostics.publish()
         return self._result(run, outcome, message)
 
     async def _prepare(self, run: _Tuning) -> None:
@@ -908,6 +935,7 @@ class IpsoTunerNode(Node):
                    f'{initial.fitness_mm if initial else math.nan:.6g} mm, best '
                    f'{best.fitness_mm if best else math.nan:.6g} mm; {what}')
         message = f'{message}: {summary}' if message else summary
+        self._last_run_summary = f'last run: {message}'
         outcome_name = {Tune.Result.OUTCOME_SUCCEEDED: 'succeeded',
                         Tune.Result.OUTCOME_CANCELED: 'canceled'}.get(outcome, 'aborted')
         try:

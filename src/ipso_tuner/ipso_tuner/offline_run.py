@@ -119,7 +119,8 @@ def _record(run_log: RunLog, evaluation: GainEvaluation, generation: int,
 
 def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int, seed: int,
          params_file: Path | None, out: Path | None,
-         progress: outputs.ProgressBar | None = None, resume: bool = False) -> dict:
+         progress: outputs.ProgressBar | None = None, resume: bool = False,
+         namespace: str = '/') -> dict:
     """
     Run one tuning on the twin and return its ``result.json`` document.
 
@@ -141,6 +142,8 @@ def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int
         Continue the run whose ``checkpoint.json`` is in ``out`` (written after every
         generation); ``algorithm``, ``generations``, ``particles`` and ``seed`` are then the
         checkpoint's. The twin is deterministic, so the result equals the uninterrupted run's.
+    namespace : str
+        The table's namespace: the ``params_file`` entries of the tuner there apply.
 
     Returns
     -------
@@ -155,7 +158,7 @@ def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int
         (:func:`objective_fingerprint`); nothing in ``out`` is changed then.
 
     """
-    config = load_tuner_config(params_file)
+    config = load_tuner_config(params_file, namespace)
     objective = TwinObjective(table, settle_time=config.settle_time(table.trajectory),
                               objective=config.settings.objective, seed=seed)
     fingerprint = objective_fingerprint(table, config)
@@ -204,6 +207,7 @@ def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int
                                 simulated_time_s=objective.simulated_time_s,
                                 resumed=resumed)
         result['objective'] = config.settings.objective
+        result['namespace'] = namespace
         outputs.add_margins(result, table)
         if out is not None:
             outputs.write_json(out / 'result.json', result)
@@ -215,8 +219,8 @@ def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int
 def run(args: argparse.Namespace) -> int:
     """Run ``xy_tune offline``; return the exit code."""
     params_file = args.params_file or default_config_path()
-    table = outputs.check_params_file(params_file)
-    settings = load_tuner_config(params_file).settings
+    table = outputs.check_params_file(params_file, args.namespace)
+    settings = load_tuner_config(params_file, args.namespace).settings
     out = args.resume or args.out or outputs.default_run_dir()
     if args.resume is None:
         outputs.check_new_run_dir(out)
@@ -238,7 +242,8 @@ def run(args: argparse.Namespace) -> int:
             results.append(tune(table, algorithm=variant, generations=generations,
                                 particles=particles, seed=seed, params_file=params_file,
                                 out=run_out, progress=progress,
-                                resume=args.resume is not None and index == 0))
+                                resume=args.resume is not None and index == 0,
+                                namespace=args.namespace))
         finally:
             progress.close()
         outputs.print_run_line(variant, results[-1])

@@ -18,19 +18,30 @@ import time
 from pathlib import Path
 from typing import Any
 
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.action import ActionClient
+from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from interfaces_msgs.action import Tune
 from interfaces_msgs.msg import ContourResult
 from ipso_tuner import outputs
-from ipso_tuner.graph import InProcessGraph, ProcessGraph
+from ipso_tuner.graph import InProcessGraph, ProcessGraph, release_context
+from ipso_tuner.graph_description import TUNER_NODE, graph_nodes
 from ipso_tuner.run_log import resume_header
 from ipso_tuner.tuner_config import load_tuner_config
+from servo_axis_sim.diagnostics import DIAGNOSTICS_TOPIC
+from servo_axis_sim.node_settings import TRAJECTORY_NODE
+from servo_axis_sim.params_file import join_name
 from servo_axis_sim.table_config import default_config_path
 
 SERVER_WAIT_S = 60.0
+DISCOVERY_MIN_S, DISCOVERY_SETTLE_S, DISCOVERY_MAX_S = 1.0, 1.0, 10.0
+"""Listening for a graph already running in the table's namespace: at least, unchanged for,
+at most [s]."""
+WARN_LEVEL = ord(DiagnosticStatus.WARN)
 CANCEL_MARGIN_S = 10.0
 """Added to the longest time the tuner may take to put safe gains back after a cancel [s]."""
 
@@ -64,19 +75,48 @@ class StopRequest:
 
 
 class TuneClientNode(Node):
-    """Send one ``Tune`` goal, print its progress and track the simulated time."""
+    """
+    Send one ``Tune`` goal, print its progress, track the simulated time, report trouble.
+
+    Runs in the table's namespace (every name is relative). A node's ``diagnostics`` status
+    that turns to WARN or ERROR, or changes its message while there, is printed as one
+    warning line (an axis tripped, setpoints lost, windows invalid).
+    """
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('xy_tune', **kwargs)
-        self.action_client = ActionClient(self, Tune, '/ipso_tuner/tune')
+        self.action_client = ActionClient(self, Tune, f'{TUNER_NODE}/tune')
         self.last_sim_time_s = 0.0
         self.progress: outputs.ProgressBar | None = None
         qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-        self.create_subscription(ContourResult, '/contour_result', self._on_result, qos)
+        self.create_subscription(ContourResult, 'contour_result', self._on_result, qos)
+        self.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, 10)
+        self._reported: dict[str, tuple[int, str]] = {}
+        self.warnings: list[str] = []
 
     def _on_result(self, msg: ContourResult) -> None:
         stamp = msg.header.stamp
         self.last_sim_time_s = max(self.last_sim_time_s, stamp.sec + stamp.nanosec * 1e-9)
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            level = ord(status.level) if isinstance(status.level, bytes) else int(status.level)
+            # A tuning's own progress line repeats every second: only the nodes' troubles.
+            if status.hardware_id == 'tuner':
+                continue
+            previous = self._reported.get(status.name)
+            self._reported[status.name] = (level, status.message)
+            if level >= WARN_LEVEL and previous != (level, status.message):
+                self.warn(f'{status.name}: {status.message}')
+
+    def warn(self, text: str) -> None:
+        """Print one warning line (above the progress bar) and keep it."""
+        self.warnings.append(text)
+        line = f'xy_tune online: warning: {text}'
+        if self.progress is not None:
+            self.progress.message(line)
+        else:
+            print(line, file=sys.stderr)
 
     def destroy_node(self) -> None:
         """Destroy the action client too (``Node.destroy_node`` does not)."""
@@ -89,6 +129,41 @@ class TuneClientNode(Node):
         if self.progress is None:
             self.progress = outputs.ProgressBar(feedback.evaluations_total)
         self.progress.update(feedback.evaluations_done, feedback.best_fitness)
+
+
+def _running_graph(namespace: str) -> list[str]:
+    """
+    Return the nodes of a table's graph in ``namespace`` that already run in this domain.
+
+    A probe node in a context of its own listens to the graph until one of those nodes
+    shows up, or the list of nodes it sees has not changed for :data:`DISCOVERY_SETTLE_S`
+    after at least :data:`DISCOVERY_MIN_S` (DDS discovery on one host takes well under a
+    second, more on a loaded machine), and at most :data:`DISCOVERY_MAX_S`.
+    """
+    expected = {launch.key for launch in graph_nodes(namespace)}
+    context = Context()
+    rclpy.init(context=context)
+    try:
+        probe = Node('xy_tune_probe', context=context)
+        try:
+            start = changed = time.monotonic()
+            seen: set[str] = set()
+            while True:
+                time.sleep(0.05)
+                now = time.monotonic()
+                names = {join_name(ns, name)
+                         for name, ns in probe.get_node_names_and_namespaces()}
+                if names & expected:
+                    return sorted(names & expected)
+                if names != seen:
+                    seen, changed = names, now
+                if now - start >= DISCOVERY_MAX_S or (
+                        now - start >= DISCOVERY_MIN_S and now - changed >= DISCOVERY_SETTLE_S):
+                    return []
+        finally:
+            probe.destroy_node()
+    finally:
+        release_context(context)
 
 
 def _overrides(args: argparse.Namespace, out: Path) -> dict[str, dict[str, Any]]:
@@ -105,7 +180,8 @@ def _overrides(args: argparse.Namespace, out: Path) -> dict[str, dict[str, Any]]
         value = getattr(args, name)
         if value is not None:
             tuner[name] = value
-    return {'/trajectory': trajectory, '/ipso_tuner': tuner}
+    return {join_name(args.namespace, TRAJECTORY_NODE): trajectory,
+            join_name(args.namespace, TUNER_NODE): tuner}
 
 
 def _tune_once(args: argparse.Namespace, out: Path, params_file: Path) -> dict[str, Any]:
@@ -119,24 +195,28 @@ def _tune_in_graph(args: argparse.Namespace, out: Path, params_file: Path,
     overrides = _overrides(args, out)
     cancel_wait = _cancel_wait_s(params_file)
     start = time.monotonic()
+    namespace = args.namespace
     if args.processes:
         graph: InProcessGraph | ProcessGraph = ProcessGraph(
             params_file, overrides, install_base=outputs.install_base(),
-            log_dir=out / 'node_logs')
+            log_dir=out / 'node_logs', namespace=namespace)
     else:
-        graph = InProcessGraph(params_file, overrides, quiet=not args.verbose)
+        graph = InProcessGraph(params_file, overrides, quiet=not args.verbose,
+                               namespace=namespace)
     recorder = None
-    client = TuneClientNode(context=graph.context)
+    client = TuneClientNode(context=graph.context, namespace=namespace)
+    respawns = 0
     try:
         graph.add_node(client)
         if args.record is not None:
             from ipso_tuner.bag_recorder import BagRecorder
-            recorder_node = Node('xy_tune_recorder', context=graph.context)
+            recorder_node = Node('xy_tune_recorder', namespace=namespace, context=graph.context)
             recorder = BagRecorder(recorder_node, args.record)
             graph.add_node(recorder_node)
         wait = client.action_client.wait_for_server
         if not _spin_until(graph, lambda: wait(timeout_sec=0.0) or stop(), SERVER_WAIT_S):
-            raise RuntimeError('the /ipso_tuner/tune action server did not come up')
+            raise RuntimeError(f'the {join_name(namespace, TUNER_NODE)}/tune action server did '
+                               f'not come up')
         if stop():
             raise KeyboardInterrupt
         goal = Tune.Goal(algorithm=args.algorithm or '', generations=args.generations or 0,
@@ -154,8 +234,18 @@ def _tune_in_graph(args: argparse.Namespace, out: Path, params_file: Path,
         if handle is None or not handle.accepted:
             raise RuntimeError('the tuner refused the Tune goal (is a tuning already running?)')
         result_future = handle.get_result_async()
+
+        def stop_or_report_respawns() -> bool:
+            nonlocal respawns
+            total = sum(getattr(graph, 'respawns', {}).values())
+            if total > respawns:
+                respawns = total
+                client.warn(f'node processes respawned {total} time(s) in all: '
+                            f'{getattr(graph, "respawns", {})}')
+            return stop()
         try:
-            graph.spin_until(result_future, timeout_sec=args.timeout or None, stop=stop)
+            graph.spin_until(result_future, timeout_sec=args.timeout or None,
+                             stop=stop_or_report_respawns)
             if stop():
                 raise KeyboardInterrupt
             if not result_future.done():
@@ -184,9 +274,11 @@ def _tune_in_graph(args: argparse.Namespace, out: Path, params_file: Path,
     result = json.loads((out / 'result.json').read_text())
     result.update(mode='online', wall_time_s=wall, simulated_time_s=client.last_sim_time_s,
                   graph='processes' if args.processes else 'in-process',
-                  real_time_factor=overrides['/trajectory']['real_time_factor'],
-                  objective=load_tuner_config(params_file).settings.objective)
-    outputs.add_margins(result, outputs.check_params_file(params_file))
+                  real_time_factor=overrides[join_name(namespace, TRAJECTORY_NODE)][
+                      'real_time_factor'],
+                  objective=load_tuner_config(params_file, namespace).settings.objective,
+                  namespace=namespace, warnings=client.warnings)
+    outputs.add_margins(result, outputs.check_params_file(params_file, namespace))
     outputs.write_json(out / 'result.json', result)
     return result
 
@@ -211,13 +303,18 @@ def _spin_until(graph: InProcessGraph | ProcessGraph, condition: Any, timeout: f
 def run(args: argparse.Namespace) -> int:
     """Run ``xy_tune online``; return the exit code."""
     params_file = args.params_file or default_config_path()
-    outputs.check_params_file(params_file)
-    load_tuner_config(params_file)
+    outputs.check_params_file(params_file, args.namespace)
+    load_tuner_config(params_file, args.namespace)
     out = args.resume or args.out or outputs.default_run_dir()
     if args.resume is not None:
         resume_header(args.resume)
     else:
         outputs.check_new_run_dir(out)
+    running = _running_graph(args.namespace)
+    if running:
+        raise ValueError(f'a table\'s graph runs already in namespace {args.namespace} of this '
+                         f'ROS domain (found {", ".join(running)}); start this one with another '
+                         f'--namespace or ROS_DOMAIN_ID')
     variants = [args.algorithm or 'ipso']
     if args.compare:
         variants.append('pso' if variants[0] == 'ipso' else 'ipso')

@@ -20,6 +20,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from ipso_tuner.run_log import AXES, GAIN_NAMES, gains_to_vector
+from ipso_tuner.tuned_params import TUNED_PARAMS_FILE, write_tuned_params
 from servo_axis_sim.table_config import TableConfig, load_table_config
 
 FAST_SAMPLES_PER_MESSAGE = 100
@@ -87,9 +88,9 @@ def install_base() -> Path:
     return Path(get_package_prefix('ipso_tuner')).parent
 
 
-def check_params_file(path: Path) -> TableConfig:
+def check_params_file(path: Path, namespace: str = '/') -> TableConfig:
     """
-    Load a params file the way every node will, failing with a one-line reason.
+    Load a params file the way the table's nodes in ``namespace`` will, or say why not.
 
     Raises
     ------
@@ -97,7 +98,7 @@ def check_params_file(path: Path) -> TableConfig:
         Naming the file, node and parameter that is wrong.
 
     """
-    return load_table_config(path)
+    return load_table_config(path, namespace)
 
 
 def _clean(value: Any) -> Any:
@@ -140,6 +141,7 @@ class ProgressBar:
         self.start = time.monotonic()
         self._interactive = self.stream.isatty()
         self._last_decile = -1
+        self._last_line = ''
 
     def update(self, done: int, best_fitness: float) -> None:
         """Redraw for ``done`` evaluations and the best fitness [mm] (NaN: none feasible)."""
@@ -149,12 +151,26 @@ class ProgressBar:
         filled = int(30 * fraction)
         line = (f'[{"#" * filled}{"." * (30 - filled)}] {done}/{self.total} evaluations, '
                 f'best fitness {best}, {elapsed:.0f} s')
+        self._last_line = line
         if self._interactive:
             self.stream.write('\r' + line)
         elif int(10 * fraction) != self._last_decile:
             self._last_decile = int(10 * fraction)
             self.stream.write(line + '\n')
         self.stream.flush()
+
+    def message(self, line: str) -> None:
+        """Print ``line`` above the bar (the bar is drawn again below it)."""
+        if self._interactive:
+            self.stream.write('\r\033[K' + line + '\n')
+            self._interactive_redraw()
+        else:
+            self.stream.write(line + '\n')
+        self.stream.flush()
+
+    def _interactive_redraw(self) -> None:
+        if self._last_line:
+            self.stream.write('\r' + self._last_line)
 
     def close(self) -> None:
         """End the bar's line."""
@@ -220,7 +236,7 @@ def finish_run(out: Path, result: dict[str, Any], params_file: Path,
     """
     from ipso_tuner import report, twin
 
-    table = evaluation_circle(load_table_config(params_file))
+    table = evaluation_circle(load_table_config(params_file, result.get('namespace', '/')))
     before = twin.evaluate_gains(table, gains_to_vector(result['initial']['gains']))
     after = twin.evaluate_gains(table, gains_to_vector(result['best']['gains']))
     written = []
@@ -266,7 +282,8 @@ def report_command(source: Path, out: Path | None) -> int:
         from ipso_tuner.bag_recorder import read_bag
 
         written = report.write_report_from_bag(
-            out or source.with_name(source.name + '_report'), read_bag(source))
+            out or source.with_name(source.name + '_report'),
+            report.table_messages(read_bag(source)))
     elif (source / 'result.json').is_file():
         result = json.loads((source / 'result.json').read_text())
         samples = [source / f'samples_{name}.csv' for name in ('before', 'after')]
@@ -319,11 +336,22 @@ def conclude(out: Path, results: list[dict[str, Any]], params_file: Path, *,
     """
     if not all(r.get('best') for r in results):
         return 1
+    result = results[0]
+    write_tuned_params(out / TUNED_PARAMS_FILE, params_file, final_gains(result),
+                       result.get('namespace', '/'),
+                       note=f'{TUNED_PARAMS_FILE}: {params_file} with the final gains of the '
+                            f'{result["algorithm"].upper()} run in {out} ({result["mode"]}).')
     if figures:
         finish_run(out, results[0], params_file,
                    compare=results[1] if len(results) > 1 else None)
     print_summary(out, results[0])
     return 0
+
+
+def final_gains(result: dict[str, Any]) -> dict[str, dict[str, float]]:
+    """Return the gains a run left on the axes (``final``), else its best gains."""
+    final = result.get('final') or {}
+    return final.get('gains') or result['best']['gains']
 
 
 def print_summary(out: Path, result: dict[str, Any], stream: TextIO | None = None) -> None:

@@ -522,6 +522,31 @@ def _gains_of(record: Any) -> dict[str, dict[str, float]]:
                    for gain in GAIN_NAMES} for axis in AXES}
 
 
+def table_messages(messages: BagMessages) -> BagMessages:
+    """
+    Return a bag's messages keyed as in the root namespace (``/path_setpoint``, ...).
+
+    A table's graph run under a namespace (``xy_tune online --namespace /machine1``) records
+    ``/machine1/path_setpoint`` etc.; the namespace is the one of the bag's setpoint topic
+    (or evaluation record topic) and is removed from every topic under it.
+
+    Raises
+    ------
+    ValueError
+        When the bag has no setpoint or evaluation-record topic, or two tables' topics.
+
+    """
+    anchors = [topic for topic in messages
+               if topic.rsplit('/', 1)[-1] in ('path_setpoint', 'evaluation_record')]
+    namespaces = {topic.rsplit('/', 1)[0] for topic in anchors}
+    if len(namespaces) != 1:
+        raise ValueError(f'the bag holds {"no" if not namespaces else "several"} tables\' '
+                         f'topics ({", ".join(sorted(messages)) or "none"})')
+    (namespace,) = namespaces
+    return {topic.removeprefix(namespace): items for topic, items in messages.items()
+            if topic.startswith(namespace + '/')}
+
+
 def _evaluation_records(messages: BagMessages) -> list[Any]:
     records = [msg for _, msg in messages.get('/evaluation_record', ())]
     return sorted(records, key=lambda record: int(record.evaluation))

@@ -39,15 +39,16 @@ class TunerSettings:
         'Swarm size L (Table 1)', 'particles', 1, 10000))
     seed: int = dataclasses.field(default=0, metadata=spec(
         'Seed of the optimizer\'s random generator (numpy default_rng)', '-', 0, 2 ** 31 - 1))
-    x_axis_node: str = dataclasses.field(default='/x/axis_sim', metadata=spec(
-        'Full name of the X axis node whose kpp, kvp, kvi are tuned', '', read_only=True))
-    y_axis_node: str = dataclasses.field(default='/y/axis_sim', metadata=spec(
-        'Full name of the Y axis node whose kpp, kvp, kvi are tuned', '', read_only=True))
+    x_axis_node: str = dataclasses.field(default='x/axis_sim', metadata=spec(
+        'Name of the X axis node whose kpp, kvp, kvi are tuned (relative to this node\'s '
+        'namespace, or absolute)', '', read_only=True))
+    y_axis_node: str = dataclasses.field(default='y/axis_sim', metadata=spec(
+        'Name of the Y axis node whose kpp, kvp, kvi are tuned (relative to this node\'s '
+        'namespace, or absolute)', '', read_only=True))
     evaluator_service: str = dataclasses.field(
-        default='/contour_evaluator/request_window', metadata=spec(
-            'RequestWindow service of the contour evaluator', '', read_only=True))
-    result_topic: str = dataclasses.field(default='/contour_result', metadata=spec(
-        'ContourResult topic of the contour evaluator', '', read_only=True))
+        default='contour_evaluator/request_window', metadata=spec(
+            'RequestWindow service of the contour evaluator (relative to this node\'s '
+            'namespace, or absolute)', '', read_only=True))
     settle_samples: int = dataclasses.field(default=200, metadata=spec(
         'Samples skipped after a gain switch before the evaluated period starts', 'samples',
         0, 1000000))

@@ -10,6 +10,9 @@ Subcommands:
     The same tuning on the digital twin (same cores, no ROS), a whole generation per call.
 ``evaluate``
     One circle with fixed gains: ``metrics.json`` and ``samples.csv``.
+``apply``
+    Set a finished run's final gains on the running axis nodes of its table (refused when
+    their plant is not the run's).
 ``report``
     The paper's figures from a finished run directory or a recorded bag.
 """
@@ -18,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -48,6 +52,18 @@ def _nonnegative_float(text: str) -> float:
     return value
 
 
+_NAMESPACE_TOKEN = re.compile(r'[A-Za-z_][A-Za-z0-9_]*')
+
+
+def _namespace(text: str) -> str:
+    tokens = [token for token in text.split('/') if token]
+    if not all(_NAMESPACE_TOKEN.fullmatch(token) for token in tokens) or '//' in text.strip('/'):
+        raise argparse.ArgumentTypeError(
+            f'--namespace: {text!r} is not a ROS namespace (tokens of letters, digits and _, '
+            f'not starting with a digit, separated by /)')
+    return '/' + '/'.join(tokens)
+
+
 def _add_tuning_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--algorithm', choices=('ipso', 'pso'), default=None,
                         help='optimizer variant (default: the params file, else ipso)')
@@ -62,6 +78,9 @@ def _add_tuning_options(parser: argparse.ArgumentParser) -> None:
                         help='random seed (default: params file, else 0)')
     parser.add_argument('--params-file', type=Path, default=None,
                         help='ROS 2 parameters YAML (default: the installed config/table.yaml)')
+    parser.add_argument('--namespace', type=_namespace, default='/', metavar='NS',
+                        help='the table\'s namespace: its graph runs there (online) and the '
+                             'params file\'s entries apply to its nodes there (default: /)')
     parser.add_argument('--out', type=Path, default=None,
                         help='run directory (default: runs/<timestamp>)')
     parser.add_argument('--no-figures', action='store_true',
@@ -112,6 +131,13 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument('--feedforward', choices=('paper', 'off'), default='paper')
     evaluate.add_argument('--out', type=Path, default=None)
 
+    apply = sub.add_parser('apply', help='set a run\'s final gains on the running axis nodes')
+    apply.add_argument('run_dir', type=Path, metavar='RUN_DIR',
+                       help='a finished run directory (result.json, tuned_params.yaml)')
+    apply.add_argument('--namespace', type=_namespace, default='/', metavar='NS',
+                       help='the namespace of the table whose axis nodes get the gains '
+                            '(default: /)')
+
     report = sub.add_parser('report', help='draw the figures of a run directory or a bag')
     report.add_argument('source', type=Path, help='run directory or rosbag2 bag directory')
     report.add_argument('--out', type=Path, default=None,
@@ -137,6 +163,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             return offline_run.run(args)
         if args.command == 'evaluate':
             return offline_run.evaluate(args)
+        if args.command == 'apply':
+            from ipso_tuner import apply_run
+            return apply_run.apply(args.run_dir, args.namespace)
         from ipso_tuner import outputs
         return outputs.report_command(args.source, args.out)
     except (ValueError, OSError, yaml.YAMLError) as error:

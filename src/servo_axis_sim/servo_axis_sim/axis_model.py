@@ -697,6 +697,11 @@ class AxisSimulator:
         """True table position now, shape (B,) [mm]."""
         return self._state[:, _TABLE_X] * 1e3
 
+    @property
+    def rms_torque(self) -> FloatArray:
+        """RMS motor torque as the I2t monitor filters it, shape (B,) [N*m]."""
+        return np.sqrt(self._state[:, _TORQUE_SQUARED])
+
     def run(self, x_ref: ArrayLike, v_ref: ArrayLike, a_ref: ArrayLike) -> AxisTrace:
         """
         Step all axes through ``N`` command samples.

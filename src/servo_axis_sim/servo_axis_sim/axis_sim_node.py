@@ -1,10 +1,13 @@
 """
 One simulated feed axis of the X-Y table as a ROS node.
 
-Node ``axis_sim`` (class :class:`AxisSimNode`), started once per axis in the namespace ``/x``
-or ``/y`` with the parameter ``axis``. It steps a
-:class:`servo_axis_sim.axis_model.AxisSimulator` over each ``/path_setpoint`` block and answers
-it with one ``axis_feedback`` message carrying the same ``first_seq``. Its parameters are the
+Node ``axis_sim`` (class :class:`AxisSimNode`), started once per axis in the table's
+namespace's ``x`` or ``y`` with the parameter ``axis``. It steps a
+:class:`servo_axis_sim.axis_model.AxisSimulator` over each ``path_setpoint`` block and answers
+it with one ``axis_feedback`` message carrying the same ``first_seq``. Its names are relative:
+the setpoint stream of the table (one namespace up) comes by a remapping,
+``-r path_setpoint:=<table namespace>/path_setpoint``, which the launch file and ``xy_tune``
+give (``ipso_tuner.graph_description``). Its parameters are the
 fields of :class:`servo_axis_sim.axis_model.AxisParameters` and of :class:`AxisNodeSettings`.
 See ``docs/servo_axis_sim_nodes.md``.
 
@@ -29,6 +32,8 @@ reset at rest at its first setpoint).
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 from interfaces_msgs.msg import AxisFeedback, AxisGains, PathSetpoint
 from rcl_interfaces.msg import SetParametersResult
@@ -38,8 +43,9 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
 from servo_axis_sim.axis_model import AxisParameters, AxisSimulator, AxisTrace
+from servo_axis_sim.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, NodeStatus
 from servo_axis_sim.node_runner import spin_node
-from servo_axis_sim.node_settings import AxisNodeSettings
+from servo_axis_sim.node_settings import SETPOINT_TOPIC, AxisNodeSettings
 from servo_axis_sim.param_spec import field_specs, from_mapping
 from servo_axis_sim.ros_parameters import (check_parameters, declare_dataclass_parameters,
                                            read_dataclass_parameters)
@@ -74,6 +80,11 @@ class AxisSimNode(Node):
         self._gain_revision = 0
         self._applied_gains = self._gains_of(self._params)
         self._was_tripped = False
+        # Counters for /diagnostics: totals, and the samples answered since the last report.
+        self._lost_setpoints = 0
+        self._samples_answered = 0
+        self._samples_reported = 0
+        self._reported_at = time.monotonic()
 
         reliability = (ReliabilityPolicy.RELIABLE
                        if self._settings.feedback_reliability == 'reliable'
@@ -86,12 +97,13 @@ class AxisSimNode(Node):
         # feedback topic has a publisher. So the subscription comes first (no block is sent
         # before this axis listens) and the publisher last, after the kernel warm-up (the
         # stream does not start while this node cannot take it yet).
-        self.create_subscription(PathSetpoint, '/path_setpoint', self._on_setpoint, DATA_QOS)
+        self.create_subscription(PathSetpoint, SETPOINT_TOPIC, self._on_setpoint, DATA_QOS)
         # Load the compiled stepping kernel now, not on the first setpoint block: a fresh
         # process takes about 2 s for it, during which a real-time stream would be lost.
         AxisSimulator(self._params).run(np.zeros(1), np.zeros(1), np.zeros(1))
         self.create_service(Trigger, '~/reset_trip', self._on_reset_trip)
         self._publisher = self.create_publisher(AxisFeedback, 'axis_feedback', feedback_qos)
+        self._diagnostics = DiagnosticsPublisher(self, f'{axis} axis', self._status)
 
     @property
     def gain_revision(self) -> int:
@@ -107,6 +119,31 @@ class AxisSimNode(Node):
     def running(self) -> bool:
         """Whether a setpoint block has been simulated (plant constants are then fixed)."""
         return self._simulator is not None
+
+    def _status(self) -> NodeStatus:
+        """Return the axis's state for /diagnostics: trip, I2t, lost setpoints, feedback rate."""
+        now = time.monotonic()
+        rate = (self._samples_answered - self._samples_reported) / max(
+            now - self._reported_at, 1e-9)
+        self._samples_reported, self._reported_at = self._samples_answered, now
+        simulator = self._simulator
+        tripped = simulator is not None and bool(simulator.tripped[0])
+        reason = simulator.trip_reasons[0] if tripped else ''
+        values = {
+            'tripped': tripped, 'trip_reason': reason,
+            'rms_torque_nm': f'{float(simulator.rms_torque[0]) if simulator else 0.0:.3g}',
+            'max_rms_torque_nm': self._params.max_rms_torque,
+            'lost_setpoint_samples': self._lost_setpoints,
+            'samples_answered': self._samples_answered,
+            'feedback_samples_per_s': f'{rate:.1f}',
+            'gains': '/'.join(f'{g:.6g}' for g in self._applied_gains),
+            'gain_revision': self._gain_revision}
+        if tripped:
+            return NodeStatus(ERROR, f'tripped: {reason}', values)
+        if self._lost_setpoints:
+            return NodeStatus(WARN, f'{self._lost_setpoints} setpoint samples lost', values)
+        return NodeStatus(OK, 'running' if simulator is not None else 'waiting for setpoints',
+                          values)
 
     def _check_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
         if self.running:
@@ -159,12 +196,14 @@ class AxisSimNode(Node):
                 'duplicate or out of order', throttle_duration_sec=1.0)
             return
         elif first_seq > self._expected_seq:
+            self._lost_setpoints += first_seq - self._expected_seq
             self.get_logger().warning(
                 f'setpoint samples {self._expected_seq}..{first_seq - 1} lost; continuing '
                 f'from sample {first_seq}', throttle_duration_sec=1.0)
         self._apply_new_gains()
         trace = self._simulator.run(position, velocity, acceleration)
         self._expected_seq = first_seq + position.size
+        self._samples_answered += position.size
         self._last_command = float(position[-1])
         self._publish_feedback(message, trace)
 
@@ -187,6 +226,7 @@ class AxisSimNode(Node):
             self._applied_gains = self._gains_of(self._params)
         self._simulator.reset(position)
         self._was_tripped = False
+        self._diagnostics.publish()
         self.get_logger().info(
             f'run starts at sample {message.first_seq}, at rest at {position:.6g} mm')
 
@@ -194,6 +234,7 @@ class AxisSimNode(Node):
         tripped = bool(trace.tripped[0])
         if tripped and not self._was_tripped:
             self.get_logger().error(f'axis tripped: {trace.trip_reason[0]}')
+            self._diagnostics.publish()
         self._was_tripped = tripped
         fraction = self._settings.fault_drop_fraction
         if fraction > 0.0 and self._fault_rng.random() < fraction:

@@ -20,6 +20,13 @@ AXIS_NODES = {'x': 'x/axis_sim', 'y': 'y/axis_sim'}
 TRAJECTORY_NODE = 'trajectory'
 """Name of the trajectory node relative to the table's namespace."""
 
+DIAGNOSTICS_TOPIC = 'diagnostics'
+"""The graph's diagnostics, relative to the table's namespace (the axes reach it by a remap)."""
+
+SETPOINT_TOPIC = 'path_setpoint'
+"""The setpoint stream, relative to the trajectory's (the table's) namespace; each axis node
+subscribes to it by this relative name, remapped to the table's topic."""
+
 TRAJECTORY_LIST_PARAMETERS = ('axis_nodes', 'axis_feedback_topics')
 """The trajectory node's string-array parameters (the nodes and topics it waits for)."""
 

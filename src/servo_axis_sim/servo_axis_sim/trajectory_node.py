@@ -6,8 +6,10 @@ Node ``trajectory`` (class :class:`TrajectoryNode`). Its parameters are the fiel
 node runs) and of :class:`PublishingSettings` (pacing; may change while running), plus the
 read-only ``axis_nodes`` and ``axis_feedback_topics``. See ``docs/servo_axis_sim_nodes.md``.
 
-Sample 0 is published once every axis node listed in ``axis_nodes`` subscribes to
-``/path_setpoint`` and every topic in ``axis_feedback_topics`` has a publisher. Pacing:
+Every name is relative (``path_setpoint``, ``x/axis_feedback``; the axis nodes
+``x/axis_sim``, ``y/axis_sim``), so a namespace or a remap moves the node. Sample 0 is
+published once every axis node listed in ``axis_nodes`` subscribes to ``path_setpoint`` and
+every topic in ``axis_feedback_topics`` has a publisher. Pacing:
 
 * ``real_time_factor > 0``: a steady-clock timer publishes every block that is due, where the
   number of samples due is computed from the monotonic time elapsed since an anchor, so the
@@ -42,6 +44,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from servo_axis_sim.node_runner import spin_node
 from servo_axis_sim.node_settings import PublishingSettings
 from servo_axis_sim.param_spec import field_specs
+from servo_axis_sim.params_file import join_name
 from servo_axis_sim.ros_parameters import (check_parameters, declare_dataclass_parameters,
                                            read_dataclass_parameters)
 from servo_axis_sim.trajectory import CircleTrajectory
@@ -81,16 +84,18 @@ class TrajectoryNode(Node):
         declare_dataclass_parameters(self, CircleTrajectory())
         declare_dataclass_parameters(self, PublishingSettings())
         self.declare_parameter(
-            'axis_nodes', ['/x/axis_sim', '/y/axis_sim'],
+            'axis_nodes', ['x/axis_sim', 'y/axis_sim'],
             ParameterDescriptor(
-                description='Full names of the axis nodes that must subscribe to '
-                            '/path_setpoint before sample 0 is published (read only)',
+                description='Names of the axis nodes (relative to this node\'s namespace, or '
+                            'absolute) that must subscribe to path_setpoint before sample 0 '
+                            'is published (read only)',
                 read_only=True))
         self.declare_parameter(
-            'axis_feedback_topics', ['/x/axis_feedback', '/y/axis_feedback'],
+            'axis_feedback_topics', ['x/axis_feedback', 'y/axis_feedback'],
             ParameterDescriptor(
-                description='AxisFeedback topics of the axes whose answers pace the stream '
-                            'with real_time_factor 0 (read only)', read_only=True))
+                description='AxisFeedback topics (relative names, remappable) of the axes '
+                            'whose answers pace the stream with real_time_factor 0 (read '
+                            'only)', read_only=True))
         self._trajectory = CircleTrajectory(
             **read_dataclass_parameters(self, CircleTrajectory))
         self._settings = PublishingSettings(
@@ -101,9 +106,11 @@ class TrajectoryNode(Node):
         self._steady_clock = Clock(clock_type=ClockType.STEADY_TIME)
         self._sample_period_ns = round(self._trajectory.sample_period * 1e9)
         self._message = self._message_template()
-        self._publisher = self.create_publisher(PathSetpoint, '/path_setpoint', DATA_QOS)
+        self._publisher = self.create_publisher(PathSetpoint, 'path_setpoint', DATA_QOS)
+        # /clock is absolute by ROS convention (use_sim_time subscribes to it).
         self._clock_publisher = self.create_publisher(ClockMsg, '/clock', 10)
-        self._axis_nodes = set(self.get_parameter('axis_nodes').value)
+        self._axis_nodes = {join_name(self.get_namespace(), name)
+                            for name in self.get_parameter('axis_nodes').value}
         self._feedback_topics = list(self.get_parameter('axis_feedback_topics').value)
         self._feedback_subscriptions = [
             self.create_subscription(AxisFeedback, topic,
@@ -203,15 +210,14 @@ class TrajectoryNode(Node):
         # axes are named: other nodes (the evaluator, a bag recorder) subscribe too. The
         # matched count is the DDS-level match, which the graph listing can run ahead of: it
         # must cover every subscription listed, not just as many as there are axes.
-        listed = self.get_subscriptions_info_by_topic('/path_setpoint')
-        subscribers = {self._full_name(info.node_namespace, info.node_name) for info in listed}
+        # Graph queries take resolved names: rclpy does not remap the name given to
+        # count_publishers or get_subscriptions_info_by_topic.
+        listed = self.get_subscriptions_info_by_topic(self._publisher.topic_name)
+        subscribers = {join_name(info.node_namespace, info.node_name) for info in listed}
         return (self._axis_nodes <= subscribers
                 and self._publisher.get_subscription_count() >= len(listed)
-                and all(self.count_publishers(topic) > 0 for topic in self._feedback_topics))
-
-    @staticmethod
-    def _full_name(namespace: str, name: str) -> str:
-        return namespace.rstrip('/') + '/' + name
+                and all(self.count_publishers(self.resolve_topic_name(topic)) > 0
+                        for topic in self._feedback_topics))
 
     def _start_pacing(self) -> None:
         if self._pacing_timer is not None:

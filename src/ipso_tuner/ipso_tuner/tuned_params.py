@@ -1,0 +1,139 @@
+"""
+Export a run's result as a params file: the table's file with the tuned gains in it (no ROS).
+
+``tuned_params.yaml`` in every run directory is the params file the run used, text for text
+(comments, order and every other value kept), with ``kpp``, ``kvp`` and ``kvi`` of both axis
+nodes replaced by the run's final gains. It is ready for ``--params-file`` of ``xy_tune`` and of
+the node executables. The value is replaced where the entry that gives the axis node its gain
+(by rcl's rules: the last matching entry that sets it) is a top-level key with a one-line
+``name: value`` under ``ros__parameters`` and applies to no other node of the table (so in
+the default table, keyed ``/**/x/axis_sim`` and ``/**/y/axis_sim``, the gain lines are edited);
+when the gain comes from nowhere, from an entry for several nodes (``/**``) or from a form
+that is not edited in place (a nested or flow mapping), an entry for that axis node is
+appended, which overrides everything above it. The written file is read back with the twin's
+reader and must give exactly the final gains.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Mapping
+from pathlib import Path
+
+from servo_axis_sim.node_settings import AXIS_NODES
+from ipso_tuner.graph_description import graph_nodes
+from servo_axis_sim.params_file import (join_name, node_name_matches, node_parameters,
+                                        read_params_file)
+from servo_axis_sim.table_config import load_table_config
+
+GAIN_NAMES = ('kpp', 'kvp', 'kvi')
+TUNED_PARAMS_FILE = 'tuned_params.yaml'
+
+Gains = Mapping[str, Mapping[str, float]]
+
+
+def _section_span(lines: list[str], key: str) -> tuple[int, int] | None:
+    """Return the line range of the top-level entry ``key:`` (header excluded), or None."""
+    header = re.compile(rf'^{re.escape(key)}\s*:\s*(#.*)?$')
+    starts = [i for i, line in enumerate(lines) if header.match(line)]
+    if not starts:
+        return None
+    start = starts[-1] + 1
+    end = next((i for i in range(start, len(lines))
+                if lines[i] and not lines[i][0].isspace() and not lines[i].startswith('#')),
+               len(lines))
+    return start, end
+
+
+def _replace_value(lines: list[str], span: tuple[int, int], name: str, value: float) -> bool:
+    pattern = re.compile(rf'^(\s+{re.escape(name)}\s*:\s*)([^#\s][^#]*?)(\s*(#.*)?)$')
+    for index in range(*span):
+        match = pattern.match(lines[index])
+        if match:
+            lines[index] = f'{match.group(1)}{value!r}{match.group(3)}'
+            return True
+    return False
+
+
+def tuned_params_text(params_file: Path, gains: Gains, namespace: str = '/',
+                      note: str = '') -> str:
+    """
+    Return the text of ``params_file`` with both axes' gains replaced by ``gains``.
+
+    Parameters
+    ----------
+    params_file : Path
+        The params file the run used.
+    gains : mapping
+        ``{'x': {'kpp': ..., 'kvp': ..., 'kvi': ...}, 'y': {...}}`` [1/s, V*s/mm, V/mm].
+    namespace : str
+        The table's namespace (which entries apply to its axis nodes).
+    note : str
+        A comment line put at the top (e.g. where the gains come from).
+
+    Returns
+    -------
+    str
+
+    Raises
+    ------
+    ValueError
+        When the edited text does not give the axis nodes exactly ``gains`` (never expected).
+
+    """
+    text = params_file.read_text()
+    lines = text.splitlines()
+    entries = read_params_file(params_file)
+    appended = []
+    table_nodes = [launch.key for launch in graph_nodes(namespace)]
+    for axis, relative in AXIS_NODES.items():
+        node = join_name(namespace, relative)
+        _, sources = node_parameters(entries, node)
+        missing = {}
+        for name in GAIN_NAMES:
+            value = float(gains[axis][name])
+            source = sources.get(name)
+            key = source.rsplit(': ', 1)[1] if source else None
+            # An entry that applies to no other node of the table is edited; one that also
+            # gives another node (the other axis) its value is overridden by an appended entry.
+            alone = key is not None and not any(
+                node_name_matches(key, other) for other in table_nodes if other != node)
+            span = _section_span(lines, key) if alone else None
+            if span is None or not _replace_value(lines, span, name, value):
+                missing[name] = value
+        if missing:
+            appended += [f'{node}:', '  ros__parameters:',
+                         *(f'    {name}: {value!r}' for name, value in missing.items())]
+    out = '\n'.join(([f'# {note}'] if note else []) + lines)
+    if appended:
+        out += '\n\n# Tuned gains (they override the entries above).\n' + '\n'.join(appended)
+    return out + '\n'
+
+
+def write_tuned_params(path: Path, params_file: Path, gains: Gains, namespace: str = '/',
+                       note: str = '') -> Path:
+    """
+    Write :func:`tuned_params_text` to ``path`` atomically and check it reads back.
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Raises
+    ------
+    ValueError
+        When the written file does not give the axes ``gains``; nothing is left at ``path``.
+
+    """
+    tmp = path.with_suffix(path.suffix + '.tmp')
+    tmp.write_text(tuned_params_text(params_file, gains, namespace, note))
+    table = load_table_config(tmp, namespace)
+    for axis in AXIS_NODES:
+        read_back = {name: getattr(getattr(table, axis), name) for name in GAIN_NAMES}
+        wanted = {name: float(gains[axis][name]) for name in GAIN_NAMES}
+        if read_back != wanted:
+            tmp.unlink()
+            raise ValueError(f'{path}: the {axis} gains read back as {read_back}, not {wanted}')
+    tmp.replace(path)
+    return path

@@ -1,0 +1,68 @@
+"""tuned_params.yaml: the run's params file with the final gains, everything else kept."""
+
+import json
+from pathlib import Path
+
+from ipso_tuner import xy_tune
+from ipso_tuner.tuned_params import TUNED_PARAMS_FILE, tuned_params_text, write_tuned_params
+from servo_axis_sim.table_config import load_table_config
+
+ROOT = Path(__file__).resolve().parents[1]
+TABLE = ROOT / 'config' / 'table.yaml'
+GAINS = {'x': {'kpp': 487.5, 'kvp': 0.0512, 'kvi': 0.875},
+         'y': {'kpp': 455.25, 'kvp': 0.0433, 'kvi': 0.6125}}
+
+
+def _gains(table, axis):
+    return {name: getattr(getattr(table, axis), name) for name in ('kpp', 'kvp', 'kvi')}
+
+
+def test_the_gain_lines_change_and_nothing_else(tmp_path):
+    path = write_tuned_params(tmp_path / TUNED_PARAMS_FILE, TABLE, GAINS, note='a note')
+    before, after = TABLE.read_text().splitlines(), path.read_text().splitlines()
+    assert after[0] == '# a note' and len(after) == len(before) + 1
+    changed = [(old, new) for old, new in zip(before, after[1:]) if old != new]
+    assert len(changed) == 6
+    for old, new in changed:
+        name = old.split(':')[0].strip()
+        assert name in ('kpp', 'kvp', 'kvi') and new.split(':')[0].strip() == name
+        # The comment (the value's source) stays.
+        assert old.split('#', 1)[1] == new.split('#', 1)[1]
+    table = load_table_config(path)
+    assert _gains(table, 'x') == GAINS['x'] and _gains(table, 'y') == GAINS['y']
+    original = load_table_config(TABLE)
+    assert table.x.table_mass == original.x.table_mass and table.trajectory == original.trajectory
+
+
+def test_gains_from_a_wildcard_or_nested_entry_are_overridden_by_an_appended_one(tmp_path):
+    source = tmp_path / 'nested.yaml'
+    text = TABLE.read_text()
+    # Both axes' kpp from one /**/axis_sim entry, Y's kvp in the nested form of a namespace.
+    text = text.replace('    kpp: 460.0                  # [1/s] paper Table 2, before\n', '', 2)
+    text = '/**/axis_sim:\n  ros__parameters:\n    kpp: 400.0\n' + text
+    text += 'machine1:\n  y:\n    axis_sim:\n      ros__parameters: {kvp: 0.035}\n'
+    source.write_text(text)
+    for namespace in ('/', '/machine1'):
+        result = tuned_params_text(source, GAINS, namespace)
+        assert 'Tuned gains (they override the entries above)' in result
+        path = write_tuned_params(tmp_path / 'tuned.yaml', source, GAINS, namespace)
+        table = load_table_config(path, namespace)
+        assert _gains(table, 'x') == GAINS['x'] and _gains(table, 'y') == GAINS['y']
+        assert load_table_config(path, namespace).x.table_mass == 30.0
+
+
+def test_every_run_writes_it_and_it_runs(tmp_path):
+    out = tmp_path / 'run'
+    assert xy_tune.main(['offline', '--generations', '2', '--particles', '3', '--seed', '1',
+                         '--no-figures', '--out', str(out)]) == 0
+    result = json.loads((out / 'result.json').read_text())
+    tuned = load_table_config(out / TUNED_PARAMS_FILE)
+    assert _gains(tuned, 'x') == result['best']['gains']['x']
+    assert _gains(tuned, 'y') == result['best']['gains']['y']
+    # The tuned file is a params file for the next run: its initial gains are the tuned ones.
+    again = tmp_path / 'again'
+    assert xy_tune.main(['offline', '--generations', '1', '--particles', '2', '--no-figures',
+                         '--params-file', str(out / TUNED_PARAMS_FILE), '--out',
+                         str(again)]) == 0
+    assert json.loads((again / 'result.json').read_text())['initial']['gains'] == \
+        result['best']['gains']
