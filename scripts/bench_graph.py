@@ -211,7 +211,7 @@ def measure_real_time(seconds: float, params_file: Path, work: Path,
     from interfaces_msgs.msg import AxisFeedback, PathSetpoint
     from ipso_tuner import outputs
     from ipso_tuner.graph import ProcessGraph
-    from servo_axis_sim.trajectory_node import DATA_QOS
+    from xy_tune_common.qos import DATA_QOS
 
     from servo_axis_sim.table_config import load_table_config
 
@@ -317,7 +317,7 @@ def run_xy_tune(arguments: Sequence[str], log: Path) -> dict[str, Any]:
 def contour_before_after(result: dict[str, Any], params_file: Path) -> dict[str, float]:
     """Return the max contour error [mm] of a run's initial and best gains on R = 25 mm."""
     from ipso_tuner import outputs, twin
-    from ipso_tuner.run_log import gains_to_vector
+    from xy_tune_common.gains import gains_to_vector
     from servo_axis_sim.table_config import load_table_config
 
     table = outputs.evaluation_circle(load_table_config(params_file))

@@ -407,7 +407,7 @@ def twin_objective() -> Any:
 @functools.cache
 def tuning_bounds() -> FloatArray:
     """Return the tuner's default search box (paper Table 1), shape (6, 2)."""
-    from ipso_tuner.run_log import GainBounds, bounds_matrix
+    from xy_tune_common.gains import GainBounds, bounds_matrix
     return bounds_matrix({'x': GainBounds(), 'y': GainBounds()})
 
 

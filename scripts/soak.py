@@ -38,7 +38,7 @@ from ipso_tuner.graph import ProcessGraph
 from rclpy.action import ActionClient
 from rclpy.node import Node
 from servo_axis_sim.table_config import default_config_path
-from servo_axis_sim.trajectory_node import DATA_QOS
+from xy_tune_common.qos import DATA_QOS
 
 CLOCK_TICKS = os.sysconf('SC_CLK_TCK')
 PAGE_BYTES = os.sysconf('SC_PAGE_SIZE')

@@ -6,7 +6,7 @@ import time
 import pytest
 
 from interfaces_msgs.action import Tune
-from ipso_tuner.run_log import GAIN_NAMES
+from xy_tune_common.names import GAIN_NAMES
 
 AXIS_SETPOINT_REMAP = ['--ros-args', '-r', 'path_setpoint:=/path_setpoint']
 """What the graph gives an axis node of a root-namespace table: its relative ``path_setpoint``

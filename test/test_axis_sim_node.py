@@ -20,8 +20,8 @@ from ipso_tuner.graph_description import graph_nodes
 from servo_axis_sim.axis_model import AxisParameters
 from servo_axis_sim.axis_sim_node import AxisSimNode
 from servo_axis_sim.trajectory import CircleTrajectory
-from servo_axis_sim.trajectory_node import (DATA_QOS, FEEDBACK_QOS, TrajectoryNode,
-                                            float64_array)
+from servo_axis_sim.trajectory_node import TrajectoryNode
+from xy_tune_common.qos import DATA_QOS, FEEDBACK_QOS, float64_array
 
 graph = test_trajectory_node.graph
 """The executor-and-nodes fixture, shared with the trajectory node's tests."""

@@ -13,7 +13,8 @@ from contour_eval.contour_evaluator_node import ContourEvaluatorNode  # noqa: E4
 from graph_client import AXIS_SETPOINT_REMAP  # noqa: E402
 from servo_axis_sim.axis_sim_node import AxisSimNode  # noqa: E402
 from servo_axis_sim.trajectory import CircleTrajectory  # noqa: E402
-from servo_axis_sim.trajectory_node import DATA_QOS, TrajectoryNode  # noqa: E402
+from servo_axis_sim.trajectory_node import TrajectoryNode  # noqa: E402
+from xy_tune_common.qos import DATA_QOS  # noqa: E402
 
 # A short, fast circle so that a few periods take a few hundred samples.
 CIRCLE = {'radius': 1.0, 'feed': 3000.0, 'lead_in_time': 0.2}

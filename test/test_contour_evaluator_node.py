@@ -12,7 +12,7 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
 from contour_eval.contour_evaluator_node import ContourEvaluatorNode  # noqa: E402
-from servo_axis_sim.trajectory_node import DATA_QOS  # noqa: E402
+from xy_tune_common.qos import DATA_QOS  # noqa: E402
 
 SAMPLES_PER_PERIOD = 40
 CIRCLE_START = 20

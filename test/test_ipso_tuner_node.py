@@ -21,11 +21,12 @@ from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
 from contour_eval.contour_evaluator_node import ContourEvaluatorNode  # noqa: E402
 from ipso_tuner.ipso_tuner_node import (  # noqa: E402
     GOAL_START_TIMEOUT_S, IpsoTunerNode, result_answers, tune_goal_refusal)
-from ipso_tuner.run_log import GAIN_NAMES  # noqa: E402
+from xy_tune_common.names import GAIN_NAMES  # noqa: E402
 from ipso_tuner.tuner_config import TunerSettings  # noqa: E402
 from graph_client import AXIS_SETPOINT_REMAP, closing_each, SpinningClient  # noqa: E402
 from servo_axis_sim.axis_sim_node import AxisSimNode  # noqa: E402
-from servo_axis_sim.trajectory_node import DATA_QOS, TrajectoryNode  # noqa: E402
+from servo_axis_sim.trajectory_node import TrajectoryNode  # noqa: E402
+from xy_tune_common.qos import DATA_QOS  # noqa: E402
 
 # A small fast circle: R = 2 mm at 2400 mm/min is a 0.31 s period (314 samples).
 CIRCLE = {'radius': 2.0, 'feed': 2400.0, 'lead_in_time': 0.1}

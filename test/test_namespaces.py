@@ -21,7 +21,8 @@ from rclpy.parameter import Parameter
 from contour_eval.contour_evaluator_node import ContourEvaluatorNode
 from interfaces_msgs.msg import ContourResult
 from servo_axis_sim.axis_sim_node import AxisSimNode
-from servo_axis_sim.trajectory_node import DATA_QOS, TrajectoryNode
+from servo_axis_sim.trajectory_node import TrajectoryNode
+from xy_tune_common.qos import DATA_QOS
 from test_xy_tune import small_circle  # noqa: F401 - the module-scoped fixture
 
 ROOT = Path(__file__).resolve().parents[1]

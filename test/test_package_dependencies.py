@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 SRC = Path(__file__).resolve().parents[1] / 'src'
-PYTHON_PACKAGES = ('servo_axis_sim', 'contour_eval', 'ipso_tuner')
+PYTHON_PACKAGES = ('xy_tune_common', 'servo_axis_sim', 'contour_eval', 'ipso_tuner')
 ROSDEP_KEYS = {'numpy': 'python3-numpy', 'scipy': 'python3-scipy', 'numba': 'python3-numba',
                'yaml': 'python3-yaml', 'matplotlib': 'python3-matplotlib',
                'rosbags': 'python3-rosbags-pip'}

@@ -9,7 +9,7 @@ import yaml
 from ipso_tuner.ipso_tuner_node import IpsoTunerNode
 from ipso_tuner.tuner_config import TunerSettings, load_tuner_config
 from servo_axis_sim.axis_sim_node import AxisSimNode
-from servo_axis_sim.params_file import (join_name, node_name_matches, node_parameters,
+from xy_tune_common.params_file import (join_name, node_name_matches, node_parameters,
                                         read_params_file)
 from servo_axis_sim.table_config import load_table_config
 from servo_axis_sim.trajectory_node import TrajectoryNode

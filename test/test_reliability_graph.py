@@ -21,8 +21,8 @@ from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
 
 from graph_client import closing_each, SpinningClient  # noqa: E402
 from ipso_tuner.graph import InProcessGraph  # noqa: E402
-from ipso_tuner.run_log import GAIN_NAMES  # noqa: E402
-from servo_axis_sim.trajectory_node import DATA_QOS  # noqa: E402
+from xy_tune_common.names import GAIN_NAMES  # noqa: E402
+from xy_tune_common.qos import DATA_QOS  # noqa: E402
 from test_xy_tune import small_circle  # noqa: E402, F401 - the module-scoped fixture
 
 FAST = {'real_time_factor': 0.0, 'samples_per_message': 10}

@@ -23,7 +23,8 @@ import numpy as np
 import pytest
 
 from ipso_tuner import outputs, xy_tune
-from ipso_tuner.run_log import bounds_matrix, gains_to_vector, read_checkpoint
+from ipso_tuner.run_log import read_checkpoint
+from xy_tune_common.gains import bounds_matrix, gains_to_vector
 from ipso_tuner.swarm import SwarmOptimizer
 from ipso_tuner.tuner_config import load_tuner_config
 from test_xy_tune import small_circle  # noqa: F401 - the module-scoped fixture

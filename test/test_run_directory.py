@@ -6,7 +6,8 @@ from pathlib import Path
 import pytest
 
 from ipso_tuner import outputs, xy_tune
-from ipso_tuner.run_log import GainBounds, RunLog
+from ipso_tuner.run_log import RunLog
+from xy_tune_common.gains import GainBounds
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ['--generations', '1', '--particles', '2', '--seed', '3', '--no-figures']

@@ -7,8 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ipso_tuner.swarm import (SwarmOptimizer, SwarmOptions, check_bounds, minimize,
-                              schedule)
+from ipso_tuner.swarm import (SwarmOptimizer, SwarmOptions, check_bounds, minimize, schedule)
 
 DIM = 6
 SEEDS = range(7)

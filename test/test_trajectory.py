@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from servo_axis_sim.param_spec import field_specs, from_mapping
+from xy_tune_common.param_spec import field_specs, from_mapping
 from servo_axis_sim.trajectory import CircleTrajectory, TrajectoryBlock
 
 # A short circle keeps every test fast: R = 2 mm at 600 mm/min is 1257 samples per period.

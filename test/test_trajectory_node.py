@@ -16,7 +16,8 @@ from rclpy.parameter_client import AsyncParameterClient
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from servo_axis_sim.trajectory import CircleTrajectory
-from servo_axis_sim.trajectory_node import DATA_QOS, TrajectoryNode
+from servo_axis_sim.trajectory_node import TrajectoryNode
+from xy_tune_common.qos import DATA_QOS
 
 TABLE_YAML = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
                           'config', 'table.yaml')

@@ -16,7 +16,7 @@ import yaml
 from interfaces_msgs.msg import AxisFeedback, EvaluationRecord
 from ipso_tuner import xy_tune
 from ipso_tuner.outputs import FAST_SAMPLES_PER_MESSAGE
-from ipso_tuner.run_log import GAIN_NAMES
+from xy_tune_common.names import GAIN_NAMES
 
 ROOT = Path(__file__).resolve().parents[1]
 SHORT = ['--generations', '3', '--particles', '3', '--seed', '7', '--no-figures']
@@ -116,7 +116,7 @@ def test_online_tuning_in_process_matches_the_offline_schedule(small_circle, tmp
 
 def _replay(out, params_file):
     """Feed a run's recorded fitness values to a fresh optimizer; return (asked, recorded)."""
-    from ipso_tuner.run_log import bounds_matrix, GainBounds
+    from xy_tune_common.gains import GainBounds, bounds_matrix
     from ipso_tuner.swarm import SwarmOptimizer
     from ipso_tuner.tuner_config import load_tuner_config
 

@@ -10,7 +10,7 @@
   <exec_depend>rclpy</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>interfaces_msgs</exec_depend>
-  <exec_depend>servo_axis_sim</exec_depend>
+  <exec_depend>xy_tune_common</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

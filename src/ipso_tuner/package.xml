@@ -12,6 +12,7 @@
   <exec_depend>interfaces_msgs</exec_depend>
   <exec_depend>servo_axis_sim</exec_depend>
   <exec_depend>contour_eval</exec_depend>
+  <exec_depend>xy_tune_common</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>

@@ -29,13 +29,12 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from contour_eval.window_assembler import (AssemblerConfig, CircleGeometry, GainTriple,
                                            RequestRefused, WindowAssembler, WindowResult)
-from servo_axis_sim.diagnostics import OK, WARN, DiagnosticsPublisher, NodeStatus
-from servo_axis_sim.node_runner import spin_node
-from servo_axis_sim.node_settings import AXIS_NODES, SETPOINT_TOPIC
-from servo_axis_sim.param_spec import from_mapping, spec
-from servo_axis_sim.ros_parameters import (declare_dataclass_parameters,
-                                           read_dataclass_parameters)
-from servo_axis_sim.trajectory_node import DATA_QOS
+from xy_tune_common.diagnostics import OK, WARN, DiagnosticsPublisher, NodeStatus
+from xy_tune_common.node_runner import spin_node
+from xy_tune_common.names import AXIS_NODES, SETPOINT_TOPIC
+from xy_tune_common.param_spec import from_mapping, spec
+from xy_tune_common.ros_parameters import (declare_dataclass_parameters, read_dataclass_parameters)
+from xy_tune_common.qos import DATA_QOS
 
 
 @dataclass(frozen=True)

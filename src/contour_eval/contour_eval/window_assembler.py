@@ -71,13 +71,13 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from contour_eval.metrics import ContourMetrics, evaluate_contour
-from servo_axis_sim.param_spec import spec
+from xy_tune_common.names import AXES
+from xy_tune_common.param_spec import spec
 
 GainTriple = tuple[float, float, float]
 """Feedback gains of one axis, ``(kpp [1/s], kvp [V*s/mm], kvi [V/mm])``."""
 
 NO_GAINS: GainTriple = (math.nan, math.nan, math.nan)
-AXES = ('x', 'y')
 STREAMS = ('setpoint',) + AXES
 PERIODIC_WINDOW_ID = 0
 GEOMETRY_CHANGED = 'the circle geometry changed (a new trajectory run)'

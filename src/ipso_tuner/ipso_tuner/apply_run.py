@@ -26,10 +26,11 @@ from rclpy.parameter_client import AsyncParameterClient
 
 from ipso_tuner.graph import release_context
 from ipso_tuner.outputs import final_gains
-from ipso_tuner.tuned_params import GAIN_NAMES, TUNED_PARAMS_FILE
+from ipso_tuner.tuned_params import TUNED_PARAMS_FILE
+from xy_tune_common.names import GAIN_NAMES
 from servo_axis_sim.axis_model import AxisParameters
-from servo_axis_sim.node_settings import AXIS_NODES
-from servo_axis_sim.params_file import join_name
+from xy_tune_common.names import AXIS_NODES
+from xy_tune_common.params_file import join_name
 from servo_axis_sim.table_config import load_table_config
 
 SERVICE_TIMEOUT_S = 10.0

@@ -30,7 +30,8 @@ from rclpy.executors import Executor, SingleThreadedExecutor
 from rclpy.logging import LoggingSeverity
 from rclpy.node import Node
 
-from ipso_tuner.graph_description import TUNER_NODE, NodeLaunch, graph_nodes
+from ipso_tuner.graph_description import NodeLaunch, graph_nodes
+from xy_tune_common.names import TUNER_NODE
 
 PR_SET_PDEATHSIG = 1  # prctl option, <linux/prctl.h>
 MAX_RESPAWNS = 5

@@ -17,12 +17,9 @@ import dataclasses
 from collections.abc import Mapping
 from typing import Any
 
-from servo_axis_sim.node_settings import (AXIS_NODES, DIAGNOSTICS_TOPIC, SETPOINT_TOPIC,
-                                          TRAJECTORY_NODE)
-from servo_axis_sim.params_file import join_name
-
-EVALUATOR_NODE = 'contour_evaluator'
-TUNER_NODE = 'ipso_tuner'
+from xy_tune_common.names import (AXIS_NODES, DIAGNOSTICS_TOPIC, EVALUATOR_NODE, SETPOINT_TOPIC,
+                                  TRAJECTORY_NODE, TUNER_NODE)
+from xy_tune_common.params_file import join_name
 
 
 @dataclasses.dataclass(frozen=True)

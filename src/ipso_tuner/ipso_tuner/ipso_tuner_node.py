@@ -68,18 +68,18 @@ from rclpy.parameter_client import AsyncParameterClient
 from rclpy.task import Future
 from std_srvs.srv import Trigger
 
-from ipso_tuner.run_log import (AXES, GAIN_NAMES, Evaluation, GainBounds, Gains, RunLog,
-                                bounds_matrix, bounds_reason, gains_to_dict, read_checkpoint,
-                                write_checkpoint)
+from ipso_tuner.run_log import Evaluation, RunLog, read_checkpoint, write_checkpoint
+from xy_tune_common.gains import GainBounds, Gains, bounds_matrix, bounds_reason, gains_to_dict
+from xy_tune_common.names import AXES, GAIN_NAMES
 from ipso_tuner.swarm import VARIANTS, GenerationRecord, SwarmOptimizer, SwarmOptions
 from ipso_tuner.tuner_config import TunerSettings
-from servo_axis_sim.diagnostics import OK, WARN, DiagnosticsPublisher, NodeStatus
-from servo_axis_sim.node_runner import spin_node
-from servo_axis_sim.params_file import join_name
-from servo_axis_sim.param_spec import field_specs
-from servo_axis_sim.ros_parameters import (check_parameters, declare_dataclass_parameters,
+from xy_tune_common.diagnostics import OK, WARN, DiagnosticsPublisher, NodeStatus
+from xy_tune_common.node_runner import spin_node
+from xy_tune_common.params_file import join_name
+from xy_tune_common.param_spec import field_specs
+from xy_tune_common.ros_parameters import (check_parameters, declare_dataclass_parameters,
                                            read_dataclass_parameters)
-from servo_axis_sim.trajectory_node import DATA_QOS
+from xy_tune_common.qos import DATA_QOS
 
 STATUS_CODES = {'ok': EvaluationRecord.STATUS_OK,
                 'infeasible': EvaluationRecord.STATUS_INFEASIBLE,

@@ -21,8 +21,8 @@ from typing import Any
 import numpy as np
 
 from ipso_tuner import outputs
-from ipso_tuner.run_log import (Evaluation, RunLog, bounds_matrix, gains_to_dict,
-                                read_checkpoint, resume_header, write_checkpoint)
+from ipso_tuner.run_log import Evaluation, RunLog, read_checkpoint, resume_header, write_checkpoint
+from xy_tune_common.gains import bounds_matrix, gains_to_dict
 from ipso_tuner.swarm import SwarmOptimizer
 from ipso_tuner.tuner_config import TunerConfig, load_tuner_config
 from ipso_tuner.twin import GainEvaluation, TwinObjective, evaluate_gains

@@ -29,12 +29,13 @@ from interfaces_msgs.action import Tune
 from interfaces_msgs.msg import ContourResult
 from ipso_tuner import outputs
 from ipso_tuner.graph import InProcessGraph, ProcessGraph, release_context
-from ipso_tuner.graph_description import TUNER_NODE, graph_nodes
+from ipso_tuner.graph_description import graph_nodes
+from xy_tune_common.names import TUNER_NODE
 from ipso_tuner.run_log import resume_header
 from ipso_tuner.tuner_config import load_tuner_config
-from servo_axis_sim.diagnostics import DIAGNOSTICS_TOPIC
-from servo_axis_sim.node_settings import TRAJECTORY_NODE
-from servo_axis_sim.params_file import join_name
+from xy_tune_common.diagnostics import DIAGNOSTICS_TOPIC
+from xy_tune_common.names import TRAJECTORY_NODE
+from xy_tune_common.params_file import join_name
 from servo_axis_sim.table_config import default_config_path
 
 SERVER_WAIT_S = 60.0

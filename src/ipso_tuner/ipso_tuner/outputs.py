@@ -19,7 +19,8 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from ipso_tuner.run_log import AXES, GAIN_NAMES, gains_to_vector
+from xy_tune_common.gains import gains_to_vector
+from xy_tune_common.names import AXES, GAIN_NAMES
 from ipso_tuner.tuned_params import TUNED_PARAMS_FILE, write_tuned_params
 from servo_axis_sim.table_config import TableConfig, load_table_config
 

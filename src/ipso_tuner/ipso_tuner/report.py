@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from contour_eval.metrics import evaluate_contour, fit_circle, radial_error
-from ipso_tuner.run_log import AXES, GAIN_NAMES
+from xy_tune_common.names import AXES, GAIN_NAMES
 import matplotlib
 import numpy as np
 from numpy.typing import ArrayLike, NDArray

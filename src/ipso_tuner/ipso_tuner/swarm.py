@@ -79,7 +79,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from servo_axis_sim.param_spec import from_mapping, spec, to_mapping, validate_fields
+from xy_tune_common.param_spec import from_mapping, spec, to_mapping, validate_fields
 
 VARIANTS = ('ipso', 'pso')
 BOUND_VELOCITY_MODES = ('zero', 'keep')

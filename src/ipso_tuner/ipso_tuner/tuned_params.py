@@ -20,13 +20,13 @@ import re
 from collections.abc import Mapping
 from pathlib import Path
 
-from servo_axis_sim.node_settings import AXIS_NODES
+from xy_tune_common.names import AXIS_NODES
 from ipso_tuner.graph_description import graph_nodes
-from servo_axis_sim.params_file import (join_name, node_name_matches, node_parameters,
+from xy_tune_common.names import GAIN_NAMES
+from xy_tune_common.params_file import (join_name, node_name_matches, node_parameters,
                                         read_params_file)
 from servo_axis_sim.table_config import load_table_config
 
-GAIN_NAMES = ('kpp', 'kvp', 'kvi')
 TUNED_PARAMS_FILE = 'tuned_params.yaml'
 
 Gains = Mapping[str, Mapping[str, float]]

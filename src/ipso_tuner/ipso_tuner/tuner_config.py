@@ -2,7 +2,7 @@
 The tuner's parameters as pure dataclasses, and reading them from a params file.
 
 The ``ipso_tuner`` node declares these fields as its ROS parameters (through
-:mod:`servo_axis_sim.ros_parameters`); ``xy_tune offline`` reads the same ``/ipso_tuner``
+:mod:`xy_tune_common.ros_parameters`); ``xy_tune offline`` reads the same ``/ipso_tuner``
 section of the same params file here, so both tune with the same settings, constants and
 bounds. No ROS import.
 """
@@ -13,10 +13,11 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
-from ipso_tuner.run_log import AXES, GainBounds, bounds_reason
+from xy_tune_common.gains import GainBounds, bounds_reason
+from xy_tune_common.names import AXES
 from ipso_tuner.swarm import VARIANTS, SwarmOptions
-from servo_axis_sim.param_spec import field_specs, from_mapping, spec
-from servo_axis_sim.params_file import (is_ros_own_parameter, join_name, node_parameters,
+from xy_tune_common.param_spec import field_specs, from_mapping, spec
+from xy_tune_common.params_file import (is_ros_own_parameter, join_name, node_parameters,
                                         read_params_file)
 from servo_axis_sim.trajectory import CircleTrajectory
 
@@ -113,7 +114,7 @@ def load_tuner_config(path: str | Path | None, namespace: str = '/') -> TunerCon
     ----------
     path : path or None
         The params file; None, or a file none of whose entries applies to
-        ``<namespace>/ipso_tuner`` (rcl's rules, :mod:`servo_axis_sim.params_file`), gives
+        ``<namespace>/ipso_tuner`` (rcl's rules, :mod:`xy_tune_common.params_file`), gives
         the defaults (the paper's Table 1).
     namespace : str
         The table's namespace.

@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from contour_eval.metrics import ContourMetrics, evaluate_contour
-from ipso_tuner.run_log import gains_to_dict
+from xy_tune_common.gains import gains_to_dict
 from ipso_tuner.tuner_config import OBJECTIVES
 from servo_axis_sim.loop_margins import axis_margins
 from servo_axis_sim.table_config import TableConfig

@@ -44,7 +44,8 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from servo_axis_sim.param_spec import check_value, field_specs, spec, validate_fields
+from xy_tune_common.names import GAIN_NAMES
+from xy_tune_common.param_spec import check_value, field_specs, spec, validate_fields
 
 FloatArray = NDArray[np.float64]
 
@@ -82,7 +83,7 @@ class AxisParameters:
     Plant, drive, feedforward, measurement and monitor parameters of one feed axis.
 
     The field names are the ``axis_sim`` node's ROS parameters; every field carries its
-    description, unit and admissible range (:func:`servo_axis_sim.param_spec.spec`). The ranges
+    description, unit and admissible range (:func:`xy_tune_common.param_spec.spec`). The ranges
     of ``kpp``, ``kvp`` and ``kvi`` are the machine's hard safety limits. Construction validates
     every field and raises ``ValueError`` naming the parameter. The defaults are the X axis of
     the default table (``config/table.yaml``, ``docs/plant.md``).
@@ -289,10 +290,6 @@ class AxisParameters:
         """Hard safety limits of ``[kpp, kvp, kvi]``, shape (3, 2): rows of ``(low, high)``."""
         specs = field_specs(type(self))
         return np.array([[specs[n][1].low, specs[n][1].high] for n in GAIN_NAMES])
-
-
-GAIN_NAMES = ('kpp', 'kvp', 'kvi')
-"""Order of the feedback gains in every gain array."""
 
 
 @dataclass(frozen=True)

@@ -43,16 +43,15 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
 from servo_axis_sim.axis_model import AxisParameters, AxisSimulator, AxisTrace
-from servo_axis_sim.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, NodeStatus
-from servo_axis_sim.node_runner import spin_node
-from servo_axis_sim.node_settings import SETPOINT_TOPIC, AxisNodeSettings
-from servo_axis_sim.param_spec import field_specs, from_mapping
-from servo_axis_sim.ros_parameters import (check_parameters, declare_dataclass_parameters,
+from xy_tune_common.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, NodeStatus
+from xy_tune_common.names import GAIN_NAMES
+from xy_tune_common.node_runner import spin_node
+from servo_axis_sim.node_settings import AxisNodeSettings
+from xy_tune_common.names import SETPOINT_TOPIC
+from xy_tune_common.param_spec import field_specs, from_mapping
+from xy_tune_common.ros_parameters import (check_parameters, declare_dataclass_parameters,
                                            read_dataclass_parameters)
-from servo_axis_sim.trajectory_node import DATA_QOS, float64_array
-
-GAIN_NAMES = ('kpp', 'kvp', 'kvi')
-"""The feedback gains, changeable while the axis runs."""
+from xy_tune_common.qos import DATA_QOS, float64_array
 
 
 class AxisSimNode(Node):

@@ -12,20 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from servo_axis_sim.param_spec import spec
-
-AXIS_NODES = {'x': 'x/axis_sim', 'y': 'y/axis_sim'}
-"""Names of the two axis nodes relative to the table's namespace."""
-
-TRAJECTORY_NODE = 'trajectory'
-"""Name of the trajectory node relative to the table's namespace."""
-
-DIAGNOSTICS_TOPIC = 'diagnostics'
-"""The graph's diagnostics, relative to the table's namespace (the axes reach it by a remap)."""
-
-SETPOINT_TOPIC = 'path_setpoint'
-"""The setpoint stream, relative to the trajectory's (the table's) namespace; each axis node
-subscribes to it by this relative name, remapped to the table's topic."""
+from xy_tune_common.param_spec import spec
 
 TRAJECTORY_LIST_PARAMETERS = ('axis_nodes', 'axis_feedback_topics')
 """The trajectory node's string-array parameters (the nodes and topics it waits for)."""

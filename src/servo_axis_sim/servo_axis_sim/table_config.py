@@ -2,13 +2,13 @@
 Read the table's ROS 2 parameters file into the core dataclasses (no ROS import).
 
 The nodes read ``config/table.yaml`` with ``--ros-args --params-file``; the offline twin reads
-the same file here, with the same rules (:mod:`servo_axis_sim.params_file`: exact names,
+the same file here, with the same rules (:mod:`xy_tune_common.params_file`: exact names,
 ``*`` and ``**`` wildcards, later entries override), so both run the same machine. The nodes:
 ``<ns>/x/axis_sim`` and ``<ns>/y/axis_sim``
 (:class:`~servo_axis_sim.axis_model.AxisParameters` and the node settings) and
 ``<ns>/trajectory`` (:class:`~servo_axis_sim.trajectory.CircleTrajectory` and its publishing
 settings); other nodes' entries are ignored. Every value is validated through
-:func:`servo_axis_sim.param_spec.from_mapping`.
+:func:`xy_tune_common.param_spec.from_mapping`.
 """
 
 from __future__ import annotations
@@ -19,13 +19,12 @@ from pathlib import Path
 from typing import Any
 
 from servo_axis_sim.axis_model import AxisParameters
-from servo_axis_sim.node_settings import (AXIS_NODES, TRAJECTORY_LIST_PARAMETERS,
-                                          TRAJECTORY_NODE, AxisNodeSettings,
-                                          PublishingSettings)
-from servo_axis_sim.param_spec import field_specs, from_mapping
-from servo_axis_sim.params_file import (ParamsEntry, join_name, matching_entries,
-                                        node_parameters, read_params_file,
-                                        unknown_parameters)
+from servo_axis_sim.node_settings import (AxisNodeSettings, PublishingSettings,
+                                          TRAJECTORY_LIST_PARAMETERS)
+from xy_tune_common.names import AXIS_NODES, TRAJECTORY_NODE
+from xy_tune_common.param_spec import field_specs, from_mapping
+from xy_tune_common.params_file import (ParamsEntry, join_name, matching_entries,
+                                        node_parameters, read_params_file, unknown_parameters)
 from servo_axis_sim.trajectory import CircleTrajectory
 
 PACKAGE_NAME = 'servo_axis_sim'
@@ -75,8 +74,7 @@ def default_config_path() -> Path:
     """
     candidates = []
     try:
-        from ament_index_python.packages import (PackageNotFoundError,
-                                                 get_package_share_directory)
+        from ament_index_python.packages import (PackageNotFoundError, get_package_share_directory)
         try:
             candidates.append(Path(get_package_share_directory(PACKAGE_NAME)) / CONFIG_FILE)
         except (PackageNotFoundError, OSError):  # not installed / no AMENT_PREFIX_PATH
@@ -121,7 +119,7 @@ def load_table_config(path: str | Path | None = None, namespace: str = '/') -> T
     namespace : str
         The namespace of the table's graph: its axis nodes are ``<namespace>/x/axis_sim``
         and ``<namespace>/y/axis_sim``, its trajectory ``<namespace>/trajectory``; the
-        file's entries apply to them by rcl's rules (:mod:`servo_axis_sim.params_file`).
+        file's entries apply to them by rcl's rules (:mod:`xy_tune_common.params_file`).
 
     Returns
     -------

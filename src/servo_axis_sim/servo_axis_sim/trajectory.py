@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
-from servo_axis_sim.param_spec import spec, validate_fields
+from xy_tune_common.param_spec import spec, validate_fields
 
 MIN_SAMPLES_PER_PERIOD = 8
 """Fewest samples per circle period accepted (coarser is not a circle any more)."""

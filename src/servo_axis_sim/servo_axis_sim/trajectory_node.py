@@ -28,35 +28,24 @@ next sample); the blocks in flight stay counted, so no change puts more than
 
 from __future__ import annotations
 
-import array
 import collections
 import time
-import numpy as np
 from builtin_interfaces.msg import Time
 from interfaces_msgs.msg import AxisFeedback, PathSetpoint
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 
-from servo_axis_sim.node_runner import spin_node
+from xy_tune_common.node_runner import spin_node
 from servo_axis_sim.node_settings import PublishingSettings
-from servo_axis_sim.param_spec import field_specs
-from servo_axis_sim.params_file import join_name
-from servo_axis_sim.ros_parameters import (check_parameters, declare_dataclass_parameters,
+from xy_tune_common.param_spec import field_specs
+from xy_tune_common.qos import DATA_QOS, FEEDBACK_QOS, float64_array
+from xy_tune_common.params_file import join_name
+from xy_tune_common.ros_parameters import (check_parameters, declare_dataclass_parameters,
                                            read_dataclass_parameters)
 from servo_axis_sim.trajectory import CircleTrajectory
-
-DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                      reliability=ReliabilityPolicy.RELIABLE)
-"""QoS of every data topic of the graph (docs/architecture.md)."""
-
-FEEDBACK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                          reliability=ReliabilityPolicy.BEST_EFFORT)
-"""QoS of the flow-control subscriptions: best effort matches an axis publishing either
-reliable or best-effort feedback, and flow control needs only the newest answer."""
 
 MIN_TIMER_PERIOD = 1e-3
 """Shortest pacing-timer period [s]; faster rates publish several blocks per tick instead."""
@@ -66,13 +55,6 @@ MAX_BLOCKS_PER_TICK = 1000
 
 MONITOR_PERIOD = 0.05
 """Period of the timer that starts the run and watches the flow control [s]."""
-
-
-def float64_array(values: np.ndarray) -> array.array:
-    """Return a float64 numpy array as the ``array('d')`` a message's float64[] field holds."""
-    # The fastest assignment to a float64[] field (measured: 0.4 us for 100 samples, against
-    # 2.4 us for .tolist() and 6.7 us for the numpy array itself).
-    return array.array('d', values.tobytes())
 
 
 class TrajectoryNode(Node):

@@ -14,7 +14,7 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.signals import install_signal_handlers, SignalHandlerOptions
 
-from servo_axis_sim.ros_parameters import unknown_start_up_parameters
+from xy_tune_common.ros_parameters import unknown_start_up_parameters
 
 SHUTDOWN_POLL_PERIOD = 0.2
 """Longest wait of one ``spin_once`` [s]: the ``EventsExecutor`` does not return from an

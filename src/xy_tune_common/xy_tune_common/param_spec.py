@@ -4,7 +4,7 @@ Parameter metadata carried by the core dataclasses (no ROS import).
 Every configurable field of a core dataclass is declared as
 ``name: float = field(default=..., metadata=spec('what it is', 'unit', low, high))``.
 The nodes turn that metadata into ROS ``ParameterDescriptor`` objects
-(:mod:`servo_axis_sim.ros_parameters`), the offline twin validates YAML files with it: one
+(:mod:`xy_tune_common.ros_parameters`), the offline twin validates YAML files with it: one
 source of truth for names, units, ranges and the reason a value is refused.
 """
 

@@ -19,7 +19,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
-from servo_axis_sim.node_settings import DIAGNOSTICS_TOPIC
+from xy_tune_common.names import DIAGNOSTICS_TOPIC
 
 DIAGNOSTICS_PERIOD_S = 1.0
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR

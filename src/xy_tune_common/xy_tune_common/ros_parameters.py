@@ -1,5 +1,5 @@
 """
-Map core dataclasses with :mod:`servo_axis_sim.param_spec` metadata onto ROS parameters.
+Map core dataclasses with :mod:`xy_tune_common.param_spec` metadata onto ROS parameters.
 
 Used by every node of the graph: each specified field becomes a declared parameter with a
 ``ParameterDescriptor`` (description with unit, ``FloatingPointRange``/``IntegerRange``), and
@@ -22,8 +22,8 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from servo_axis_sim.param_spec import ParamSpec, check_value, field_specs
-from servo_axis_sim.params_file import node_parameters, read_params_file, unknown_parameters
+from xy_tune_common.param_spec import ParamSpec, check_value, field_specs
+from xy_tune_common.params_file import node_parameters, read_params_file, unknown_parameters
 
 _INTEGER_TO_DOUBLE = {
     Parameter.Type.INTEGER: (Parameter.Type.DOUBLE, float),
@@ -196,7 +196,7 @@ def unknown_start_up_parameters(node: Node, args: Sequence[str]) -> list[str]:
     """
     Return a reason for every params-file entry of ``node`` that it does not declare.
 
-    The files are read by :mod:`servo_axis_sim.params_file`, the loader the twin and
+    The files are read by :mod:`xy_tune_common.params_file`, the loader the twin and
     ``xy_tune`` use, with the node's fully qualified name; rclpy's own parameters are allowed.
 
     Parameters
