@@ -17,6 +17,8 @@ set +u
 source "$_xy_root/install/setup.bash"
 eval "$_xy_nounset"
 export ROS_LOG_DIR="${ROS_LOG_DIR:-$_xy_root/log/ros}"
+# numba's compiled-kernel cache outside the sources (it would change the set-up's hash).
+export NUMBA_CACHE_DIR="${NUMBA_CACHE_DIR:-$_xy_root/.cache/numba}"
 # DDS must never leave this machine.
 export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
 # The node executables (what `ros2 run <pkg> <exe>` would start), e.g. `xy_tune --help`.

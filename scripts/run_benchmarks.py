@@ -1050,14 +1050,23 @@ def comparison_section(results: Sequence[RunResult], reference: float,
                      fmt(gap_percent(summary.worst, reference), 3),
                      reached_text(summary.median_to_target, summary.reached, summary.runs),
                      reached_text(summary.median_to_tight, summary.reached_tight, summary.runs),
-                     fmt(summary.median_nfev), fmt(difference * 1e6, 3), fmt_p(p_less),
+                     fmt(summary.median_nfev), fmt(difference * 1e6, 3),
+                     fmt(difference / encoder_count_mm(), 3), fmt_p(p_less),
                      fmt_p(p_greater)])
     header = ['optimizer', 'runs', 'median [um]', 'IQR [um]', 'best [um]', 'worst [um]',
               'median gap [%]', 'best gap [%]', 'worst gap [%]',
               'evals to ref + 5 % (median; runs reached)',
               'evals to ref + 0.01 % (median; runs reached)', 'evals used (median)',
-              'IPSO - it, median [nm]', 'p (IPSO < it), Holm', 'p (IPSO > it), Holm']
+              'IPSO - it, median [nm]', 'IPSO - it [encoder counts]', 'p (IPSO < it), Holm',
+              'p (IPSO > it), Holm']
     return table(header, rows), summaries
+
+
+def encoder_count_mm() -> float:
+    """Return the default table's position-feedback resolution (one encoder count) [mm]."""
+    from servo_axis_sim.table_config import load_table_config
+    axis = load_table_config().x
+    return axis.screw_lead / axis.motor_encoder_counts
 
 
 def reached_text(median: float, reached: int, runs: int) -> str:
@@ -1081,7 +1090,8 @@ def verdict(summaries: dict[str, Summary],
         relative = 100.0 * difference / summaries[key].median
         lines.append(f'- {word} {label}: median final fitness {fmt_um(summaries["ipso"].median)} '
                      f'vs {fmt_um(summaries[key].median)} um, IPSO - it '
-                     f'{fmt(difference * 1e6, 3)} nm ({fmt(relative, 2)} %); Holm-adjusted '
+                     f'{fmt(difference * 1e6, 3)} nm ({fmt(relative, 2)} %, '
+                     f'{fmt(difference / encoder_count_mm(), 3)} encoder counts); Holm-adjusted '
                      f'p = {fmt_p(p_less)} for IPSO lower, {fmt_p(p_greater)} for IPSO higher.')
     return '\n'.join(lines)
 

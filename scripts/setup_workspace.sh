@@ -33,7 +33,8 @@ fi
 # 3. colcon build, only when the package manifests, build files or interfaces changed (Python
 #    sources are symlinked into install/, so editing them needs no rebuild).
 src_hash=$( (find -L src -type f -printf '%p\n' | grep -v -e __pycache__ -e '\.pyc$' | sort;
-             find src -type f ! -name '*.py' ! -name '*.pyc' -print0 | sort -z | xargs -0 cat;
+             find src -type f ! -name '*.py' ! -name '*.pyc' ! -path '*/__pycache__/*' -print0 \
+               | sort -z | xargs -0 cat;
              find -L src -name '*.yaml' -print0 | sort -z | xargs -0 -r cat) | sha256sum | cut -c1-16)
 if [ ! -f install/setup.bash ] || [ "$(cat install/.source-hash 2>/dev/null)" != "$src_hash" ]; then
   echo "setup: colcon build"

@@ -1,6 +1,7 @@
 """A run never overwrites or mixes another run's data; refusals leave nothing behind."""
 
 import hashlib
+import json
 from pathlib import Path
 
 import pytest
@@ -99,3 +100,48 @@ def test_the_default_run_directory_is_always_new(tmp_path, monkeypatch):
     second.mkdir()
     third = outputs.default_run_dir()
     assert third not in (first, second) and not third.exists()
+
+
+def test_a_terminated_offline_run_exits_143_and_leaves_a_canceled_result(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from ipso_tuner import report
+    from ipso_tuner.run_log import read_checkpoint
+
+    out = tmp_path / 'run'
+    process = subprocess.Popen(
+        [sys.executable, str(ROOT / 'install' / 'ipso_tuner' / 'lib' / 'ipso_tuner' / 'xy_tune'),
+         'offline', '--generations', '50', '--particles', '6', '--no-figures', '--out', str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120.0
+        while time.monotonic() < deadline and process.poll() is None:
+            try:
+                if read_checkpoint(out) is not None:
+                    break
+            except ValueError:  # caught between two writes
+                pass
+            time.sleep(0.02)
+        process.send_signal(signal.SIGTERM)
+        _, error = process.communicate(timeout=120.0)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    assert process.returncode == 143, error
+    assert 'interrupted (SIGTERM)' in error
+    result = json.loads((out / 'result.json').read_text())
+    assert result['outcome'] == 'canceled' and f'--resume {out}' in result['message']
+    assert 0 < result['evaluations'] < 301
+    table = report.gains_table_markdown(result)
+    assert 'best so far (IPSO run canceled)' in table and 'after IPSO' not in table
+
+
+def test_a_bad_seed_is_refused_naming_the_option(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        xy_tune.main(['offline', '--seed', '-1'])
+    assert exit_info.value.code == 2
+    assert 'argument --seed: must be an integer from 0 to 2**31-1, got -1' in \
+        capsys.readouterr().err

@@ -195,22 +195,32 @@ def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int
                        for name in ('kpp', 'kvp', 'kvi')]
             _record(run_log, objective.evaluate(initial), 0, start)
             save()
-        while not solver.done:
-            evaluation = objective.evaluate(solver.ask())
-            _record(run_log, evaluation, solver.generation + 1, start)
-            run_log.add_generation(solver.tell(evaluation.fitness, evaluation.feasible))
-            save()
-            if progress is not None:
-                best = run_log.best.fitness_mm if run_log.best is not None else math.nan
-                progress.update(run_log.evaluations - 1, best)
-        result = run_log.result(wall_time_s=time.monotonic() - start,
-                                simulated_time_s=objective.simulated_time_s,
-                                resumed=resumed)
-        result['objective'] = config.settings.objective
-        result['namespace'] = namespace
-        outputs.add_margins(result, table)
-        if out is not None:
-            outputs.write_json(out / 'result.json', result)
+        outcome = 'succeeded'
+        try:
+            while not solver.done:
+                evaluation = objective.evaluate(solver.ask())
+                _record(run_log, evaluation, solver.generation + 1, start)
+                run_log.add_generation(solver.tell(evaluation.fitness, evaluation.feasible))
+                save()
+                if progress is not None:
+                    best = run_log.best.fitness_mm if run_log.best is not None else math.nan
+                    progress.update(run_log.evaluations - 1, best)
+        except KeyboardInterrupt:
+            # The run so far stays readable (result.json, canceled) and resumable (checkpoint).
+            outcome = 'canceled'
+            raise
+        finally:
+            result = run_log.result(
+                wall_time_s=time.monotonic() - start, simulated_time_s=objective.simulated_time_s,
+                resumed=resumed, outcome=outcome,
+                message='' if outcome == 'succeeded' else
+                f'interrupted after {run_log.evaluations} evaluations; continue it with '
+                f'--resume {out}')
+            result['objective'] = config.settings.objective
+            result['namespace'] = namespace
+            outputs.add_margins(result, table)
+            if out is not None:
+                outputs.write_json(out / 'result.json', result)
         return result
     finally:
         run_log.close()
@@ -238,14 +248,16 @@ def run(args: argparse.Namespace) -> int:
     for index, variant in enumerate(variants):
         run_out = out if index == 0 else out / f'compare_{variant}'
         progress = outputs.ProgressBar(generations * particles)
-        try:
-            results.append(tune(table, algorithm=variant, generations=generations,
-                                particles=particles, seed=seed, params_file=params_file,
-                                out=run_out, progress=progress,
-                                resume=args.resume is not None and index == 0,
-                                namespace=args.namespace))
-        finally:
-            progress.close()
+        with outputs.StopRequest() as stop:
+            progress.stop = stop
+            try:
+                results.append(tune(table, algorithm=variant, generations=generations,
+                                    particles=particles, seed=seed, params_file=params_file,
+                                    out=run_out, progress=progress,
+                                    resume=args.resume is not None and index == 0,
+                                    namespace=args.namespace))
+            finally:
+                progress.close()
         outputs.print_run_line(variant, results[-1])
     return outputs.conclude(out, results, params_file, figures=not args.no_figures)
 

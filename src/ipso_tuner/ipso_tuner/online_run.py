@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import sys
 import time
 from pathlib import Path
@@ -45,34 +44,6 @@ at most [s]."""
 WARN_LEVEL = ord(DiagnosticStatus.WARN)
 CANCEL_MARGIN_S = 10.0
 """Added to the longest time the tuner may take to put safe gains back after a cancel [s]."""
-
-
-class StopRequest:
-    """SIGINT / SIGTERM noted while installed; a second signal raises KeyboardInterrupt."""
-
-    def __init__(self) -> None:
-        self.signal: int | None = None
-        self._previous: dict[int, Any] = {}
-
-    def __enter__(self) -> StopRequest:
-        """Install the handlers."""
-        for number in (signal.SIGINT, signal.SIGTERM):
-            self._previous[number] = signal.signal(number, self._on_signal)
-        return self
-
-    def __exit__(self, *_: Any) -> None:
-        """Put the previous handlers back."""
-        for number, handler in self._previous.items():
-            signal.signal(number, handler)
-
-    def _on_signal(self, number: int, _frame: Any) -> None:
-        if self.signal is not None:
-            raise KeyboardInterrupt
-        self.signal = number
-
-    def __call__(self) -> bool:
-        """Return whether a signal arrived."""
-        return self.signal is not None
 
 
 class TuneClientNode(Node):
@@ -186,12 +157,12 @@ def _overrides(args: argparse.Namespace, out: Path) -> dict[str, dict[str, Any]]
 
 
 def _tune_once(args: argparse.Namespace, out: Path, params_file: Path) -> dict[str, Any]:
-    with StopRequest() as stop:
+    with outputs.StopRequest() as stop:
         return _tune_in_graph(args, out, params_file, stop)
 
 
 def _tune_in_graph(args: argparse.Namespace, out: Path, params_file: Path,
-                   stop: StopRequest) -> dict[str, Any]:
+                   stop: outputs.StopRequest) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     overrides = _overrides(args, out)
     cancel_wait = _cancel_wait_s(params_file)
@@ -219,7 +190,7 @@ def _tune_in_graph(args: argparse.Namespace, out: Path, params_file: Path,
             raise RuntimeError(f'the {join_name(namespace, TUNER_NODE)}/tune action server did '
                                f'not come up')
         if stop():
-            raise KeyboardInterrupt
+            raise stop.interrupted()
         goal = Tune.Goal(algorithm=args.algorithm or '', generations=args.generations or 0,
                          particles=args.particles or 0)
         if args.seed is not None:
@@ -228,7 +199,7 @@ def _tune_in_graph(args: argparse.Namespace, out: Path, params_file: Path,
             goal, feedback_callback=client.on_feedback)
         graph.spin_until(goal_future, timeout_sec=SERVER_WAIT_S, stop=stop)
         if stop():
-            raise KeyboardInterrupt
+            raise stop.interrupted()
         if not goal_future.done():
             raise RuntimeError(f'the tuner did not answer the Tune goal within {SERVER_WAIT_S} s')
         handle = goal_future.result()
@@ -248,7 +219,7 @@ def _tune_in_graph(args: argparse.Namespace, out: Path, params_file: Path,
             graph.spin_until(result_future, timeout_sec=args.timeout or None,
                              stop=stop_or_report_respawns)
             if stop():
-                raise KeyboardInterrupt
+                raise stop.interrupted()
             if not result_future.done():
                 raise TimeoutError(f'the tuning did not finish within {args.timeout} s')
         except (KeyboardInterrupt, TimeoutError):

@@ -12,6 +12,7 @@ import csv
 import dataclasses
 import json
 import math
+import signal
 import sys
 import time
 from pathlib import Path
@@ -123,6 +124,46 @@ def write_json(path: Path, data: dict[str, Any]) -> None:
     tmp.replace(path)
 
 
+class Interrupted(KeyboardInterrupt):
+    """A stop by a signal; ``signal_number`` gives the exit code ``128 + number``."""
+
+    def __init__(self, signal_number: int) -> None:
+        super().__init__(signal.Signals(signal_number).name)
+        self.signal_number = signal_number
+
+
+class StopRequest:
+    """SIGINT / SIGTERM noted while installed; a second signal raises :class:`Interrupted`."""
+
+    def __init__(self) -> None:
+        self.signal: int | None = None
+        self._previous: dict[int, Any] = {}
+
+    def __enter__(self) -> StopRequest:
+        """Install the handlers."""
+        for number in (signal.SIGINT, signal.SIGTERM):
+            self._previous[number] = signal.signal(number, self._on_signal)
+        return self
+
+    def __exit__(self, *_: Any) -> None:
+        """Put the previous handlers back."""
+        for number, handler in self._previous.items():
+            signal.signal(number, handler)
+
+    def _on_signal(self, number: int, _frame: Any) -> None:
+        if self.signal is not None:
+            raise Interrupted(number)
+        self.signal = number
+
+    def interrupted(self) -> Interrupted:
+        """Return the exception that ends the run for the signal that arrived."""
+        return Interrupted(self.signal if self.signal is not None else signal.SIGINT)
+
+    def __call__(self) -> bool:
+        """Return whether a signal arrived."""
+        return self.signal is not None
+
+
 class ProgressBar:
     """
     One-line progress bar: evaluations done / total and the best fitness so far.
@@ -144,8 +185,19 @@ class ProgressBar:
         self._last_decile = -1
         self._last_line = ''
 
+    stop: StopRequest | None = None
+    """Checked after every redraw (the offline run's generations): a signal ends the run."""
+
     def update(self, done: int, best_fitness: float) -> None:
-        """Redraw for ``done`` evaluations and the best fitness [mm] (NaN: none feasible)."""
+        """
+        Redraw for ``done`` evaluations and the best fitness [mm] (NaN: none feasible).
+
+        Raises
+        ------
+        Interrupted
+            When :attr:`stop` noted a signal.
+
+        """
         fraction = min(done / self.total, 1.0)
         best = f'{best_fitness:.5g} mm' if math.isfinite(best_fitness) else 'n/a'
         elapsed = time.monotonic() - self.start
@@ -159,6 +211,8 @@ class ProgressBar:
             self._last_decile = int(10 * fraction)
             self.stream.write(line + '\n')
         self.stream.flush()
+        if self.stop is not None and self.stop():
+            raise self.stop.interrupted()
 
     def message(self, line: str) -> None:
         """Print ``line`` above the bar (the bar is drawn again below it)."""

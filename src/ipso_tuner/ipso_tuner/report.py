@@ -418,7 +418,10 @@ def gains_table_markdown(result: Mapping[str, Any], before: TraceSamples | None 
 
     """
     initial, best = result['initial'], result['best']
-    lines = [f'| gain | before | after {_algorithm_label(result)} |', '|---|---|---|']
+    outcome = result.get('outcome', 'succeeded')
+    after = (f'after {_algorithm_label(result)}' if outcome == 'succeeded' else
+             f'best so far ({_algorithm_label(result)} run {outcome})')
+    lines = [f'| gain | before | {after} |', '|---|---|---|']
     for axis in AXES:
         for gain in GAIN_NAMES:
             lines.append(f'| K{axis.upper()}{GAIN_LABELS[gain]} | '

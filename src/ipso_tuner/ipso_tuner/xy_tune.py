@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import math
 import re
+import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -35,6 +36,13 @@ def _positive_int(text: str) -> int:
     value = int(text)
     if value < 1:
         raise argparse.ArgumentTypeError(f'must be a positive integer, got {text}')
+    return value
+
+
+def _nonnegative_int(text: str) -> int:
+    value = int(text)
+    if not 0 <= value < 2 ** 31:
+        raise argparse.ArgumentTypeError(f'must be an integer from 0 to 2**31-1, got {text}')
     return value
 
 
@@ -74,8 +82,8 @@ def _add_tuning_options(parser: argparse.ArgumentParser) -> None:
                         help='generations N (default: params file, else 50, Table 1)')
     parser.add_argument('--particles', type=_positive_int, default=None,
                         help='particles L (default: params file, else 6, Table 1)')
-    parser.add_argument('--seed', type=int, default=None,
-                        help='random seed (default: params file, else 0)')
+    parser.add_argument('--seed', type=_nonnegative_int, default=None,
+                        help='random seed, 0 .. 2**31-1 (default: params file, else 0)')
     parser.add_argument('--params-file', type=Path, default=None,
                         help='ROS 2 parameters YAML (default: the installed config/table.yaml)')
     parser.add_argument('--namespace', type=_namespace, default='/', metavar='NS',
@@ -121,15 +129,20 @@ def build_parser() -> argparse.ArgumentParser:
 
     evaluate = sub.add_parser('evaluate', help='run one circle with fixed gains')
     evaluate.add_argument('--gains', type=_finite_float, nargs=6, required=True,
-                          metavar=('KXPP', 'KXVP', 'KXVI', 'KYPP', 'KYVP', 'KYVI'))
+                          metavar=('KXPP', 'KXVP', 'KXVI', 'KYPP', 'KYVP', 'KYVI'),
+                          help='the six gains: X then Y, each kpp [1/s], kvp [V*s/mm], '
+                               'kvi [V/mm]')
     evaluate.add_argument('--radius', type=_finite_float, default=EVALUATION_RADIUS_MM,
                           help='circle radius [mm] (default 25)')
     evaluate.add_argument('--feed', type=_finite_float, default=EVALUATION_FEED_MM_MIN,
                           help='feed [mm/min] (default 600)')
     evaluate.add_argument('--plant', default='default',
                           help='default | ideal | path to a params YAML')
-    evaluate.add_argument('--feedforward', choices=('paper', 'off'), default='paper')
-    evaluate.add_argument('--out', type=Path, default=None)
+    evaluate.add_argument('--feedforward', choices=('paper', 'off'), default='paper',
+                          help='paper: eq. 4 (kvf = 1, kaf = E), off: none (default: paper)')
+    evaluate.add_argument('--out', type=Path, default=None,
+                          help='a new or empty directory for metrics.json and samples.csv '
+                               '(default: a new runs/<timestamp>)')
 
     apply = sub.add_parser('apply', help='set a run\'s final gains on the running axis nodes')
     apply.add_argument('run_dir', type=Path, metavar='RUN_DIR',
@@ -172,9 +185,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         # A bad argument or input file (also one that is no file, or not YAML): one line.
         print(f'xy_tune {args.command}: error: {error}', file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f'xy_tune {args.command}: interrupted', file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as interruption:
+        # 128 + the signal's number, as a shell reports it: 130 for SIGINT, 143 for SIGTERM.
+        number = getattr(interruption, 'signal_number', signal.SIGINT)
+        print(f'xy_tune {args.command}: interrupted ({signal.Signals(number).name})',
+              file=sys.stderr)
+        return 128 + number
 
 
 if __name__ == '__main__':
