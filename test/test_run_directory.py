@@ -145,3 +145,16 @@ def test_a_bad_seed_is_refused_naming_the_option(capsys):
     assert exit_info.value.code == 2
     assert 'argument --seed: must be an integer from 0 to 2**31-1, got -1' in \
         capsys.readouterr().err
+
+
+@pytest.mark.parametrize('command', ['offline', 'online'])
+def test_bounds_outside_the_axis_limits_are_refused_before_anything_starts(
+        tmp_path, capsys, command):
+    params = tmp_path / 'wide.yaml'
+    params.write_text((ROOT / 'config' / 'table.yaml').read_text()
+                      + '\n/ipso_tuner:\n  ros__parameters:\n    bounds.y.kvp: [0.01, 0.5]\n')
+    out = tmp_path / 'run'
+    assert xy_tune.main([command, *TINY, '--params-file', str(params), '--out', str(out)]) == 2
+    error = capsys.readouterr().err
+    assert 'bounds.y.kvp = [0.01, 0.5] is outside the range the axis node admits' in error
+    assert not out.exists()

@@ -24,7 +24,7 @@ from ipso_tuner import outputs
 from ipso_tuner.run_log import Evaluation, RunLog, read_checkpoint, resume_header, write_checkpoint
 from xy_tune_common.gains import bounds_matrix, gains_to_dict
 from ipso_tuner.swarm import SwarmOptimizer
-from ipso_tuner.tuner_config import TunerConfig, load_tuner_config
+from ipso_tuner.tuner_config import TunerConfig, check_bounds_against_axes, load_tuner_config
 from ipso_tuner.twin import GainEvaluation, TwinObjective, evaluate_gains
 from servo_axis_sim.table_config import TableConfig, default_config_path, load_table_config
 
@@ -195,6 +195,9 @@ def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int
                        for name in ('kpp', 'kvp', 'kvi')]
             _record(run_log, objective.evaluate(initial), 0, start)
             save()
+            if progress is not None:
+                best = run_log.best.fitness_mm if run_log.best is not None else math.nan
+                progress.update(run_log.evaluations, best)
         outcome = 'succeeded'
         try:
             while not solver.done:
@@ -204,7 +207,7 @@ def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int
                 save()
                 if progress is not None:
                     best = run_log.best.fitness_mm if run_log.best is not None else math.nan
-                    progress.update(run_log.evaluations - 1, best)
+                    progress.update(run_log.evaluations, best)
         except KeyboardInterrupt:
             # The run so far stays readable (result.json, canceled) and resumable (checkpoint).
             outcome = 'canceled'
@@ -230,7 +233,9 @@ def run(args: argparse.Namespace) -> int:
     """Run ``xy_tune offline``; return the exit code."""
     params_file = args.params_file or default_config_path()
     table = outputs.check_params_file(params_file, args.namespace)
-    settings = load_tuner_config(params_file, args.namespace).settings
+    config = load_tuner_config(params_file, args.namespace)
+    check_bounds_against_axes(config, {'x': table.x, 'y': table.y})
+    settings = config.settings
     out = args.resume or args.out or outputs.default_run_dir()
     if args.resume is None:
         outputs.check_new_run_dir(out)
@@ -247,7 +252,8 @@ def run(args: argparse.Namespace) -> int:
     results = []
     for index, variant in enumerate(variants):
         run_out = out if index == 0 else out / f'compare_{variant}'
-        progress = outputs.ProgressBar(generations * particles)
+        # The initial gains' evaluation counts, as in result.json and the online bar.
+        progress = outputs.ProgressBar(generations * particles + 1)
         with outputs.StopRequest() as stop:
             progress.stop = stop
             try:

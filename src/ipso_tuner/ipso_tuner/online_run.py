@@ -31,7 +31,7 @@ from ipso_tuner.graph import InProcessGraph, ProcessGraph, release_context
 from ipso_tuner.graph_description import graph_nodes
 from xy_tune_common.names import TUNER_NODE
 from ipso_tuner.run_log import resume_header
-from ipso_tuner.tuner_config import load_tuner_config
+from ipso_tuner.tuner_config import check_bounds_against_axes, load_tuner_config
 from xy_tune_common.diagnostics import DIAGNOSTICS_TOPIC
 from xy_tune_common.names import TRAJECTORY_NODE
 from xy_tune_common.params_file import join_name
@@ -275,8 +275,9 @@ def _spin_until(graph: InProcessGraph | ProcessGraph, condition: Any, timeout: f
 def run(args: argparse.Namespace) -> int:
     """Run ``xy_tune online``; return the exit code."""
     params_file = args.params_file or default_config_path()
-    outputs.check_params_file(params_file, args.namespace)
-    load_tuner_config(params_file, args.namespace)
+    table = outputs.check_params_file(params_file, args.namespace)
+    check_bounds_against_axes(load_tuner_config(params_file, args.namespace),
+                              {'x': table.x, 'y': table.y})
     out = args.resume or args.out or outputs.default_run_dir()
     if args.resume is not None:
         resume_header(args.resume)

@@ -192,6 +192,9 @@ class ProgressBar:
         """
         Redraw for ``done`` evaluations and the best fitness [mm] (NaN: none feasible).
 
+        Shown: evaluations done of the total (the initial gains' evaluation included, as in
+        ``result.json``), the best fitness in um, the elapsed time and the time left.
+
         Raises
         ------
         Interrupted
@@ -199,14 +202,16 @@ class ProgressBar:
 
         """
         fraction = min(done / self.total, 1.0)
-        best = f'{best_fitness:.5g} mm' if math.isfinite(best_fitness) else 'n/a'
+        best = f'{best_fitness * 1e3:.4g} um' if math.isfinite(best_fitness) else 'n/a'
         elapsed = time.monotonic() - self.start
+        left = f', {elapsed * (1.0 - fraction) / fraction:.0f} s left' if 0 < fraction < 1 \
+            else ''
         filled = int(30 * fraction)
         line = (f'[{"#" * filled}{"." * (30 - filled)}] {done}/{self.total} evaluations, '
-                f'best fitness {best}, {elapsed:.0f} s')
+                f'best fitness {best}, {elapsed:.0f} s{left}')
         self._last_line = line
         if self._interactive:
-            self.stream.write('\r' + line)
+            self.stream.write('\r\033[K' + line)
         elif int(10 * fraction) != self._last_decile:
             self._last_decile = int(10 * fraction)
             self.stream.write(line + '\n')
@@ -360,7 +365,7 @@ def print_run_line(variant: str, result: dict[str, Any], stream: TextIO | None =
     """Print one line: the variant's best fitness, evaluations, wall and simulated time."""
     stream = stream if stream is not None else sys.stdout
     best = result['best']['fitness_mm'] if result.get('best') else None
-    best_text = f'{best:.6g} mm' if best is not None else 'none feasible'
+    best_text = f'{best * 1e3:.4g} um' if best is not None else 'none feasible'
     simulated = result.get('simulated_time_s') or 0.0
     stream.write(f'{variant}: best fitness {best_text} after {result["evaluations"]} '
                  f'evaluations, {result["wall_time_s"]:.1f} s wall ({simulated:.1f} s '
@@ -419,8 +424,9 @@ def print_summary(out: Path, result: dict[str, Any], stream: TextIO | None = Non
             after = result['best']['gains'][axis][name]
             stream.write(f'| K{axis.upper()}{name[1:]} | {before:.6g} | {after:.6g} |\n')
     evaluation = out / 'evaluation.json'
-    stream.write(f'\nfitness (tuning circle): {result["initial"]["fitness_mm"]} mm -> '
-                 f'{result["best"]["fitness_mm"]} mm, {result["evaluations"]} evaluations\n')
+    stream.write(f'\nfitness (tuning circle): {result["initial"]["fitness_mm"] * 1e3:.4g} um -> '
+                 f'{result["best"]["fitness_mm"] * 1e3:.4g} um, {result["evaluations"]} '
+                 f'evaluations\n')
     if evaluation.exists():
         data = json.loads(evaluation.read_text())
         for where, before, after in (

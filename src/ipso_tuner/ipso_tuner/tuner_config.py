@@ -10,16 +10,18 @@ bounds. No ROS import.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from xy_tune_common.gains import GainBounds, bounds_reason
-from xy_tune_common.names import AXES
 from ipso_tuner.swarm import VARIANTS, SwarmOptions
+from servo_axis_sim.axis_model import AxisParameters
+from servo_axis_sim.trajectory import CircleTrajectory
+from xy_tune_common.gains import GainBounds, bounds_reason
+from xy_tune_common.names import AXES, GAIN_NAMES
 from xy_tune_common.param_spec import field_specs, from_mapping, spec
 from xy_tune_common.params_file import (is_ros_own_parameter, join_name, node_parameters,
                                         read_params_file)
-from servo_axis_sim.trajectory import CircleTrajectory
 
 NODE_NAME = 'ipso_tuner'
 """Name of the tuner node relative to the table's namespace."""
@@ -104,6 +106,29 @@ class TunerConfig:
     def settle_time(self, trajectory: CircleTrajectory) -> float:
         """Return the settle time after a gain switch [s] (``settle_samples`` samples)."""
         return self.settings.settle_samples * trajectory.sample_period
+
+
+def check_bounds_against_axes(config: TunerConfig, axes: Mapping[str, AxisParameters]) -> None:
+    """
+    Refuse search bounds that leave an axis's hard gain limits (before any node starts).
+
+    The axis nodes refuse gains outside their limits (the ranges of ``kpp``, ``kvp``, ``kvi``
+    in :class:`~servo_axis_sim.axis_model.AxisParameters`), and the tuner refuses bounds
+    outside them when a tuning starts; ``xy_tune`` checks the same before it starts a graph.
+
+    Raises
+    ------
+    ValueError
+        Naming the bound and the admitted range.
+
+    """
+    for axis in AXES:
+        limits = axes[axis].gain_limits
+        for index, gain in enumerate(GAIN_NAMES):
+            reason = bounds_reason(f'bounds.{axis}.{gain}', getattr(config.bounds[axis], gain),
+                                   (float(limits[index, 0]), float(limits[index, 1])))
+            if reason:
+                raise ValueError(reason)
 
 
 def load_tuner_config(path: str | Path | None, namespace: str = '/') -> TunerConfig:
