@@ -189,6 +189,7 @@ class _Tuning:
     initial_gains: Gains | None = None
     safe_gains: Gains | None = None
     resumed: int = 0
+    simulated_before_s: float = 0.0
     first_result: ContourResult | None = None
     last_result: ContourResult | None = None
     # A cancel stopped the run inside a wait (of an evaluation, a recovery, the preparation):
@@ -201,14 +202,20 @@ class _Tuning:
         return self.goal.is_cancel_requested
 
     def simulated_time_s(self) -> float:
-        """Return the simulated time from the first evaluated window's start to the last's end."""
+        """
+        Return the simulated motion of the run [s].
+
+        From the first evaluated window's start to the last's end in this session, plus the
+        earlier sessions' (a resumed run's checkpoint carries their sum).
+        """
         if self.first_result is None or self.last_result is None \
                 or self.first_result.last_seq == 0:
-            return math.nan
+            return self.simulated_before_s
         first = self.first_result
         # A result's stamp is the simulated time of its last sample, last_seq * Ts.
         sample_period = _stamp_seconds(first) / first.last_seq
-        return (self.last_result.last_seq + 1 - first.first_seq) * sample_period
+        return self.simulated_before_s + (self.last_result.last_seq + 1 - first.first_seq) \
+            * sample_period
 
 
 class IpsoTunerNode(Node):
@@ -655,7 +662,8 @@ class IpsoTunerNode(Node):
                       settings.generations * settings.particles + 1,
                       time.monotonic() - (checkpoint['wall_time_s'] or 0.0),
                       initial_gains=checkpoint['initial_gains'],
-                      safe_gains=checkpoint['safe_gains'], resumed=checkpoint['resumed'] + 1)
+                      safe_gains=checkpoint['safe_gains'], resumed=checkpoint['resumed'] + 1,
+                      simulated_before_s=checkpoint.get('simulated_time_s') or 0.0)
         self.get_logger().info(
             f'resuming the run in {output_dir} at generation {solver.generation + 1} of '
             f'{solver.generations}: {log.evaluations} evaluations recorded, optimizer state '
@@ -667,7 +675,8 @@ class IpsoTunerNode(Node):
         if run.log.output_dir is not None:
             write_checkpoint(run.log.output_dir, run.solver.to_dict(), run.log.to_dict(),
                              initial_gains=run.initial_gains, safe_gains=run.safe_gains,
-                             resumed=run.resumed, wall_time_s=time.monotonic() - run.started)
+                             resumed=run.resumed, wall_time_s=time.monotonic() - run.started,
+                             simulated_time_s=run.simulated_time_s())
 
     async def _execute(self, goal_handle: ServerGoalHandle) -> Tune.Result:
         with self._reservation_lock:

@@ -22,10 +22,8 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.action import ActionClient
 from rclpy.context import Context
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from interfaces_msgs.action import Tune
-from interfaces_msgs.msg import ContourResult
 from ipso_tuner import outputs
 from ipso_tuner.graph import InProcessGraph, ProcessGraph, release_context
 from ipso_tuner.graph_description import graph_nodes
@@ -48,7 +46,7 @@ CANCEL_MARGIN_S = 10.0
 
 class TuneClientNode(Node):
     """
-    Send one ``Tune`` goal, print its progress, track the simulated time, report trouble.
+    Send one ``Tune`` goal, print its progress, report trouble.
 
     Runs in the table's namespace (every name is relative). A node's ``diagnostics`` status
     that turns to WARN or ERROR, or changes its message while there, is printed as one
@@ -58,17 +56,10 @@ class TuneClientNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('xy_tune', **kwargs)
         self.action_client = ActionClient(self, Tune, f'{TUNER_NODE}/tune')
-        self.last_sim_time_s = 0.0
         self.progress: outputs.ProgressBar | None = None
-        qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-        self.create_subscription(ContourResult, 'contour_result', self._on_result, qos)
         self.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, 10)
         self._reported: dict[str, tuple[int, str]] = {}
         self.warnings: list[str] = []
-
-    def _on_result(self, msg: ContourResult) -> None:
-        stamp = msg.header.stamp
-        self.last_sim_time_s = max(self.last_sim_time_s, stamp.sec + stamp.nanosec * 1e-9)
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         for status in msg.status:
@@ -244,7 +235,9 @@ def _tune_in_graph(args: argparse.Namespace, out: Path, params_file: Path,
     if action_result.outcome != Tune.Result.OUTCOME_SUCCEEDED:
         raise RuntimeError(f'the tuning did not succeed: {action_result.message}')
     result = json.loads((out / 'result.json').read_text())
-    result.update(mode='online', wall_time_s=wall, simulated_time_s=client.last_sim_time_s,
+    # The simulated time is the tuner's own count (first to last evaluated window, summed
+    # over resumed sessions): the same in one process and as processes.
+    result.update(mode='online', wall_time_s=wall,
                   graph='processes' if args.processes else 'in-process',
                   real_time_factor=overrides[join_name(namespace, TRAJECTORY_NODE)][
                       'real_time_factor'],
