@@ -97,6 +97,9 @@ class InProcessGraph:
     quiet : bool
         Log only warnings and errors of every node but the tuner (whose one line per
         generation is the run's progress): in one process they all share the console.
+    quiet_tuner : bool
+        With ``quiet``, the tuner too (when a progress bar on a terminal shows the progress,
+        its lines would break the bar).
     namespace : str
         The table's namespace.
 
@@ -104,7 +107,8 @@ class InProcessGraph:
 
     def __init__(self, params_file: Path | None, overrides: Mapping[str, Mapping[str, Any]],
                  *, executor_class: type[Executor] = SingleThreadedExecutor,
-                 quiet: bool = False, namespace: str = '/') -> None:
+                 quiet: bool = False, quiet_tuner: bool = False,
+                 namespace: str = '/') -> None:
         self.context = Context()
         rclpy.init(context=self.context)
         self.executor = executor_class(context=self.context)
@@ -115,7 +119,7 @@ class InProcessGraph:
                 node_class = getattr(importlib.import_module(module_name), class_name)
                 node = node_class(context=self.context,
                                   cli_args=ros_arguments(launch, params_file, overrides))
-                if quiet and launch.name != TUNER_NODE:
+                if quiet and (launch.name != TUNER_NODE or quiet_tuner):
                     node.get_logger().set_level(LoggingSeverity.WARN)
                 self.nodes.append(node)
                 self.executor.add_node(node)

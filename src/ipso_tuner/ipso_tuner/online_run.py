@@ -165,6 +165,7 @@ def _tune_in_graph(args: argparse.Namespace, out: Path, params_file: Path,
             log_dir=out / 'node_logs', namespace=namespace)
     else:
         graph = InProcessGraph(params_file, overrides, quiet=not args.verbose,
+                               quiet_tuner=sys.stderr.isatty(),
                                namespace=namespace)
     recorder = None
     client = TuneClientNode(context=graph.context, namespace=namespace)
