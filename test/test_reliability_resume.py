@@ -84,7 +84,9 @@ class StopAfter(outputs.ProgressBar):
         self.left = generations
 
     def update(self, done, best_fitness):
-        """Count a generation; raise KeyboardInterrupt after the last allowed one."""
+        """Count a generation (not the initial evaluation); interrupt after the last one."""
+        if done == 1:
+            return
         self.left -= 1
         if self.left == 0:
             raise KeyboardInterrupt

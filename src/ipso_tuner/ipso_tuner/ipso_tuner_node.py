@@ -68,8 +68,9 @@ from rclpy.parameter_client import AsyncParameterClient
 from rclpy.task import Future
 from std_srvs.srv import Trigger
 
-from ipso_tuner.run_log import Evaluation, RunLog, read_checkpoint, write_checkpoint
-from xy_tune_common.gains import GainBounds, Gains, bounds_matrix, bounds_reason, gains_to_dict
+from ipso_tuner.run_log import Evaluation, RunLog, read_checkpoint
+from ipso_tuner.session import TuningSession
+from xy_tune_common.gains import GainBounds, Gains, bounds_reason, gains_to_dict
 from xy_tune_common.names import AXES, GAIN_NAMES
 from ipso_tuner.swarm import VARIANTS, GenerationRecord, SwarmOptimizer, SwarmOptions
 from ipso_tuner.tuner_config import TunerSettings
@@ -182,14 +183,7 @@ class _Tuning:
 
     goal: ServerGoalHandle
     settings: TunerSettings
-    solver: SwarmOptimizer
-    log: RunLog
-    total: int
-    started: float
-    initial_gains: Gains | None = None
-    safe_gains: Gains | None = None
-    resumed: int = 0
-    simulated_before_s: float = 0.0
+    session: TuningSession
     first_result: ContourResult | None = None
     last_result: ContourResult | None = None
     # A cancel stopped the run inside a wait (of an evaluation, a recovery, the preparation):
@@ -197,25 +191,66 @@ class _Tuning:
     # final gains are set.
     interrupted: bool = False
 
+    def __post_init__(self) -> None:
+        """Note the simulated motion the earlier sessions of a resumed run had."""
+        self.simulated_before = self.session.simulated_samples
+
+    @property
+    def solver(self) -> SwarmOptimizer:
+        """The session's optimizer."""
+        return self.session.solver
+
+    @property
+    def log(self) -> RunLog:
+        """The session's run log."""
+        return self.session.log
+
+    @property
+    def total(self) -> int:
+        """Evaluations of the whole run."""
+        return self.session.total
+
+    @property
+    def initial_gains(self) -> Gains | None:
+        """The gains the axes had before the run (kept in the checkpoint)."""
+        return self.session.state.get('initial_gains')
+
+    @initial_gains.setter
+    def initial_gains(self, gains: Gains | None) -> None:
+        self.session.state['initial_gains'] = gains
+
+    @property
+    def safe_gains(self) -> Gains | None:
+        """The last gains evaluated without a fault (kept in the checkpoint)."""
+        return self.session.state.get('safe_gains')
+
+    @safe_gains.setter
+    def safe_gains(self, gains: Gains | None) -> None:
+        self.session.state['safe_gains'] = gains
+
     def cancel_requested(self) -> bool:
         """Return whether the goal's cancel was requested (the waits of the run stop then)."""
         return self.goal.is_cancel_requested
 
-    def simulated_time_s(self) -> float:
+    def note_result(self, result: ContourResult) -> None:
         """
-        Return the simulated motion of the run [s].
+        Count the simulated motion up to ``result``'s window.
 
-        From the first evaluated window's start to the last's end in this session, plus the
-        earlier sessions' (a resumed run's checkpoint carries their sum).
+        The motion of this session runs from the first evaluated window's start to the last
+        one's end; the earlier sessions' is the checkpoint's.
         """
-        if self.first_result is None or self.last_result is None \
-                or self.first_result.last_seq == 0:
-            return self.simulated_before_s
+        self.first_result = self.first_result or result
+        self.last_result = result
+        self.session.simulated_samples = self.simulated_before + int(
+            result.last_seq + 1 - self.first_result.first_seq)
+
+    def sample_period(self) -> float:
+        """Return the command sample period from a result's stamp [s] (NaN before any)."""
         first = self.first_result
+        if first is None or first.last_seq == 0:
+            return math.nan
         # A result's stamp is the simulated time of its last sample, last_seq * Ts.
-        sample_period = _stamp_seconds(first) / first.last_seq
-        return self.simulated_before_s + (self.last_result.last_seq + 1 - first.first_seq) \
-            * sample_period
+        return _stamp_seconds(first) / first.last_seq
 
 
 class IpsoTunerNode(Node):
@@ -638,45 +673,32 @@ class IpsoTunerNode(Node):
         checkpoint = read_checkpoint(output_dir) if settings.resume else None
         if checkpoint is not None:
             return self._resume(goal_handle, settings, output_dir, checkpoint)
-        solver = SwarmOptimizer(bounds_matrix(bounds), variant=settings.algorithm,
-                                generations=settings.generations,
-                                particles=settings.particles,
-                                rng=np.random.default_rng(settings.seed),
-                                options=self._options())
-        log = RunLog(mode='online', algorithm=settings.algorithm, seed=settings.seed,
-                     generations=settings.generations, particles=settings.particles,
-                     bounds=bounds, output_dir=output_dir)
-        return _Tuning(goal_handle, settings, solver, log,
-                       settings.generations * settings.particles + 1, time.monotonic())
+        session = TuningSession.new(
+            mode='online', algorithm=settings.algorithm, seed=settings.seed,
+            generations=settings.generations, particles=settings.particles, bounds=bounds,
+            options=self._options(), output_dir=output_dir,
+            state={'initial_gains': None, 'safe_gains': None})
+        return _Tuning(goal_handle, settings, session)
 
     def _resume(self, goal_handle: ServerGoalHandle, settings: TunerSettings, output_dir: Path,
                 checkpoint: dict[str, Any]) -> _Tuning:
         """Continue the run of ``checkpoint``: its optimizer state, evaluations and gains."""
-        solver = SwarmOptimizer.from_dict(checkpoint['solver'])
-        log = RunLog.restore(checkpoint['log'], output_dir)
-        header = log.header
+        session = TuningSession.resume(checkpoint, output_dir)
+        header = session.log.header
         settings = dataclasses.replace(settings, algorithm=header['algorithm'],
                                        generations=header['generations'],
                                        particles=header['particles'], seed=header['seed'])
-        run = _Tuning(goal_handle, settings, solver, log,
-                      settings.generations * settings.particles + 1,
-                      time.monotonic() - (checkpoint['wall_time_s'] or 0.0),
-                      initial_gains=checkpoint['initial_gains'],
-                      safe_gains=checkpoint['safe_gains'], resumed=checkpoint['resumed'] + 1,
-                      simulated_before_s=checkpoint.get('simulated_time_s') or 0.0)
+        run = _Tuning(goal_handle, settings, session)
         self.get_logger().info(
-            f'resuming the run in {output_dir} at generation {solver.generation + 1} of '
-            f'{solver.generations}: {log.evaluations} evaluations recorded, optimizer state '
-            f'restored; the goal\'s algorithm, N, L and seed are replaced by the run\'s')
+            f'resuming the run in {output_dir} at generation {session.solver.generation + 1} '
+            f'of {session.solver.generations}: {session.log.evaluations} evaluations recorded, '
+            f'optimizer state restored; the goal\'s algorithm, N, L and seed are replaced by '
+            f'the run\'s')
         return run
 
     def _checkpoint(self, run: _Tuning) -> None:
         """Replace ``checkpoint.json``: the run can be resumed from here."""
-        if run.log.output_dir is not None:
-            write_checkpoint(run.log.output_dir, run.solver.to_dict(), run.log.to_dict(),
-                             initial_gains=run.initial_gains, safe_gains=run.safe_gains,
-                             resumed=run.resumed, wall_time_s=time.monotonic() - run.started,
-                             simulated_time_s=run.simulated_time_s())
+        run.session.checkpoint()
 
     async def _execute(self, goal_handle: ServerGoalHandle) -> Tune.Result:
         with self._reservation_lock:
@@ -737,7 +759,7 @@ class IpsoTunerNode(Node):
         reasons = [reason for reason in reasons if reason]
         if reasons:
             raise TuningAborted('; '.join(reasons))
-        if run.resumed:
+        if run.session.resumed:
             # Whatever the killed run left on the axes (perhaps an untested candidate) goes.
             refusal = await self._set_gains_reliably(run.safe_gains, run.settings, stop)
             if refusal:
@@ -761,20 +783,12 @@ class IpsoTunerNode(Node):
 
     async def _run_generation(self, run: _Tuning) -> bool:
         """Evaluate one generation and tell it; False when the goal was canceled."""
-        generation = run.solver.generation + 1
         # A resumed run has the evaluations of the generation in progress already.
-        done = {e.particle: e for e in run.log.evaluations_of(generation)}
-        fitness = []
-        for particle, candidate in enumerate(run.solver.ask()):
-            evaluation = done.get(particle)
-            if evaluation is None:
-                if run.goal.is_cancel_requested:
-                    return False
-                evaluation = await self._evaluate(run, gains_to_dict(candidate), generation,
-                                                  particle)
-            fitness.append(evaluation.fitness_mm if evaluation.ok else math.nan)
-        record = run.solver.tell(fitness)
-        run.log.add_generation(record)
+        for generation, particle, candidate in run.session.pending():
+            if run.goal.is_cancel_requested:
+                return False
+            await self._evaluate(run, gains_to_dict(candidate), generation, particle)
+        record = run.session.tell()
         self._checkpoint(run)
         self._log_generation(run, record)
         return True
@@ -793,8 +807,7 @@ class IpsoTunerNode(Node):
         status, reason, window_id, result = await self._measure_reliably(
             gains, run.settings, run.cancel_requested)
         if result is not None:
-            run.first_result = run.first_result or result
-            run.last_result = result
+            run.note_result(result)
         fitness = math.nan
         if status == 'ok':
             fitness = result.fitness if run.settings.objective == 'feedback' \
@@ -806,7 +819,7 @@ class IpsoTunerNode(Node):
             evaluation=run.log.evaluations + 1, generation=generation, particle=particle,
             gains=gains, status=status, fitness_mm=fitness,
             contour_error_max_mm=result.contour_error_max if status == 'ok' else math.nan,
-            reason=reason, window_id=window_id, wall_time_s=time.monotonic() - run.started)
+            reason=reason, window_id=window_id, wall_time_s=run.session.wall_time_s)
         run.log.add(evaluation)
         if evaluation.ok:
             run.safe_gains = gains
@@ -948,10 +961,9 @@ class IpsoTunerNode(Node):
         outcome_name = {Tune.Result.OUTCOME_SUCCEEDED: 'succeeded',
                         Tune.Result.OUTCOME_CANCELED: 'canceled'}.get(outcome, 'aborted')
         try:
-            run.log.write_result(wall_time_s=time.monotonic() - run.started,
-                                 simulated_time_s=run.simulated_time_s(), outcome=outcome_name,
-                                 message=message, final={'source': source, 'gains': gains},
-                                 resumed=run.resumed)
+            # No window evaluated (NaN sample period): result.json says null.
+            run.session.write_result(sample_period=run.sample_period(), outcome=outcome_name,
+                                     message=message, final={'source': source, 'gains': gains})
         except OSError as error:
             # The goal must still end, and say where the record is missing.
             message = f'{message}; result.json could not be written: {error}'

@@ -13,7 +13,6 @@ import dataclasses
 import hashlib
 import json
 import math
-import time
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -21,12 +20,12 @@ from typing import Any
 import numpy as np
 
 from ipso_tuner import outputs
-from ipso_tuner.run_log import Evaluation, RunLog, read_checkpoint, resume_header, write_checkpoint
-from xy_tune_common.gains import bounds_matrix, gains_to_dict
-from ipso_tuner.swarm import SwarmOptimizer
+from ipso_tuner.run_log import Evaluation, resume_header
+from ipso_tuner.session import TuningSession
 from ipso_tuner.tuner_config import TunerConfig, check_bounds_against_axes, load_tuner_config
 from ipso_tuner.twin import GainEvaluation, TwinObjective, evaluate_gains
 from servo_axis_sim.table_config import TableConfig, default_config_path, load_table_config
+from xy_tune_common.gains import gains_to_dict
 
 MODE = 'offline'
 SHOWN_DIFFERENCES = 3
@@ -103,18 +102,19 @@ def _check_resumable(checkpoint: Mapping[str, Any], fingerprint: Mapping[str, An
                      f'own params file')
 
 
-def _record(run_log: RunLog, evaluation: GainEvaluation, generation: int,
-            start: float) -> None:
-    wall = time.monotonic() - start
-    for particle in range(len(evaluation.fitness)):
-        feasible = bool(evaluation.feasible[particle])
-        run_log.add(Evaluation(
-            evaluation=run_log.evaluations + 1, generation=generation, particle=particle,
-            gains=gains_to_dict(evaluation.gains[particle]),
+def _record(session: TuningSession, evaluation: GainEvaluation, generation: int,
+            particles: list[int]) -> None:
+    """Record a batch's evaluations, row ``i`` as particle ``particles[i]``."""
+    wall = session.wall_time_s
+    for row, particle in enumerate(particles):
+        feasible = bool(evaluation.feasible[row])
+        session.record(Evaluation(
+            evaluation=session.log.evaluations + 1, generation=generation, particle=particle,
+            gains=gains_to_dict(evaluation.gains[row]),
             status='ok' if feasible else 'infeasible',
-            fitness_mm=float(evaluation.fitness[particle]),
-            contour_error_max_mm=float(evaluation.metrics.contour_error_max[particle]),
-            reason=evaluation.reasons[particle], wall_time_s=wall))
+            fitness_mm=float(evaluation.fitness[row]),
+            contour_error_max_mm=float(evaluation.metrics.contour_error_max[row]),
+            reason=evaluation.reasons[row], wall_time_s=wall))
 
 
 def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int, seed: int,
@@ -162,62 +162,51 @@ def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int
     objective = TwinObjective(table, settle_time=config.settle_time(table.trajectory),
                               objective=config.settings.objective, seed=seed)
     fingerprint = objective_fingerprint(table, config)
-    checkpoint = read_checkpoint(out) if resume and out is not None else None
-    start = time.monotonic()
+    checkpoint = TuningSession.read(out) if resume else None
     if checkpoint is not None:
         _check_resumable(checkpoint, fingerprint, out)
-        solver = SwarmOptimizer.from_dict(checkpoint['solver'])
-        run_log = RunLog.restore(checkpoint['log'], out)
-        objective.simulated_samples, resumed = (checkpoint['simulated_samples'],
-                                                checkpoint['resumed'] + 1)
+        session = TuningSession.resume(checkpoint, out)
+        objective.simulated_samples = session.simulated_samples
         # The evaluation count decides each evaluation's measurement noise (TwinObjective).
-        objective.nfev = run_log.evaluations
-        objective.seed = run_log.header['seed']
-        start -= checkpoint['wall_time_s']
+        objective.nfev = session.log.evaluations
+        objective.seed = session.log.header['seed']
     else:
-        solver = SwarmOptimizer(bounds_matrix(config.bounds), variant=algorithm,
-                                generations=generations, particles=particles,
-                                rng=np.random.default_rng(seed), options=config.options)
-        run_log = RunLog(mode=MODE, algorithm=algorithm, seed=seed,
-                         generations=generations, particles=particles, bounds=config.bounds,
-                         output_dir=out)
-        resumed = 0
+        session = TuningSession.new(mode=MODE, algorithm=algorithm, seed=seed,
+                                    generations=generations, particles=particles,
+                                    bounds=config.bounds, options=config.options,
+                                    output_dir=out, state={'objective': fingerprint})
 
-    def save() -> None:
-        if out is not None:
-            write_checkpoint(out, solver.to_dict(), run_log.to_dict(), resumed=resumed,
-                             wall_time_s=time.monotonic() - start,
-                             simulated_samples=objective.simulated_samples,
-                             objective=fingerprint)
+    def evaluate(generation: int, particles: list[int], gains: Any) -> None:
+        _record(session, objective.evaluate(gains), generation, particles)
+        session.simulated_samples = objective.simulated_samples
+
+    def advance() -> None:
+        session.checkpoint()
+        if progress is not None:
+            best = session.log.best.fitness_mm if session.log.best is not None else math.nan
+            progress.update(session.log.evaluations, best)
     try:
-        if run_log.initial is None:
-            initial = [getattr(axis, name) for axis in (table.x, table.y)
-                       for name in ('kpp', 'kvp', 'kvi')]
-            _record(run_log, objective.evaluate(initial), 0, start)
-            save()
-            if progress is not None:
-                best = run_log.best.fitness_mm if run_log.best is not None else math.nan
-                progress.update(run_log.evaluations, best)
         outcome = 'succeeded'
         try:
-            while not solver.done:
-                evaluation = objective.evaluate(solver.ask())
-                _record(run_log, evaluation, solver.generation + 1, start)
-                run_log.add_generation(solver.tell(evaluation.fitness, evaluation.feasible))
-                save()
-                if progress is not None:
-                    best = run_log.best.fitness_mm if run_log.best is not None else math.nan
-                    progress.update(run_log.evaluations, best)
+            if session.log.initial is None:
+                evaluate(0, [0], [getattr(axis, name) for axis in (table.x, table.y)
+                                  for name in ('kpp', 'kvp', 'kvi')])
+                advance()
+            while not session.done:
+                pending = session.pending()
+                evaluate(pending[0][0], [particle for _, particle, _ in pending],
+                         np.array([candidate for _, _, candidate in pending]))
+                session.tell()
+                advance()
         except KeyboardInterrupt:
             # The run so far stays readable (result.json, canceled) and resumable (checkpoint).
             outcome = 'canceled'
             raise
         finally:
-            result = run_log.result(
-                wall_time_s=time.monotonic() - start, simulated_time_s=objective.simulated_time_s,
-                resumed=resumed, outcome=outcome,
+            result = session.result(
+                sample_period=table.trajectory.sample_period, outcome=outcome,
                 message='' if outcome == 'succeeded' else
-                f'interrupted after {run_log.evaluations} evaluations; continue it with '
+                f'interrupted after {session.log.evaluations} evaluations; continue it with '
                 f'--resume {out}')
             result['objective'] = config.settings.objective
             result['namespace'] = namespace
@@ -226,7 +215,7 @@ def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int
                 outputs.write_json(out / 'result.json', result)
         return result
     finally:
-        run_log.close()
+        session.close()
 
 
 def run(args: argparse.Namespace) -> int:
