@@ -19,8 +19,9 @@ from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
 
 from contour_eval.contour_evaluator_node import ContourEvaluatorNode  # noqa: E402
+from ipso_tuner.graph_objective import result_answers  # noqa: E402
 from ipso_tuner.ipso_tuner_node import (  # noqa: E402
-    GOAL_START_TIMEOUT_S, IpsoTunerNode, result_answers, tune_goal_refusal)
+    GOAL_START_TIMEOUT_S, IpsoTunerNode, tune_goal_refusal)
 from xy_tune_common.names import GAIN_NAMES  # noqa: E402
 from ipso_tuner.tuner_config import TunerSettings  # noqa: E402
 from graph_client import AXIS_SETPOINT_REMAP, closing_each, SpinningClient  # noqa: E402
@@ -500,7 +501,7 @@ def test_cancel_stops_a_tuning_in_the_middle_of_a_wait(graph, tmp_path, parts):
     handle = g.send_goal()
     if 'silent stand-in evaluator' in parts:
         # The initial gains' window is registered: the tuner now waits for its result.
-        g.spin_until(lambda: g.tuner._waiting)
+        g.spin_until(lambda: g.tuner.graph_objective.pending_windows)
     g.call(handle.cancel_goal_async())
     result = g.call(handle.get_result_async()).result
     assert result.outcome == Tune.Result.OUTCOME_CANCELED, result.message
@@ -520,10 +521,10 @@ def test_an_unanswered_window_request_is_not_left_pending(graph):
     g = graph(parts=())
     settings = TunerSettings(service_timeout=0.05)
     for _ in range(3):
-        measured, reason, window_id = g.run(g.tuner._measure(_some_gains(), settings))
+        measured, reason, window_id = g.run(g.tuner.graph_objective.measure(_some_gains(),
+                                                                            settings))
         assert measured is None and window_id == 0 and 'no answer from' in reason
-    # rclpy has no public count of a client's pending requests.
-    assert g.tuner._window_client._pending_requests == {}
+    assert g.tuner.graph_objective.pending_windows == 0
 
 
 @pytest.mark.graph
@@ -531,5 +532,5 @@ def test_reconnect_timeout_is_the_runs_not_the_live_parameter(graph):
     # No axis nodes: setting gains waits reconnect_timeout, the one of the settings given.
     g = graph(parts=(), reconnect_timeout=86400.0)
     settings = TunerSettings(service_timeout=0.05, reconnect_timeout=0.05)
-    refusal = g.run(g.tuner._set_gains_reliably(_some_gains(), settings))
+    refusal = g.run(g.tuner.graph_objective.set_gains_reliably(_some_gains(), settings))
     assert 'did not answer set_parameters' in refusal

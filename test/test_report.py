@@ -165,3 +165,91 @@ def test_write_report_from_bag(tmp_path: Path, traces) -> None:
     written = report.write_report_from_bag(tmp_path, _bag_messages(*traces))
     assert len(written) == 5
     assert 'after tuning run' in written[-1].read_text()
+
+
+def test_fig3_starts_at_the_initial_gains_in_um_and_names_the_run_best() -> None:
+    # The case: the swarm never beats the initial gains, which stay the run's best.
+    result = _result('ipso', 7.12e-5, generations=3)
+    result['initial']['fitness_mm'] = 4.25e-5
+    result['best']['fitness_mm'] = 4.25e-5
+    figure = report.best_fitness_figure([result])
+    axes = figure.axes[0]
+    run_line = axes.get_lines()[0]
+    np.testing.assert_array_equal(run_line.get_xdata(), [0, 1, 2, 3])
+    np.testing.assert_allclose(run_line.get_ydata(), [0.0425] * 4)
+    labels = [text.get_text() for text in axes.get_legend().get_texts()]
+    assert labels[0] == 'IPSO (run best 0.0425 µm)'
+    assert 'swarm best' in labels[1]  # the swarm's own (worse) best, dashed
+    np.testing.assert_allclose(axes.get_lines()[1].get_ydata()[1:], 1000 * np.array(
+        [entry['best_fitness_mm'] or np.nan for entry in result['history']]))
+    figure.canvas.draw()
+    ticks = [t for t in axes.get_xticks() if axes.get_xlim()[0] <= t <= axes.get_xlim()[1]]
+    assert ticks == [0, 1, 2, 3]
+    assert axes.yaxis.get_major_formatter().get_offset() == ''
+    assert 'µm' in axes.get_ylabel()
+
+
+def test_fig3_compares_runs_and_ends_at_each_runs_best() -> None:
+    ipso, pso = _result('ipso', 0.0025), _result('pso', 0.0041)
+    axes = report.best_fitness_figure([pso, ipso]).axes[0]
+    ends = [line.get_ydata()[-1] for line in axes.get_lines()]
+    best_um = [1000 * run['best']['fitness_mm'] for run in (pso, ipso)]
+    np.testing.assert_allclose(ends, best_um)
+    assert [t.get_text() for t in axes.get_legend().get_texts()] == [
+        f'PSO (run best {best_um[0]:.4g} µm)', f'IPSO (run best {best_um[1]:.4g} µm)']
+
+
+def test_fig4_after_trace_does_not_hide_the_before_trace(traces) -> None:
+    figure = report.following_error_figure('x', *traces)
+    for axes in figure.axes[:2]:
+        before, after = axes.get_lines()[:2]
+        assert before.get_label().startswith('before') and after.get_label().startswith('after')
+        assert before.get_zorder() < after.get_zorder()
+        assert before.get_linewidth() > after.get_linewidth()
+
+
+def test_fig4c_ring_labels_do_not_sit_on_a_trace(traces) -> None:
+    figure = report.contour_polar_figure(*traces)
+    axes = figure.axes[0]
+    figure.canvas.draw()
+    renderer = figure.canvas.get_renderer()
+    labels = [t for t in axes.texts if t.get_gid() == 'ring-label']
+    assert '0 µm' in [label.get_text() for label in labels]
+    assert not [t for t in axes.get_yticklabels() if t.get_text()]  # no default labels
+    points = np.concatenate([axes.transData.transform(np.column_stack(line.get_data()))
+                             for line in axes.get_lines()[1:]])  # the traces, not the ring
+    for label in labels:
+        box = label.get_window_extent(renderer)
+        inside = ((points[:, 0] >= box.x0) & (points[:, 0] <= box.x1)
+                  & (points[:, 1] >= box.y0) & (points[:, 1] <= box.y1))
+        assert not inside.any(), label.get_text()
+
+
+def test_search_space_figure_marks_candidates_by_status() -> None:
+    candidates = [{'gains': BEFORE_GAINS, 'status': 'ok', 'fitness_mm': 0.004},
+                  {'gains': AFTER_GAINS, 'status': 'ok', 'fitness_mm': 0.002},
+                  {'gains': AFTER_GAINS, 'status': 'infeasible', 'fitness_mm': None},
+                  {'gains': BEFORE_GAINS, 'status': 'unsafe', 'fitness_mm': None}]
+    bounds = {axis: {'kpp': [50.0, 500.0], 'kvp': [0.02, 0.06], 'kvi': [0.0, 1.0]}
+              for axis in ('x', 'y')}
+    figure = report.search_space_figure(candidates, bounds, {'gains': BEFORE_GAINS},
+                                        {'gains': AFTER_GAINS})
+    panels = [axes for axes in figure.axes if axes.get_label() != 'colorbar']
+    assert len(panels) == 15  # every pair of the six gains
+    assert panels[0].get_xlim()[0] < 50.0 < 500.0 < panels[0].get_xlim()[1]
+    legend = [t.get_text() for t in figure.legends[0].get_texts()]
+    assert legend == ['infeasible', 'unsafe', 'initial gains', 'best gains']
+    assert '2 ok' in figure._suptitle.get_text() and '1 unsafe' in figure._suptitle.get_text()
+    assert report.figure_png(figure).startswith(PNG_MAGIC)
+
+
+def test_evaluations_from_bag_keep_status_and_reason(traces) -> None:
+    messages = _bag_messages(*traces)
+    messages['/evaluation_record'][0][1].reason = 'x axis tripped'  # evaluation 5
+    listed = report.evaluations_from_bag(messages)
+    assert [e['evaluation'] for e in listed] == [1, 2, 3, 4, 5]
+    assert [e['status'] for e in listed] == ['ok', 'infeasible', 'ok', 'ok', 'ok']
+    assert listed[1]['fitness_mm'] is None and listed[3]['fitness_mm'] == 0.004
+    assert listed[4]['reason'] == 'x axis tripped' and listed[0]['reason'] == ''
+    run = report.run_from_bag(messages)
+    assert [p['status'] for p in run['history'][0]['particles']] == ['infeasible', 'ok']

@@ -46,16 +46,14 @@ import dataclasses
 import math
 import threading
 import time
-from collections import deque
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from datetime import datetime
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from interfaces_msgs.action import Tune
-from interfaces_msgs.msg import AxisGains, ContourResult, EvaluationRecord
-from interfaces_msgs.srv import RequestWindow
+from interfaces_msgs.msg import ContourResult, EvaluationRecord
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.action import ActionClient, ActionServer, CancelResponse, GoalResponse
 from rclpy.action.server import ServerGoalHandle
@@ -64,19 +62,17 @@ from rclpy.clock import Clock, ClockType
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.parameter_client import AsyncParameterClient
-from rclpy.task import Future
-from std_srvs.srv import Trigger
 
 from ipso_tuner.run_log import Evaluation, RunLog, read_checkpoint
+from ipso_tuner.graph_objective import (GRAPH_POLL_PERIOD, GraphObjective, TuningAborted,
+                                        TuningCanceled, axis_gains_message)
 from ipso_tuner.session import TuningSession
 from xy_tune_common.gains import GainBounds, Gains, bounds_reason, gains_to_dict
-from xy_tune_common.names import AXES, GAIN_NAMES
+from xy_tune_common.names import AXES
 from ipso_tuner.swarm import VARIANTS, GenerationRecord, SwarmOptimizer, SwarmOptions
 from ipso_tuner.tuner_config import TunerSettings
 from xy_tune_common.diagnostics import OK, WARN, DiagnosticsPublisher, NodeStatus
 from xy_tune_common.node_runner import spin_node
-from xy_tune_common.params_file import join_name
 from xy_tune_common.param_spec import field_specs
 from xy_tune_common.ros_parameters import (check_parameters, declare_dataclass_parameters,
                                            read_dataclass_parameters)
@@ -85,61 +81,16 @@ from xy_tune_common.qos import DATA_QOS
 STATUS_CODES = {'ok': EvaluationRecord.STATUS_OK,
                 'infeasible': EvaluationRecord.STATUS_INFEASIBLE,
                 'failed': EvaluationRecord.STATUS_FAILED}
-GRAPH_POLL_PERIOD = 0.1
-"""How often the tuner looks for the axis and evaluator services while waiting [s]."""
-EARLY_RESULTS_KEPT = 64
-"""Requested-window results kept that no waiting request took (early ones, stale ones)."""
 GOAL_LIMITED_FIELDS = ('generations', 'particles')
 """Tune goal fields that must lie within the range of the node parameter of the same name."""
-TRIP_MARKER = 'axis tripped'
-"""Part of the evaluator's reason when an axis tripped in the window (docs/contour_eval.md)."""
 GOAL_START_TIMEOUT_S = 10.0
 """An accepted goal whose execution has not started after this long never will (rclpy drops
 it when its handle or the goal response fails, e.g. the client went away): its reservation is
 given up when the next goal arrives [s]."""
 
 
-def _axis_gains(gains: dict[str, float]) -> AxisGains:
-    return AxisGains(**{name: float(gains[name]) for name in GAIN_NAMES})
-
-
 def _stamp_seconds(message: ContourResult) -> float:
     return message.header.stamp.sec + message.header.stamp.nanosec * 1e-9
-
-
-def result_answers(message: ContourResult, gains: Gains) -> bool:
-    """
-    Tell whether ``message`` can be the result of a window requested with ``gains``.
-
-    Parameters
-    ----------
-    message : ContourResult
-        A result carrying the request's ``window_id``.
-    gains : dict
-        The gains sent with the request: axis -> gain -> value.
-
-    Returns
-    -------
-    bool
-        True when each axis's gains in the result are exactly the requested ones (the
-        evaluator reports the gains the axis echoed, which are the doubles sent), or all NaN:
-        the evaluator saw no sample of that axis in the window, so there is nothing to compare;
-        or the window is invalid for another reason than a trip. Such a result is measured
-        again, so a stale one costs at most one measurement more; a valid or tripped result,
-        which decides the candidate's fate, must carry the candidate's gains.
-
-    """
-    if not message.valid and TRIP_MARKER not in message.reason:
-        # E.g. "the gains in the window are not the requested ones": the evaluator reports the
-        # gains it saw, and the window is measured again anyway.
-        return True
-    for axis, reported in (('x', message.gains_x), ('y', message.gains_y)):
-        values = [getattr(reported, name) for name in GAIN_NAMES]
-        if all(math.isnan(value) for value in values):
-            continue
-        if values != [float(gains[axis][name]) for name in GAIN_NAMES]:
-            return False
-    return True
 
 
 def tune_goal_refusal(goal: Tune.Goal, highs: Mapping[str, int]) -> str:
@@ -167,14 +118,6 @@ def tune_goal_refusal(goal: Tune.Goal, highs: Mapping[str, int]) -> str:
         if value > highs[name]:
             return f'{name} {value} is above the largest admissible {highs[name]}'
     return ''
-
-
-class TuningAborted(Exception):
-    """A tuning cannot go on (the graph is missing, the bounds are inadmissible)."""
-
-
-class TuningCanceled(Exception):
-    """The goal's cancel was requested while the tuning waited; the tuning stops there."""
 
 
 @dataclasses.dataclass
@@ -273,30 +216,10 @@ class IpsoTunerNode(Node):
 
         self._group = ReentrantCallbackGroup()
         self._steady_clock = Clock(clock_type=ClockType.STEADY_TIME)
-        # Resolved in this node's namespace: a tuner in /machine1 tunes /machine1/x/axis_sim.
-        self._axis_nodes = {axis: join_name(self.get_namespace(), name) for axis, name in
-                            (('x', settings.x_axis_node), ('y', settings.y_axis_node))}
-        self._parameter_clients = {
-            axis: AsyncParameterClient(self, name, callback_group=self._group)
-            for axis, name in self._axis_nodes.items()}
-        self._reset_clients = {
-            axis: self.create_client(Trigger, f'{name}/reset_trip', callback_group=self._group)
-            for axis, name in self._axis_nodes.items()}
-        self._window_client = self.create_client(RequestWindow, settings.evaluator_service,
-                                                 callback_group=self._group)
-        self.create_subscription(ContourResult, 'contour_result', self._on_result,
-                                 DATA_QOS, callback_group=self._group)
+        # The graph side of an evaluation: parameter clients, trip resets, windows.
+        self._objective = GraphObjective(self, settings, self._group, self._steady_clock)
         self._record_publisher = self.create_publisher(EvaluationRecord, 'evaluation_record',
                                                        DATA_QOS)
-        # The result subscription and the measuring coroutine may run on different threads
-        # (reentrant group, multi-threaded executor): both change under this lock only.
-        self._results_lock = threading.Lock()
-        self._waiting: dict[int, tuple[Gains, Future]] = {}
-        self._early_results: deque[ContourResult] = deque(maxlen=EARLY_RESULTS_KEPT)
-        # Set by the first periodic result: the table is on the circle, past the lead-in.
-        self._circle_running = False
-        # Gain ranges the axis nodes admit, from their descriptors: axis -> gain -> (lo, hi).
-        self._axis_limits: dict[str, dict[str, tuple[float, float]]] = {}
         self._tuning: _Tuning | None = None
         # Taken by the goal callback and given back when the run ends: goal callbacks of the
         # reentrant group may run at once, and _execute starts only after the goal is accepted.
@@ -320,6 +243,11 @@ class IpsoTunerNode(Node):
             self._autostart_timer = self.create_timer(
                 GRAPH_POLL_PERIOD, self._on_autostart_timer, callback_group=self._group,
                 clock=self._steady_clock)
+
+    @property
+    def graph_objective(self) -> GraphObjective:
+        """How this node evaluates a candidate through the graph."""
+        return self._objective
 
     def destroy_node(self) -> None:
         """Destroy the action server and client too (``Node.destroy_node`` does not)."""
@@ -346,7 +274,7 @@ class IpsoTunerNode(Node):
     @property
     def axis_limits(self) -> dict[str, dict[str, tuple[float, float]]]:
         """Gain ranges read from the axis nodes' descriptors (empty until read)."""
-        return {axis: dict(limits) for axis, limits in self._axis_limits.items()}
+        return {axis: dict(limits) for axis, limits in self._objective.axis_limits.items()}
 
     @property
     def tuning(self) -> bool:
@@ -376,7 +304,7 @@ class IpsoTunerNode(Node):
                 continue
             bounds_changed = True
             reason = bounds_reason(parameter.name, list(parameter.value),
-                                   self._axis_limits.get(axis, {}).get(gain))
+                                   self._objective.axis_limits.get(axis, {}).get(gain))
             if reason:
                 return SetParametersResult(successful=False, reason=reason)
         if self._tuning is not None and bounds_changed:
@@ -395,219 +323,15 @@ class IpsoTunerNode(Node):
 
     # Waiting without blocking ---------------------------------------------------------------
 
-    async def _wait(self, future: Future, timeout_s: float,
-                    stop: Callable[[], bool] | None = None) -> Any:
-        """
-        Await ``future`` for at most ``timeout_s`` of wall-clock time; None on timeout.
-
-        A future that is not done by then is canceled: a service client drops the request from
-        its pending requests (its own done callback), so an unanswered request leaks nothing.
-
-        Raises
-        ------
-        TuningCanceled
-            When ``stop()`` is true before, or becomes true while, the future is awaited
-            (checked every GRAPH_POLL_PERIOD).
-
-        """
-        deadline = time.monotonic() + timeout_s
-        if not future.done() and not (stop is not None and stop()):
-            woken = Future()
-
-            def wake(*_: Any) -> None:
-                if not woken.done():
-                    woken.set_result(None)
-
-            def poll() -> None:
-                if time.monotonic() >= deadline or (stop is not None and stop()):
-                    wake()
-            period = timeout_s if stop is None else min(timeout_s, GRAPH_POLL_PERIOD)
-            timer = self.create_timer(period, poll, callback_group=self._group,
-                                      clock=self._steady_clock)
-            future.add_done_callback(wake)
-            try:
-                await woken
-            finally:
-                self.destroy_timer(timer)
-        if stop is not None and stop():
-            future.cancel()
-            raise TuningCanceled
-        if not future.done():
-            future.cancel()
-            return None
-        return future.result()
-
-    async def _wait_until(self, condition: Callable[[], bool], timeout_s: float,
-                          stop: Callable[[], bool] | None = None) -> bool:
-        """Poll ``condition`` every GRAPH_POLL_PERIOD until true or ``timeout_s`` passed."""
-        deadline = time.monotonic() + timeout_s
-        while not condition():
-            if time.monotonic() >= deadline:
-                return False
-            await self._wait(Future(), GRAPH_POLL_PERIOD, stop)
-        return True
-
-    # Axis nodes --------------------------------------------------------------------------------
-
-    def _graph_ready(self) -> bool:
-        return (all(c.services_are_ready() for c in self._parameter_clients.values())
-                and all(c.service_is_ready() for c in self._reset_clients.values())
-                and self._window_client.service_is_ready())
-
-    async def _read_axis_limits(self, timeout_s: float,
-                                stop: Callable[[], bool] | None = None) -> None:
-        limits = {}
-        for axis, client in self._parameter_clients.items():
-            response = await self._wait(client.describe_parameters(list(GAIN_NAMES)),
-                                        timeout_s, stop)
-            if response is None:
-                raise TuningAborted(f'no answer from {self._axis_nodes[axis]} '
-                                    f'describe_parameters within {timeout_s} s')
-            limits[axis] = {}
-            for gain, descriptor in zip(GAIN_NAMES, response.descriptors):
-                ranges = descriptor.floating_point_range
-                limits[axis][gain] = ((ranges[0].from_value, ranges[0].to_value) if ranges
-                                      else (-math.inf, math.inf))
-        self._axis_limits = limits
-
     async def _on_limits_timer(self) -> None:
         # Read the axes' ranges once they are up, so bad bounds are refused when they are set.
-        if not all(c.services_are_ready() for c in self._parameter_clients.values()):
+        if not self._objective.axes_ready():
             return
         self._limits_timer.cancel()
         try:
-            await self._read_axis_limits(self._settings().service_timeout)
+            await self._objective.read_axis_limits(self._settings().service_timeout)
         except TuningAborted as error:
             self.get_logger().warning(f'{error}; bounds are checked at the next tuning')
-
-    async def _read_gains(self, timeout_s: float,
-                          stop: Callable[[], bool] | None = None) -> Gains:
-        gains = {}
-        for axis, client in self._parameter_clients.items():
-            response = await self._wait(client.get_parameters(list(GAIN_NAMES)), timeout_s,
-                                        stop)
-            if response is None:
-                raise TuningAborted(f'no answer from {self._axis_nodes[axis]} get_parameters '
-                                    f'within {timeout_s} s')
-            gains[axis] = {gain: float(value.double_value)
-                           for gain, value in zip(GAIN_NAMES, response.values)}
-        return gains
-
-    async def _set_gains(self, gains: Gains, timeout_s: float,
-                         stop: Callable[[], bool] | None = None) -> tuple[str, str]:
-        """
-        Set the gains on both axes at once.
-
-        Returns
-        -------
-        (str, str)
-            Why an axis refused the gains, and which axis did not answer; both empty when
-            both axes accepted.
-
-        """
-        futures = {axis: client.set_parameters_atomically(
-            [Parameter(gain, Parameter.Type.DOUBLE, float(gains[axis][gain]))
-             for gain in GAIN_NAMES]) for axis, client in self._parameter_clients.items()}
-        refusals, silent = [], []
-        try:
-            for axis, future in futures.items():
-                response = await self._wait(future, timeout_s, stop)
-                if response is None:
-                    silent.append(f'{self._axis_nodes[axis]} did not answer set_parameters '
-                                  f'within {timeout_s} s')
-                elif not response.result.successful:
-                    refusals.append(f'{self._axis_nodes[axis]} refused the gains: '
-                                    f'{response.result.reason}')
-        finally:
-            # After a cancel the other axis's request is not awaited: drop it (no-op if done).
-            for future in futures.values():
-                future.cancel()
-        return '; '.join(refusals), '; '.join(silent)
-
-    async def _set_gains_reliably(self, gains: Gains, settings: TunerSettings,
-                                  stop: Callable[[], bool] | None = None) -> str:
-        """Set ``gains``, waiting for vanished axes up to reconnect_timeout; why not, or ''."""
-        deadline = time.monotonic() + settings.reconnect_timeout
-        while True:
-            refusal, silent = await self._set_gains(gains, settings.service_timeout, stop)
-            if refusal or not silent:
-                return refusal
-            remaining = deadline - time.monotonic()
-            if remaining <= 0.0:
-                return silent
-            self.get_logger().warning(f'{silent}; waiting for the axis nodes to set the '
-                                      'gains again')
-            await self._wait_until(self._graph_ready, remaining, stop)
-
-    async def _reset_trips(self, timeout_s: float,
-                           stop: Callable[[], bool] | None = None) -> None:
-        for axis, client in self._reset_clients.items():
-            response = await self._wait(client.call_async(Trigger.Request()), timeout_s, stop)
-            if response is None or not response.success:
-                self.get_logger().warning(
-                    f'{self._axis_nodes[axis]}/reset_trip failed: '
-                    f'{"no answer" if response is None else response.message}')
-
-    # Evaluator ---------------------------------------------------------------------------------
-
-    def _on_result(self, message: ContourResult) -> None:
-        if message.window_id == 0:
-            self._circle_running = self._circle_running or message.period_index >= 0
-            return
-        with self._results_lock:
-            gains, future = self._waiting.get(message.window_id, (None, None))
-            if future is not None and result_answers(message, gains):
-                del self._waiting[message.window_id]
-            else:
-                # Early (its request's answer is not handled yet), or another request's: a
-                # stale result of an evaluator that counted its ids from 1 again.
-                future = None
-                self._early_results.append(message)
-        if future is not None:
-            future.set_result(message)
-
-    def _take_early_result(self, window_id: int, gains: Gains) -> ContourResult | None:
-        """Remove and return the kept result answering the request; call under the lock."""
-        for message in self._early_results:
-            if message.window_id == window_id and result_answers(message, gains):
-                self._early_results.remove(message)
-                return message
-        return None
-
-    async def _measure(self, gains: Gains, settings: TunerSettings,
-                       stop: Callable[[], bool] | None = None
-                       ) -> tuple[ContourResult | None, str, int]:
-        """Request one window with ``gains`` and await it; (result or None, reason, id)."""
-        request = RequestWindow.Request(gains_x=_axis_gains(gains['x']),
-                                        gains_y=_axis_gains(gains['y']),
-                                        settle_samples=settings.settle_samples)
-        response = await self._wait(self._window_client.call_async(request),
-                                    settings.service_timeout, stop)
-        if response is None:
-            return None, f'no answer from {settings.evaluator_service} within ' \
-                         f'{settings.service_timeout} s', 0
-        if not response.accepted:
-            return None, f'window request refused: {response.message}', 0
-        window_id = response.window_id
-        future = Future()
-        with self._results_lock:
-            # Looked up and registered at once: a result arriving in between is not stranded.
-            result = self._take_early_result(window_id, gains)
-            if result is None:
-                self._waiting[window_id] = (gains, future)
-        if result is None:
-            try:
-                result = await self._wait(future, settings.result_timeout, stop)
-            finally:
-                with self._results_lock:
-                    if self._waiting.get(window_id, (None, None))[1] is future:
-                        del self._waiting[window_id]
-        if result is None:
-            return None, f'no result for window {window_id} within ' \
-                         f'{settings.result_timeout} s', window_id
-        return result, '', window_id
-
-    # The tuning --------------------------------------------------------------------------------
 
     def _on_goal(self, goal: Tune.Goal) -> GoalResponse:
         highs = {name: self.describe_parameter(name).integer_range[0].to_value
@@ -746,14 +470,15 @@ class IpsoTunerNode(Node):
 
     async def _prepare(self, run: _Tuning) -> None:
         timeout, stop = run.settings.service_timeout, run.cancel_requested
-        if not await self._wait_until(self._graph_ready, timeout, stop):
-            raise TuningAborted(f'the axis nodes {", ".join(self._axis_nodes.values())} and '
+        if not await self._objective.wait_until(self._objective.graph_ready, timeout, stop):
+            nodes = ', '.join(self._objective.axis_nodes.values())
+            raise TuningAborted(f'the axis nodes {nodes} and '
                                 f'{run.settings.evaluator_service} are not all available '
                                 f'after {timeout} s')
-        await self._read_axis_limits(timeout, stop)
+        await self._objective.read_axis_limits(timeout, stop)
         # The run's own bounds (a resumed run's are its checkpoint's), not the live parameters.
         reasons = [bounds_reason(f'bounds.{axis}.{gain}', pair,
-                                 self._axis_limits[axis][gain])
+                                 self._objective.axis_limits[axis][gain])
                    for axis, axis_bounds in run.log.header['bounds'].items()
                    for gain, pair in axis_bounds.items()]
         reasons = [reason for reason in reasons if reason]
@@ -761,18 +486,18 @@ class IpsoTunerNode(Node):
             raise TuningAborted('; '.join(reasons))
         if run.session.resumed:
             # Whatever the killed run left on the axes (perhaps an untested candidate) goes.
-            refusal = await self._set_gains_reliably(run.safe_gains, run.settings, stop)
+            refusal = await self._objective.set_gains_reliably(run.safe_gains, run.settings, stop)
             if refusal:
                 raise TuningAborted(f'setting the last safe gains of the resumed run failed: '
                                     f'{refusal}')
         else:
-            run.initial_gains = await self._read_gains(timeout, stop)
+            run.initial_gains = await self._objective.read_gains(timeout, stop)
             run.safe_gains = run.initial_gains
         # A window requested during the lead-in is invalid whatever the gains: wait until the
         # evaluator has reported a full circle period (it reports none with publish_periodic
         # false; then the wait ends after result_timeout).
-        if not await self._wait_until(lambda: self._circle_running,
-                                      run.settings.result_timeout, stop):
+        if not await self._objective.wait_until(lambda: self._objective.circle_running,
+                                                run.settings.result_timeout, stop):
             self.get_logger().warning('no periodic contour result seen; starting anyway')
         self.get_logger().info(
             f'tuning {run.settings.algorithm}: {run.settings.generations} generations x '
@@ -804,7 +529,7 @@ class IpsoTunerNode(Node):
 
     async def _evaluate(self, run: _Tuning, gains: Gains, generation: int,
                         particle: int) -> Evaluation:
-        status, reason, window_id, result = await self._measure_reliably(
+        status, reason, window_id, result = await self._objective.measure_reliably(
             gains, run.settings, run.cancel_requested)
         if result is not None:
             run.note_result(result)
@@ -833,71 +558,19 @@ class IpsoTunerNode(Node):
             await self._recover(run)
         return evaluation
 
-    async def _measure_reliably(self, gains: Gains, settings: TunerSettings,
-                                stop: Callable[[], bool] | None = None
-                                ) -> tuple[str, str, int, ContourResult | None]:
-        """
-        Set ``gains`` and measure one valid window, retrying what is not the gains' fault.
-
-        Returns
-        -------
-        (str, str, int, ContourResult or None)
-            Status (ok / infeasible / failed), reason, window id, the last result.
-
-        Raises
-        ------
-        TuningCanceled
-            When ``stop()`` becomes true in any of the waits.
-
-        """
-        invalid_windows, silent_attempts, deadline = 0, 0, None
-        result, window_id = None, 0
-        while True:
-            refusal, reason = await self._set_gains(gains, settings.service_timeout, stop)
-            if refusal:
-                return 'infeasible', refusal, window_id, result
-            if not reason:
-                measured, reason, window_id = await self._measure(gains, settings, stop)
-                if measured is not None:
-                    result = measured
-                    if result.valid:
-                        return 'ok', '', window_id, result
-                    reason = result.reason or 'invalid window'
-                    if TRIP_MARKER in reason:
-                        return 'infeasible', reason, window_id, result
-                    # Incomplete data is nobody's fitness: measure the candidate again.
-                    invalid_windows += 1
-                    if invalid_windows > settings.retries:
-                        return 'infeasible', f'{reason} (in {invalid_windows} windows)', \
-                            window_id, result
-                    self.get_logger().warning(f'window {window_id} invalid ({reason}); '
-                                              'measuring the candidate again')
-                    continue
-            # No answer: a node died or is slow. Wait for the graph, then set and measure again.
-            silent_attempts += 1
-            now = time.monotonic()
-            deadline = deadline or now + settings.reconnect_timeout
-            if silent_attempts > settings.retries and now >= deadline:
-                return 'failed', f'{reason} (after {silent_attempts} attempts)', window_id, \
-                    result
-            self.get_logger().warning(f'{reason}; waiting for the graph and evaluating the '
-                                      'candidate again')
-            await self._wait_until(self._graph_ready, max(deadline - now, GRAPH_POLL_PERIOD),
-                                   stop)
-
     async def _recover(self, run: _Tuning) -> None:
         # Safe gains first: a trip reset with unstable gains would trip again at once.
-        refusal = await self._set_gains_reliably(run.safe_gains, run.settings,
-                                                 run.cancel_requested)
+        refusal = await self._objective.set_gains_reliably(run.safe_gains, run.settings,
+                                                           run.cancel_requested)
         if refusal:
             self.get_logger().error(f'restoring the last safe gains failed: {refusal}')
-        await self._reset_trips(run.settings.service_timeout, run.cancel_requested)
+        await self._objective.reset_trips(run.settings.service_timeout, run.cancel_requested)
 
     def _publish_record(self, evaluation: Evaluation) -> None:
         record = EvaluationRecord(
             generation=evaluation.generation, particle=evaluation.particle,
-            evaluation=evaluation.evaluation, gains_x=_axis_gains(evaluation.gains['x']),
-            gains_y=_axis_gains(evaluation.gains['y']), fitness=evaluation.fitness_mm,
+            evaluation=evaluation.evaluation, gains_x=axis_gains_message(evaluation.gains['x']),
+            gains_y=axis_gains_message(evaluation.gains['y']), fitness=evaluation.fitness_mm,
             contour_error_max=evaluation.contour_error_max_mm,
             status=STATUS_CODES[evaluation.status], reason=evaluation.reason,
             window_id=evaluation.window_id)
@@ -912,8 +585,8 @@ class IpsoTunerNode(Node):
             evaluations_done=run.log.evaluations, evaluations_total=run.total,
             last_fitness=evaluation.fitness_mm,
             best_fitness=best.fitness_mm if best is not None else math.nan,
-            best_gains_x=_axis_gains(best_gains['x']),
-            best_gains_y=_axis_gains(best_gains['y'])))
+            best_gains_x=axis_gains_message(best_gains['x']),
+            best_gains_y=axis_gains_message(best_gains['y'])))
 
     def _final_gains(self, run: _Tuning, outcome: int) -> tuple[Gains | None, str, str]:
         """Return the gains to leave on the axes, what they are and the message saying so."""
@@ -945,13 +618,13 @@ class IpsoTunerNode(Node):
         gains, source, what = self._final_gains(run, outcome)
         if gains is not None:
             # Not stoppable by the cancel: this is what a cancel must end with.
-            refusal = await self._set_gains_reliably(gains, run.settings)
+            refusal = await self._objective.set_gains_reliably(gains, run.settings)
             if refusal:
                 what = f'setting the final gains failed: {refusal}'
                 source = 'unknown'
                 outcome = Tune.Result.OUTCOME_ABORTED
             elif run.interrupted:
-                await self._reset_trips(run.settings.service_timeout)
+                await self._objective.reset_trips(run.settings.service_timeout)
         best, initial = run.log.best, run.log.initial
         summary = (f'{run.log.evaluations} evaluations; initial fitness '
                    f'{initial.fitness_mm if initial else math.nan:.6g} mm, best '
@@ -982,9 +655,11 @@ class IpsoTunerNode(Node):
         best = run.log.best
         best_gains = best.gains if best is not None else nan_gains
         return Tune.Result(
-            initial_gains_x=_axis_gains(initial['x']), initial_gains_y=_axis_gains(initial['y']),
+            initial_gains_x=axis_gains_message(initial['x']),
+            initial_gains_y=axis_gains_message(initial['y']),
             initial_fitness=run.log.initial.fitness_mm if run.log.initial else math.nan,
-            best_gains_x=_axis_gains(best_gains['x']), best_gains_y=_axis_gains(best_gains['y']),
+            best_gains_x=axis_gains_message(best_gains['x']),
+            best_gains_y=axis_gains_message(best_gains['y']),
             best_fitness=best.fitness_mm if best is not None else math.nan,
             evaluations=run.log.evaluations, outcome=outcome,
             message=message, output_dir=str(run.log.output_dir.resolve()))

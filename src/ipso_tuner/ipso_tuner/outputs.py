@@ -336,14 +336,17 @@ def report_command(source: Path, out: Path | None) -> int:
         The exit code.
 
     """
-    from ipso_tuner import report
+    from ipso_tuner import report, report_page
 
     if (source / 'metadata.yaml').is_file():
         from ipso_tuner.bag_recorder import read_bag
 
-        written = report.write_report_from_bag(
-            out or source.with_name(source.name + '_report'),
-            report.table_messages(read_bag(source)))
+        messages = report.table_messages(read_bag(source))
+        target = out or source.with_name(source.name + '_report')
+        written = report.write_report_from_bag(target, messages)
+        written.append(report_page.write_report_page(
+            target, result=report.run_from_bag(messages),
+            evaluations=report.evaluations_from_bag(messages)))
     elif (source / 'result.json').is_file():
         result = json.loads((source / 'result.json').read_text())
         samples = [source / f'samples_{name}.csv' for name in ('before', 'after')]
@@ -353,6 +356,7 @@ def report_command(source: Path, out: Path | None) -> int:
         written = report.write_report(
             out or source, result, before, after,
             compare_result=json.loads(compare[0].read_text()) if compare else None)
+        written.append(report_page.write_report_page(source, out or source))
     else:
         raise FileNotFoundError(f'{source} is neither a run directory (no result.json) nor a '
                                 f'rosbag2 bag (no metadata.yaml)')
@@ -404,6 +408,8 @@ def conclude(out: Path, results: list[dict[str, Any]], params_file: Path, *,
     if figures:
         finish_run(out, results[0], params_file,
                    compare=results[1] if len(results) > 1 else None)
+    from ipso_tuner import report_page
+    report_page.write_report_page(out)
     print_summary(out, results[0])
     return 0
 
