@@ -35,7 +35,7 @@ def finished_run(tmp_path_factory, soft_table):
 def live_axes(ros_context, soft_table):
     """Start the table's two axis nodes (spun in a thread); yield a function making them."""
     executor = SingleThreadedExecutor(context=ros_context)
-    nodes = []
+    nodes, threads = [], []
 
     def start(**overrides):
         for axis in ('x', 'y'):
@@ -46,11 +46,14 @@ def live_axes(ros_context, soft_table):
             executor.add_node(node)
         thread = threading.Thread(target=executor.spin, daemon=True)
         thread.start()
+        threads.append(thread)
         return {node.get_namespace().strip('/'): node for node in nodes}
     try:
         yield start
     finally:
         executor.shutdown()
+        for thread in threads:
+            thread.join(timeout=30.0)
         for node in nodes:
             node.destroy_node()
 

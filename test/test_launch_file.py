@@ -7,6 +7,7 @@ with the process graph's command lines for the same table namespace.
 """
 
 import importlib.util
+import json
 import sys
 import types
 from pathlib import Path
@@ -87,10 +88,11 @@ def test_the_launch_file_starts_the_process_graph(launch_module, namespace, tmp_
             == launch.respawn
         file, extra = kwargs['parameters']
         assert file == str(params_file) and str(params_file) in command
-        # The role parameters (axis: 'x') are the command line's -p values.
-        role = _parameters(command)
-        assert {name: extra[name] for name in role} == {
-            name: value for name, value in launch.parameters}
+        # The role parameters (axis: 'x') are the command line's -p values, quoted as JSON
+        # (a bare y would be YAML's true), in the launch file as ros_arguments.
+        assert _parameters(kwargs['ros_arguments']) == _parameters(command) == {
+            name: json.dumps(value) for name, value in launch.parameters}
+        assert not set(extra) & {name for name, _ in launch.parameters}
         assert extra['use_sim_time'] is False
     assert [n.kwargs['namespace'] for n in nodes] == [
         namespace, f'{namespace.rstrip("/")}/x', f'{namespace.rstrip("/")}/y', namespace,

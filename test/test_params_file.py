@@ -67,6 +67,11 @@ FILES = {
         '    table_mass: 35.0\n'),
     'a /* entry: one namespace level': lambda ns: _table_text() + (
         '/*/x/axis_sim:\n  ros__parameters:\n    kvi: 0.7\n'),
+    'a key repeated in the file (merged, not replaced)': lambda ns: _table_text() + (
+        '/**/y/axis_sim:\n  ros__parameters:\n    kpp: 300.0\n    kvi: 6e-1\n'),
+    'rcl\'s scalars: 1e3, 010, yes': lambda ns: _table_text() + (
+        f'{ns}/x/axis_sim:\n  ros__parameters:\n    kpp: 4.5e2\n    seed: 010\n'
+        f'    compliant_screw: yes\n'),
     'the tuner in a nested mapping': lambda ns: _table_text() + yaml.safe_dump(
         _nested(ns, {'ipso_tuner': {'ros__parameters': {
             'algorithm': 'pso', 'bounds': {'x': {'kpp': [60.0, 450.0]}}}}})),
@@ -119,6 +124,10 @@ def test_nodes_and_twin_read_every_file_alike(ros_context, tmp_path, namespace, 
     if name == 'a /* entry: one namespace level':
         # /*/x/axis_sim is /machine1/x/axis_sim, not /x/axis_sim (one token for the *).
         assert table.x.kvi == (0.6 if namespace == '/' else 0.7)
+    if name == 'a key repeated in the file (merged, not replaced)':
+        assert (table.y.kpp, table.y.kvi, table.y.table_mass) == (300.0, 0.6, 60.0)
+    if name == 'rcl\'s scalars: 1e3, 010, yes':
+        assert (table.x.kpp, table.x.seed, table.x.compliant_screw) == (450.0, 8, True)
     if name == 'the tuner in a nested mapping':
         assert tuner.settings.algorithm == 'pso' and tuner.bounds['x'].kpp == (60.0, 450.0)
 
@@ -146,7 +155,13 @@ def test_a_file_written_from_the_live_nodes_is_a_table_for_the_twin(ros_context,
     assert 'start_type_description_service' in dump['/x/axis_sim']['ros__parameters']
     assert 'fault_drop_fraction' in dump['/x/axis_sim']['ros__parameters']
     path = tmp_path / 'dump.yaml'
-    path.write_text(yaml.safe_dump(dump))
+
+    class Quoting(yaml.SafeDumper):
+        """Quote every string: rcl reads a bare ``y`` as true (PyYAML leaves it bare)."""
+
+    Quoting.add_representer(str, lambda dumper, text: dumper.represent_scalar(
+        'tag:yaml.org,2002:str', text, style="'"))
+    path.write_text(yaml.dump(dump, Dumper=Quoting))
     assert load_table_config(path) == load_table_config(ROOT / 'config' / 'table.yaml')
     assert load_tuner_config(path).settings == TunerSettings()
 
@@ -159,3 +174,20 @@ def test_unknown_keys_are_refused_naming_the_file_and_entry(tmp_path):
     path.write_text(_table_text() + '/**/ipso_tuner:\n  ros__parameters:\n    algorithm: ga\n')
     with pytest.raises(ValueError, match='algorithm must be one of ipso, pso'):
         load_tuner_config(path)
+
+
+@pytest.mark.graph
+def test_a_name_repeated_in_a_later_file_merges_where_it_first_appeared(ros_context, tmp_path):
+    first, second = tmp_path / 'first.yaml', tmp_path / 'second.yaml'
+    first.write_text(_table_text() + '/x/axis_sim:\n  ros__parameters:\n    kvi: 0.1\n'
+                     '/**/axis_sim:\n  ros__parameters:\n    kvi: 0.2\n')
+    second.write_text('/x/axis_sim:\n  ros__parameters:\n    kvi: 0.3\n')
+    node = AxisSimNode(context=ros_context, namespace='x', cli_args=[
+        '--ros-args', '--params-file', str(first), '--params-file', str(second)])
+    try:
+        live = node.get_parameter('kvi').value
+    finally:
+        node.destroy_node()
+    entries = read_params_file(first) + read_params_file(second)
+    # /x/axis_sim's later value merges into its first place, before /**/axis_sim: 0.2 wins.
+    assert node_parameters(entries, '/x/axis_sim')[0]['kvi'] == live == 0.2

@@ -66,3 +66,17 @@ def test_every_run_writes_it_and_it_runs(tmp_path):
                          str(again)]) == 0
     assert json.loads((again / 'result.json').read_text())['initial']['gains'] == \
         result['best']['gains']
+
+
+def test_gains_of_an_exact_entry_that_a_shared_one_sets_go_into_that_entry(tmp_path):
+    source = tmp_path / 'exact.yaml'
+    kpp_line = '    kpp: 460.0                  # [1/s] paper Table 2, before\n'
+    text = TABLE.read_text().replace(kpp_line, '', 2)
+    # kpp from a shared entry before both axes', and an exact /x/axis_sim entry of its own.
+    source.write_text('/**/axis_sim:\n  ros__parameters:\n    kpp: 400.0\n' + text
+                      + '/x/axis_sim:\n  ros__parameters:\n    table_mass: 31.0\n')
+    path = write_tuned_params(tmp_path / 'tuned.yaml', source, GAINS)
+    table = load_table_config(path)
+    assert _gains(table, 'x') == GAINS['x'] and _gains(table, 'y') == GAINS['y']
+    assert table.x.table_mass == 31.0
+    assert not (tmp_path / 'tuned.yaml.tmp').exists()

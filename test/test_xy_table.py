@@ -83,9 +83,9 @@ def write(tmp_path: Path, text: str) -> Path:
 
 MINIMAL = """
 /x/axis_sim:
-  ros__parameters: {axis: x, kpp: 100}
+  ros__parameters: {axis: 'x', kpp: 100}
 /y/axis_sim:
-  ros__parameters: {axis: y, table_mass: 250.0}
+  ros__parameters: {axis: 'y', table_mass: 250.0}
 /trajectory:
   ros__parameters: {radius: 25.0, real_time_factor: 0.0, samples_per_message: 10,
                     publish_clock: true, max_blocks_in_flight: 4}
@@ -106,7 +106,8 @@ def test_minimal_file_fills_defaults_and_ignores_node_only_keys(tmp_path):
     ('kpp: 100', 'kpp: 5000', r'node /x/axis_sim: kpp = 5000.0 is above its maximum'),
     ('kpp: 100', 'kpp: fast', r'node /x/axis_sim: kpp must be a number'),
     ('kpp: 100', 'kp: 100', r'/x/axis_sim: unknown parameter kp \(node /x/axis_sim\)'),
-    ('axis: y,', 'axis: x,', r'node /y/axis_sim: axis is'),
+    ("axis: 'y',", "axis: 'x',", r'node /y/axis_sim: axis is'),
+    ("axis: 'y',", 'axis: y,', r"axis is True, expected 'y' \(quote it"),
     ('radius: 25.0', 'radius: -1.0', r'node /trajectory: radius = -1.0 is below'),
     ('/y/axis_sim:', '/z/axis_sim:', r'no entry applies to node /y/axis_sim'),
 ])

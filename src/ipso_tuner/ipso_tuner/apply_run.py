@@ -51,6 +51,14 @@ def _same(run_value: Any, live_value: Any) -> bool:
     return run_value == live_value
 
 
+def _set(executor: SingleThreadedExecutor, client: AsyncParameterClient,
+         gains: dict[str, float]) -> bool:
+    """Set one axis's three gains at once; return whether the axis took them."""
+    parameters = [Parameter(gain, value=float(gains[gain])) for gain in GAIN_NAMES]
+    response = _wait(executor, client.set_parameters_atomically(parameters), SERVICE_TIMEOUT_S)
+    return response is not None and response.result.successful
+
+
 def apply(run_dir: Path, namespace: str = '/') -> int:
     """
     Set the final gains of the run in ``run_dir`` on the table's axis nodes in ``namespace``.
@@ -106,18 +114,31 @@ def apply(run_dir: Path, namespace: str = '/') -> int:
                   f'{shown}{f" and {more} more" if more > 0 else ""}; nothing was set',
                   file=sys.stderr)
             return 1
+        previous = {}
+        for axis, client in clients.items():
+            response = _wait(executor, client.get_parameters(list(GAIN_NAMES)),
+                             SERVICE_TIMEOUT_S)
+            if response is None:
+                print(f'xy_tune apply: error: {join_name(namespace, AXIS_NODES[axis])} did not '
+                      f'answer get_parameters', file=sys.stderr)
+                return 1
+            previous[axis] = {gain: parameter_value_to_python(value)
+                              for gain, value in zip(GAIN_NAMES, response.values)}
+        applied = []
         for axis, client in clients.items():
             name = join_name(namespace, AXIS_NODES[axis])
-            parameters = [Parameter(gain, value=float(gains[axis][gain])) for gain in GAIN_NAMES]
-            response = _wait(executor, client.set_parameters_atomically(parameters),
-                             SERVICE_TIMEOUT_S)
-            if response is None or not response.result.successful:
-                reason = 'no answer' if response is None else response.result.reason
-                print(f'xy_tune apply: error: {name} refused the gains: {reason}',
+            if not _set(executor, client, gains[axis]):
+                # Both axes or neither: an axis already set gets its gains back.
+                for done in applied:
+                    _set(executor, clients[done], previous[done])
+                print(f'xy_tune apply: error: {name} refused the gains (or did not answer); '
+                      f'{"the other axis was set back" if applied else "nothing was set"}',
                       file=sys.stderr)
                 return 1
-            print(f'{name}: ' + ', '.join(f'{gain} {gains[axis][gain]:.6g}'
-                                          for gain in GAIN_NAMES))
+            applied.append(axis)
+        for axis in clients:
+            print(f'{join_name(namespace, AXIS_NODES[axis])}: ' + ', '.join(
+                f'{gain} {gains[axis][gain]:.6g}' for gain in GAIN_NAMES))
         return 0
     finally:
         executor.shutdown()

@@ -30,7 +30,7 @@ from rclpy.executors import Executor, SingleThreadedExecutor
 from rclpy.logging import LoggingSeverity
 from rclpy.node import Node
 
-from ipso_tuner.graph_description import NodeLaunch, graph_nodes
+from ipso_tuner.graph_description import NodeLaunch, graph_nodes, role_arguments
 from xy_tune_common.names import TUNER_NODE
 
 PR_SET_PDEATHSIG = 1  # prctl option, <linux/prctl.h>
@@ -77,7 +77,8 @@ def ros_arguments(launch: NodeLaunch, params_file: Path | None,
         args += ['-r', f'{source}:={target}']
     if params_file is not None:
         args += ['--params-file', str(params_file)]
-    for name, value in (*launch.parameters, *overrides.get(launch.key, {}).items()):
+    args += role_arguments(launch)
+    for name, value in overrides.get(launch.key, {}).items():
         args += ['-p', f'{name}:={_format_value(value)}']
     return args
 

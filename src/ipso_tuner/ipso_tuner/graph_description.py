@@ -14,6 +14,7 @@ remappings.
 from __future__ import annotations
 
 import dataclasses
+import json
 from collections.abc import Mapping
 from typing import Any
 
@@ -112,6 +113,18 @@ LAUNCH_ARGUMENTS = {
 """The launch file's arguments: name -> (default, description)."""
 
 
+def role_arguments(node: NodeLaunch) -> list[str]:
+    """
+    Return the node's role parameters as ``-p name:=value`` ROS arguments.
+
+    A string is JSON-quoted: rcl reads a ``-p`` value (and a launch file's parameter dict,
+    which launch_ros writes to a temporary YAML file unquoted) as YAML, where a bare ``y`` is
+    the boolean true.
+    """
+    return [token for name, value in node.parameters
+            for token in ('-p', f'{name}:={json.dumps(value)}')]
+
+
 def launch_parameters(node: NodeLaunch, arguments: Mapping[str, str]) -> dict[str, Any]:
     """
     Return the parameters the launch file gives ``node`` besides the params file.
@@ -126,15 +139,17 @@ def launch_parameters(node: NodeLaunch, arguments: Mapping[str, str]) -> dict[st
     Returns
     -------
     dict
-        Parameter name -> value: the node's role parameters, ``use_sim_time``, and the
-        trajectory's pacing or the tuner's ``autostart``.
+        Parameter name -> value: ``use_sim_time``, and the trajectory's pacing (and
+        ``publish_clock`` with ``use_sim_time``: the nodes' sim-time clocks need it) or the
+        tuner's ``autostart``. The role parameters go as :func:`role_arguments`.
 
     """
-    parameters: dict[str, Any] = dict(node.parameters)
-    parameters['use_sim_time'] = _boolean(arguments['use_sim_time'])
+    parameters: dict[str, Any] = {'use_sim_time': _boolean(arguments['use_sim_time'])}
     if node.name == TRAJECTORY_NODE:
         parameters['real_time_factor'] = float(arguments['real_time_factor'])
         parameters['samples_per_message'] = int(arguments['samples_per_message'])
+        if parameters['use_sim_time']:
+            parameters['publish_clock'] = True
     if node.name == TUNER_NODE:
         parameters['autostart'] = _boolean(arguments['autostart'])
     return parameters

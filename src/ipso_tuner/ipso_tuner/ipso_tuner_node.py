@@ -47,7 +47,6 @@ import math
 import threading
 import time
 from collections.abc import Mapping
-from datetime import datetime
 from pathlib import Path
 from typing import Any
 
@@ -64,6 +63,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from ipso_tuner.run_log import Evaluation, RunLog, read_checkpoint
+from ipso_tuner.outputs import default_run_dir
 from ipso_tuner.graph_objective import (GRAPH_POLL_PERIOD, GraphObjective, TuningAborted,
                                         TuningCanceled, axis_gains_message)
 from ipso_tuner.session import TuningSession
@@ -71,7 +71,7 @@ from xy_tune_common.gains import GainBounds, Gains, bounds_reason, gains_to_dict
 from xy_tune_common.names import AXES
 from ipso_tuner.swarm import VARIANTS, GenerationRecord, SwarmOptimizer, SwarmOptions
 from ipso_tuner.tuner_config import TunerSettings
-from xy_tune_common.diagnostics import OK, WARN, DiagnosticsPublisher, NodeStatus
+from xy_tune_common.diagnostics import OK, DiagnosticsPublisher, NodeStatus
 from xy_tune_common.node_runner import spin_node
 from xy_tune_common.param_spec import field_specs
 from xy_tune_common.ros_parameters import (check_parameters, declare_dataclass_parameters,
@@ -372,9 +372,9 @@ class IpsoTunerNode(Node):
                   'infeasible_evaluations': infeasible,
                   'best_fitness_um': f'{best.fitness_mm * 1e3:.4g}' if best else 'none',
                   'output_dir': str(run.log.output_dir or '')}
-        level = WARN if infeasible else OK
-        return NodeStatus(level, f'tuning: {evaluations} of {run.total} evaluations, '
-                                 f'{infeasible} infeasible', values)
+        # Infeasible candidates are part of a search (a trip is the axis's own ERROR).
+        return NodeStatus(OK, f'tuning: {evaluations} of {run.total} evaluations, '
+                              f'{infeasible} infeasible', values)
 
     def _on_autostart_timer(self) -> None:
         if not self._autostart_client.server_is_ready():
@@ -393,7 +393,7 @@ class IpsoTunerNode(Node):
             seed=settings.seed if goal.seed < 0 else goal.seed)
         bounds = self._bounds()
         output_dir = Path(settings.output_dir or
-                          Path('runs') / datetime.now().strftime('%Y%m%d-%H%M%S'))
+                          default_run_dir())
         checkpoint = read_checkpoint(output_dir) if settings.resume else None
         if checkpoint is not None:
             return self._resume(goal_handle, settings, output_dir, checkpoint)

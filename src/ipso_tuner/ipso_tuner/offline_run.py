@@ -202,12 +202,15 @@ def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int
             # The run so far stays readable (result.json, canceled) and resumable (checkpoint).
             outcome = 'canceled'
             raise
+        except BaseException:
+            outcome = 'aborted'  # as the online tuner calls a run that failed
+            raise
         finally:
             result = session.result(
                 sample_period=table.trajectory.sample_period, outcome=outcome,
                 message='' if outcome == 'succeeded' else
-                f'interrupted after {session.log.evaluations} evaluations; continue it with '
-                f'--resume {out}')
+                f'{"interrupted" if outcome == "canceled" else "aborted"} after '
+                f'{session.log.evaluations} evaluations; continue it with --resume {out}')
             result['objective'] = config.settings.objective
             result['namespace'] = namespace
             outputs.add_margins(result, table)

@@ -27,11 +27,10 @@ from interfaces_msgs.action import Tune
 from ipso_tuner import outputs
 from ipso_tuner.graph import InProcessGraph, ProcessGraph, release_context
 from ipso_tuner.graph_description import graph_nodes
-from xy_tune_common.names import TUNER_NODE
+from xy_tune_common.names import AXIS_NODES, TRAJECTORY_NODE, TUNER_NODE
 from ipso_tuner.run_log import resume_header
 from ipso_tuner.tuner_config import check_bounds_against_axes, load_tuner_config
 from xy_tune_common.diagnostics import DIAGNOSTICS_TOPIC
-from xy_tune_common.names import TRAJECTORY_NODE
 from xy_tune_common.params_file import join_name
 from servo_axis_sim.table_config import default_config_path
 
@@ -40,6 +39,7 @@ DISCOVERY_MIN_S, DISCOVERY_SETTLE_S, DISCOVERY_MAX_S = 1.0, 1.0, 10.0
 """Listening for a graph already running in the table's namespace: at least, unchanged for,
 at most [s]."""
 WARN_LEVEL = ord(DiagnosticStatus.WARN)
+RECORDER_NODE = 'xy_tune_recorder'
 CANCEL_MARGIN_S = 10.0
 """Added to the longest time the tuner may take to put safe gains back after a cancel [s]."""
 
@@ -64,9 +64,6 @@ class TuneClientNode(Node):
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         for status in msg.status:
             level = ord(status.level) if isinstance(status.level, bytes) else int(status.level)
-            # A tuning's own progress line repeats every second: only the nodes' troubles.
-            if status.hardware_id == 'tuner':
-                continue
             previous = self._reported.get(status.name)
             self._reported[status.name] = (level, status.message)
             if level >= WARN_LEVEL and previous != (level, status.message):
@@ -136,6 +133,9 @@ def _overrides(args: argparse.Namespace, out: Path) -> dict[str, dict[str, Any]]
         # Fast mode: blocks of samples per message keep the message rate low; gains then change
         # at block boundaries (every FAST_SAMPLES_PER_MESSAGE ms of simulated time).
         trajectory['samples_per_message'] = outputs.FAST_SAMPLES_PER_MESSAGE
+    if args.record is not None:
+        # The stream starts only once the recorder listens too: the bag holds it from sample 0.
+        trajectory['axis_nodes'] = [*AXIS_NODES.values(), RECORDER_NODE]
     tuner: dict[str, Any] = {'output_dir': str(out.resolve())}
     if args.resume is not None:
         tuner['resume'] = True
@@ -156,7 +156,7 @@ def _tune_in_graph(args: argparse.Namespace, out: Path, params_file: Path,
                    stop: outputs.StopRequest) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     overrides = _overrides(args, out)
-    cancel_wait = _cancel_wait_s(params_file)
+    cancel_wait = _cancel_wait_s(params_file, args.namespace)
     start = time.monotonic()
     namespace = args.namespace
     if args.processes:
@@ -174,7 +174,7 @@ def _tune_in_graph(args: argparse.Namespace, out: Path, params_file: Path,
         graph.add_node(client)
         if args.record is not None:
             from ipso_tuner.bag_recorder import BagRecorder
-            recorder_node = Node('xy_tune_recorder', namespace=namespace, context=graph.context)
+            recorder_node = Node(RECORDER_NODE, namespace=namespace, context=graph.context)
             recorder = BagRecorder(recorder_node, args.record)
             graph.add_node(recorder_node)
         wait = client.action_client.wait_for_server
@@ -249,11 +249,11 @@ def _tune_in_graph(args: argparse.Namespace, out: Path, params_file: Path,
     return result
 
 
-def _cancel_wait_s(params_file: Path) -> float:
+def _cancel_wait_s(params_file: Path, namespace: str) -> float:
     """Return how long to wait for the tuner to end a canceled goal [s]."""
     # The tuner stops within a poll period, then sets the final gains on both axes (each set
     # waited for up to service_timeout, retried until reconnect_timeout) and resets the trips.
-    settings = load_tuner_config(params_file).settings
+    settings = load_tuner_config(params_file, namespace).settings
     return settings.reconnect_timeout + 4.0 * settings.service_timeout + CANCEL_MARGIN_S
 
 

@@ -401,10 +401,15 @@ def conclude(out: Path, results: list[dict[str, Any]], params_file: Path, *,
     if not all(r.get('best') for r in results):
         return 1
     result = results[0]
-    write_tuned_params(out / TUNED_PARAMS_FILE, params_file, final_gains(result),
-                       result.get('namespace', '/'),
-                       note=f'{TUNED_PARAMS_FILE}: {params_file} with the final gains of the '
-                            f'{result["algorithm"].upper()} run in {out} ({result["mode"]}).')
+    try:
+        write_tuned_params(out / TUNED_PARAMS_FILE, params_file, final_gains(result),
+                           result.get('namespace', '/'),
+                           note=f'{TUNED_PARAMS_FILE}: {params_file} with the final gains of '
+                                f'the {result["algorithm"].upper()} run in {out} '
+                                f'({result["mode"]}).')
+    except ValueError as error:
+        # The run's own results are complete; only the export could not be made.
+        print(f'xy_tune: warning: no {TUNED_PARAMS_FILE}: {error}', file=sys.stderr)
     if figures:
         finish_run(out, results[0], params_file,
                    compare=results[1] if len(results) > 1 else None)

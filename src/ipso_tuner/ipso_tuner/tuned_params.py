@@ -20,9 +20,8 @@ import re
 from collections.abc import Mapping
 from pathlib import Path
 
-from xy_tune_common.names import AXIS_NODES
 from ipso_tuner.graph_description import graph_nodes
-from xy_tune_common.names import GAIN_NAMES
+from xy_tune_common.names import AXIS_NODES, GAIN_NAMES
 from xy_tune_common.params_file import (join_name, node_name_matches, node_parameters,
                                         read_params_file)
 from servo_axis_sim.table_config import load_table_config
@@ -101,9 +100,17 @@ def tuned_params_text(params_file: Path, gains: Gains, namespace: str = '/',
             span = _section_span(lines, key) if alone else None
             if span is None or not _replace_value(lines, span, name, value):
                 missing[name] = value
-        if missing:
-            appended += [f'{node}:', '  ros__parameters:',
-                         *(f'    {name}: {value!r}' for name, value in missing.items())]
+        if not missing:
+            continue
+        values = [f'    {name}: {value!r}' for name, value in missing.items()]
+        own = _section_span(lines, node)
+        if own is not None:
+            # An entry of exactly this name exists: rcl merges a repeated name into its first
+            # place, so the gains go into that entry (after its ros__parameters line).
+            header = next(i for i in range(*own) if lines[i].strip() == 'ros__parameters:')
+            lines[header + 1:header + 1] = values
+        else:
+            appended += [f'{node}:', '  ros__parameters:', *values]
     out = '\n'.join(([f'# {note}'] if note else []) + lines)
     if appended:
         out += '\n\n# Tuned gains (they override the entries above).\n' + '\n'.join(appended)
@@ -127,13 +134,16 @@ def write_tuned_params(path: Path, params_file: Path, gains: Gains, namespace: s
 
     """
     tmp = path.with_suffix(path.suffix + '.tmp')
-    tmp.write_text(tuned_params_text(params_file, gains, namespace, note))
-    table = load_table_config(tmp, namespace)
-    for axis in AXIS_NODES:
-        read_back = {name: getattr(getattr(table, axis), name) for name in GAIN_NAMES}
-        wanted = {name: float(gains[axis][name]) for name in GAIN_NAMES}
-        if read_back != wanted:
-            tmp.unlink()
-            raise ValueError(f'{path}: the {axis} gains read back as {read_back}, not {wanted}')
-    tmp.replace(path)
+    try:
+        tmp.write_text(tuned_params_text(params_file, gains, namespace, note))
+        table = load_table_config(tmp, namespace)
+        for axis in AXIS_NODES:
+            read_back = {name: getattr(getattr(table, axis), name) for name in GAIN_NAMES}
+            wanted = {name: float(gains[axis][name]) for name in GAIN_NAMES}
+            if read_back != wanted:
+                raise ValueError(f'{path}: the {axis} gains read back as {read_back}, not '
+                                 f'{wanted} (a later wildcard entry of {params_file} sets them)')
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
     return path

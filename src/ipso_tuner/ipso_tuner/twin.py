@@ -20,7 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 from contour_eval.metrics import ContourMetrics, evaluate_contour
 from xy_tune_common.gains import gains_to_dict
 from ipso_tuner.tuner_config import OBJECTIVES
-from servo_axis_sim.loop_margins import axis_margins
+from servo_axis_sim.loop_margins import axis_margins, closed_loop_spectral_radius
 from servo_axis_sim.table_config import TableConfig
 from servo_axis_sim.xy_table import CircleRun, simulate_circle
 
@@ -140,12 +140,19 @@ def table_margins(table: TableConfig, gains: ArrayLike) -> dict[str, Any]:
     -------
     dict
         ``{'x': {...}, 'y': {...}}``, each :meth:`LoopMargins.to_dict` of the axis's linearized
-        velocity and position loops (:mod:`servo_axis_sim.loop_margins`).
+        velocity and position loops (:mod:`servo_axis_sim.loop_margins`) and ``stable``: the
+        linearized closed loop's eigenvalues all inside the unit circle.
 
     """
     vector = np.asarray(gains, dtype=float)
-    return {axis: axis_margins(params, tuple(vector[3 * index:3 * index + 3])).to_dict()
-            for index, (axis, params) in enumerate((('x', table.x), ('y', table.y)))}
+    margins = {}
+    for index, (axis, params) in enumerate((('x', table.x), ('y', table.y))):
+        axis_gains = tuple(vector[3 * index:3 * index + 3])
+        # Positive margins alone do not prove stability (a loop can encircle -1 with both
+        # positive): the closed loop's eigenvalues do.
+        margins[axis] = {**axis_margins(params, axis_gains).to_dict(),
+                         'stable': closed_loop_spectral_radius(params, axis_gains) < 1.0}
+    return margins
 
 
 def _masked(metrics: ContourMetrics, feasible: NDArray[np.bool_]) -> ContourMetrics:

@@ -15,7 +15,8 @@ from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from ipso_tuner.graph_description import LAUNCH_ARGUMENTS, graph_nodes, launch_parameters
+from ipso_tuner.graph_description import (LAUNCH_ARGUMENTS, graph_nodes, launch_parameters,
+                                          role_arguments)
 
 RESPAWN_DELAY_S = 1.0
 """Wait before a respawned node starts again [s]."""
@@ -28,8 +29,8 @@ def _nodes(context):
     return [Node(package=node.package, executable=node.executable, name=node.name,
                  namespace=node.namespace, output='screen',
                  parameters=[params_file, launch_parameters(node, arguments)],
-                 remappings=list(node.remappings), respawn=node.respawn,
-                 respawn_delay=RESPAWN_DELAY_S if node.respawn else 0.0)
+                 ros_arguments=role_arguments(node), remappings=list(node.remappings),
+                 respawn=node.respawn, respawn_delay=RESPAWN_DELAY_S if node.respawn else 0.0)
             for node in graph_nodes(arguments['namespace'])]
 
 

@@ -81,6 +81,7 @@ class AxisSimNode(Node):
         self._was_tripped = False
         # Counters for /diagnostics: totals, and the samples answered since the last report.
         self._lost_setpoints = 0
+        self._lost_reported = 0
         self._samples_answered = 0
         self._samples_reported = 0
         self._reported_at = time.monotonic()
@@ -139,8 +140,11 @@ class AxisSimNode(Node):
             'gain_revision': self._gain_revision}
         if tripped:
             return NodeStatus(ERROR, f'tripped: {reason}', values)
-        if self._lost_setpoints:
-            return NodeStatus(WARN, f'{self._lost_setpoints} setpoint samples lost', values)
+        lost, self._lost_reported = self._lost_setpoints - self._lost_reported, \
+            self._lost_setpoints
+        if lost:
+            # Once per loss: a later report with none lost is OK again.
+            return NodeStatus(WARN, 'setpoint samples lost since the last report', values)
         return NodeStatus(OK, 'running' if simulator is not None else 'waiting for setpoints',
                           values)
 

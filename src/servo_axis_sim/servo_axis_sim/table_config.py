@@ -141,8 +141,10 @@ def load_table_config(path: str | Path | None = None, namespace: str = '/') -> T
         node = join_name(namespace, relative)
         values = _entry_parameters(entries, node, path, axis_allowed)
         if values.get('axis', name) != name:
+            hint = (f' (quote it, axis: \'{name}\': rcl reads a bare {name} as a boolean)'
+                    if isinstance(values['axis'], bool) else '')
             raise ValueError(f'{path}: node {node}: axis is {values["axis"]!r}, expected '
-                             f'{name!r}')
+                             f'{name!r}{hint}')
         plant = {k: v for k, v in values.items() if k in field_specs(AxisParameters)}
         axes[name] = _build(AxisParameters, plant, path, node)
     node = join_name(namespace, TRAJECTORY_NODE)

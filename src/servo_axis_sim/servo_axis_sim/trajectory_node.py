@@ -58,7 +58,7 @@ MONITOR_PERIOD = 0.05
 
 
 class TrajectoryNode(Node):
-    """Publish the circle's samples on ``/path_setpoint`` in order, paced in time or by flow."""
+    """Publish the circle's samples on ``path_setpoint`` in order, paced in time or by flow."""
 
     def __init__(self, **kwargs) -> None:
         """Declare the parameters, publishers and subscriptions; start pacing."""
@@ -68,9 +68,9 @@ class TrajectoryNode(Node):
         self.declare_parameter(
             'axis_nodes', ['x/axis_sim', 'y/axis_sim'],
             ParameterDescriptor(
-                description='Names of the axis nodes (relative to this node\'s namespace, or '
-                            'absolute) that must subscribe to path_setpoint before sample 0 '
-                            'is published (read only)',
+                description='Nodes (the axes, a recorder; relative to this node\'s '
+                            'namespace, or absolute) that must subscribe to path_setpoint '
+                            'before sample 0 is published (read only)',
                 read_only=True))
         self.declare_parameter(
             'axis_feedback_topics', ['x/axis_feedback', 'y/axis_feedback'],

@@ -13,8 +13,17 @@ it:
 * a name may use the wildcards of ROS 2 remapping: ``*`` matches one token of the node's
   fully qualified name, ``**`` zero or more (``/**`` every node, ``/**/axis_sim`` every node
   called ``axis_sim`` in any namespace); other names match the fully qualified name exactly;
-* every entry that matches applies, in the order of the file: a later entry overrides an
-  earlier one parameter by parameter; several files apply in the order given;
+* entries with the same name (the text of the key, as written) are one entry, merged where
+  the name first appears (in a file, or in the first of several files), the later values
+  winning, as rcl keeps one parameter table per name; a key repeated in one mapping merges
+  the same way (a YAML loader would keep only the last);
+* every entry that matches applies, in that order: a later entry overrides an earlier one
+  parameter by parameter;
+* a value is typed as rcl types it: a quoted scalar is a string; a plain one is a bool when
+  rcl says so (``true``, ``yes``, ``on``, ``y`` and their capitalized forms, and the false
+  ones), else an integer as ``strtol`` reads it (``010`` is 8, ``0x10`` 16), else a double as
+  ``strtod`` reads it (``1e3``, ``.5``, ``nan``, ``.inf``), else a string (``1_000``,
+  ``2024-01-01``);
 * nested mappings inside ``ros__parameters`` are parameter namespaces: ``bounds: {x: {kpp:
   [...]}}`` is the parameter ``bounds.x.kpp``.
 
@@ -25,6 +34,8 @@ overrides to a node (``test/test_params_file.py`` compares them with live nodes)
 from __future__ import annotations
 
 import dataclasses
+import math
+import re
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -53,12 +64,72 @@ class ParamsEntry:
         Parameter name (dotted) -> value.
     source : str
         The file it comes from (for messages).
+    name : str
+        The name as written (its keys joined by ``/``): entries of one name are one.
 
     """
 
     node: str
     parameters: dict[str, Any]
     source: str
+    name: str = ''
+
+
+_TRUE = frozenset({'Y', 'y', 'yes', 'Yes', 'YES', 'true', 'True', 'TRUE', 'on', 'On', 'ON'})
+_FALSE = frozenset({'N', 'n', 'no', 'No', 'NO', 'false', 'False', 'FALSE', 'off', 'Off', 'OFF'})
+_STRTOL = re.compile(r'[+-]?(0[xX][0-9a-fA-F]+|0[0-7]*|[1-9][0-9]*)')
+_STRTOD = re.compile(r'[+-]?((\d+\.?\d*|\.\d+)([eE][+-]?\d+)?|inf(inity)?|nan)', re.IGNORECASE)
+_YAML_SPECIAL = {'.nan': math.nan, '.NaN': math.nan, '.NAN': math.nan, '.inf': math.inf,
+                 '.Inf': math.inf, '.INF': math.inf, '+.inf': math.inf, '-.inf': -math.inf,
+                 '-.Inf': -math.inf, '-.INF': -math.inf}
+
+
+def rcl_scalar(text: str) -> Any:
+    """Return a plain (unquoted) YAML scalar typed as rcl's parser types it."""
+    if text in _TRUE:
+        return True
+    if text in _FALSE:
+        return False
+    if _STRTOL.fullmatch(text):
+        return int(text, 16 if 'x' in text.lower() else 8 if text.lstrip('+-')[:1] == '0'
+                   and len(text.lstrip('+-')) > 1 else 10)
+    if text in _YAML_SPECIAL:
+        return _YAML_SPECIAL[text]
+    if _STRTOD.fullmatch(text):
+        return float(text)
+    return text
+
+
+class _RclLoader(yaml.SafeLoader):
+    """Plain scalars typed by :func:`rcl_scalar`, keys as strings, repeated keys merged."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
+        merged: dict[Any, Any] = {}
+        for key_node, value_node in node.value:
+            key = key_node.value if isinstance(key_node, yaml.ScalarNode) \
+                else self.construct_object(key_node, deep=deep)
+            value = self.construct_object(value_node, deep=True)
+            if isinstance(merged.get(key), dict) and isinstance(value, dict):
+                merged[key] = _merged(merged[key], value)
+            else:
+                merged[key] = value
+        return merged
+
+
+def _merged(first: dict[Any, Any], second: dict[Any, Any]) -> dict[Any, Any]:
+    out = dict(first)
+    for key, value in second.items():
+        out[key] = _merged(out[key], value) if isinstance(out.get(key), dict) \
+            and isinstance(value, dict) else value
+    return out
+
+
+# Every plain scalar goes to rcl_scalar (a quoted one stays a string, as in rcl).
+_RclLoader.yaml_implicit_resolvers = {}
+_RclLoader.add_implicit_resolver('tag:rcl,plain', re.compile(r'.*', re.DOTALL), None)
+_RclLoader.add_constructor('tag:rcl,plain',
+                           lambda loader, node: rcl_scalar(loader.construct_scalar(node)))
+_RclLoader.add_constructor('tag:yaml.org,2002:map', _RclLoader.construct_mapping)
 
 
 def is_ros_own_parameter(name: str) -> bool:
@@ -84,7 +155,8 @@ def _collect(tree: Mapping[Any, Any], path: list[str], source: str,
                              f'mapping of node names to {PARAMETERS_KEY}')
         if key == PARAMETERS_KEY:
             tokens = [token for part in path for token in str(part).split('/') if token]
-            entries.append(ParamsEntry('/' + '/'.join(tokens), _flatten(value), source))
+            entries.append(ParamsEntry('/' + '/'.join(tokens), _flatten(value), source,
+                                       '/'.join(path)))
         else:
             _collect(value, path + [str(key)], source, entries)
 
@@ -112,7 +184,7 @@ def read_params_file(path: str | Path) -> list[ParamsEntry]:
     """
     text = Path(path).read_text()
     try:
-        document = yaml.safe_load(text)
+        document = yaml.load(text, Loader=_RclLoader)  # noqa: S506 - a SafeLoader subclass
     except yaml.YAMLError as error:
         raise ValueError(f'{path}: not valid YAML: {error}') from None
     if not isinstance(document, Mapping):
@@ -171,17 +243,33 @@ def node_parameters(entries: Iterable[ParamsEntry], fully_qualified_name: str
     """
     values: dict[str, Any] = {}
     sources: dict[str, str] = {}
-    for entry in entries:
+    for entry in merge_entries(entries):
         if node_name_matches(entry.node, fully_qualified_name):
             values.update(entry.parameters)
             sources.update({name: f'{entry.source}: {entry.node}' for name in entry.parameters})
     return values, sources
 
 
+def merge_entries(entries: Iterable[ParamsEntry]) -> list[ParamsEntry]:
+    """
+    Return the entries with one entry per name, where the name first appears.
+
+    The parameters of a later entry of the same name update the first one's (rcl keeps one
+    parameter table per node name, in the order the names first appear).
+    """
+    merged: dict[str, ParamsEntry] = {}
+    for entry in entries:
+        key = entry.name or entry.node
+        first = merged.get(key)
+        merged[key] = entry if first is None else dataclasses.replace(
+            first, parameters={**first.parameters, **entry.parameters})
+    return list(merged.values())
+
+
 def matching_entries(entries: Iterable[ParamsEntry], fully_qualified_name: str
                      ) -> list[ParamsEntry]:
-    """Return the entries that apply to a node, in order."""
-    return [e for e in entries if node_name_matches(e.node, fully_qualified_name)]
+    """Return the entries that apply to a node, in order (merged by name)."""
+    return [e for e in merge_entries(entries) if node_name_matches(e.node, fully_qualified_name)]
 
 
 def join_name(namespace: str, name: str) -> str:
