@@ -2,7 +2,7 @@
 SHELL := /bin/bash
 ENV := source env.sh &&
 
-.PHONY: setup demo test lint bench clean
+.PHONY: setup demo test lint bench mutation clean
 
 setup:
 	bash scripts/setup_workspace.sh
@@ -20,6 +20,12 @@ bench: setup
 	$(ENV) python -m pip install --quiet --disable-pip-version-check -r requirements-bench.txt
 	$(ENV) python scripts/bench_axis.py
 	$(ENV) python scripts/run_benchmarks.py
+
+# Mutation testing of the pure cores (mutmut, on a copy in /tmp; not part of `make test` or CI):
+# prints the per-core kill rates and writes docs/mutation.md.
+mutation: setup
+	$(ENV) python -m pip install --quiet --disable-pip-version-check -r requirements-bench.txt
+	$(ENV) python scripts/mutation.py
 
 clean:
 	rm -rf build install log

@@ -96,3 +96,13 @@ def test_measurement_noise_comes_from_each_axis_generator_in_chunks(axis):
     np.testing.assert_array_equal(split[1], alone.feedback_position[0])
     quiet = AxisSimulator(axis, batch_size=2).run(*commands).feedback_position
     assert np.all(np.any(split != quiet, axis=1))
+
+
+def test_the_paper_transfer_function_keeps_a_trailing_zero_of_the_numerator(axis):
+    without_integral = dataclasses.replace(axis, kvi=0.0)
+    numerator, denominator = without_integral.paper_transfer_function()
+    kvf, kaf = without_integral.feedforward_gains()
+    full = [kaf, kvf * axis.kvp, axis.kvp * axis.kpp, 0.0]
+    first = next(i for i, c in enumerate(full) if c != 0.0)
+    assert numerator == full[first:] and numerator[-1] == 0.0
+    assert denominator[-1] == 0.0

@@ -1,0 +1,845 @@
+#!/usr/bin/env python3
+"""
+``make mutation``: mutation testing of the pure cores with mutmut (not part of CI).
+
+Cores and their test subsets are in :data:`CORES`. For each core the script
+
+1. lays out a copy of the workspace in ``--workdir`` (default ``/tmp/xy-mutation/<core>``):
+   the three Python packages flattened to ``src/<package>/`` and ``test/``, from ``git HEAD``
+   by default (with the working tree's ``test/test_*_mutants.py`` and :data:`OWN_TESTS` laid
+   over it), or all from the working tree with ``--src worktree``; and ``config/`` and
+   ``pytest.ini``; mutmut then copies that into its own ``mutants/`` directory and mutates the
+   copy, so ``src/`` of the repository is never touched;
+2. checks that the copy, not the colcon install (whose symlinks point at this repository's
+   ``src/``), is what the tests import;
+3. runs ``mutmut run`` on the core's file(s) with the core's test subset, one or two worker
+   processes (``--max-children``);
+4. reads mutmut's result of every mutant, describes every survivor (``file:line``, function,
+   the line before and after the mutation) and matches it against :data:`EQUIVALENT`.
+
+mutmut skips decorated functions, so it never mutates the axis model's numba kernels
+(``_step_kernel``, ``_friction``, ``_quantize``, ``@numba.njit(cache=True)``). The script
+generates their mutants with mutmut's own mutation operators, tests a seeded random sample of
+``--kernel-sample`` of them (each needs a fresh numba compile: a fresh ``NUMBA_CACHE_DIR`` per
+mutant) and reports them as a separate row.
+
+With ``--baseline results.json`` (the ``results.json`` of an earlier run, in the work
+directory) the report gives the earlier kill rates too and, for every mutant that survived then
+and is killed now, the test that kills it now (found by running the test subset with that
+mutant active). The report is printed and written to ``docs/mutation.md`` (``--doc``).
+
+Usage: ``python scripts/mutation.py [--cores optimizer,session,...] [--max-children N]
+[--kernel-sample K] [--baseline FILE] [--src head|worktree] [--doc PATH]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import dataclasses
+import datetime
+import difflib
+import fnmatch
+import io
+import json
+import os
+import random
+import re
+import shutil
+import subprocess
+import sys
+import tarfile
+import time
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+REV = ['HEAD']
+"""The commit whose sources and tests are mutated with ``--src head`` (``--rev``)."""
+PACKAGES = ['ipso_tuner', 'contour_eval', 'servo_axis_sim']
+"""The workspace's Python packages (``src/<name>/<name>/__init__.py``); completed at start."""
+
+
+def _find_packages(source: str) -> list[str]:
+    if source == 'worktree':
+        return sorted(p.parent.parent.name for p in (ROOT / 'src').glob('*/*/__init__.py')
+                      if p.parent.name == p.parent.parent.name)
+    listing = subprocess.run(['git', 'ls-tree', '-r', '--name-only', REV[0], 'src'], cwd=ROOT,
+                             check=True, capture_output=True, text=True).stdout.split()
+    return sorted(path.split('/')[1] for path in listing
+                  if re.fullmatch(r'src/(\w+)/\1/__init__\.py', path))
+
+
+AXIS_TESTS = ('test/test_axis_model.py', 'test/test_physics_reference.py',
+              'test/test_calibration.py', 'test/test_axis_model_mutants.py')
+# test_5 is a whole offline tuning (8 s); the other calibration targets take 0.1 s each.
+AXIS_DESELECT = ('test/test_calibration.py::'
+                 'test_5_a_full_offline_tuning_cuts_the_contour_error_at_feedback_and_table',)
+KERNELS = ('_step_kernel', '_friction', '_quantize')
+STATUS_KILLED = ('killed', 'timeout', 'segfault')
+# Test files this mutation work extends; with --src head they are taken from the working tree.
+OWN_TESTS = ('test/test_swarm_update.py', 'test/test_metrics_reference.py',
+             'test/test_physics_reference.py', 'test/test_twin.py')
+
+
+@dataclasses.dataclass(frozen=True)
+class Core:
+    """One core under mutation: its files, the functions counted, and its test subset."""
+
+    package: str
+    files: tuple[str, ...]
+    tests: tuple[str, ...]
+    patterns: tuple[str, ...] = ()
+    deselect: tuple[str, ...] = ()
+    keyword: str = ''
+    sample: int = 0
+    """Test a seeded random sample of this many of the core's mutants (0: all of them)."""
+
+
+CORES = {
+    'optimizer': Core('ipso_tuner', ('swarm.py',),
+                      ('test/test_swarm.py', 'test/test_swarm_update.py',
+                       'test/test_swarm_mutants.py')),
+    # The session: the run log and the ask/evaluate/tell loop of the offline twin (tune() and
+    # the helpers only it calls), not the command-line glue (run, evaluate).
+    'session': Core('ipso_tuner', ('run_log.py', 'offline_run.py'),
+                    ('test/test_session_mutants.py', 'test/test_twin.py',
+                     'test/test_run_directory.py', 'test/test_reliability_resume.py'),
+                    patterns=('ipso_tuner.run_log.*', 'ipso_tuner.offline_run.x_tune__*',
+                              'ipso_tuner.offline_run.x__record__*',
+                              'ipso_tuner.offline_run.x__check_resumable__*',
+                              'ipso_tuner.offline_run.x_objective_fingerprint__*',
+                              'ipso_tuner.offline_run.x__flat__*'),
+                    # No subprocess runs of the installed xy_tune (they import the repository's
+                    # src/, not the mutants) and never a ROS node.
+                    keyword='not online and not sigkill and not killed_mid_generation',
+                    # Its tests run tunings (about 5 s per surviving mutant): a sample.
+                    sample=300),
+    'metrics': Core('contour_eval', ('metrics.py',),
+                    ('test/test_metrics.py', 'test/test_metrics_reference.py',
+                     'test/test_metrics_mutants.py')),
+    'assembler': Core('contour_eval', ('window_assembler.py',),
+                      ('test/test_window_assembler.py', 'test/test_window_assembler_mutants.py')),
+    'axis_model': Core('servo_axis_sim', ('axis_model.py',), AXIS_TESTS, deselect=AXIS_DESELECT),
+}
+TARGETS = {'optimizer': 0.9, 'session': 0.9, 'metrics': 0.9, 'assembler': 0.9,
+           'axis_model': 0.8, 'axis_kernel': 0.8}
+
+# Surviving mutants that cannot be killed because they do not change behaviour. Key: (file
+# relative to src/, function, original line, mutated line), the lines stripped; value: why.
+_INT64_DEFAULT = ('numpy gives an int64 array for these int arguments without the dtype too '
+                  '(Linux, 64-bit).')
+_TAKE_AXIS = 'numpy 2.x `take_along_axis` defaults to `axis=-1`, the axis given.'
+_SEED_OVERWRITTEN = ('the seed of the bit generator is overwritten by the stored state on the '
+                     'next line; only which seed is drawn first differs.')
+_TO_JSON = ('the values go through `_finite_or_none`, which returns `float(value)` or None '
+            'whatever the array dtype was.')
+_FITNESS_TELL = ('`tell` converts the fitness with `np.asarray(..., dtype=float)` itself, so '
+                 'ints, None and numeric strings end up the same.')
+_UNIT_LOW = ('positions are in [0, 1] (the initial draw and the clip after every move), so '
+             '`low + u * (high - low)` is never below `low` in floating point: adding a '
+             'non-negative product cannot round below the first operand.')
+_REVISION = '`astype(None)` converts to float64, the same as `astype(float)`.'
+
+
+EQUIVALENT: dict[tuple[str, str, str, str], str] = {}
+
+
+def _equivalent(file: str, function: str, pairs: Sequence[tuple[str, str]], why: str) -> None:
+    for before, after in pairs:
+        EQUIVALENT[(file, function, before, after)] = why
+
+
+_SWARM = 'ipso_tuner/swarm.py'
+_equivalent(_SWARM, '_array_to_json', [
+    ('return _nested_finite_or_none(np.asarray(values, dtype=float).tolist())',
+     'return _nested_finite_or_none(np.asarray(values, dtype=None).tolist())'),
+    ('return _nested_finite_or_none(np.asarray(values, dtype=float).tolist())',
+     'return _nested_finite_or_none(np.asarray(values, ).tolist())')], _TO_JSON)
+_equivalent(_SWARM, 'minimize', [
+    ('fitness = np.asarray(fun(candidates), dtype=float)',
+     'fitness = np.asarray(fun(candidates), dtype=None)'),
+    ('fitness = np.asarray(fun(candidates), dtype=float)',
+     'fitness = np.asarray(fun(candidates), )'),
+    ('fitness = np.array([fun(x) for x in candidates], dtype=float)',
+     'fitness = np.array([fun(x) for x in candidates], dtype=None)'),
+    ('fitness = np.array([fun(x) for x in candidates], dtype=float)',
+     'fitness = np.array([fun(x) for x in candidates], )')], _FITNESS_TELL)
+_equivalent(_SWARM, '_to_real', [
+    ('return np.clip(low + u * (high - low), low, high)',
+     'return np.clip(low + u * (high - low), None, high)')], _UNIT_LOW)
+_equivalent(_SWARM, 'from_dict', [
+    ("bit_generator = getattr(np.random, rng_state['bit_generator'])(0)",
+     "bit_generator = getattr(np.random, rng_state['bit_generator'])(None)"),
+    ("bit_generator = getattr(np.random, rng_state['bit_generator'])(0)",
+     "bit_generator = getattr(np.random, rng_state['bit_generator'])(1)")], _SEED_OVERWRITTEN)
+_equivalent(_SWARM, 'from_dict', [
+    ("solver._u = np.array(data['positions'], dtype=float)",
+     "solver._u = np.array(data['positions'], dtype=None)"),
+    ("solver._u = np.array(data['positions'], dtype=float)",
+     "solver._u = np.array(data['positions'], )"),
+    ("solver._v = np.array(data['velocities'], dtype=float)",
+     "solver._v = np.array(data['velocities'], dtype=None)"),
+    ("solver._v = np.array(data['velocities'], dtype=float)",
+     "solver._v = np.array(data['velocities'], )")],
+    'the positions and velocities are only read (the first move replaces both with float '
+    'arrays, `_to_real` and `to_dict` give the same numbers for ints); the personal best '
+    'positions, which are written into, are checked (test_swarm_mutants.py).')
+
+_equivalent(_SWARM, '_array_from_json', [
+    ('return np.array(_nested_none_to_nan(values), dtype=float)',
+     'return np.array(_nested_none_to_nan(values), dtype=None)'),
+    ('return np.array(_nested_none_to_nan(values), dtype=float)',
+     'return np.array(_nested_none_to_nan(values), )')],
+    '`_nested_none_to_nan` already turns every leaf into `float(value)` or NaN.')
+
+_RUN_LOG = 'ipso_tuner/run_log.py'
+_CASE = 'codec names are case-insensitive: `UTF-8` is `utf-8`.'
+_ASCII = ('the text written is `json.dumps` output with its default `ensure_ascii=True`, '
+          'pure ASCII, which every locale encoding writes the same.')
+_NO_NAN = ('no non-finite number reaches `json.dumps` here: `_json_number`, '
+           '`Evaluation.to_dict` and `_flat` turn them into None or their repr first, and the '
+           'gains are candidates inside the finite search box.')
+_equivalent(_RUN_LOG, '_write_atomically', [
+    ("with open(tmp, 'w', encoding='utf-8') as stream:",
+     "with open(tmp, 'w', encoding='UTF-8') as stream:")], _CASE)
+_equivalent(_RUN_LOG, 'read_checkpoint', [
+    ("document = json.loads(path.read_text(encoding='utf-8'))",
+     "document = json.loads(path.read_text(encoding='UTF-8'))")], _CASE)
+_equivalent(_RUN_LOG, 'restore', [
+    ("log._jsonl = open(path, 'a', encoding='utf-8')",
+     "log._jsonl = open(path, 'a', encoding='UTF-8')")], _CASE)
+_equivalent(_RUN_LOG, '_write_atomically', [
+    ("with open(tmp, 'w', encoding='utf-8') as stream:",
+     "with open(tmp, 'w', encoding=None) as stream:")], _ASCII)
+_equivalent(_RUN_LOG, 'restore', [
+    ("log._jsonl = open(path, 'a', encoding='utf-8')",
+     "log._jsonl = open(path, 'a', encoding=None)")], _ASCII)
+_equivalent(_RUN_LOG, '__init__', [
+    ("self._jsonl = open(self._output_dir / 'evaluations.jsonl', 'x', encoding='utf-8')",
+     "self._jsonl = open(self._output_dir / 'evaluations.jsonl', 'x', encoding=None)"),
+    ("self._jsonl = open(self._output_dir / 'evaluations.jsonl', 'x', encoding='utf-8')",
+     "self._jsonl = open(self._output_dir / 'evaluations.jsonl', 'x', )")], _ASCII)
+_equivalent(_RUN_LOG, '_write_atomically', [
+    ("tmp = path.with_name(path.name + '.tmp')", "tmp = path.with_name(path.name + '.TMP')")],
+    'only the name of the temporary file, which `os.replace` renames to the target at once.')
+_equivalent(_RUN_LOG, 'gains_to_dict', [
+    ('values = np.asarray(vector, dtype=float).reshape(len(AXES), len(GAIN_NAMES))',
+     'values = np.asarray(vector, ).reshape(len(AXES), len(GAIN_NAMES))')],
+    'every value is converted by `float(values[a, g])` on the next line.')
+_equivalent(_RUN_LOG, 'add', [
+    ("self._jsonl.write(json.dumps(evaluation.to_dict(), allow_nan=False) + '\\n')",
+     "self._jsonl.write(json.dumps(evaluation.to_dict(), ) + '\\n')")], _NO_NAN)
+_equivalent(_RUN_LOG, 'write_result', [
+    ('_write_atomically(path, json.dumps(self.result(**kwargs), indent=2, allow_nan=False)',
+     '_write_atomically(path, json.dumps(self.result(**kwargs), indent=2, allow_nan=None)'),
+    ('_write_atomically(path, json.dumps(self.result(**kwargs), indent=2, allow_nan=False)',
+     '_write_atomically(path, json.dumps(self.result(**kwargs), indent=2, allow_nan=True)')],
+    _NO_NAN)
+_equivalent('ipso_tuner/offline_run.py', 'objective_fingerprint', [
+    ("text = json.dumps(settings, sort_keys=True, separators=(',', ':'), allow_nan=False)",
+     "text = json.dumps(settings, sort_keys=True, separators=(',', ':'), allow_nan=None)")],
+    _NO_NAN)
+
+_equivalent('servo_axis_sim/axis_model.py', 'paper_transfer_function', [
+    ("numerator = np.trim_zeros([kaf, kvf * kvp, kvi * kvf + kvp * kpp, kpp * kvi], 'f')",
+     "numerator = np.trim_zeros([kaf, kvf * kvp, kvi * kvf + kvp * kpp, kpp * kvi], 'F')")],
+    '`numpy.trim_zeros` reads its `trim` argument case-insensitively.')
+
+_METRICS = 'contour_eval/metrics.py'
+_equivalent(_METRICS, 'evaluate_contour', [
+    ('worst_angle = np.arctan2(np.take_along_axis(y_fb, worst, axis=-1) - center[1],',
+     'worst_angle = np.arctan2(np.take_along_axis(y_fb, worst, ) - center[1],'),
+    ('np.take_along_axis(x_fb, worst, axis=-1) - center[0])[..., 0]',
+     'np.take_along_axis(x_fb, worst, ) - center[0])[..., 0]')], _TAKE_AXIS)
+
+_ASSEMBLER = 'contour_eval/window_assembler.py'
+for _function, _line in (
+        ('_evaluate', 'dtype=np.int64)'),
+        ('_place', 'seqs = np.arange(start, limit + 1, dtype=np.int64)'),
+        ('_try_finish', 'seqs = np.arange(window.first_seq, last_seq + 1, dtype=np.int64)'),
+        ('write', 'seqs = np.arange(first_seq + skip, first_seq + count, dtype=np.int64)'),
+        ('__init__', 'self.seq = np.full(capacity, -1, dtype=np.int64)')):
+    _equivalent(_ASSEMBLER, _function, [(_line, _line.replace('dtype=np.int64', 'dtype=None')),
+                                        (_line, _line.replace('dtype=np.int64', ''))],
+                _INT64_DEFAULT)
+_equivalent(_ASSEMBLER, '_evaluate', [
+    ("+ [ring.take('revision', held).astype(float)])",
+     "+ [ring.take('revision', held).astype(None)])")], _REVISION)
+_equivalent(_ASSEMBLER, '_place', [
+    ('if limit < start:', 'if limit <= start:'),
+    ('seqs = np.arange(start, limit + 1, dtype=np.int64)',
+     'seqs = np.arange(start, limit - 1, dtype=np.int64)'),
+    ('seqs = np.arange(start, limit + 1, dtype=np.int64)',
+     'seqs = np.arange(start, limit + 2, dtype=np.int64)')],
+    'the search range only shrinks or grows at its newest end (limit + 1 is never present '
+    'on both axes, so it is never a match): a match in the last samples is found at the '
+    'next block instead, at the same sample, before any of the window\'s samples can be '
+    'evaluated (the window needs samples_per_period more samples).')
+
+
+# --- the copy ------------------------------------------------------------------------------
+
+def _ignore(directory: str, names: list[str]) -> list[str]:
+    return [n for n in names if n in ('__pycache__', '.pytest_cache') or n.endswith('.pyc')]
+
+
+def _export_packages(dest: Path, source: str) -> str:
+    """Put each package at ``dest/src/<package>``; return what was copied (commit or tree)."""
+    src = dest / 'src'
+    src.mkdir(parents=True)
+    if source == 'worktree':
+        for package in PACKAGES:
+            shutil.copytree(ROOT / 'src' / package / package, src / package, ignore=_ignore)
+        return 'working tree'
+    commit = subprocess.run(['git', 'rev-parse', REV[0]], cwd=ROOT, check=True,
+                            capture_output=True, text=True).stdout.strip()
+    paths = [f'src/{p}/{p}' for p in PACKAGES]
+    archive = subprocess.run(['git', 'archive', '--format=tar', commit, *paths], cwd=ROOT,
+                             check=True, capture_output=True).stdout
+    with tarfile.open(fileobj=io.BytesIO(archive)) as tar:
+        tar.extractall(dest / 'git', filter='data')
+    for package in PACKAGES:
+        shutil.move(dest / 'git' / 'src' / package / package, src / package)
+    shutil.rmtree(dest / 'git')
+    return f'git HEAD {commit[:12]}'
+
+
+def _existing(tests: Sequence[str], base: Path = ROOT) -> list[str]:
+    return [t for t in tests if (base / t).is_file()]
+
+
+def _pytest_selection(core: Core) -> list[str]:
+    args = _existing(core.tests)
+    for item in core.deselect:
+        args += ['--deselect', item]
+    if core.keyword:
+        args += ['-k', core.keyword]
+    return args
+
+
+def _environment(core_dir: Path, numba_cache: Path, *paths: Path) -> dict[str, str]:
+    """
+    Return the environment of a test run on the copy, with ``paths`` first on the path.
+
+    The colcon build and install entries of the three packages are dropped from PYTHONPATH:
+    they are symlinks into this repository's ``src/``, which the tests must never import.
+    (mutmut inserts ``mutants/src`` itself; a PYTHONPATH entry that does not exist yet when
+    Python starts would be cached as absent and never searched.)
+    """
+    env = dict(os.environ)
+    keep = [entry for entry in env.get('PYTHONPATH', '').split(os.pathsep) if entry and not any(
+        f'/build/{p}' in entry or f'/install/{p}/' in entry for p in PACKAGES)]
+    env['PYTHONPATH'] = os.pathsep.join([*map(str, paths), *keep])
+    env['NUMBA_CACHE_DIR'] = str(numba_cache)
+    env.pop('MUTANT_UNDER_TEST', None)
+    env['PYTHONDONTWRITEBYTECODE'] = '1'
+    return env
+
+
+def prepare(core: Core, core_dir: Path, source: str) -> str:
+    """Lay out the copy for one core and write mutmut's configuration; return the source."""
+    if core_dir.exists():
+        shutil.rmtree(core_dir)
+    core_dir.mkdir(parents=True)
+    copied = _export_packages(core_dir, source)
+    if source == 'worktree':
+        shutil.copytree(ROOT / 'test', core_dir / 'test', ignore=_ignore)
+    else:
+        # The tests of the same commit as the sources, and this task's own test files as they
+        # are in the working tree (other test files may be half-edited there).
+        archive = subprocess.run(['git', 'archive', '--format=tar', REV[0], 'test'], cwd=ROOT,
+                                 check=True, capture_output=True).stdout
+        with tarfile.open(fileobj=io.BytesIO(archive)) as tar:
+            tar.extractall(core_dir, filter='data')
+        for path in [*OWN_TESTS, *sorted((ROOT / 'test').glob('test_*_mutants.py'))]:
+            if (ROOT / path).is_file():
+                shutil.copy2(ROOT / path, core_dir / 'test' / Path(path).name)
+        copied += (', test/ too, with the working tree\'s test_*_mutants.py and the test '
+                   'files this work extends')
+    shutil.copytree(ROOT / 'config', core_dir / 'config')
+    shutil.copy2(ROOT / 'pytest.ini', core_dir / 'pytest.ini')
+    only = '\n'.join(f'    src/{core.package}/{name}' for name in core.files)
+    selection = '\n'.join(f'    {arg}' for arg in _pytest_selection(core))
+    (core_dir / 'setup.cfg').write_text(
+        '[mutmut]\n'
+        'source_paths =\n' + '\n'.join(f'    src/{p}' for p in PACKAGES) + '\n'
+        f'only_mutate =\n{only}\n'
+        'also_copy =\n    config\n    pytest.ini\n'
+        f'pytest_add_cli_args_test_selection =\n{selection}\n'
+        'pytest_add_cli_args =\n    -p\n    no:cacheprovider\n'
+        'use_git_change_detection = false\n')
+    return copied
+
+
+def check_imports(core: Core, core_dir: Path) -> None:
+    """Fail unless the tests would import the core from the copy."""
+    module = f'{core.package}.{Path(core.files[0]).stem}'
+    env = _environment(core_dir, core_dir / 'numba-check', core_dir / 'src')
+    found = subprocess.run([sys.executable, '-c', f'import {module} as m; print(m.__file__)'],
+                           cwd=core_dir, env=env, check=True, capture_output=True,
+                           text=True).stdout.strip()
+    if not Path(found).resolve().is_relative_to(core_dir.resolve()):
+        raise SystemExit(f'{module} is imported from {found}, not from the copy {core_dir}')
+    print(f'  {module} imports from the copy: {found}', flush=True)
+
+
+# --- mutmut --------------------------------------------------------------------------------
+
+def mutant_names(core: Core, core_dir: Path) -> list[str]:
+    """Return the names mutmut gives the core's mutants (those the patterns select)."""
+    from mutmut.mutation.file_mutation import mutate_file_contents
+    from mutmut.utils.format_utils import get_mutant_name
+
+    names = []
+    for name in core.files:
+        path = Path(f'src/{core.package}/{name}')
+        mutated = mutate_file_contents(str(path), (core_dir / path).read_text())
+        names += [get_mutant_name(path, m) for m in mutated.mutant_names]
+    return [n for n in names
+            if not core.patterns or any(fnmatch.fnmatch(n, p) for p in core.patterns)]
+
+
+def run_mutmut(core: Core, core_dir: Path, max_children: int, log: Path,
+               names: Sequence[str]) -> float:
+    """Run ``mutmut run`` in the copy (on ``names`` only, if given); return its wall time."""
+    env = _environment(core_dir, core_dir / 'numba-cache')
+    command = [sys.executable, '-m', 'mutmut', 'run', '--max-children', str(max_children),
+               *(names or core.patterns)]
+    start = time.monotonic()
+    with open(log, 'w') as stream:
+        code = subprocess.run(command, cwd=core_dir, env=env, stdout=stream,
+                              stderr=subprocess.STDOUT).returncode
+    elapsed = time.monotonic() - start
+    if code != 0:
+        raise SystemExit(f'mutmut failed ({code}) for {core_dir}; see {log}')
+    return elapsed
+
+
+@contextlib.contextmanager
+def _cwd(path: Path) -> Iterator[None]:
+    old = Path.cwd()
+    os.chdir(path)
+    try:
+        yield
+    finally:
+        os.chdir(old)
+
+
+def _function_of(name: str) -> str:
+    from mutmut.utils.format_utils import orig_function_and_class_names_from_key
+
+    function, class_name = orig_function_and_class_names_from_key(name)
+    return f'{class_name}.{function}' if class_name else function
+
+
+def _describe(core_dir: Path, path: str, name: str, modules: dict[str, Any]) -> dict[str, Any]:
+    """Return file:line, function and the changed lines of one mutmut mutant."""
+    import libcst as cst
+    from mutmut.mutation.diff_apply import (read_functions_from_index, read_mutant_function,
+                                            read_mutants_module)
+    from mutmut.utils.format_utils import orig_function_and_class_names_from_key
+
+    if path not in modules:
+        modules[path] = cst.parse_module(Path(path).read_text())
+    original = modules[path]
+    function_name, class_name = orig_function_and_class_names_from_key(name)
+    node = _find_function(original, function_name, class_name)
+    pair = read_functions_from_index(name, path)
+    mutant = pair[1] if pair else read_mutant_function(read_mutants_module(path), name)
+    mutant = mutant.with_changes(name=cst.Name(function_name), decorators=node.decorators,
+                                 leading_lines=node.leading_lines)
+    return _changed_lines(path, original.code, original.deep_replace(node, mutant).code,
+                          _function_of(name))
+
+
+def _find_function(module: Any, name: str, class_name: str | None) -> Any:
+    import libcst as cst
+
+    body = module.body
+    if class_name:
+        body = next(n.body.body for n in module.body
+                    if isinstance(n, cst.ClassDef) and n.name.value == class_name)
+    return next(n for n in body if isinstance(n, cst.FunctionDef) and n.name.value == name)
+
+
+def _changed_lines(path: str, before: str, after: str, function: str) -> dict[str, Any]:
+    old, new = before.splitlines(), after.splitlines()
+    matcher = difflib.SequenceMatcher(None, old, new, autojunk=False)
+    for tag, i1, i2, j1, j2 in matcher.get_opcodes():
+        if tag != 'equal':
+            return {'file': path.removeprefix('src/'), 'line': i1 + 1, 'function': function,
+                    'before': ' '.join(s.strip() for s in old[i1:i2]),
+                    'after': ' '.join(s.strip() for s in new[j1:j2])}
+    return {'file': path.removeprefix('src/'), 'line': 0, 'function': function,
+            'before': '', 'after': ''}
+
+
+def collect(core: Core, core_dir: Path,
+            names: Sequence[str] = ()) -> list[dict[str, Any]]:
+    """Return every counted mutant of the core with its status (survivors described)."""
+    from mutmut.stats import status_by_exit_code
+
+    mutants, modules = [], {}
+    with _cwd(core_dir):
+        for name in core.files:
+            path = f'src/{core.package}/{name}'
+            meta = json.loads(Path(f'mutants/{path}.meta').read_text())
+            for key, code in sorted(meta['exit_code_by_key'].items()):
+                if core.patterns and not any(fnmatch.fnmatch(key, p) for p in core.patterns):
+                    continue
+                if names and key not in names:
+                    continue
+                status = status_by_exit_code[code]
+                mutant = {'name': key, 'status': status, 'function': _function_of(key)}
+                if status not in STATUS_KILLED:
+                    mutant.update(_describe(core_dir, path, key, modules))
+                mutants.append(mutant)
+    return mutants
+
+
+def killing_test(core: Core, core_dir: Path, name: str) -> str:
+    """Return the first test of the core's subset that fails with mutant ``name`` active."""
+    env = _environment(core_dir, core_dir / 'numba-cache', core_dir / 'mutants' / 'src')
+    env['MUTANT_UNDER_TEST'] = name
+    result = subprocess.run(
+        [sys.executable, '-m', 'pytest', '-x', '-q', '--tb=no', '-rf', '-p', 'no:cacheprovider',
+         '--rootdir=.', *_pytest_selection(core)], cwd=core_dir / 'mutants', env=env,
+        capture_output=True, text=True, timeout=600)
+    return _first_failure(result.stdout) or f'(pytest exit code {result.returncode})'
+
+
+def _first_failure(output: str) -> str:
+    match = re.search(r'^(?:FAILED|ERROR) (\S+)', output, re.MULTILINE)
+    return match.group(1) if match else ''
+
+
+# --- the numba kernels (sampled) -----------------------------------------------------------
+
+def kernel_mutants(source: str) -> list[dict[str, Any]]:
+    """Return every mutant mutmut's operators make of the numba kernels in ``source``."""
+    import libcst as cst
+    from mutmut.mutation.file_mutation import create_mutations
+
+    module = cst.parse_module(source)
+    found = []
+    for node in module.body:
+        if not (isinstance(node, cst.FunctionDef) and node.name.value in KERNELS):
+            continue
+        bare = node.with_changes(decorators=[], leading_lines=[])
+        plain, mutations, _, _ = create_mutations('kernel.py', cst.Module([bare]).code)
+        function = plain.body[0]
+        for mutation in mutations:
+            mutated = function.deep_replace(mutation.original_node, mutation.mutated_node)
+            mutated = mutated.with_changes(decorators=node.decorators,
+                                           leading_lines=node.leading_lines)
+            code = module.deep_replace(node, mutated).code
+            found.append({**_changed_lines('src/servo_axis_sim/axis_model.py', source, code,
+                                           node.name.value), 'code': code})
+    return found
+
+
+def run_kernel_sample(core_dir: Path, work: Path, sample: int, seed: int,
+                      max_children: int, timeout: float) -> tuple[list[dict[str, Any]], int]:
+    """Test a seeded sample of the kernel mutants, each in a fresh process and numba cache."""
+    source = (core_dir / 'src' / 'servo_axis_sim' / 'axis_model.py').read_text()
+    every = kernel_mutants(source)
+    chosen = sorted(random.Random(seed).sample(range(len(every)), min(sample, len(every))))
+    selection = [*_existing(AXIS_TESTS, core_dir),
+                 *sum((['--deselect', d] for d in AXIS_DESELECT), [])]
+    queue, running, done = list(chosen), [], []
+    while queue or running:
+        while queue and len(running) < max_children:
+            index = queue.pop(0)
+            mutant_dir = work / f'kernel-{index}'
+            if mutant_dir.exists():
+                shutil.rmtree(mutant_dir)
+            shutil.copytree(core_dir / 'src' / 'servo_axis_sim',
+                            mutant_dir / 'src' / 'servo_axis_sim', ignore=_ignore)
+            (mutant_dir / 'src' / 'servo_axis_sim' / 'axis_model.py').write_text(
+                every[index]['code'])
+            env = _environment(core_dir, mutant_dir / 'numba-cache', mutant_dir / 'src',
+                               core_dir / 'src')
+            stream = open(mutant_dir / 'pytest.log', 'w')
+            process = subprocess.Popen(
+                [sys.executable, '-m', 'pytest', '-x', '-q', '--tb=line', '-rf',
+                 '-p', 'no:cacheprovider', *selection], cwd=core_dir, env=env, stdout=stream,
+                stderr=subprocess.STDOUT)
+            running.append((index, process, stream, time.monotonic(), mutant_dir))
+        time.sleep(0.2)
+        for item in list(running):
+            index, process, stream, started, mutant_dir = item
+            code = process.poll()
+            if code is None and time.monotonic() - started < timeout:
+                continue
+            if code is None:
+                process.kill()
+                process.wait()
+            stream.close()
+            running.remove(item)
+            output = (mutant_dir / 'pytest.log').read_text()
+            status = ('timeout' if code is None else 'survived' if code == 0
+                      else 'killed' if code in (1, 2, 3) else 'suspicious')
+            mutant = {key: value for key, value in every[index].items() if key != 'code'}
+            mutant.update(name=f'kernel-{index}', status=status,
+                          killed_by=_first_failure(output) if status == 'killed' else '')
+            done.append(mutant)
+            shutil.rmtree(mutant_dir)
+            print(f'  kernel mutant {index}: {status}', flush=True)
+    return sorted(done, key=lambda m: int(m['name'].split('-')[1])), len(every)
+
+
+# --- the report ----------------------------------------------------------------------------
+
+def equivalence(mutant: dict[str, Any]) -> str:
+    """Return the documented reason why a surviving mutant is equivalent, or ''."""
+    key = (mutant.get('file', ''), mutant['function'].split('.')[-1], mutant.get('before', ''),
+           mutant.get('after', ''))
+    return EQUIVALENT.get(key, '')
+
+
+def summarize(mutants: list[dict[str, Any]]) -> dict[str, Any]:
+    """Count the mutants of one core by status; the kill rates with and without equivalents."""
+    counts: dict[str, int] = {}
+    for mutant in mutants:
+        counts[mutant['status']] = counts.get(mutant['status'], 0) + 1
+    total = len(mutants)
+    killed = sum(counts.get(s, 0) for s in STATUS_KILLED)
+    equivalent = sum(1 for m in mutants if m['status'] not in STATUS_KILLED and equivalence(m))
+    return {'total': total, 'counts': counts, 'killed': killed, 'equivalent': equivalent,
+            'rate': killed / total if total else float('nan'),
+            'rate_non_equivalent': (killed / (total - equivalent) if total > equivalent
+                                    else float('nan'))}
+
+
+def _pct(value: float | None) -> str:
+    return '—' if value is None or value != value else f'{100 * value:.1f} %'
+
+
+def report(results: dict[str, Any], baseline: dict[str, Any] | None) -> str:
+    """Return ``docs/mutation.md``."""
+    lines = [
+        '# Mutation testing of the pure cores',
+        '',
+        f'Written by `{results["command"]}` on {results["date"]} ({results["machine"]}); '
+        f'mutmut {results["mutmut"]}, {results["max_children"]} worker process(es), sources '
+        f'from {results["source"]}. Run time: {results["wall_time_s"]:.0f} s wall time in all '
+        f'(the per-core mutmut times are in the table). '
+        'Not part of `make test` or CI.',
+        '',
+        *([f'The rows {", ".join(results["reused"]["cores"])} are from the run of '
+           f'{results["reused"]["date"]} (`{results["reused"]["command"]}`), which this run '
+           'completed; the run time is the sum of both.', '']
+          if results.get('reused') else []),
+        'How: `scripts/mutation.py` copies the workspace\'s Python packages (flattened to '
+        '`src/<package>/`) with `test/`, `config/` and `pytest.ini` to a work directory, checks '
+        'that the tests import the copy, and runs `mutmut run` there per core, with the core\'s '
+        'test subset (mutmut then runs, for each mutant, only the tests of that subset that '
+        'call the mutated function). mutmut never mutates decorated functions, so the numba '
+        'kernels of the axis model are mutated by the script itself with mutmut\'s operators '
+        'and a seeded random sample of them is tested, each mutant in a fresh process with a '
+        'fresh numba cache (row `axis_kernel`).',
+        '',
+        'Kill rate = (killed + timeout) / all mutants; the last column leaves out the '
+        'survivors documented as equivalent below.',
+        '',
+        '| core | file(s) | mutants | killed | timeout | survived | no tests | equivalent '
+        '| kill rate | before | target | without equivalents | run time |',
+        '|---|---|---|---|---|---|---|---|---|---|---|---|---|',
+    ]
+    for name, core in results['cores'].items():
+        summary = core['summary']
+        counts = summary['counts']
+        before = baseline['cores'].get(name, {}).get('summary', {}).get('rate') \
+            if baseline else None
+        lines.append(
+            f'| {name} | {core["files"]} | {summary["total"]} | {counts.get("killed", 0)} | '
+            f'{counts.get("timeout", 0)} | {counts.get("survived", 0)} | '
+            f'{counts.get("no tests", 0)} | {summary["equivalent"]} | {_pct(summary["rate"])} '
+            f'| {_pct(before)} | {_pct(TARGETS[name])} | '
+            f'{_pct(summary["rate_non_equivalent"])} | {core["wall_time_s"]:.0f} s |')
+    for name, core in results['cores'].items():
+        if name != 'axis_kernel' and core.get('sampled'):
+            lines += ['', f'`{name}`: a seeded random sample (seed {core["seed"]}) of '
+                      f'{core["sampled"]} of its {core["generated"]} mutants.']
+    kernel = results['cores'].get('axis_kernel')
+    if kernel:
+        lines += ['', f'`axis_kernel`: a sample of {kernel["sampled"]} of the '
+                  f'{kernel["generated"]} mutants of `_step_kernel`, `_friction` and '
+                  f'`_quantize` (seed {kernel["seed"]}); a mutant numba refuses to compile '
+                  'fails every test and counts as killed.']
+    lines += ['', '## Test subsets', '']
+    for name, core in results['cores'].items():
+        lines.append(f'- `{name}`: `{" ".join(core["selection"])}`'
+                     + (f' (sources: {core["source"]})' if core.get('source') else ''))
+    lines += ['', '## Surviving mutants', '',
+              'Every mutant that is not killed, with why it is equivalent (it cannot change a '
+              'result the cores promise).', '']
+    for name, core in results['cores'].items():
+        survivors = [m for m in core['mutants'] if m['status'] not in STATUS_KILLED]
+        lines += [f'### {name}: {len(survivors)}', '']
+        for mutant in survivors:
+            reason = equivalence(mutant) or '**not yet explained**'
+            lines.append(f'- `{mutant["file"]}:{mutant["line"]}` `{mutant["function"]}` '
+                         f'({mutant["status"]}): `{mutant["before"]}` → `{mutant["after"]}`. '
+                         f'{reason}')
+        lines.append('')
+    if baseline:
+        lines += ['## Survivors of the first run now killed', '',
+                  f'First run: {baseline["date"]}, {baseline["wall_time_s"]:.0f} s. Each of its '
+                  'survivors that the new tests kill, with the first test that fails on it.', '']
+        for name, core in results['cores'].items():
+            killed = core.get('newly_killed', [])
+            if not killed:
+                continue
+            lines += [f'### {name}: {len(killed)}', '']
+            for mutant in killed:
+                lines.append(f'- `{mutant["file"]}:{mutant["line"]}` `{mutant["function"]}`: '
+                             f'`{mutant["before"]}` → `{mutant["after"]}`; killed by '
+                             f'`{mutant["killed_by"]}`')
+            lines.append('')
+    return '\n'.join(lines).rstrip() + '\n'
+
+
+def _identity(mutant: dict[str, Any]) -> tuple[str, ...]:
+    return (mutant.get('file', ''), mutant['function'], mutant.get('before', ''),
+            mutant.get('after', ''))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the mutation tests; return the exit code."""
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
+    parser.add_argument('--cores', default=','.join([*CORES, 'axis_kernel']),
+                        help='comma-separated subset of ' + ', '.join([*CORES, 'axis_kernel']))
+    parser.add_argument('--max-children', type=int, default=1)
+    parser.add_argument('--kernel-sample', type=int, default=30)
+    parser.add_argument('--seed', type=int, default=0, help='of the samples')
+    parser.add_argument('--full', action='store_true',
+                        help="every mutant of every core, not the session's sample")
+    parser.add_argument('--workdir', type=Path, default=Path('/tmp/xy-mutation'))
+    parser.add_argument('--src', choices=('head', 'worktree'), default='head')
+    parser.add_argument('--rev', default='HEAD',
+                        help='the commit to take the sources and tests from (--src head)')
+    parser.add_argument('--baseline', type=Path)
+    parser.add_argument('--reuse', type=Path,
+                        help='results.json of an earlier run: its cores that this run does '
+                             'not run go into the report as they are')
+    parser.add_argument('--doc', default=str(ROOT / 'docs' / 'mutation.md'),
+                        help="the report's path; '' writes none")
+    parser.add_argument('--collect-only', action='store_true',
+                        help='do not run mutmut: report the mutants of the work directory')
+    args = parser.parse_args(argv)
+    import mutmut
+
+    REV[0] = args.rev
+    PACKAGES[:] = _find_packages(args.src)
+
+    chosen = args.cores.split(',')
+    unknown = set(chosen) - {*CORES, 'axis_kernel'}
+    if unknown:
+        parser.error(f'unknown cores: {sorted(unknown)}')
+    baseline = json.loads(args.baseline.read_text()) if args.baseline else None
+    args.workdir.mkdir(parents=True, exist_ok=True)
+    start = time.monotonic()
+    results: dict[str, Any] = {
+        'date': datetime.datetime.now().isoformat(timespec='seconds'),
+        'command': 'python scripts/mutation.py ' + ' '.join(
+            argv if argv is not None else sys.argv[1:]),
+        'machine': f'{os.cpu_count()} cores, shared', 'mutmut': mutmut.__version__,
+        'max_children': args.max_children, 'cores': {}}
+    for name in chosen:
+        if name == 'axis_kernel':
+            continue
+        core = CORES[name]
+        core_dir = args.workdir / name
+        if args.collect_only:
+            results['source'] = (core_dir / 'source.txt').read_text()
+        else:
+            print(f'{name}: preparing {core_dir}', flush=True)
+            results['source'] = prepare(core, core_dir, args.src)
+            (core_dir / 'source.txt').write_text(results['source'])
+            check_imports(core, core_dir)
+        names: list[str] = []
+        every = 0
+        if core.sample and not args.full:
+            with _cwd(core_dir):
+                every_name = mutant_names(core, core_dir)
+            every = len(every_name)
+            names = sorted(random.Random(args.seed).sample(every_name,
+                                                           min(core.sample, every)))
+        if args.collect_only:
+            wall = float((core_dir / 'wall_time_s.txt').read_text())
+        else:
+            wall = run_mutmut(core, core_dir, args.max_children,
+                              args.workdir / f'{name}.log', names)
+            (core_dir / 'wall_time_s.txt').write_text(repr(wall))
+        mutants = collect(core, core_dir, set(names))
+        entry = {'files': ', '.join(f'`{core.package}/{f}`' for f in core.files),
+                 'selection': _pytest_selection(core), 'wall_time_s': wall, 'mutants': mutants,
+                 'source': results['source']}
+        if names:
+            entry.update(sampled=len(names), generated=every, seed=args.seed)
+        if baseline and name in baseline['cores']:
+            before = {_identity(m) for m in baseline['cores'][name]['mutants']
+                      if m['status'] not in STATUS_KILLED}
+            entry['newly_killed'], modules = [], {}
+            with _cwd(core_dir):
+                for mutant in mutants:
+                    if mutant['status'] in STATUS_KILLED:
+                        described = _describe(core_dir, f'src/{core.package}/'
+                                              f'{mutant["name"].split(".")[1]}.py',
+                                              mutant['name'], modules)
+                        if _identity({**mutant, **described}) in before:
+                            entry['newly_killed'].append(
+                                {**mutant, **described,
+                                 'killed_by': killing_test(core, core_dir, mutant['name'])})
+        entry['summary'] = summarize(mutants)
+        results['cores'][name] = entry
+        print(f'{name}: {entry["summary"]} in {wall:.0f} s', flush=True)
+        (args.workdir / 'results.partial.json').write_text(json.dumps(results, indent=1))
+    if 'axis_kernel' in chosen:
+        core_dir = args.workdir / 'axis_model'
+        if not (core_dir / 'src').is_dir():
+            results['source'] = prepare(CORES['axis_model'], core_dir, args.src)
+        results.setdefault('source', 'git HEAD' if args.src == 'head' else 'working tree')
+        kernel_start = time.monotonic()
+        mutants, generated = run_kernel_sample(core_dir, args.workdir, args.kernel_sample,
+                                               args.seed, args.max_children, timeout=300.0)
+        entry = {'files': '`servo_axis_sim/axis_model.py` (numba kernels)',
+                 'source': results['source'],
+                 'selection': [*_existing(AXIS_TESTS),
+                               *sum((['--deselect', d] for d in AXIS_DESELECT), [])],
+                 'wall_time_s': time.monotonic() - kernel_start, 'mutants': mutants,
+                 'sampled': len(mutants), 'generated': generated, 'seed': args.seed}
+        if baseline and 'axis_kernel' in baseline['cores']:
+            before = {_identity(m) for m in baseline['cores']['axis_kernel']['mutants']
+                      if m['status'] not in STATUS_KILLED}
+            entry['newly_killed'] = [m for m in mutants if m['status'] in STATUS_KILLED
+                                     and _identity(m) in before]
+        entry['summary'] = summarize(mutants)
+        results['cores']['axis_kernel'] = entry
+    results['wall_time_s'] = time.monotonic() - start
+    if args.reuse:
+        earlier = json.loads(args.reuse.read_text())
+        reused = [name for name in earlier['cores'] if name not in results['cores']]
+        for name in reused:
+            results['cores'][name] = earlier['cores'][name]
+        if reused:
+            results['wall_time_s'] += sum(earlier['cores'][n]['wall_time_s'] for n in reused)
+            results['reused'] = {'cores': reused, 'date': earlier['date'],
+                                 'command': earlier['command']}
+        order = [*CORES, 'axis_kernel']
+        results['cores'] = dict(sorted(results['cores'].items(),
+                                       key=lambda item: order.index(item[0])))
+    (args.workdir / 'results.json').write_text(json.dumps(results, indent=1))
+    text = report(results, baseline)
+    print(text)
+    if args.doc:
+        Path(args.doc).write_text(text)
+        print(f'wrote {args.doc} and {args.workdir / "results.json"}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
