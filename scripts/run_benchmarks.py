@@ -831,7 +831,7 @@ def plot_contour_errors(evaluations: dict[tuple[float, float], Any], labels: Seq
         for i, label in enumerate(labels):
             if not evaluation.feasible[i]:
                 continue
-            _, _, _, x, y = evaluation.samples(i)
+            _, _, _, x, y, *_ = evaluation.samples(i)
             angle = np.degrees(np.unwrap(np.arctan2(y - run.center[1], x - run.center[0])))
             ax.plot(angle - angle[0], 1e3 * radial_error(x, y, run.center, run.radius),
                     label=label, lw=0.9)
