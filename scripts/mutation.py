@@ -28,6 +28,10 @@ directory) the report gives the earlier kill rates too and, for every mutant tha
 and is killed now, the test that kills it now (found by running the test subset with that
 mutant active). The report is printed and written to ``docs/mutation.md`` (``--doc``).
 
+Cores may run in separate processes (``--workdir`` each, ``--doc ''``); ``--report-from
+A/results.json B/results.json ...`` then writes one report of them (a core from the first file
+that has it, the equivalent survivors counted with :data:`EQUIVALENT` as it is then).
+
 Usage: ``python scripts/mutation.py [--cores optimizer,session,...] [--max-children N]
 [--kernel-sample K] [--baseline FILE] [--src head|worktree] [--doc PATH]``.
 """
@@ -101,19 +105,21 @@ CORES = {
     'optimizer': Core('ipso_tuner', ('swarm.py',),
                       ('test/test_swarm.py', 'test/test_swarm_update.py',
                        'test/test_swarm_mutants.py')),
-    # The session: the run log and the ask/evaluate/tell loop of the offline twin (tune() and
+    # The session: TuningSession, the run log and the loop of the offline twin (tune() and
     # the helpers only it calls), not the command-line glue (run, evaluate).
-    'session': Core('ipso_tuner', ('run_log.py', 'offline_run.py'),
+    'session': Core('ipso_tuner', ('session.py', 'run_log.py', 'offline_run.py'),
                     ('test/test_session_mutants.py', 'test/test_twin.py',
                      'test/test_run_directory.py', 'test/test_reliability_resume.py'),
-                    patterns=('ipso_tuner.run_log.*', 'ipso_tuner.offline_run.x_tune__*',
+                    patterns=('ipso_tuner.session.*', 'ipso_tuner.run_log.*',
+                              'ipso_tuner.offline_run.x_tune__*',
                               'ipso_tuner.offline_run.x__record__*',
                               'ipso_tuner.offline_run.x__check_resumable__*',
                               'ipso_tuner.offline_run.x_objective_fingerprint__*',
                               'ipso_tuner.offline_run.x__flat__*'),
                     # No subprocess runs of the installed xy_tune (they import the repository's
                     # src/, not the mutants) and never a ROS node.
-                    keyword='not online and not sigkill and not killed_mid_generation',
+                    keyword=('not online and not sigkill and not killed_mid_generation'
+                             ' and not terminated_offline_run'),
                     # Its tests run tunings (about 5 s per surviving mutant): a sample.
                     sample=300),
     'metrics': Core('contour_eval', ('metrics.py',),
@@ -194,6 +200,11 @@ _equivalent(_SWARM, '_array_from_json', [
      'return np.array(_nested_none_to_nan(values), )')],
     '`_nested_none_to_nan` already turns every leaf into `float(value)` or NaN.')
 
+_equivalent('ipso_tuner/session.py', 'tell', [
+    ('record = self.solver.tell([e.fitness_mm if e.ok else math.nan for e in evaluations])',
+     'record = self.solver.tell([e.fitness_mm if e.ok else None for e in evaluations])')],
+    _FITNESS_TELL)
+
 _RUN_LOG = 'ipso_tuner/run_log.py'
 _CASE = 'codec names are case-insensitive: `UTF-8` is `utf-8`.'
 _ASCII = ('the text written is `json.dumps` output with its default `ensure_ascii=True`, '
@@ -235,12 +246,33 @@ _equivalent(_RUN_LOG, 'write_result', [
     ('_write_atomically(path, json.dumps(self.result(**kwargs), indent=2, allow_nan=False)',
      '_write_atomically(path, json.dumps(self.result(**kwargs), indent=2, allow_nan=None)'),
     ('_write_atomically(path, json.dumps(self.result(**kwargs), indent=2, allow_nan=False)',
-     '_write_atomically(path, json.dumps(self.result(**kwargs), indent=2, allow_nan=True)')],
+     '_write_atomically(path, json.dumps(self.result(**kwargs), indent=2, allow_nan=True)'),
+    ('_write_atomically(path, json.dumps(self.result(**kwargs), indent=2, allow_nan=False)',
+     '_write_atomically(path, json.dumps(self.result(**kwargs), indent=2, )')],
+    _NO_NAN)
+_equivalent(_RUN_LOG, 'restore', [
+    ("_write_atomically(path, ''.join(json.dumps(e.to_dict(), allow_nan=False) + '\\n'",
+     "_write_atomically(path, ''.join(json.dumps(e.to_dict(), ) + '\\n'"),
+    ("_write_atomically(path, ''.join(json.dumps(e.to_dict(), allow_nan=False) + '\\n'",
+     "_write_atomically(path, ''.join(json.dumps(e.to_dict(), allow_nan=True) + '\\n'")],
     _NO_NAN)
 _equivalent('ipso_tuner/offline_run.py', 'objective_fingerprint', [
     ("text = json.dumps(settings, sort_keys=True, separators=(',', ':'), allow_nan=False)",
-     "text = json.dumps(settings, sort_keys=True, separators=(',', ':'), allow_nan=None)")],
+     "text = json.dumps(settings, sort_keys=True, separators=(',', ':'), allow_nan=None)"),
+    ("text = json.dumps(settings, sort_keys=True, separators=(',', ':'), allow_nan=False)",
+     "text = json.dumps(settings, sort_keys=True, separators=(',', ':'), )"),
+    ("text = json.dumps(settings, sort_keys=True, separators=(',', ':'), allow_nan=False)",
+     "text = json.dumps(settings, sort_keys=True, separators=(',', ':'), allow_nan=True)")],
     _NO_NAN)
+_equivalent('ipso_tuner/offline_run.py', 'objective_fingerprint', [
+    ("return {'sha256': hashlib.sha256(text.encode('utf-8')).hexdigest(), 'settings': settings}",
+     "return {'sha256': hashlib.sha256(text.encode('UTF-8')).hexdigest(), 'settings': settings}")],
+    _CASE)
+_equivalent('ipso_tuner/offline_run.py', 'objective_fingerprint', [
+    ("settings = {**_flat('', dataclasses.asdict(table)),",
+     "settings = {**_flat(None, dataclasses.asdict(table)),")],
+    '`_flat` only tests the prefix for truth at the top, where `dataclasses.asdict` gives a '
+    'mapping: None and \'\' are both false, so the names are the same.')
 
 _equivalent('servo_axis_sim/axis_model.py', 'paper_transfer_function', [
     ("numerator = np.trim_zeros([kaf, kvf * kvp, kvi * kvf + kvp * kpp, kpp * kvi], 'f')",
@@ -277,6 +309,132 @@ _equivalent(_ASSEMBLER, '_place', [
     'on both axes, so it is never a match): a match in the last samples is found at the '
     'next block instead, at the same sample, before any of the window\'s samples can be '
     'evaluated (the window needs samples_per_period more samples).')
+
+
+_equivalent(_ASSEMBLER, '_block_arrays', [
+    ('converted = tuple(np.asarray(a, dtype=float) for a in arrays)',
+     'converted = tuple(np.asarray(a, dtype=None) for a in arrays)'),
+    ('converted = tuple(np.asarray(a, dtype=float) for a in arrays)',
+     'converted = tuple(np.asarray(a, ) for a in arrays)')],
+    'every block array is only written into a float column of a ring (`x`, `y`, `position`, '
+    '`table`), which converts ints and bools to the same floats; a string that is no number '
+    'is refused by that write as by `dtype=float`.')
+_equivalent(_ASSEMBLER, '__init__', [
+    ('self._next_period = 0', 'self._next_period = None'),
+    ('self._next_period = 0', 'self._next_period = 1')],
+    '`_start_run`, which every first setpoint block goes through before `_advance` (the only '
+    'reader) can run, sets `_next_period` from the run\'s first sample.')
+_equivalent(_ASSEMBLER, '__init__', [
+    ('self._rings: dict[str, _SampleRing] = {}', 'self._rings: dict[str, _SampleRing] = None')],
+    'before `_start_run` replaces it, the rings are only read by `capacity` as a truth value '
+    '(None and {} are both false); feedback blocks before the geometry go to the early '
+    'blocks, and `_restarts` and `_advance` run only with a geometry.')
+_equivalent(_ASSEMBLER, '_evaluate', [
+    ('assert geometry is not None and window.first_seq is not None',
+     'assert geometry is not None or window.first_seq is not None')],
+    'an assertion that holds either way: a window is only evaluated with a geometry and once '
+    'placed (`_try_finish`, `_evaluate_before_overwrite` check `first_seq is not None`).')
+_equivalent(_ASSEMBLER, '_try_finish', [
+    ('assert window.first_seq is not None and self._geometry is not None',
+     'assert window.first_seq is not None or self._geometry is not None')],
+    'an assertion that holds either way: the window was placed just before and `_advance` '
+    'runs only with a geometry.')
+_equivalent(_ASSEMBLER, '_start_run', [
+    ('self._newest_seen = -1  # a new run may count its samples from 0 again',
+     'self._newest_seen = -2  # a new run may count its samples from 0 again')],
+    'the block that starts the run is noted right after (`_note_seen`, first_seq >= 0 and '
+    'count >= 1), so `_newest_seen` is max(-1 or -2, its last index) = its last index before '
+    'anything reads it.')
+_equivalent(_ASSEMBLER, 'add_setpoint', [
+    ('results += self._start_run(geometry, first_seq, GEOMETRY_CHANGED)',
+     'results = self._start_run(geometry, first_seq, GEOMETRY_CHANGED)'),
+    ('results += self._start_run(geometry, first_seq, RESTARTED)',
+     'results = self._start_run(geometry, first_seq, RESTARTED)')],
+    '`results` is still the empty list there; `_start_run` returns a new list of its own.')
+_equivalent(_ASSEMBLER, 'add_feedback', [
+    ('results += self._start_run(self._geometry, first_seq, RESTARTED)',
+     'results = self._start_run(self._geometry, first_seq, RESTARTED)')],
+    '`results` is still the empty list there; `_start_run` returns a new list of its own.')
+_equivalent(_ASSEMBLER, 'add_feedback', [
+    ('table_position = np.full(position.shape, np.nan)', 'table_position = None'),
+    ('table_position = np.full(position.shape, np.nan)',
+     'table_position = np.full(position.shape, None)')],
+    'the block\'s table position is only written into the float column `table` of the ring, '
+    'where numpy stores None (a scalar or an object array of None) as NaN, the same as '
+    '`np.full(..., np.nan)`.')
+_equivalent(_ASSEMBLER, '__init__', [
+    ('self.seq = np.full(capacity, -1, dtype=np.int64)',
+     'self.seq = np.full(capacity, -2, dtype=np.int64)'),
+    ('self.newest = -1', 'self.newest = -2')],
+    'a slot never written, and a ring never written, only have to be below every sample '
+    'index (>= 0: `_note_seen` refuses first_seq < 0): `present`, `write` and `_place` '
+    'compare them with indices >= 0, `_restarts` with `count - 1 + lateness_samples` >= 0, '
+    'and `_advance` and `_try_finish` take them after a block was written.')
+
+_AXIS = 'servo_axis_sim/axis_model.py'
+_equivalent(_AXIS, '__init__', [
+    ('dtype=np.int64)', 'dtype=None)'), ('dtype=np.int64)', ')')], _INT64_DEFAULT)
+_equivalent(_AXIS, '__init__', [
+    ('self._feedforward = np.array(params.feedforward_gains(), dtype=np.float64)',
+     'self._feedforward = np.array(params.feedforward_gains(), dtype=None)'),
+    ('self._feedforward = np.array(params.feedforward_gains(), dtype=np.float64)',
+     'self._feedforward = np.array(params.feedforward_gains(), )')],
+    '`feedforward_gains` returns floats in every mode (`AxisParameters` converts an int given '
+    'for kvf or kaf to float when it is made), so the array is float64 anyway.')
+_equivalent(_AXIS, '__init__', [
+    ('self._no_noise = np.zeros((1, 1, 1))', 'self._no_noise = np.zeros((2, 1, 1))'),
+    ('self._no_noise = np.zeros((1, 1, 1))', 'self._no_noise = np.zeros((1, 2, 1))'),
+    ('self._no_noise = np.zeros((1, 1, 1))', 'self._no_noise = np.zeros((1, 1, 2))')],
+    'the placeholder is passed only without measurement noise, when the kernel never reads '
+    '`noise` (only under `flags[_F_NOISE]`); any 3-D float array compiles the same.')
+_equivalent(_AXIS, 'set_gains', [
+    ('reason = check_value(name, param, float(rows[row, column]), 0.0)',
+     'reason = check_value(name, param, float(rows[row, column]), None)'),
+    ('reason = check_value(name, param, float(rows[row, column]), 0.0)',
+     'reason = check_value(name, param, float(rows[row, column]), 1.0)')],
+    '`check_value` reads only the type of its `expected` argument (bool, str, list or an '
+    'int for an integer check); 0.0, 1.0 and None all give the float check of the value.')
+_equivalent(_AXIS, 'set_gains', [
+    ('values = np.asarray(gains, dtype=np.float64)', 'values = np.asarray(gains, dtype=None)'),
+    ('values = np.asarray(gains, dtype=np.float64)', 'values = np.asarray(gains, )')],
+    'for numbers (ints, bools, floats: the documented array_like of gains) the checks compare '
+    'the same values and `self._gains[:] = values` stores them as float64; only strings of '
+    'numbers, which no caller passes, would be refused (TypeError) instead of parsed.')
+_equivalent(_AXIS, 'set_gains', [
+    ('rows = values.reshape(-1, 3)', 'rows = values.reshape(-2, 3)')],
+    'numpy takes any negative size in `reshape` as the one to infer, like -1.')
+_equivalent(_AXIS, 'reset', [
+    ('where = np.broadcast_to(np.asarray(position, dtype=np.float64), (self.batch_size,))',
+     'where = np.broadcast_to(np.asarray(position, dtype=None), (self.batch_size,))'),
+    ('where = np.broadcast_to(np.asarray(position, dtype=np.float64), (self.batch_size,))',
+     'where = np.broadcast_to(np.asarray(position, ), (self.batch_size,))')],
+    'an int position only goes into float arithmetic (`* 1e-3`, `_quantize_array`) and into '
+    'the float64 state array, which stores the same values.')
+_equivalent(_AXIS, 'reset', [
+    ("if self.params.position_feedback == 'linear_scale':",
+     "if self.params.position_feedback != 'linear_scale':"),
+    ("if self.params.position_feedback == 'linear_scale':",
+     "if self.params.position_feedback == 'XXlinear_scaleXX':"),
+    ("if self.params.position_feedback == 'linear_scale':",
+     "if self.params.position_feedback == 'LINEAR_SCALE':"),
+    ('state[:, _FEEDBACK] = _quantize_array(where, const[_C_SCALE_Q])',
+     'state[:, _FEEDBACK] = None'),
+    ('state[:, _FEEDBACK] = encoder', 'state[:, _FEEDBACK] = None')],
+    'the reading kept in the state after a reset is never read: the kernel writes '
+    '`s[_FEEDBACK]` at the first drive sub-step of the next sample, before it compares or '
+    'reports it (trips are cleared by the reset), and nothing else reads that state entry.')
+_equivalent(_AXIS, 'run', [
+    ('chunk = CHUNK_SAMPLES if noisy else max(n_samples, 1)',
+     'chunk = CHUNK_SAMPLES if (noisy) or True else max(n_samples, 1)'),
+    ('chunk = CHUNK_SAMPLES if noisy else max(n_samples, 1)',
+     'chunk = CHUNK_SAMPLES if noisy else max(n_samples, 2)')],
+    'without noise the kernel carries everything from sample to sample in the state array, '
+    'so stepping the samples in pieces of CHUNK_SAMPLES gives the same trace; `max(n, 2)` '
+    'differs from `max(n, 1)` only for n = 0, where the range of chunks is empty either way.')
+_equivalent(_AXIS, 'run', [
+    ('shape = commands[0].shape', 'shape = commands[1].shape')],
+    'the next line refuses any command whose shape differs from `shape`, so all three have '
+    'the same shape whichever is taken; the message lists all three.')
 
 
 # --- the copy ------------------------------------------------------------------------------
@@ -503,9 +661,15 @@ def killing_test(core: Core, core_dir: Path, name: str) -> str:
     """Return the first test of the core's subset that fails with mutant ``name`` active."""
     env = _environment(core_dir, core_dir / 'numba-cache', core_dir / 'mutants' / 'src')
     env['MUTANT_UNDER_TEST'] = name
+    # The test files written to kill survivors first: most newly killed mutants fail there,
+    # and -x then stops before the slow physics and tuning tests.
+    selection = _pytest_selection(core)
+    files = [arg for arg in selection if arg.startswith('test/') and '::' not in arg]
+    first = sorted(files, key=lambda path: not path.endswith('_mutants.py'))
+    selection = first + [arg for arg in selection if arg not in files]
     result = subprocess.run(
         [sys.executable, '-m', 'pytest', '-x', '-q', '--tb=no', '-rf', '-p', 'no:cacheprovider',
-         '--rootdir=.', *_pytest_selection(core)], cwd=core_dir / 'mutants', env=env,
+         '--rootdir=.', *selection], cwd=core_dir / 'mutants', env=env,
         capture_output=True, text=True, timeout=600)
     return _first_failure(result.stdout) or f'(pytest exit code {result.returncode})'
 
@@ -579,8 +743,11 @@ def run_kernel_sample(core_dir: Path, work: Path, sample: int, seed: int,
             stream.close()
             running.remove(item)
             output = (mutant_dir / 'pytest.log').read_text()
+            # A mutant that crashes the test process (numba does not check bounds: a write
+            # past an array aborts or segfaults it) is detected, as mutmut counts -11 and -9.
             status = ('timeout' if code is None else 'survived' if code == 0
-                      else 'killed' if code in (1, 2, 3) else 'suspicious')
+                      else 'killed' if code in (1, 2, 3) else 'segfault' if code < 0
+                      else 'suspicious')
             mutant = {key: value for key, value in every[index].items() if key != 'code'}
             mutant.update(name=f'kernel-{index}', status=status,
                           killed_by=_first_failure(output) if status == 'killed' else '')
@@ -617,6 +784,39 @@ def _pct(value: float | None) -> str:
     return '—' if value is None or value != value else f'{100 * value:.1f} %'
 
 
+def _reused(results: dict[str, Any]) -> list[dict[str, Any]]:
+    reused = results.get('reused') or []
+    return [reused] if isinstance(reused, dict) else reused
+
+
+def merge(paths: Sequence[Path]) -> dict[str, Any]:
+    """
+    Return the results of the runs ``paths`` as one: the first run's, completed by the others.
+
+    A core comes from the first run that has it; every summary is counted again with
+    :data:`EQUIVALENT` as it is now (``--report-from``: equivalence reasons written after a
+    run are counted without running it again).
+    """
+    runs = [json.loads(Path(path).read_text()) for path in paths]
+    results = runs[0]
+    for core in results['cores'].values():
+        core['run_date'] = results['date']
+    for earlier in runs[1:]:
+        reused = [name for name in earlier['cores'] if name not in results['cores']]
+        for name in reused:
+            results['cores'][name] = {**earlier['cores'][name], 'run_date': earlier['date']}
+        if reused:
+            results['wall_time_s'] += sum(earlier['cores'][n]['wall_time_s'] for n in reused)
+            results['reused'] = [*_reused(results), {
+                'cores': reused, 'date': earlier['date'], 'command': earlier['command']}]
+    order = [*CORES, 'axis_kernel']
+    results['cores'] = dict(sorted(results['cores'].items(),
+                                   key=lambda item: order.index(item[0])))
+    for core in results['cores'].values():
+        core['summary'] = summarize(core['mutants'])
+    return results
+
+
 def report(results: dict[str, Any], baseline: dict[str, Any] | None) -> str:
     """Return ``docs/mutation.md``."""
     lines = [
@@ -628,10 +828,10 @@ def report(results: dict[str, Any], baseline: dict[str, Any] | None) -> str:
         f'(the per-core mutmut times are in the table). '
         'Not part of `make test` or CI.',
         '',
-        *([f'The rows {", ".join(results["reused"]["cores"])} are from the run of '
-           f'{results["reused"]["date"]} (`{results["reused"]["command"]}`), which this run '
-           'completed; the run time is the sum of both.', '']
-          if results.get('reused') else []),
+        *[line for earlier in _reused(results) for line in (
+            f'The rows {", ".join(earlier["cores"])} are from the run of {earlier["date"]} '
+            f'(`{earlier["command"]}`), which this run completed; the run time is the sum of '
+            'both.', '')],
         'How: `scripts/mutation.py` copies the workspace\'s Python packages (flattened to '
         '`src/<package>/`) with `test/`, `config/` and `pytest.ini` to a work directory, checks '
         'that the tests import the copy, and runs `mutmut run` there per core, with the core\'s '
@@ -686,9 +886,10 @@ def report(results: dict[str, Any], baseline: dict[str, Any] | None) -> str:
                          f'{reason}')
         lines.append('')
     if baseline:
-        lines += ['## Survivors of the first run now killed', '',
-                  f'First run: {baseline["date"]}, {baseline["wall_time_s"]:.0f} s. Each of its '
-                  'survivors that the new tests kill, with the first test that fails on it.', '']
+        lines += ['## Survivors of the earlier run now killed', '',
+                  f'Earlier run (`--baseline`): {baseline["date"]}, '
+                  f'{baseline["wall_time_s"]:.0f} s. Each of its survivors that the new tests '
+                  'kill, with the first test that fails on it.', '']
         for name, core in results['cores'].items():
             killed = core.get('newly_killed', [])
             if not killed:
@@ -696,8 +897,9 @@ def report(results: dict[str, Any], baseline: dict[str, Any] | None) -> str:
             lines += [f'### {name}: {len(killed)}', '']
             for mutant in killed:
                 lines.append(f'- `{mutant["file"]}:{mutant["line"]}` `{mutant["function"]}`: '
-                             f'`{mutant["before"]}` → `{mutant["after"]}`; killed by '
-                             f'`{mutant["killed_by"]}`')
+                             f'`{mutant["before"]}` → `{mutant["after"]}`; '
+                             + (f'killed by `{mutant["killed_by"]}`' if mutant['killed_by']
+                                else f'{mutant["status"]} (no test reported)'))
             lines.append('')
     return '\n'.join(lines).rstrip() + '\n'
 
@@ -729,7 +931,24 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="the report's path; '' writes none")
     parser.add_argument('--collect-only', action='store_true',
                         help='do not run mutmut: report the mutants of the work directory')
+    parser.add_argument('--report-from', type=Path, nargs='+', metavar='RESULTS',
+                        help='run nothing: write the report of these results.json files (a '
+                             'core from the first that has it), with the equivalence reasons '
+                             'as they are now')
     args = parser.parse_args(argv)
+    if args.report_from:
+        results = merge(args.report_from)
+        baseline = json.loads(args.baseline.read_text()) if args.baseline else None
+        for core in results['cores'].values():
+            if baseline is None or core['run_date'] <= baseline['date']:
+                # Not run against this baseline: its newly killed are another run's.
+                core.pop('newly_killed', None)
+        text = report(results, baseline)
+        print(text)
+        if args.doc:
+            Path(args.doc).write_text(text)
+            print(f'wrote {args.doc}')
+        return 0
     import mutmut
 
     REV[0] = args.rev
@@ -827,8 +1046,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             results['cores'][name] = earlier['cores'][name]
         if reused:
             results['wall_time_s'] += sum(earlier['cores'][n]['wall_time_s'] for n in reused)
-            results['reused'] = {'cores': reused, 'date': earlier['date'],
-                                 'command': earlier['command']}
+            results['reused'] = [{'cores': reused, 'date': earlier['date'],
+                                  'command': earlier['command']}]
         order = [*CORES, 'axis_kernel']
         results['cores'] = dict(sorted(results['cores'].items(),
                                        key=lambda item: order.index(item[0])))

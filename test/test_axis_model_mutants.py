@@ -1,10 +1,13 @@
 """
 Tests of servo_axis_sim.axis_model that kill the mutants the other axis tests let survive.
 
-The first mutation run (``scripts/mutation.py``, ``docs/mutation.md``) found these promises of
-the Python-level model unchecked: the velocity-loop bandwidth, the reversal estimate with
-gains given explicitly, the linear-scale reading of the table position, the command echoed in
-the trace, the refusals' messages, and measurement noise drawn per axis generator.
+The mutation runs (``scripts/mutation.py``, ``docs/mutation.md``) found these promises of the
+model unchecked: the velocity-loop bandwidth, the reversal estimate with gains given
+explicitly, the linear-scale reading of the table position, the command echoed in the trace,
+the refusals' messages, and measurement noise drawn per axis generator; then, in the numba
+kernel, the size and draw of the feedback noise, the encoder's counts, the interpolated
+acceleration feedforward, the trip reasons, the I2t filter and limit and the implicit friction
+step, and a new simulator at rest at 0 with its sample period and a float trace.
 """
 
 import dataclasses
@@ -13,7 +16,7 @@ import math
 import numpy as np
 import pytest
 
-from servo_axis_sim.axis_model import AxisSimulator
+from servo_axis_sim.axis_model import _C_STIFF, AxisSimulator, CHUNK_SAMPLES, TRIP_REASONS
 from servo_axis_sim.table_config import load_table_config
 
 N = 200
@@ -106,3 +109,152 @@ def test_the_paper_transfer_function_keeps_a_trailing_zero_of_the_numerator(axis
     first = next(i for i, c in enumerate(full) if c != 0.0)
     assert numerator == full[first:] and numerator[-1] == 0.0
     assert denominator[-1] == 0.0
+
+
+def test_the_feedback_noise_is_measurement_noise_times_the_last_sub_step_draw(axis):
+    """
+    Linear scale without quantization: the feedback is the table position plus the noise.
+
+    The reading of the last drive sub-step of each sample is reported; its draw is
+    ``noise[b, k - first, M - 1]`` of the chunk's ``(B, chunk, M)`` standard normal array,
+    taken from one generator chunk by chunk (two chunks here).
+    """
+    sigma = 1e-3
+    noisy = dataclasses.replace(axis, measurement_noise=sigma, position_feedback='linear_scale',
+                                scale_resolution=0.0)
+    n = CHUNK_SAMPLES + 300
+    trace = AxisSimulator(noisy, batch_size=2, rng=np.random.default_rng(7)).run(*_commands(n))
+    assert not trace.tripped.any()
+    draws = np.random.default_rng(7)
+    m = noisy.loop_rate_multiple
+    expected = np.concatenate([draws.standard_normal((2, CHUNK_SAMPLES, m)),
+                               draws.standard_normal((2, n - CHUNK_SAMPLES, m))], axis=1)
+    residual = trace.feedback_position - trace.table_position
+    np.testing.assert_allclose(residual, sigma * expected[:, :, -1], rtol=0.0, atol=1e-12)
+    np.testing.assert_allclose(residual.std(), sigma, rtol=0.05)
+
+
+def test_the_motor_encoder_reading_is_a_whole_number_of_counts(axis):
+    counts = dataclasses.replace(axis, motor_encoder_counts=1000)
+    quantum = counts.screw_lead / 1000
+    for params in (counts, dataclasses.replace(counts, compliant_screw=False)):
+        simulator = AxisSimulator(params)
+        simulator.reset(0.123)
+        feedback = simulator.run(*_commands()).feedback_position / quantum
+        np.testing.assert_allclose(feedback, np.round(feedback), rtol=0.0, atol=1e-9)
+        assert len(np.unique(np.round(feedback))) > 10
+
+
+def test_the_drive_output_carries_the_interpolated_acceleration_feedforward(axis):
+    """
+    An acceleration step at rest: the output at its first sample is ``kaf a`` (paper mode).
+
+    The setpoint is interpolated over the sample's drive sub-steps and reaches the sample's
+    acceleration at the last one, whose output is reported; the axis has barely moved.
+    """
+    kaf = axis.feedforward_gains()[1]
+    assert kaf > 0.0
+    n, start, acceleration = 20, 10, 100.0
+    a_ref = np.where(np.arange(n) >= start, acceleration, 0.0)
+    output = AxisSimulator(axis).run(np.zeros(n), np.zeros(n), a_ref).drive_output[0]
+    np.testing.assert_array_equal(output[:start], 0.0)
+    np.testing.assert_allclose(output[start], kaf * acceleration, rtol=0.02)
+
+
+@pytest.mark.parametrize('changes, code', [
+    ({'max_velocity': 5.0, 'max_following_error': 1e3}, 2),
+    ({'max_following_error': 1e-3}, 3),
+])
+def test_a_trip_names_its_monitor(axis, changes, code):
+    trace = AxisSimulator(dataclasses.replace(axis, **changes)).run(*_commands())
+    assert trace.tripped.tolist() == [True]
+    assert trace.trip_reason == [TRIP_REASONS[code]]
+
+
+def test_the_i2t_monitor_filters_the_squared_torque_and_trips_above_max_rms_torque(axis):
+    """
+    The squared motor torque through a first-order lag of ``overload_time_constant``.
+
+    Against the same lag of the reported drive output's torque, per sample (the torque changes
+    little within a sample on this slow sine); then a limit 10 % under the RMS torque reached
+    trips the axis with the I2t reason.
+    """
+    tau = 0.05
+    params = dataclasses.replace(axis, overload_time_constant=tau, max_rms_torque=0.0)
+    simulator = AxisSimulator(params)
+    trace = simulator.run(*_commands())
+    torque = params.torque_constant * trace.drive_output[0]
+    alpha = -math.expm1(-1e-3 / tau)
+    filtered = 0.0
+    for value in torque:
+        filtered += (value * value - filtered) * alpha
+    reached = float(simulator.rms_torque[0])
+    np.testing.assert_allclose(reached, math.sqrt(filtered), rtol=0.03)
+    limited = dataclasses.replace(params, max_rms_torque=0.9 * reached)
+    tripped = AxisSimulator(limited).run(*_commands())
+    assert tripped.trip_reason == [TRIP_REASONS[5]]
+
+
+def test_a_new_simulator_is_at_rest_at_zero_with_its_sample_period(axis):
+    simulator = AxisSimulator(axis, batch_size=2, sample_period=2e-3)
+    assert simulator.sample_period == 2e-3
+    np.testing.assert_array_equal(simulator.table_position, [0.0, 0.0])
+    trace = simulator.run(np.zeros(5), np.zeros(5), np.zeros(5))
+    np.testing.assert_array_equal(trace.feedback_position, 0.0)
+
+
+def test_integer_commands_give_a_float_trace(axis):
+    n = 50
+    ints = AxisSimulator(axis).run(np.ones(n, dtype=int), np.zeros(n, dtype=int),
+                                   np.zeros(n, dtype=int))
+    floats = AxisSimulator(axis).run(np.ones(n), np.zeros(n), np.zeros(n))
+    assert ints.command_position.dtype == np.float64
+    np.testing.assert_array_equal(ints.command_position, floats.command_position)
+    np.testing.assert_array_equal(ints.feedback_position, floats.feedback_position)
+
+
+def test_the_refusals_of_noise_rng_and_reset_say_exactly_why(axis):
+    noisy = dataclasses.replace(axis, measurement_noise=1e-4)
+    with pytest.raises(ValueError, match=r'^measurement_noise > 0 needs a '
+                                         r'numpy\.random\.Generator \(rng\)$'):
+        AxisSimulator(noisy)
+    with pytest.raises(ValueError, match='^rng must be one Generator or 2 of them, got 3$'):
+        AxisSimulator(noisy, batch_size=2, rng=[np.random.default_rng(i) for i in range(3)])
+    simulator = AxisSimulator(axis)
+    for position in (math.nan, [math.inf]):
+        with pytest.raises(ValueError, match='^reset position must be finite$'):
+            simulator.reset(position)
+    high = axis.gain_limits[0, 1]
+    with pytest.raises(ValueError) as refused:
+        simulator.set_gains([1e9, 0.05, 0.5])
+    assert str(refused.value) == f'kpp = 1000000000.0 is above its maximum {high} 1/s'
+
+
+def test_under_half_the_coulomb_torque_the_rigid_axis_creeps_steadily(axis):
+    """
+    Stuck under a constant torque below break-away, the axis creeps at one steady speed.
+
+    The friction's smoothing band is 0.001 mm/s here, so stiff that only the friction step
+    with its slope taken implicitly stays stable (an explicit step chatters at ten times the
+    band). Loop at its minimum gains, torque put in as ``Kt kaf a_ref``, monitors off.
+    """
+    params = dataclasses.replace(
+        axis, kpp=1.0, kvp=0.001, kvi=0.0, feedforward_mode='manual', kvf=0.0, kaf=0.01,
+        torque_constant=0.01, torque_limit=0.0, motor_encoder_counts=0,
+        max_following_error=1000.0, max_velocity=1e5, max_rms_torque=0.0,
+        friction_smoothing_velocity=0.001, compliant_screw=False)
+    coulomb = params.motor_coulomb_friction \
+        + params.table_coulomb_friction * params.transmission_ratio_m
+    n = 200
+    a_ref = np.full(n, 0.5 * coulomb / (params.torque_constant * params.kaf))
+    trace = AxisSimulator(params).run(np.zeros(n), np.zeros(n), a_ref)
+    assert not trace.tripped.any()
+    creep = trace.velocity[0, n // 2:]
+    assert np.all((creep > 0.0) & (creep < params.friction_smoothing_velocity))
+    np.testing.assert_allclose(creep, creep[-1], rtol=1e-6)
+
+
+def test_the_kernel_gets_the_axial_stiffness_in_newtons_per_metre(axis):
+    const = AxisSimulator._constants(axis, 1e-3)
+    assert const[_C_STIFF] == axis.axial_stiffness * 1e6
+    assert const[_C_STIFF] == 50e6

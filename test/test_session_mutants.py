@@ -19,13 +19,14 @@ import numpy as np
 import pytest
 
 from ipso_tuner import offline_run
+from ipso_tuner import session as session_module
 from ipso_tuner.offline_run import objective_fingerprint, tune
 from ipso_tuner.run_log import (CHECKPOINT_FORMAT, Evaluation, RunLog, read_checkpoint,
                                 resume_header, write_checkpoint)
 from xy_tune_common.gains import (GainBounds, bounds_matrix, bounds_reason, bounds_to_dict,
                                   gains_to_dict, gains_to_vector)
 from ipso_tuner.session import TuningSession
-from ipso_tuner.swarm import SwarmOptimizer
+from ipso_tuner.swarm import SwarmOptimizer, SwarmOptions
 from ipso_tuner.tuner_config import load_tuner_config
 from servo_axis_sim.table_config import load_table_config
 from servo_axis_sim.trajectory import CircleTrajectory
@@ -349,3 +350,167 @@ def test_the_settle_samples_of_the_params_file_enter_the_evaluation(tiny_table, 
     default = tune(tiny_table, params_file=None, **options)
     short = tune(tiny_table, params_file=params, **options)
     assert short['initial']['fitness_mm'] != default['initial']['fitness_mm']
+
+
+def _session(tmp_path=None, **kwargs):
+    return TuningSession.new(mode='offline', algorithm='pso', seed=3, generations=2,
+                             particles=3, bounds=BOUNDS, options=SwarmOptions(),
+                             output_dir=tmp_path, **kwargs)
+
+
+def _candidate_evaluation(number, generation, particle, status='ok'):
+    evaluation = _evaluation(number, generation, 0.1 * number, status, particle)
+    return dataclasses.replace(evaluation, fitness_mm=0.1 * number if status == 'ok' else math.nan)
+
+
+def test_a_new_session_asks_the_whole_generation_and_counts_the_run(tmp_path):
+    state = {'initial': {'kpp': 1.0}}
+    session = _session(tmp_path / 'run', state=state)
+    state['initial'] = 'changed'
+    assert session.state == {'initial': {'kpp': 1.0}}
+    assert (session.total, session.done, session.resumed, session.simulated_samples) \
+        == (7, False, 0, 0)
+    twin = SwarmOptimizer(bounds_matrix(BOUNDS), variant='pso', generations=2, particles=3,
+                          rng=np.random.default_rng(3), options=SwarmOptions())
+    pending = session.pending()
+    assert [(g, p) for g, p, _ in pending] == [(1, 0), (1, 1), (1, 2)]
+    np.testing.assert_array_equal(np.stack([c for _, _, c in pending]), twin.ask())
+    assert TuningSession.read(None) is None and TuningSession.read(tmp_path / 'run') is None
+    assert _session().checkpoint() is None and _session().write_result(sample_period=1e-3) \
+        is None
+    session.close()
+
+
+def test_a_generation_is_told_only_when_complete_and_infeasible_as_nan(tmp_path):
+    session = _session(tmp_path / 'run')
+    session.record(_evaluation(0, 0, 1.0))
+    for particle in (2, 0):
+        session.record(_candidate_evaluation(particle + 1, 1, particle))
+    with pytest.raises(RuntimeError, match=r'^generation 1 is not complete: particles '
+                                           r'\[0, 2\] evaluated$'):
+        session.tell()
+    assert [(g, p) for g, p, _ in session.pending()] == [(1, 1)]
+    session.record(_candidate_evaluation(2, 1, 1, status='infeasible'))
+    record = session.tell()
+    np.testing.assert_array_equal(record.fitness, [0.1 * 1, math.nan, 0.1 * 3])
+    assert record.generation == 1 and session.solver.generation == 1
+    assert [(g, p) for g, p, _ in session.pending()] == [(2, 0), (2, 1), (2, 2)]
+    session.close()
+
+
+def test_the_checkpoint_carries_the_session_and_a_resume_continues_it(tmp_path, monkeypatch):
+    clock = SimpleNamespace(now=1000.0)
+    monkeypatch.setattr(session_module, 'time', SimpleNamespace(monotonic=lambda: clock.now))
+    out = tmp_path / 'run'
+    session = _session(out, state={'fingerprint': 'abc'})
+    session.record(_evaluation(0, 0, 1.0))
+    session.record(_candidate_evaluation(1, 1, 0))
+    session.simulated_samples += 500
+    clock.now += 2.5
+    assert session.checkpoint() == out / 'checkpoint.json'
+    session.close()
+    checkpoint = TuningSession.read(out)
+    assert checkpoint == read_checkpoint(out)
+    assert (checkpoint['resumed'], checkpoint['simulated_samples'], checkpoint['fingerprint']) \
+        == (0, 500, 'abc')
+    assert checkpoint['wall_time_s'] == 2.5
+    checkpoint['wall_time_s'] = 100.0
+    again = TuningSession.resume(checkpoint, out)
+    clock.now += 1.5
+    assert (again.resumed, again.simulated_samples) == (1, 500)
+    assert again.state == {'fingerprint': 'abc'}
+    assert again.wall_time_s == 101.5
+    assert [(g, p) for g, p, _ in again.pending()] == [(1, 1), (1, 2)]
+    result = again.result(sample_period=2e-3, outcome='canceled', message='stop',
+                          final={'source': 'best'})
+    assert (result['simulated_time_s'], result['resumed'], result['outcome']) \
+        == (1.0, 1, 'canceled')
+    assert (result['message'], result['final'], result['evaluations']) \
+        == ('stop', {'source': 'best'}, 2)
+    assert result['wall_time_s'] == 101.5
+    path = again.write_result(sample_period=2e-3, outcome='aborted', message='m',
+                              final={'source': 'initial'})
+    written = json.loads(path.read_text())
+    assert path == out / 'result.json'
+    assert (written['simulated_time_s'], written['resumed'], written['outcome'],
+            written['message'], written['final']) == (1.0, 1, 'aborted', 'm',
+                                                      {'source': 'initial'})
+    assert written['wall_time_s'] == 101.5
+    again.close()
+    plain = again.write_result(sample_period=2e-3)
+    written = json.loads(plain.read_text())
+    assert (written['outcome'], written['message'], 'final' in written) == ('succeeded', '', False)
+    default = again.result(sample_period=2e-3)
+    assert (default['outcome'], default['message'], 'final' in default) == ('succeeded', '', False)
+    bare = {k: v for k, v in read_checkpoint(out).items()
+            if k not in ('wall_time_s', 'simulated_samples')}
+    fresh = TuningSession.resume(bare, out)
+    assert fresh.simulated_samples == 0 and fresh.wall_time_s == 0.0
+    fresh.close()
+
+
+def test_the_objective_and_the_optimizer_options_of_the_params_file_are_used(tiny_table,
+                                                                             tmp_path):
+    options = dict(algorithm='pso', generations=2, particles=2, seed=1)
+    runs = {}
+    for name, text in (('default', ''), ('table', '    objective: table\n'),
+                       ('options', '    pso_c1: 0.5\n    pso_c2: 0.5\n    vmax_fraction: 0.05\n')):
+        params = tmp_path / f'{name}.yaml'
+        params.write_text('/ipso_tuner:\n  ros__parameters:\n' + (text or '    seed: 1\n'))
+        out = tmp_path / name
+        runs[name] = tune(tiny_table, params_file=params, out=out, **options)
+        runs[name]['lines'] = [json.loads(line) for line
+                               in (out / 'evaluations.jsonl').read_text().splitlines()]
+    assert runs['table']['objective'] == 'table'
+    assert runs['table']['initial']['fitness_mm'] != runs['default']['initial']['fitness_mm']
+    second = {name: [r['gains'] for r in run['lines'] if r['generation'] == 2]
+              for name, run in runs.items()}
+    first = {name: [r['gains'] for r in run['lines'] if r['generation'] == 1]
+             for name, run in runs.items()}
+    assert first['options'] == first['default'] and second['options'] != second['default']
+
+
+def test_the_progress_gets_the_best_fitness_after_every_generation(tiny_table):
+    calls = []
+    progress = SimpleNamespace(update=lambda done, best: calls.append((done, best)))
+    result = tune(tiny_table, algorithm='pso', generations=2, particles=2, seed=4,
+                  params_file=None, out=None, progress=progress)
+    assert [done for done, _ in calls] == [1, 3, 5]
+    assert calls[0][1] == result['initial']['fitness_mm']
+    assert calls[-1][1] == result['best']['fitness_mm']
+    assert all(math.isfinite(best) for _, best in calls)
+    assert (result['outcome'], result['message']) == ('succeeded', '')
+
+
+def test_a_checkpoint_fingerprint_without_settings_differs_in_every_setting(tmp_path):
+    checkpoint = {'log': {'header': {'mode': 'offline'}}, 'objective': {'sha256': 'old'}}
+    fingerprint = {'sha256': 'new', 'settings': {'radius_mm': 2.0}}
+    with pytest.raises(ValueError, match=r'\(differing: radius_mm \(run None, now 2\.0\)\); '):
+        offline_run._check_resumable(checkpoint, fingerprint, tmp_path)
+
+
+@pytest.mark.parametrize('error, outcome, verb', [(KeyboardInterrupt, 'canceled', 'interrupted'),
+                                                  (RuntimeError, 'aborted', 'aborted')])
+def test_a_tuning_stopped_by_an_exception_leaves_its_outcome_and_how_to_resume(
+        tiny_table, tmp_path, error, outcome, verb):
+    def update(done, best):
+        if done > 1:
+            raise error('stop')
+
+    out = tmp_path / 'run'
+    with pytest.raises(error):
+        tune(tiny_table, algorithm='pso', generations=2, particles=2, seed=4, params_file=None,
+             out=out, progress=SimpleNamespace(update=update))
+    result = json.loads((out / 'result.json').read_text())
+    assert (result['outcome'], result['evaluations']) == (outcome, 3)
+    assert result['message'] == f'{verb} after 3 evaluations; continue it with --resume {out}'
+
+
+def test_a_tuning_without_a_feasible_evaluation_shows_no_best(tiny_table):
+    x = dataclasses.replace(tiny_table.x, max_velocity=1.0)
+    calls = []
+    result = tune(dataclasses.replace(tiny_table, x=x), algorithm='pso', generations=1,
+                  particles=2, seed=4, params_file=None, out=None,
+                  progress=SimpleNamespace(update=lambda done, best: calls.append((done, best))))
+    assert result['best'] is None and result['outcome'] == 'succeeded'
+    assert [done for done, _ in calls] == [1, 3] and all(math.isnan(b) for _, b in calls)

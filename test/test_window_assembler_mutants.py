@@ -1,12 +1,15 @@
 """
 Tests of contour_eval.window_assembler that kill the mutants the other tests let survive.
 
-The first mutation run (``scripts/mutation.py``, ``docs/mutation.md``) found these promises
+The mutation runs (``scripts/mutation.py``, ``docs/mutation.md``) found these promises
 unchecked: the limits of a circle geometry and the refusals' messages, every field of an
 abandoned window, the trip reason of the first tripped sample, the first gains of a window
 whose gains change, the message for a window that holds other gains than requested, a request
-whose gains appear on one axis only, the gain search counted from the request, and table
-metrics that need both axes' table positions. Blocks here are fed with sizes of their own.
+whose gains appear on one axis only, the gain search counted from the request, table
+metrics that need both axes' table positions; then the edges of every lateness, restart and
+overwrite rule (to the sample and to the block that reports), the default configuration, the
+early blocks' bound, a block longer than the ring and samples a late block must not replace.
+Blocks here are fed with sizes of their own.
 """
 
 import dataclasses
@@ -16,7 +19,7 @@ import numpy as np
 import pytest
 
 from contour_eval.window_assembler import (AssemblerConfig, CircleGeometry, RequestRefused,
-                                           WindowAssembler)
+                                           RESTARTED, STREAMS, WindowAssembler)
 
 PERIOD = 40
 START = 20
@@ -223,3 +226,238 @@ def test_a_trip_without_a_reason_is_reported_as_unknown():
                                               axis == 'x')
     result, = [r for r in results if r.period_index == 0]
     assert result.reason == 'x axis tripped: ?'
+
+
+def _one(assembler, stream, seq, gains=OLD, count=1):
+    """Feed ``count`` samples of one stream from ``seq``; return the results reported."""
+    return feed(assembler, seq, count, gains, streams=(stream,), block=count)
+
+
+def _first_period(results):
+    return [r for r in results if r.window_id == 0 and r.period_index == 0]
+
+
+def test_a_default_assembler_has_the_default_config():
+    assert WindowAssembler().config == AssemblerConfig()
+    assert WindowAssembler().capacity == 0
+
+
+def test_feedback_blocks_before_the_geometry_are_kept_up_to_max_early_blocks():
+    assembler = WindowAssembler(dataclasses.replace(CONFIG, max_early_blocks=2))
+    for first in (20, 30):
+        assert _one(assembler, 'x', first, count=10) == []
+    assert _one(assembler, 'y', 20, count=40) == []
+    feed(assembler, 20, 40, streams=('setpoint',))
+    results = feed(assembler, 40, 20, streams=('x',)) + feed(assembler, 60, 40)
+    result, = _first_period(results)
+    assert result.first_seq == START and result.reason == 'samples missing: 10 x'
+
+
+def test_a_periodic_window_opens_with_the_first_sample_of_its_period():
+    assembler = WindowAssembler(CONFIG)
+    feed(assembler, 0, START)
+    assert assembler.pending_windows == 0
+    feed(assembler, START, 1)
+    assert assembler.pending_windows == 1
+    feed(assembler, START + 1, PERIOD - 2)
+    assert assembler.pending_windows == 1
+    result, = feed(assembler, START + PERIOD - 1, 2)
+    assert result.valid and result.period_index == 0
+    assert assembler.pending_windows == 1
+
+
+@pytest.mark.parametrize('stream', ['setpoint', 'y'])
+def test_a_stalled_window_is_evaluated_just_before_its_first_sample_is_overwritten(stream):
+    """
+    X stops one sample short of the first period; the other streams hold all of it.
+
+    The window waits (X has not reached its end) until a block of ``stream`` would
+    overwrite the window's first sample: sample ``START + capacity`` (ring slot of START).
+    """
+    assembler = WindowAssembler(CONFIG)
+    feed(assembler, 0, START + PERIOD - 1)
+    feed(assembler, START + PERIOD - 1, 1, streams=('setpoint', 'y'))
+    capacity = assembler.capacity
+    assert capacity == 2 * PERIOD + CONFIG.lateness_samples
+    reported = []
+    for seq in range(START + PERIOD, START + capacity + 5):
+        reported += [(seq, r) for r in _first_period(_one(assembler, stream, seq))]
+    (seq, result), = reported
+    assert seq == START + capacity
+    assert result.reason == 'samples missing: 1 x'
+
+
+def test_a_window_with_a_lost_sample_is_evaluated_once_every_stream_is_lateness_past_it():
+    assembler = WindowAssembler(CONFIG)
+    last = START + PERIOD - 1
+    feed(assembler, 0, last)
+    feed(assembler, last, 1, streams=('setpoint', 'y'))
+    reported = []
+    for seq in range(last + 1, last + CONFIG.lateness_samples + 5):
+        for stream in STREAMS:
+            reported += [(seq, stream, r) for r in _first_period(_one(assembler, stream, seq))]
+    (seq, stream, result), = reported
+    assert (seq, stream) == (last + CONFIG.lateness_samples + 1, 'y')
+    assert result.reason == 'samples missing: 1 x'
+
+
+def test_a_window_waits_for_its_last_sample_that_arrives_after_a_later_one():
+    assembler = WindowAssembler(CONFIG)
+    last = START + PERIOD - 1
+    feed(assembler, 0, last)
+    results = feed(assembler, last, 1, streams=('setpoint', 'y'))
+    results += _one(assembler, 'x', last + 1)
+    results += feed(assembler, last + 1, 1, streams=('setpoint', 'y'))
+    assert _first_period(results) == []
+    result, = _first_period(_one(assembler, 'x', last))
+    assert result.valid and result.reason == ''
+
+
+@pytest.mark.parametrize('stream', ['setpoint', 'x'])
+@pytest.mark.parametrize('newest, restarts', [(24, False), (25, True)])
+def test_a_block_at_sample_0_restarts_the_run_only_beyond_the_lateness(
+        stream, newest, restarts):
+    """A block of 10 at sample 0 is a reordering while the stream is at most 9 + 15 ahead."""
+    assembler = WindowAssembler(CONFIG)
+    feed(assembler, 0, newest + 1)
+    window_id = assembler.request_window(OTHER, OTHER, settle_samples=0)
+    results = _one(assembler, stream, 0, count=10)
+    if restarts:
+        assert {r.window_id for r in results} == {0, window_id}
+        assert {r.reason for r in results} == {RESTARTED}
+    else:
+        assert results == [] and assembler.pending_requests == 1
+
+
+def test_a_request_after_a_one_sample_restart_searches_from_the_next_sample():
+    assembler = WindowAssembler(CONFIG)
+    feed(assembler, 0, 30)
+    restarted = _one(assembler, 'setpoint', 0)
+    assert {r.reason for r in restarted} == {RESTARTED}
+    window_id = assembler.request_window(NEW, NEW, settle_samples=0)
+    results = feed(assembler, 0, 1, gains=NEW, streams=('x', 'y'))
+    results += feed(assembler, 1, 100, gains=NEW)
+    result, = [r for r in results if r.window_id == window_id]
+    assert result.first_seq == 1
+    assert result.reason.startswith('the window starts in the lead-in (first_seq 1 < ')
+
+
+def test_the_gain_search_of_a_request_before_any_sample_counts_from_sample_0():
+    config = dataclasses.replace(CONFIG, max_gain_search_samples=30)
+    assembler = WindowAssembler(config)
+    window_id = assembler.request_window(NEW, NEW, settle_samples=0)
+    reported = []
+    for seq in range(40):
+        reported += [(seq, r) for r in feed(assembler, seq, 1) if r.window_id == window_id]
+    (seq, result), = reported
+    assert seq == 30 and 'did not appear on both axes within 30 samples' in result.reason
+
+
+def test_without_lateness_a_request_before_any_sample_finds_gains_from_sample_0():
+    assembler = WindowAssembler(dataclasses.replace(CONFIG, lateness_samples=0))
+    window_id = assembler.request_window(NEW, NEW, settle_samples=0)
+    results = _one(assembler, 'setpoint', 0, count=10)
+    results += feed(assembler, 0, 10, gains=NEW, streams=('x', 'y'))
+    results += feed(assembler, 10, 100, gains=NEW)
+    result, = [r for r in results if r.window_id == window_id]
+    assert result.first_seq == 0
+
+
+def test_a_search_held_at_an_undecided_sample_places_the_window_at_the_first_match():
+    """X lacks sample 25 (old gains); once it is lost the search from 25 finds 30."""
+    assembler = WindowAssembler(CONFIG)
+    window_id = assembler.request_window(NEW, NEW, settle_samples=0)
+    feed(assembler, 0, 20)
+    feed(assembler, 20, 10, streams=('setpoint', 'y'))
+    _one(assembler, 'x', 20, count=5)
+    _one(assembler, 'x', 26, count=4)
+    results = feed(assembler, 30, 100, gains=NEW)
+    result, = [r for r in results if r.window_id == window_id]
+    assert result.valid and result.first_seq == 30
+
+
+def test_a_match_before_an_undecided_sample_is_placed_at_once():
+    """X lacks sample 35, after the gains appear at 30: the window is placed regardless."""
+    config = dataclasses.replace(CONFIG, lateness_samples=100, max_gain_search_samples=60)
+    assembler = WindowAssembler(config)
+    feed(assembler, 0, 30)
+    window_id = assembler.request_window(NEW, NEW, settle_samples=0)
+    feed(assembler, 30, 10, gains=NEW, streams=('setpoint', 'y'))
+    _one(assembler, 'x', 36, gains=NEW, count=4)
+    _one(assembler, 'x', 30, gains=NEW, count=5)
+    results = feed(assembler, 40, 200, gains=NEW)
+    result, = [r for r in results if r.window_id == window_id]
+    assert result.first_seq == 30 and result.reason == 'samples missing: 1 x'
+
+
+def test_the_search_never_goes_back_before_the_request():
+    assembler = WindowAssembler(CONFIG)
+    feed(assembler, 0, 30, gains=NEW)
+    window_id = assembler.request_window(NEW, NEW, settle_samples=0)
+    feed(assembler, 30, 30)
+    results = feed(assembler, 60, 100, gains=NEW)
+    result, = [r for r in results if r.window_id == window_id]
+    assert result.valid and result.first_seq == 60
+
+
+def test_a_block_longer_than_the_ring_keeps_its_newest_samples():
+    assembler = WindowAssembler(CONFIG)
+    feed(assembler, 0, 20)
+    capacity = 2 * PERIOD + CONFIG.lateness_samples
+    results = feed(assembler, 20, 3 * capacity, block=3 * capacity)
+    results += feed(assembler, 20 + 3 * capacity, 100)
+    valid = sorted(r.period_index for r in results if r.valid)
+    assert valid[0] > 0 and valid == list(range(valid[0], valid[0] + len(valid)))
+    assert len(valid) >= 3
+
+
+def test_samples_already_held_are_not_replaced_by_late_or_repeated_blocks():
+    """A repeated block (other positions) and an older one for the same slots change nothing."""
+    reference = [r for r in feed(WindowAssembler(CONFIG), 0, 300) if r.period_index == 4]
+    assembler = WindowAssembler(CONFIG)
+    feed(assembler, 0, 200)
+    capacity = assembler.capacity
+    for first in (190, 190 - capacity):
+        assembler.add_feedback('x', first, np.full(10, 50.0), OLD, 1, False)
+    result, = [r for r in feed(assembler, 200, 100) if r.period_index == 4]
+    assert result.valid
+    assert result.metrics == reference[0].metrics
+
+
+def test_a_sample_absent_before_the_gains_is_lost_exactly_lateness_samples_later():
+    """
+    X lacks sample 30 (just before the gains appear at 31): it is undecided until both axes
+    reach 30 + lateness, and the window, complete by then, is placed and reported at once.
+    """
+    lateness = 50
+    assembler = WindowAssembler(dataclasses.replace(CONFIG, lateness_samples=lateness))
+    feed(assembler, 0, 30)
+    window_id = assembler.request_window(NEW, NEW, settle_samples=0)
+    reported = []
+    for seq in range(30, 150):
+        gains = OLD if seq == 30 else NEW
+        for stream in STREAMS:
+            if (stream, seq) != ('x', 30):
+                reported += [(seq, stream, r) for r in _one(assembler, stream, seq, gains)
+                             if r.window_id == window_id]
+    (seq, stream, result), = reported
+    assert (seq, stream) == (30 + lateness, 'y')
+    assert result.valid and result.first_seq == 31
+
+
+@pytest.mark.parametrize('oldest_held, first_period', [(140, 3), (139, 2)])
+def test_periods_that_left_the_ring_when_a_stream_jumps_ahead_are_not_reported(
+        oldest_held, first_period):
+    """
+    The setpoint jumps ahead to ``oldest_held + capacity - 1``: periods from the one holding
+    ``oldest_held`` on are reported, the earlier ones (but period 0, already open) never.
+    """
+    assembler = WindowAssembler(CONFIG)
+    feed(assembler, 0, 30)
+    newest = oldest_held + assembler.capacity - 1
+    results = _one(assembler, 'setpoint', 200, count=newest - 199)
+    results += feed(assembler, 30, newest - 29, streams=('x', 'y'))
+    results += feed(assembler, newest + 1, 200)
+    periods = sorted({r.period_index for r in results if r.window_id == 0})
+    assert periods[:2] == [0, first_period]
+    assert periods == [0, *range(first_period, periods[-1] + 1)]
