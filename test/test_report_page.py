@@ -119,12 +119,14 @@ def test_page_from_history_when_there_is_no_evaluations_file(tmp_path: Path) -> 
 
 
 def test_demo_page_has_every_part(tmp_path: Path) -> None:
+    committed = (DEMO / 'report.html').read_bytes()
     page_path = report_page.write_report_page(DEMO, tmp_path)
-    assert page_path == tmp_path / 'report.html' and not (DEMO / 'report.html').exists()
+    assert page_path == tmp_path / 'report.html'
+    assert (DEMO / 'report.html').read_bytes() == committed  # written to out_dir only
     page = page_path.read_text(encoding='utf-8')
     assert len(IMG_SRC.findall(page)) == 5
-    assert 'All 300 evaluated candidates were feasible (from result.json history)' in page
-    assert '<td>0.6157</td><td>0.3347</td>' in page  # fitness before / after [µm]
+    assert 'All 301 evaluated candidates were feasible (from evaluations.jsonl)' in page
+    assert '<td>0.6157</td><td>0.3348</td>' in page  # fitness before / after [µm]
     assert '<td>3.98</td><td>2.14</td>' in page  # max contour error at the feedback [µm]
     assert 'No candidate beat the initial gains' not in page
 

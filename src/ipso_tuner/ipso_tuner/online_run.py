@@ -35,7 +35,7 @@ from xy_tune_common.params_file import join_name
 from servo_axis_sim.table_config import default_config_path
 
 SERVER_WAIT_S = 60.0
-DISCOVERY_MIN_S, DISCOVERY_SETTLE_S, DISCOVERY_MAX_S = 1.0, 1.0, 10.0
+DISCOVERY_MIN_S, DISCOVERY_SETTLE_S, DISCOVERY_MAX_S = 2.0, 1.0, 10.0
 """Listening for a graph already running in the table's namespace: at least, unchanged for,
 at most [s]."""
 WARN_LEVEL = ord(DiagnosticStatus.WARN)
