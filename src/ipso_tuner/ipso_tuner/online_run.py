@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -284,6 +285,12 @@ def run(args: argparse.Namespace) -> int:
         resume_header(args.resume)
     else:
         outputs.check_new_run_dir(out)
+    if sys.stderr.isatty() and not args.processes:
+        # The nodes' log lines (rcutils prints them itself) start by erasing the progress
+        # bar's line: each goes above the bar, which the next update draws again. Set before
+        # rclpy's logging starts (the probe's init below).
+        os.environ.setdefault('RCUTILS_CONSOLE_OUTPUT_FORMAT',
+                              '\r\033[K[{severity}] [{time}] [{name}]: {message}')
     running = _running_graph(args.namespace)
     if running:
         raise ValueError(f'a table\'s graph runs already in namespace {args.namespace} of this '
