@@ -11,12 +11,15 @@ A second signal stops at once. ``--resume RUN_DIR`` starts the graph with the tu
 from __future__ import annotations
 
 import argparse
+import contextlib
+import fcntl
 import json
 import os
 import sys
+import tempfile
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -90,6 +93,38 @@ class TuneClientNode(Node):
         if self.progress is None:
             self.progress = outputs.ProgressBar(feedback.evaluations_total)
         self.progress.update(feedback.evaluations_done, feedback.best_fitness)
+
+
+def _graph_lock_path(namespace: str) -> Path:
+    """Return the lock file of a table's graph in ``namespace`` of this host's ROS domain."""
+    domain = os.environ.get('ROS_DOMAIN_ID', '0') or '0'
+    claim = f'xy_tune-domain{domain}{namespace.replace("/", "_")}.lock'
+    return Path(tempfile.gettempdir()) / claim
+
+
+@contextlib.contextmanager
+def _namespace_claimed(namespace: str) -> Iterator[None]:
+    """
+    Hold this host's claim on ``namespace`` of this ROS domain for a run.
+
+    An exclusive ``flock`` that the kernel drops when the process ends, however it ends, so
+    a crash leaves no stale claim. It catches a second run on this host at once; the DDS
+    probe (:func:`_running_graph`) still covers a graph started on another host, which
+    discovery on a loaded machine can miss for seconds (found on a fresh-clone CI run).
+    """
+    lock_path = _graph_lock_path(namespace)
+    with open(lock_path, 'a', encoding='utf-8') as lock_file:
+        try:
+            fcntl.flock(lock_file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            nodes = ', '.join(launch.key for launch in graph_nodes(namespace))
+            raise ValueError(f'a table\'s graph runs already in namespace {namespace} of this '
+                             f'ROS domain on this host (its nodes {nodes}; lock {lock_path}); '
+                             f'start this one with another --namespace or ROS_DOMAIN_ID') from None
+        try:
+            yield
+        finally:
+            fcntl.flock(lock_file, fcntl.LOCK_UN)
 
 
 def _running_graph(namespace: str) -> list[str]:
@@ -291,6 +326,12 @@ def run(args: argparse.Namespace) -> int:
         # rclpy's logging starts (the probe's init below).
         os.environ.setdefault('RCUTILS_CONSOLE_OUTPUT_FORMAT',
                               '\r\033[K[{severity}] [{time}] [{name}]: {message}')
+    with _namespace_claimed(args.namespace):
+        return _run_claimed(args, out, params_file)
+
+
+def _run_claimed(args: argparse.Namespace, out: Path, params_file: Path) -> int:
+    """Run ``xy_tune online`` once this host's claim on the namespace is held."""
     running = _running_graph(args.namespace)
     if running:
         raise ValueError(f'a table\'s graph runs already in namespace {args.namespace} of this '
