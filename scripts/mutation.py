@@ -909,6 +909,16 @@ def _identity(mutant: dict[str, Any]) -> tuple[str, ...]:
             mutant.get('after', ''))
 
 
+def _publish_report(results: dict, baseline: dict | None, doc: str | None) -> int:
+    """Print the report of ``results`` and write it to ``doc`` if given; return exit code 0."""
+    text = report(results, baseline)
+    print(text)
+    if doc:
+        Path(doc).write_text(text)
+        print(f'wrote {doc}')
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the mutation tests; return the exit code."""
     parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
@@ -943,12 +953,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             if baseline is None or core['run_date'] <= baseline['date']:
                 # Not run against this baseline: its newly killed are another run's.
                 core.pop('newly_killed', None)
-        text = report(results, baseline)
-        print(text)
-        if args.doc:
-            Path(args.doc).write_text(text)
-            print(f'wrote {args.doc}')
-        return 0
+        return _publish_report(results, baseline, args.doc)
     import mutmut
 
     REV[0] = args.rev
@@ -1052,12 +1057,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         results['cores'] = dict(sorted(results['cores'].items(),
                                        key=lambda item: order.index(item[0])))
     (args.workdir / 'results.json').write_text(json.dumps(results, indent=1))
-    text = report(results, baseline)
-    print(text)
-    if args.doc:
-        Path(args.doc).write_text(text)
-        print(f'wrote {args.doc} and {args.workdir / "results.json"}')
-    return 0
+    print(f'wrote {args.workdir / "results.json"}')
+    return _publish_report(results, baseline, args.doc)
 
 
 if __name__ == '__main__':

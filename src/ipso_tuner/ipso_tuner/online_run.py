@@ -121,10 +121,7 @@ def _namespace_claimed(namespace: str) -> Iterator[None]:
             raise ValueError(f'a table\'s graph runs already in namespace {namespace} of this '
                              f'ROS domain on this host (its nodes {nodes}; lock {lock_path}); '
                              f'start this one with another --namespace or ROS_DOMAIN_ID') from None
-        try:
-            yield
-        finally:
-            fcntl.flock(lock_file, fcntl.LOCK_UN)
+        yield  # closing the file at the end of the run drops the lock
 
 
 def _running_graph(namespace: str) -> list[str]:
