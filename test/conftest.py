@@ -5,6 +5,7 @@ derived from the process id) and loopback-only discovery, before any test create
 context, so concurrent test runs cannot hear each other and no DDS packet leaves the machine.
 """
 
+import hashlib
 import os
 
 import pytest
@@ -14,6 +15,11 @@ def _domain_id() -> int:
     if 'XY_TEST_ROS_DOMAIN_ID' in os.environ:
         return int(os.environ['XY_TEST_ROS_DOMAIN_ID'])
     # Domains 1..99 keep the DDS ports in the range Linux does not hand out as ephemeral.
+    worker = os.environ.get('PYTEST_XDIST_WORKER')
+    if worker:
+        # pytest-xdist workers (gw0, gw1, ...) of one run: consecutive domains, never shared.
+        run = int(hashlib.sha256(os.environ['PYTEST_XDIST_TESTRUNUID'].encode()).hexdigest(), 16)
+        return 1 + (run + int(worker.removeprefix('gw'))) % 99
     return 1 + os.getpid() % 99
 
 

@@ -6,8 +6,10 @@ import pytest
 rclpy = pytest.importorskip('rclpy')
 interfaces = pytest.importorskip('interfaces_msgs.msg')
 
-from interfaces_msgs.srv import RequestWindow  # noqa: E402
+from interfaces_msgs.action import EvaluateWindow  # noqa: E402
+from action_msgs.msg import GoalStatus  # noqa: E402
 from rcl_interfaces.msg import ParameterType  # noqa: E402
+from rclpy.action import ActionClient  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
@@ -78,14 +80,15 @@ class Graph:
         self.results = []
         self.driver.create_subscription(interfaces.ContourResult, '/contour_result',
                                         self.results.append, DATA_QOS)
-        self.client = self.driver.create_client(RequestWindow,
-                                                '/contour_evaluator/request_window')
+        self.client = ActionClient(self.driver, EvaluateWindow,
+                                   '/contour_evaluator/evaluate_window')
+        self.feedback = []
         self.executor.add_node(self.evaluator)
         self.executor.add_node(self.driver)
         self.spin_until(lambda: all(p.get_subscription_count() > 0
                                     for p in self.publishers.values())
                         and self.evaluator.count_subscribers('/contour_result') > 0
-                        and self.client.service_is_ready())
+                        and self.client.server_is_ready())
 
     def spin_until(self, condition):
         """Spin until ``condition()`` holds; fail after MAX_SPINS spins."""
@@ -105,18 +108,27 @@ class Graph:
                     self.publishers[axis].publish(feedback_message(
                         axis, first, gains(first), (axis, first) in trip))
 
-    def request(self, gains_x, gains_y, settle_samples):
-        """Call the request_window service and return its response."""
-        future = self.client.call_async(RequestWindow.Request(
+    def request(self, gains_x, gains_y, settle_samples, timeout=0.0):
+        """Send an EvaluateWindow goal; return its accepted handle and its result future."""
+        future = self.client.send_goal_async(EvaluateWindow.Goal(
             gains_x=interfaces.AxisGains(kpp=gains_x[0], kvp=gains_x[1], kvi=gains_x[2]),
             gains_y=interfaces.AxisGains(kpp=gains_y[0], kvp=gains_y[1], kvi=gains_y[2]),
-            settle_samples=settle_samples))
+            settle_samples=settle_samples, timeout=timeout),
+            feedback_callback=self.feedback.append)
         self.spin_until(future.done)
-        return future.result()
+        handle = future.result()
+        assert handle.accepted
+        return handle, handle.get_result_async()
+
+    def result(self, result_future):
+        """Spin until the goal has ended; return its GetResult response."""
+        self.spin_until(result_future.done)
+        return result_future.result()
 
     def destroy(self):
         """Destroy the nodes and the executor."""
         self.executor.shutdown()
+        self.client.destroy()
         self.evaluator.destroy_node()
         self.driver.destroy_node()
 
@@ -157,24 +169,86 @@ def test_one_result_per_period_invalid_when_a_sample_is_missing_or_an_axis_trips
 def test_requested_window_starts_after_the_new_gains_plus_settle(graph):
     graph.publish_run(0, 60)
     graph.spin_until(lambda: len(graph.results) >= 1)  # period 0: samples 0..59 are in
-    response = graph.request(NEW_GAINS, NEW_GAINS, settle_samples=5)
-    assert response.accepted and response.window_id == 1 and response.message == ''
+    _, result_future = graph.request(NEW_GAINS, NEW_GAINS, settle_samples=5)
     switch = 80
-    graph.publish_run(60, 180, gains=lambda first: NEW_GAINS if first >= switch else GAINS)
-    graph.spin_until(lambda: any(r.window_id == response.window_id for r in graph.results))
-    result, = [r for r in graph.results if r.window_id == response.window_id]
-    assert result.valid, result.reason
-    assert (result.first_seq, result.last_seq) == (switch + 5, switch + 5 + 39)
-    assert (result.gains_y.kpp, result.gains_y.kvp, result.gains_y.kvi) == NEW_GAINS
-    np.testing.assert_allclose(result.fitness, OFFSET)
+    new_from_switch = lambda first: NEW_GAINS if first >= switch else GAINS  # noqa: E731
+    graph.publish_run(60, 100, gains=new_from_switch)
+    # Feedback (every WINDOW_GOAL_POLL_PERIOD) tells where the window starts and how many of
+    # its samples are in.
+    graph.spin_until(lambda: any(f.feedback.placed for f in graph.feedback))
+    placed = [f.feedback for f in graph.feedback if f.feedback.placed]
+    assert {f.first_seq for f in placed} == {switch + 5}
+    assert [f.samples_per_period for f in placed] == [SAMPLES_PER_PERIOD] * len(placed)
+    assert [f.samples_received for f in placed] == [100 - (switch + 5)] * len(placed)
+    graph.publish_run(100, 180, gains=new_from_switch)
+    response = graph.result(result_future)
+    assert response.status == GoalStatus.STATUS_SUCCEEDED
+    result = response.result
+    assert result.status == EvaluateWindow.Result.STATUS_OK and result.reason == ''
+    window = result.window
+    assert window.valid and window.window_id == 1
+    assert (window.first_seq, window.last_seq) == (switch + 5, switch + 5 + 39)
+    assert (window.gains_y.kpp, window.gains_y.kvp, window.gains_y.kvi) == NEW_GAINS
+    np.testing.assert_allclose(window.fitness, OFFSET)
+    # The same window is published for monitoring and recording.
+    assert [r.first_seq for r in graph.results if r.window_id == 1] == [switch + 5]
+
+
+@pytest.mark.parametrize('fault, status, reason', [
+    ({'trip': {('y', 100)}}, EvaluateWindow.Result.STATUS_TRIPPED,
+     'y axis tripped: following error too large'),
+    ({'skip': {('x', 100)}}, EvaluateWindow.Result.STATUS_SAMPLES_MISSING,
+     f'samples missing: {BLOCK} x'),
+    ({'gains': lambda first: NEW_GAINS if 80 <= first < 110 else GAINS},
+     EvaluateWindow.Result.STATUS_GAINS_MISMATCH, 'the x gains changed inside the window'),
+])
+def test_a_faulty_window_ends_its_goal_with_the_status_of_the_fault(graph, fault, status, reason):
+    graph.publish_run(0, 60)
+    graph.spin_until(lambda: len(graph.results) >= 1)
+    _, result_future = graph.request(NEW_GAINS, NEW_GAINS, settle_samples=0)
+    gains = fault.get('gains', lambda first: NEW_GAINS if first >= 80 else GAINS)
+    graph.publish_run(60, 200, gains=gains, skip=fault.get('skip', ()),
+                      trip=fault.get('trip', ()))
+    result = graph.result(result_future).result
+    assert result.status == status
+    assert reason in result.reason.split('; ')
+    assert not result.window.valid and np.isnan(result.window.fitness)
+
+
+def test_a_window_not_complete_in_time_ends_with_timeout_and_is_dropped(graph):
+    graph.publish_run(0, 60)
+    _, result_future = graph.request(NEW_GAINS, NEW_GAINS, settle_samples=0, timeout=0.2)
+    response = graph.result(result_future)  # the gains never come: only the timeout ends it
+    assert response.status == GoalStatus.STATUS_ABORTED
+    assert response.result.status == EvaluateWindow.Result.STATUS_TIMEOUT
+    assert 'not complete after 0.2 s' in response.result.reason
+    assert np.isnan(response.result.window.fitness)
+    assert graph.evaluator.assembler.pending_requests == 0
+
+
+def test_a_canceled_goal_drops_its_window(graph):
+    graph.publish_run(0, 60)
+    handle, result_future = graph.request(NEW_GAINS, NEW_GAINS, settle_samples=0)
+    graph.spin_until(lambda: graph.evaluator.assembler.pending_requests == 1)
+    cancel = handle.cancel_goal_async()
+    graph.spin_until(cancel.done)
+    assert graph.result(result_future).status == GoalStatus.STATUS_CANCELED
+    assert graph.evaluator.assembler.pending_requests == 0
+    graph.publish_run(60, 200, gains=lambda first: NEW_GAINS)
+    graph.spin_until(lambda: len(graph.results) >= 4)
+    assert all(r.window_id == 0 for r in graph.results)
 
 
 def test_requests_beyond_the_limit_are_refused_with_a_reason(ros_context):
     graph = Graph(ros_context, [Parameter('max_pending_requests', value=1)])
     try:
-        assert graph.request(GAINS, GAINS, 0).accepted
-        refused = graph.request(GAINS, GAINS, 0)
-        assert not refused.accepted and 'max_pending_requests' in refused.message
+        graph.request(GAINS, GAINS, 0)
+        graph.spin_until(lambda: graph.evaluator.assembler.pending_requests == 1)
+        _, refused = graph.request(GAINS, GAINS, 0)
+        response = graph.result(refused)
+        assert response.status == GoalStatus.STATUS_ABORTED
+        assert response.result.status == EvaluateWindow.Result.STATUS_REFUSED
+        assert 'max_pending_requests' in response.result.reason
         described = graph.evaluator.describe_parameter('lateness_samples')
         assert described.type == ParameterType.PARAMETER_INTEGER and described.read_only
         assert described.integer_range[0].to_value == 1_000_000

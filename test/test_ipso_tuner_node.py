@@ -8,18 +8,17 @@ import pytest
 rclpy = pytest.importorskip('rclpy')
 pytest.importorskip('interfaces_msgs.msg')
 
-from interfaces_msgs.action import Tune  # noqa: E402
+from interfaces_msgs.action import EvaluateWindow, Tune  # noqa: E402
 from interfaces_msgs.msg import AxisGains, ContourResult, EvaluationRecord  # noqa: E402
-from interfaces_msgs.srv import RequestWindow  # noqa: E402
 from rcl_interfaces.msg import SetParametersResult  # noqa: E402
-from rclpy.action import ActionClient, GoalResponse  # noqa: E402
+from rclpy.action import ActionClient, ActionServer, CancelResponse, GoalResponse  # noqa: E402
 from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
+from rclpy.task import Future  # noqa: E402
 
 from contour_eval.contour_evaluator_node import ContourEvaluatorNode  # noqa: E402
-from ipso_tuner.graph_objective import result_answers  # noqa: E402
 from ipso_tuner.ipso_tuner_node import (  # noqa: E402
     GOAL_START_TIMEOUT_S, IpsoTunerNode, tune_goal_refusal)
 from xy_tune_common.names import GAIN_NAMES  # noqa: E402
@@ -62,45 +61,56 @@ def _gains_messages(gains):
 
 class StandInEvaluator(Node):
     """
-    The evaluator's interface without its work: a respawned evaluator that answers late.
+    The evaluator's interface without its work: ``EvaluateWindow`` goals and periodic results.
 
-    Every window request is accepted as window 1 (its ids started again). With ``answer``
-    true, a stale result of window 1 (other gains) is published before the request is answered,
-    and after it another stale one and then the result with the requested gains, whose metrics
-    are :func:`fresh_metrics` of them; with ``answer`` false no requested window ever gets a
-    result. A periodic result tells the tuner the table is on the circle.
+    With ``answer`` true every goal succeeds at once with window 1 (a respawned evaluator
+    counts its ids from 1 again), the requested gains and :func:`fresh_metrics` of them; before
+    it ends, stale window-1 results with other gains and STALE_FITNESS are published on
+    ``contour_result``, as an older evaluator's would be. With ``answer`` false no goal ends
+    until it is canceled. A periodic result tells the tuner the table is on the circle.
     """
 
     def __init__(self, context, answer):
         super().__init__('contour_evaluator', context=context)
         self.answer = answer
-        self.requests = []
-        self._queued = []
+        self.goals = []
+        self.canceled = []
         self._publisher = self.create_publisher(ContourResult, '/contour_result', DATA_QOS)
-        self.create_service(RequestWindow, '~/request_window', self._on_request)
-        self.create_timer(0.02, self._publish_queued)
+        self._server = ActionServer(self, EvaluateWindow, '~/evaluate_window', self._execute,
+                                    cancel_callback=lambda _: CancelResponse.ACCEPT)
+        self.create_timer(0.02, lambda: self._publisher.publish(
+            ContourResult(window_id=0, period_index=0)))
 
-    def _result(self, gains_x, gains_y, stale=False):
+    def destroy_node(self):
+        """Destroy the action server too."""
+        self._server.destroy()
+        super().destroy_node()
+
+    def _window(self, gains_x, gains_y, stale=False):
         metrics = dict.fromkeys(fresh_metrics(gains_x, gains_y), STALE_FITNESS) if stale \
             else fresh_metrics(gains_x, gains_y)
         return ContourResult(window_id=1, valid=True, gains_x=gains_x, gains_y=gains_y,
                              gains_constant=True, **metrics)
 
-    def _on_request(self, request, response):
-        self.requests.append(request)
+    async def _execute(self, handle):
+        goal = handle.request
+        self.goals.append(goal)
         if self.answer:
             other = _gains_message((1.0, 2.0, 3.0))
-            self._publisher.publish(self._result(other, other, stale=True))
-            self._queued += [self._result(other, request.gains_y, stale=True),
-                             self._result(request.gains_x, request.gains_y)]
-        response.accepted, response.window_id = True, 1
-        return response
-
-    def _publish_queued(self):
-        self._publisher.publish(ContourResult(window_id=0, period_index=0))
-        for message in self._queued:
-            self._publisher.publish(message)
-        self._queued.clear()
+            self._publisher.publish(self._window(other, other, stale=True))
+            self._publisher.publish(self._window(other, goal.gains_y, stale=True))
+            handle.succeed()
+            return EvaluateWindow.Result(status=EvaluateWindow.Result.STATUS_OK,
+                                         window=self._window(goal.gains_x, goal.gains_y))
+        while not handle.is_cancel_requested:
+            woken = Future()
+            timer = self.create_timer(0.02, lambda: woken.set_result(None))
+            await woken
+            self.destroy_timer(timer)
+        self.canceled.append(goal)
+        handle.canceled()
+        return EvaluateWindow.Result(status=EvaluateWindow.Result.STATUS_REFUSED,
+                                     reason='canceled')
 
 
 class Graph(SpinningClient):
@@ -354,22 +364,6 @@ def test_a_goal_sent_while_another_is_accepted_is_refused(graph, tmp_path):
     assert g.tuner._on_goal(Tune.Goal()) == GoalResponse.ACCEPT
 
 
-def test_a_result_must_carry_the_requested_gains_unless_it_is_measured_again():
-    requested = {'x': {'kpp': 460.0, 'kvp': 0.03, 'kvi': 0.6},
-                 'y': {'kpp': 460.0, 'kvp': 0.04, 'kvi': 0.56}}
-    other = AxisGains(kpp=100.0, kvp=0.02, kvi=0.0)
-    same_y = AxisGains(**requested['y'])
-    valid = ContourResult(window_id=1, valid=True, gains_x=other, gains_y=same_y)
-    tripped = ContourResult(window_id=1, valid=False, reason='x axis tripped: runaway',
-                            gains_x=other, gains_y=same_y)
-    mismatch = ContourResult(window_id=1, valid=False, gains_x=other, gains_y=same_y,
-                             reason='the gains in the window are not the requested ones')
-    assert not result_answers(valid, requested) and not result_answers(tripped, requested)
-    assert result_answers(mismatch, requested)
-    assert result_answers(ContourResult(window_id=1, valid=True, gains_x=AxisGains(
-        **requested['x']), gains_y=same_y), requested)
-
-
 @pytest.mark.graph
 def test_goals_beyond_the_parameter_ranges_are_refused_with_a_reason(graph):
     g = graph(parts=())
@@ -394,14 +388,14 @@ def _lines(tmp_path):
 
 @pytest.mark.graph
 def test_stale_results_of_a_respawned_evaluator_are_never_taken(graph, tmp_path):
-    # Every request is window 1 and stale window-1 results with other gains come before the
-    # answer and while the tuner waits: only the result with the requested gains may count.
+    # Every window is window 1 and stale window-1 results with other gains are published while
+    # the tuner waits: only the goal's own result may count.
     g = graph(parts=('answering stand-in evaluator', 'axes'))
     handle = g.send_goal(generations=1, particles=3, seed=2)
     result = g.call(handle.get_result_async()).result
     assert result.outcome == Tune.Result.OUTCOME_SUCCEEDED, result.message
     lines = _lines(tmp_path)
-    assert len(lines) == 4 == len(g.evaluator.requests)
+    assert len(lines) == 4 == len(g.evaluator.goals)
     assert [line['status'] for line in lines] == ['ok'] * 4
     assert [line['fitness_mm'] for line in lines] == [
         fresh_metrics(*_gains_messages(line['gains']))['fitness'] for line in lines]
@@ -500,8 +494,8 @@ def test_cancel_stops_a_tuning_in_the_middle_of_a_wait(graph, tmp_path, parts):
               reconnect_timeout=86400.0)
     handle = g.send_goal()
     if 'silent stand-in evaluator' in parts:
-        # The initial gains' window is registered: the tuner now waits for its result.
-        g.spin_until(lambda: g.tuner.graph_objective.pending_windows)
+        # The initial gains' window goal runs: the tuner now waits for its result.
+        g.spin_until(lambda: g.evaluator.goals)
     g.call(handle.cancel_goal_async())
     result = g.call(handle.get_result_async()).result
     assert result.outcome == Tune.Result.OUTCOME_CANCELED, result.message
@@ -509,6 +503,10 @@ def test_cancel_stops_a_tuning_in_the_middle_of_a_wait(graph, tmp_path, parts):
     assert g.axis_gains() == INITIAL
     document = json.loads((tmp_path / 'result.json').read_text())
     assert document['outcome'] == 'canceled' and document['evaluations'] == 0
+    if 'silent stand-in evaluator' in parts:
+        # The tuner's cancel reached the window goal it was waiting for.
+        g.spin_until(lambda: g.evaluator.canceled)
+        assert g.evaluator.canceled == g.evaluator.goals[:1]
 
 
 def _some_gains():
@@ -516,15 +514,15 @@ def _some_gains():
 
 
 @pytest.mark.graph
-def test_an_unanswered_window_request_is_not_left_pending(graph):
-    # No evaluator at all: every request times out.
+def test_an_unanswered_window_goal_gives_no_result_and_says_why(graph):
+    # No evaluator at all: every goal request times out (rclpy's action client drops a
+    # canceled goal request from its pending ones).
     g = graph(parts=())
     settings = TunerSettings(service_timeout=0.05)
     for _ in range(3):
-        measured, reason, window_id = g.run(g.tuner.graph_objective.measure(_some_gains(),
-                                                                            settings))
-        assert measured is None and window_id == 0 and 'no answer from' in reason
-    assert g.tuner.graph_objective.pending_windows == 0
+        measured, reason = g.run(g.tuner.graph_objective.measure(_some_gains(), settings))
+        assert measured is None
+        assert reason == 'no answer from /contour_evaluator/evaluate_window within 0.05 s'
 
 
 @pytest.mark.graph

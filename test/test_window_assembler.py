@@ -60,7 +60,7 @@ def test_in_order_run_gives_one_valid_result_per_period():
     results = deliver(WindowAssembler(CONFIG), blocks(4))
     assert [r.period_index for r in results] == [0, 1, 2, 3]
     for period, result in enumerate(results):
-        assert result.valid and result.reason == ''
+        assert result.valid and result.reason == '' and result.status == 'ok'
         assert result.first_seq == CIRCLE_START + period * SAMPLES_PER_PERIOD
         assert result.last_seq == result.first_seq + SAMPLES_PER_PERIOD - 1
         assert result.sample_count == SAMPLES_PER_PERIOD
@@ -101,6 +101,7 @@ def test_missing_block_invalidates_its_period_once_later_samples_arrived():
     assert [r.period_index for r in results] == [0, 1, 2, 3]
     assert not periods[1].valid
     assert periods[1].reason == f'samples missing: {BLOCK} x'
+    assert periods[1].status == 'samples_missing'
     assert periods[1].sample_count == SAMPLES_PER_PERIOD - BLOCK
     assert np.isnan(periods[1].metrics.fitness)
     assert all(periods[p].valid for p in (0, 2, 3))
@@ -125,6 +126,7 @@ def test_tripped_axis_invalidates_the_period():
     assert results[0].valid and results[1].valid
     assert not results[2].valid
     assert results[2].reason == 'y axis tripped: following error too large'
+    assert results[2].status == 'tripped'
 
 
 def test_gain_change_inside_the_period_invalidates_it():
@@ -135,6 +137,7 @@ def test_gain_change_inside_the_period_invalidates_it():
     assert results[0].valid
     assert not results[1].valid and not results[1].gains_constant
     assert results[1].reason == 'the x gains changed inside the window'
+    assert results[1].status == 'gains_mismatch'
     assert results[1].gains_x == GAINS
     assert results[2].valid and results[2].gains_x == NEW_GAINS and results[2].gains_y == GAINS
 
@@ -176,6 +179,7 @@ def test_requested_window_in_the_lead_in_is_invalid():
     assert result.first_seq == 3 and result.period_index == -1
     assert not result.valid
     assert result.reason == 'the window starts in the lead-in (first_seq 3 < circle_start_seq 20)'
+    assert result.status == 'samples_missing'
 
 
 def test_request_whose_gains_never_appear_is_reported_invalid():
@@ -184,8 +188,38 @@ def test_request_whose_gains_never_appear_is_reported_invalid():
     window_id = assembler.request_window(NEW_GAINS, NEW_GAINS, settle_samples=0)
     requested = [r for r in deliver(assembler, blocks(4)) if r.window_id == window_id]
     assert len(requested) == 1 and not requested[0].valid
-    assert 'did not appear' in requested[0].reason
+    assert 'did not appear' in requested[0].reason and requested[0].status == 'gains_mismatch'
     assert np.isnan(requested[0].metrics.fitness)
+
+
+def test_a_trip_is_the_status_of_a_window_that_also_lost_samples_and_changed_gains():
+    period_2 = CIRCLE_START + 2 * SAMPLES_PER_PERIOD
+    events = [e for e in blocks(4) if e != ('x', period_2)]
+    results = by_period(deliver(
+        WindowAssembler(CONFIG), events,
+        gains=lambda axis, first: NEW_GAINS if axis == 'y' and first >= period_2 + 20 else GAINS,
+        tripped=lambda axis, first: axis == 'y' and first == period_2 + 10))
+    assert results[2].reason.split('; ') == [
+        f'samples missing: {BLOCK} x', 'y axis tripped: following error too large',
+        'the y gains changed inside the window']
+    assert results[2].status == 'tripped'
+
+
+def test_progress_of_a_requested_window_and_its_cancel():
+    assembler = WindowAssembler(CONFIG)
+    events = blocks(4)
+    deliver(assembler, events[:3 * 6])
+    window_id = assembler.request_window(NEW_GAINS, NEW_GAINS, settle_samples=5)
+    assert assembler.request_progress(window_id) == (None, 0)
+    new_from_80 = lambda axis, first: NEW_GAINS if first >= 80 else GAINS  # noqa: E731
+    deliver(assembler, events[3 * 6:3 * 10], gains=new_from_80)  # samples up to 99
+    assert assembler.request_progress(window_id) == (85, 15)
+    with pytest.raises(KeyError):
+        assembler.request_progress(window_id + 1)
+    assert assembler.cancel_request(window_id) and not assembler.cancel_request(window_id)
+    assert assembler.pending_requests == 0
+    results = deliver(assembler, events[3 * 10:], gains=new_from_80)
+    assert [(r.window_id, r.period_index) for r in results] == [(0, 2), (0, 3)]
 
 
 def test_requests_beyond_the_limit_are_refused():

@@ -11,8 +11,8 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/AxisFeedback.msg"
   "msg/ContourResult.msg"
   "msg/EvaluationRecord.msg"
-  "srv/RequestWindow.srv"
   "action/Tune.action"
+  "action/EvaluateWindow.action"
   DEPENDENCIES std_msgs
 )
 

@@ -5,27 +5,35 @@ Node ``contour_evaluator`` (class :class:`ContourEvaluatorNode`). It feeds every
 ``PathSetpoint`` block and both axes' ``AxisFeedback`` blocks into a
 :class:`contour_eval.window_assembler.WindowAssembler`, which aligns the samples by index, and
 publishes a ``ContourResult`` for every window the assembler completes: one per circle period
-(``window_id`` 0, unless ``publish_periodic`` is false) and one per window requested through
-the ``~/request_window`` service. The circle geometry comes from the setpoint messages
+(``window_id`` 0, unless ``publish_periodic`` is false) and one per window requested by a goal
+of the ``~/evaluate_window`` action (``EvaluateWindow``), which ends with that window's
+evaluation and a status (ok, tripped, samples missing, gains mismatch, timeout, refused). The
+circle geometry comes from the setpoint messages
 themselves, so the node has no geometry parameter that could disagree with the trajectory.
 Its parameters (all read-only) are the fields of
 :class:`contour_eval.window_assembler.AssemblerConfig` and of :class:`EvaluatorSettings`. Its
 names are relative (``path_setpoint``, ``x/axis_feedback``, ``y/axis_feedback``,
-``contour_result``, ``~/request_window``): it runs in the table's namespace, and a remap moves
+``contour_result``, ``~/evaluate_window``): it runs in the table's namespace, and a remap moves
 any of them.
 See ``docs/contour_eval.md``.
 """
 
 from __future__ import annotations
 
+import math
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
 from builtin_interfaces.msg import Time
+from interfaces_msgs.action import EvaluateWindow
 from interfaces_msgs.msg import AxisFeedback, AxisGains, ContourResult, PathSetpoint
-from interfaces_msgs.srv import RequestWindow
+from rclpy.action import ActionServer, CancelResponse
+from rclpy.action.server import ServerGoalHandle
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.task import Future
 
 from contour_eval.window_assembler import (AssemblerConfig, CircleGeometry, GainTriple,
                                            RequestRefused, WindowAssembler, WindowResult)
@@ -55,6 +63,28 @@ def gain_triple(gains: AxisGains) -> GainTriple:
 def gains_message(gains: GainTriple) -> AxisGains:
     """Return ``(kpp, kvp, kvi)`` as an ``AxisGains`` message."""
     return AxisGains(kpp=gains[0], kvp=gains[1], kvi=gains[2])
+
+
+WINDOW_GOAL_POLL_PERIOD = 0.1
+"""How often the goals in progress are looked at for a cancel, their timeout and feedback [s]
+(wall-clock: simulated time may stand still)."""
+
+STATUS_CODES = {'ok': EvaluateWindow.Result.STATUS_OK,
+                'tripped': EvaluateWindow.Result.STATUS_TRIPPED,
+                'samples_missing': EvaluateWindow.Result.STATUS_SAMPLES_MISSING,
+                'gains_mismatch': EvaluateWindow.Result.STATUS_GAINS_MISMATCH}
+"""A window's status (``WindowResult.status``) as the action result's status code."""
+
+
+@dataclass
+class _WindowGoal:
+    """An ``EvaluateWindow`` goal in progress: its window, when it times out, its outcome."""
+
+    handle: ServerGoalHandle
+    window_id: int
+    deadline: float  # time.monotonic() [s]; inf: none
+    done: Future = field(default_factory=Future)
+    last_feedback: tuple[int | None, int] = (None, 0)
 
 
 def result_message(result: WindowResult) -> ContourResult:
@@ -101,8 +131,13 @@ class ContourEvaluatorNode(Node):
                 lambda message, axis=axis: self._on_feedback(axis, message), feedback_qos)
               for axis in AXIS_NODES)
         ]
-        self._service = self.create_service(RequestWindow, '~/request_window',
-                                            self._on_request_window)
+        self._goals: dict[int, _WindowGoal] = {}
+        self._action_server = ActionServer(
+            self, EvaluateWindow, '~/evaluate_window', execute_callback=self._evaluate_window,
+            cancel_callback=lambda _: CancelResponse.ACCEPT)
+        self._goal_timer = self.create_timer(
+            WINDOW_GOAL_POLL_PERIOD, self._on_goal_timer,
+            clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._windows = {'valid': 0, 'invalid': 0}
         self._invalid_requested = 0
         self._invalid_since_report = 0
@@ -168,17 +203,63 @@ class ContourEvaluatorNode(Node):
             return
         self._publish(results)
 
-    def _on_request_window(self, request: RequestWindow.Request,
-                           response: RequestWindow.Response) -> RequestWindow.Response:
+    def destroy_node(self) -> None:
+        """Destroy the action server too (``Node.destroy_node`` does not)."""
+        self._action_server.destroy()
+        super().destroy_node()
+
+    async def _evaluate_window(self, handle: ServerGoalHandle) -> EvaluateWindow.Result:
+        """Request the goal's window and end the goal with its evaluation (or why none)."""
+        goal = handle.request
+        if not (goal.timeout >= 0.0):
+            handle.abort()
+            return _unevaluated(EvaluateWindow.Result.STATUS_REFUSED,
+                                f'timeout must be >= 0 s, not {goal.timeout}')
         try:
-            response.window_id = self._assembler.request_window(
-                gain_triple(request.gains_x), gain_triple(request.gains_y),
-                request.settle_samples)
-            response.accepted = True
+            window_id = self._assembler.request_window(
+                gain_triple(goal.gains_x), gain_triple(goal.gains_y), goal.settle_samples)
         except RequestRefused as refusal:
-            response.accepted = False
-            response.message = str(refusal)
-        return response
+            handle.abort()
+            return _unevaluated(EvaluateWindow.Result.STATUS_REFUSED, str(refusal))
+        pending = _WindowGoal(handle, window_id, time.monotonic() + goal.timeout
+                              if goal.timeout > 0.0 else math.inf)
+        self._goals[window_id] = pending
+        try:
+            outcome = await pending.done
+        finally:
+            del self._goals[window_id]
+        if isinstance(outcome, WindowResult):
+            handle.succeed()
+            return EvaluateWindow.Result(status=STATUS_CODES[outcome.status],
+                                         reason=outcome.reason, window=result_message(outcome))
+        if outcome == 'canceled':
+            handle.canceled()
+            return _unevaluated(EvaluateWindow.Result.STATUS_REFUSED, 'canceled', window_id)
+        handle.abort()
+        return _unevaluated(EvaluateWindow.Result.STATUS_TIMEOUT,
+                            f'window {window_id} not complete after {goal.timeout} s',
+                            window_id)
+
+    def _on_goal_timer(self) -> None:
+        """End canceled and timed-out goals (their windows are dropped); send feedback."""
+        now = time.monotonic()
+        for pending in list(self._goals.values()):
+            if pending.done.done():
+                continue
+            if pending.handle.is_cancel_requested or now >= pending.deadline:
+                self._assembler.cancel_request(pending.window_id)
+                pending.done.set_result('canceled' if pending.handle.is_cancel_requested
+                                        else 'timeout')
+                continue
+            progress = self._assembler.request_progress(pending.window_id)
+            if progress != pending.last_feedback:
+                pending.last_feedback = progress
+                first_seq, received = progress
+                geometry = self._assembler.geometry
+                pending.handle.publish_feedback(EvaluateWindow.Feedback(
+                    placed=first_seq is not None, first_seq=first_seq or 0,
+                    samples_received=received,
+                    samples_per_period=geometry.samples_per_period if geometry else 0))
 
     def _publish(self, results: list[WindowResult]) -> None:
         for result in results:
@@ -194,6 +275,18 @@ class ContourEvaluatorNode(Node):
                     f'window {result.window_id} (period {result.period_index}, samples '
                     f'{result.first_seq}..{result.last_seq}) is invalid: {result.reason}')
             self._publisher.publish(result_message(result))
+            pending = self._goals.get(result.window_id) if result.window_id else None
+            if pending is not None and not pending.done.done():
+                pending.done.set_result(result)
+
+
+def _unevaluated(status: int, reason: str, window_id: int = 0) -> EvaluateWindow.Result:
+    """Return the result of a goal whose window was never evaluated (NaN metrics)."""
+    window = ContourResult(window_id=window_id, valid=False, reason=reason)
+    for name in ContourResult.get_fields_and_field_types():
+        if isinstance(getattr(window, name), float):
+            setattr(window, name, math.nan)
+    return EvaluateWindow.Result(status=status, reason=reason, window=window)
 
 
 def main(args: list[str] | None = None) -> None:

@@ -36,7 +36,8 @@ index, are dropped; a duplicate of a sample already held is ignored (the first c
 A window is invalid, with every reason listed in ``reason``, when any sample of any stream is
 missing, an axis reported ``tripped`` on any sample, the window starts in the lead-in, the
 gains (values or ``gain_revision``) of an axis changed inside it, or (requested windows) the
-gains in effect are not the requested ones. An invalid window carries NaN metrics.
+gains in effect are not the requested ones. An invalid window carries NaN metrics and a
+``status`` naming its worst fault (:data:`WINDOW_STATUSES`).
 
 Memory
 ------
@@ -82,6 +83,10 @@ STREAMS = ('setpoint',) + AXES
 PERIODIC_WINDOW_ID = 0
 GEOMETRY_CHANGED = 'the circle geometry changed (a new trajectory run)'
 RESTARTED = 'the trajectory restarted from sample 0 (a new run)'
+WINDOW_STATUSES = ('ok', 'tripped', 'samples_missing', 'gains_mismatch')
+"""A window's status, by priority when it has several faults: a trip is the gains' fault (an
+evaluation of them is infeasible); missing samples (lost, or not on the circle of this run) and
+gains that did not hold are the data's, and a window with them can be measured again."""
 
 
 class RequestRefused(Exception):
@@ -175,6 +180,8 @@ class WindowResult:
         Samples present in all three streams (``samples_per_period`` when valid).
     valid : bool
         False: ``metrics`` are NaN and must not be used.
+    status : str
+        One of :data:`WINDOW_STATUSES`: ``'ok'`` exactly when valid, else the worst fault.
     reason : str
         Why the window is invalid (reasons joined by ``'; '``); empty when valid.
     gains_x, gains_y : GainTriple
@@ -197,6 +204,7 @@ class WindowResult:
     last_seq: int
     sample_count: int
     valid: bool
+    status: str
     reason: str
     gains_x: GainTriple
     gains_y: GainTriple
@@ -410,6 +418,51 @@ class WindowAssembler:
             settle_samples, self._newest_seen + 1, self._newest_seen))
         return window_id
 
+    def cancel_request(self, window_id: int) -> bool:
+        """
+        Drop a requested window that is not reported yet.
+
+        Returns
+        -------
+        bool
+            True when the window was pending (it is never reported now), False otherwise.
+
+        """
+        kept = [w for w in self._pending
+                if w.window_id == PERIODIC_WINDOW_ID or w.window_id != window_id]
+        dropped = len(kept) < len(self._pending)
+        self._pending = kept
+        return dropped
+
+    def request_progress(self, window_id: int) -> tuple[int | None, int]:
+        """
+        Return how far a pending requested window is.
+
+        Returns
+        -------
+        (int or None, int)
+            The window's first sample index (None while the gains are searched for) and the
+            samples of the window held in all three streams so far.
+
+        Raises
+        ------
+        KeyError
+            When no requested window of that id is pending.
+
+        """
+        window = next((w for w in self._pending
+                       if w.window_id == window_id != PERIODIC_WINDOW_ID), None)
+        if window is None:
+            raise KeyError(window_id)
+        if window.first_seq is None or self._geometry is None:
+            return None, 0
+        seqs = np.arange(window.first_seq, window.first_seq + self._geometry.samples_per_period,
+                         dtype=np.int64)
+        held = np.ones(seqs.size, dtype=bool)
+        for ring in self._rings.values():
+            held &= ring.present(seqs)
+        return window.first_seq, int(np.sum(held))
+
     def _note_seen(self, first_seq: int, count: int) -> None:
         if first_seq < 0:
             raise ValueError(f'first_seq must be >= 0, not {first_seq}')
@@ -425,7 +478,7 @@ class WindowAssembler:
         """Start a (new) run: report what was pending as invalid for ``reason``, new rings."""
         results = []
         if self._geometry is not None:
-            results = [self._abandoned(w, reason) for w in self._pending]
+            results = [self._abandoned(w, 'samples_missing', reason) for w in self._pending]
             self._pending = []
             self._newest_seen = -1  # a new run may count its samples from 0 again
         self._geometry = geometry
@@ -482,7 +535,7 @@ class WindowAssembler:
     def _try_finish(self, window: _Window, oldest_held: int) -> WindowResult | None:
         if window.first_seq is None and not self._place(window, oldest_held):
             if self._newest_seen - window.requested_after > self.config.max_gain_search_samples:
-                return self._abandoned(window, (
+                return self._abandoned(window, 'gains_mismatch', (
                     f'the requested gains did not appear on both axes within '
                     f'{self.config.max_gain_search_samples} samples after the request'))
             return None
@@ -527,34 +580,35 @@ class WindowAssembler:
         assert geometry is not None and window.first_seq is not None
         seqs = np.arange(window.first_seq, window.first_seq + geometry.samples_per_period,
                          dtype=np.int64)
-        reasons = []
+        reasons: list[tuple[str, str]] = []  # (status, text)
         if window.first_seq < geometry.circle_start_seq:
-            reasons.append(f'the window starts in the lead-in (first_seq {window.first_seq} < '
-                           f'circle_start_seq {geometry.circle_start_seq})')
+            reasons.append(('samples_missing', f'the window starts in the lead-in (first_seq '
+                            f'{window.first_seq} < circle_start_seq {geometry.circle_start_seq})'))
         present = {name: ring.present(seqs) for name, ring in self._rings.items()}
         missing = {name: int(np.sum(~p)) for name, p in present.items()}
         if any(missing.values()):
-            reasons.append('samples missing: ' + ', '.join(
-                f'{count} {name}' for name, count in missing.items() if count))
+            reasons.append(('samples_missing', 'samples missing: ' + ', '.join(
+                f'{count} {name}' for name, count in missing.items() if count)))
         first_gains = {}
         gains_constant = True
         for axis in AXES:
             ring, held = self._rings[axis], seqs[present[axis]]
             tripped = ring.take('tripped', held)
             if np.any(tripped):
-                reasons.append(f'{axis} axis tripped: '
-                               f'{ring.take("trip_reason", held)[np.argmax(tripped)] or "?"}')
+                reasons.append(('tripped', f'{axis} axis tripped: '
+                                f'{ring.take("trip_reason", held)[np.argmax(tripped)] or "?"}'))
             columns = np.stack([ring.take(name, held) for name in ('kpp', 'kvp', 'kvi')]
                                + [ring.take('revision', held).astype(float)])
             first_gains[axis] = tuple(float(v) for v in columns[:3, 0]) if held.size \
                 else NO_GAINS
             if held.size and np.any(columns != columns[:, :1]):
                 gains_constant = False
-                reasons.append(f'the {axis} gains changed inside the window')
+                reasons.append(('gains_mismatch', f'the {axis} gains changed inside the window'))
         if window.requested_gains is not None and gains_constant \
                 and (first_gains['x'], first_gains['y']) != window.requested_gains \
                 and all(present[axis].any() for axis in AXES):
-            reasons.append('the gains in the window are not the requested ones')
+            reasons.append(('gains_mismatch',
+                            'the gains in the window are not the requested ones'))
         valid = not reasons
         if valid:
             setpoint, ring_x, ring_y = (self._rings[name] for name in STREAMS)
@@ -572,11 +626,13 @@ class WindowAssembler:
             window_id=window.window_id, period_index=geometry.period_index(window.first_seq),
             first_seq=window.first_seq, last_seq=last_seq,
             sample_count=int(np.sum(present['setpoint'] & present['x'] & present['y'])),
-            valid=valid, reason='; '.join(reasons), gains_x=first_gains['x'],
+            valid=valid, status=min((status for status, _ in reasons),
+                                    key=WINDOW_STATUSES.index, default='ok'),
+            reason='; '.join(text for _, text in reasons), gains_x=first_gains['x'],
             gains_y=first_gains['y'], gains_constant=gains_constant, metrics=metrics,
             table_metrics=table_metrics, last_sample_time=last_seq * geometry.sample_period)
 
-    def _abandoned(self, window: _Window, reason: str) -> WindowResult:
+    def _abandoned(self, window: _Window, status: str, reason: str) -> WindowResult:
         """Report a window that can no longer be evaluated."""
         first_seq = window.first_seq if window.first_seq is not None else window.search_from
         geometry = self._geometry
@@ -584,7 +640,8 @@ class WindowAssembler:
         last_seq = first_seq + geometry.samples_per_period - 1
         return WindowResult(
             window_id=window.window_id, period_index=geometry.period_index(first_seq),
-            first_seq=first_seq, last_seq=last_seq, sample_count=0, valid=False, reason=reason,
+            first_seq=first_seq, last_seq=last_seq, sample_count=0, valid=False, status=status,
+            reason=reason,
             gains_x=NO_GAINS, gains_y=NO_GAINS, gains_constant=False,
             metrics=ContourMetrics.invalid(), table_metrics=ContourMetrics.invalid(),
             last_sample_time=last_seq * geometry.sample_period)

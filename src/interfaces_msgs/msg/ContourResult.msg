@@ -1,7 +1,8 @@
 # The evaluation of one circle period (or one requested window of one period's length).
 std_msgs/Header header          # stamp: simulated time of the last sample
-uint64 window_id                # 0 for the periodic result of a circle period; else the id
-                                # returned by the request_window service
+uint64 window_id                # 0 for the periodic result of a circle period; else the
+                                # evaluator's count of EvaluateWindow goals (1, 2, ...; from 1
+                                # again after a restart: the goal id identifies a goal)
 int64 period_index              # circle period of the first sample
 uint64 first_seq                # index of the first sample in the window
 uint64 last_seq                 # index of the last sample in the window

@@ -2,10 +2,11 @@
 The graph side of a tuning: evaluating a candidate through the live node graph.
 
 :class:`GraphObjective` is the tuner node's objective, as the twin is the offline run's: it
-sets a candidate's gains on both axis nodes through their parameter services, requests an
-evaluation window from the contour evaluator and awaits its result, resets tripped axes, and
-waits for a vanished node (retrying what is not the candidate's fault). It owns the clients
-and the result subscription it needs on the node it is given; the node keeps the parameters,
+sets a candidate's gains on both axis nodes through their parameter services, sends an
+``EvaluateWindow`` goal to the contour evaluator and awaits its result (a status and the
+window's metrics), resets tripped axes, and waits for a vanished node (retrying what is not the
+candidate's fault). It owns the clients and the subscription to the periodic results (which
+say the table is on the circle) on the node it is given; the node keeps the parameters,
 the ``Tune`` action and the tuning session (``ipso_tuner_node``). Every wait is a coroutine
 on the node's executor, bounded in wall time and stopped by the goal's cancel.
 """
@@ -13,14 +14,15 @@ on the node's executor, bounded in wall time and stopped by the goal's cancel.
 from __future__ import annotations
 
 import math
-import threading
 import time
-from collections import deque
+import uuid
 from collections.abc import Callable
 from typing import Any
 
+from interfaces_msgs.action import EvaluateWindow
 from interfaces_msgs.msg import AxisGains, ContourResult
-from interfaces_msgs.srv import RequestWindow
+from rclpy.action import ActionClient
+from rclpy.action.client import ClientGoalHandle
 from rclpy.callback_groups import CallbackGroup
 from rclpy.clock import Clock
 from rclpy.node import Node
@@ -28,6 +30,7 @@ from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.task import Future
 from std_srvs.srv import Trigger
+from unique_identifier_msgs.msg import UUID
 
 from ipso_tuner.tuner_config import TunerSettings
 from xy_tune_common.gains import Gains
@@ -38,11 +41,10 @@ from xy_tune_common.qos import DATA_QOS
 GRAPH_POLL_PERIOD = 0.1
 """How often the waits look at the graph, the deadline and the goal's cancel [s]."""
 
-EARLY_RESULTS_KEPT = 64
-"""Results that arrive before their request's answer is handled, kept to be matched."""
-
-TRIP_MARKER = 'axis tripped'
-"""How the evaluator's reason says a window saw a tripped axis."""
+MEASURED_AGAIN = (EvaluateWindow.Result.STATUS_SAMPLES_MISSING,
+                  EvaluateWindow.Result.STATUS_GAINS_MISMATCH)
+"""Window statuses that are the data's fault, not the candidate's: the candidate is measured
+again (up to ``retries`` times)."""
 
 
 class TuningAborted(Exception):
@@ -56,41 +58,6 @@ class TuningCanceled(Exception):
 def axis_gains_message(gains: dict[str, float]) -> AxisGains:
     """Return one axis's ``{kpp, kvp, kvi}`` as an ``AxisGains`` message."""
     return AxisGains(**{name: float(gains[name]) for name in GAIN_NAMES})
-
-
-def result_answers(message: ContourResult, gains: Gains) -> bool:
-    """
-    Tell whether ``message`` can be the result of a window requested with ``gains``.
-
-    Parameters
-    ----------
-    message : ContourResult
-        A result carrying the request's ``window_id``.
-    gains : dict
-        The gains sent with the request: axis -> gain -> value.
-
-    Returns
-    -------
-    bool
-        True when each axis's gains in the result are exactly the requested ones (the
-        evaluator reports the gains the axis echoed, which are the doubles sent), or all NaN:
-        the evaluator saw no sample of that axis in the window, so there is nothing to compare;
-        or the window is invalid for another reason than a trip. Such a result is measured
-        again, so a stale one costs at most one measurement more; a valid or tripped result,
-        which decides the candidate's fate, must carry the candidate's gains.
-
-    """
-    if not message.valid and TRIP_MARKER not in message.reason:
-        # E.g. "the gains in the window are not the requested ones": the evaluator reports the
-        # gains it saw, and the window is measured again anyway.
-        return True
-    for axis, reported in (('x', message.gains_x), ('y', message.gains_y)):
-        values = [getattr(reported, name) for name in GAIN_NAMES]
-        if all(math.isnan(value) for value in values):
-            continue
-        if values != [float(gains[axis][name]) for name in GAIN_NAMES]:
-            return False
-    return True
 
 
 class GraphObjective:
@@ -134,23 +101,17 @@ class GraphObjective:
         self._reset_clients = {
             axis: node.create_client(Trigger, f'{name}/reset_trip', callback_group=group)
             for axis, name in self.axis_nodes.items()}
-        self._window_client = node.create_client(RequestWindow, settings.evaluator_service,
-                                                 callback_group=group)
-        node.create_subscription(ContourResult, 'contour_result', self._on_result, DATA_QOS,
-                                 callback_group=group)
-        # The result subscription and the measuring coroutine may run on different threads
-        # (reentrant group, multi-threaded executor): both change under this lock only.
-        self._results_lock = threading.Lock()
-        self._waiting: dict[int, tuple[Gains, Future]] = {}
-        self._early_results: deque[ContourResult] = deque(maxlen=EARLY_RESULTS_KEPT)
+        self.evaluator_action = join_name(node.get_namespace(), settings.evaluator_action)
+        self._window_client = ActionClient(node, EvaluateWindow, self.evaluator_action,
+                                           callback_group=group)
+        node.create_subscription(ContourResult, 'contour_result', self._on_periodic_result,
+                                 DATA_QOS, callback_group=group)
         self.circle_running = False
         self.axis_limits: dict[str, dict[str, tuple[float, float]]] = {}
 
-    @property
-    def pending_windows(self) -> int:
-        """Requested windows whose result is awaited now."""
-        with self._results_lock:
-            return len(self._waiting)
+    def destroy(self) -> None:
+        """Destroy the action client (``Node.destroy_node`` does not)."""
+        self._window_client.destroy()
 
     async def wait(self, future: Future, timeout_s: float,
                    stop: Callable[[], bool] | None = None) -> Any:
@@ -212,7 +173,7 @@ class GraphObjective:
         """Return whether both axes' services and the evaluator's window service answer."""
         return (self.axes_ready()
                 and all(c.service_is_ready() for c in self._reset_clients.values())
-                and self._window_client.service_is_ready())
+                and self._window_client.server_is_ready())
 
     async def read_axis_limits(self, timeout_s: float,
                                stop: Callable[[], bool] | None = None) -> None:
@@ -300,62 +261,50 @@ class GraphObjective:
 
     # Evaluator ---------------------------------------------------------------------------------
 
-    def _on_result(self, message: ContourResult) -> None:
+    def _on_periodic_result(self, message: ContourResult) -> None:
         if message.window_id == 0:
             self.circle_running = self.circle_running or message.period_index >= 0
-            return
-        with self._results_lock:
-            gains, future = self._waiting.get(message.window_id, (None, None))
-            if future is not None and result_answers(message, gains):
-                del self._waiting[message.window_id]
-            else:
-                # Early (its request's answer is not handled yet), or another request's: a
-                # stale result of an evaluator that counted its ids from 1 again.
-                future = None
-                self._early_results.append(message)
-        if future is not None:
-            future.set_result(message)
-
-    def _take_early_result(self, window_id: int, gains: Gains) -> ContourResult | None:
-        """Remove and return the kept result answering the request; call under the lock."""
-        for message in self._early_results:
-            if message.window_id == window_id and result_answers(message, gains):
-                self._early_results.remove(message)
-                return message
-        return None
 
     async def measure(self, gains: Gains, settings: TunerSettings,
                       stop: Callable[[], bool] | None = None
-                      ) -> tuple[ContourResult | None, str, int]:
-        """Request one window with ``gains`` and await it; (result or None, reason, id)."""
-        request = RequestWindow.Request(gains_x=axis_gains_message(gains['x']),
-                                        gains_y=axis_gains_message(gains['y']),
-                                        settle_samples=settings.settle_samples)
-        response = await self.wait(self._window_client.call_async(request),
-                                   settings.service_timeout, stop)
+                      ) -> tuple[EvaluateWindow.Result | None, str]:
+        """
+        Evaluate one window with ``gains`` (an ``EvaluateWindow`` goal) and await its result.
+
+        Returns
+        -------
+        (EvaluateWindow.Result or None, str)
+            The goal's result, or None and why there is none (no answer, goal rejected, no
+            result in time; the goal is canceled then, and also when ``stop()`` interrupts).
+
+        """
+        goal = EvaluateWindow.Goal(gains_x=axis_gains_message(gains['x']),
+                                   gains_y=axis_gains_message(gains['y']),
+                                   settle_samples=settings.settle_samples,
+                                   timeout=settings.result_timeout)
+        # Our own goal id: a goal interrupted before its acceptance is known can be canceled too.
+        goal_id = UUID(uuid=list(uuid.uuid4().bytes))
+        response = None
+        try:
+            handle = await self.wait(self._window_client.send_goal_async(goal, goal_uuid=goal_id),
+                                     settings.service_timeout, stop)
+            if handle is None:
+                return None, f'no answer from {self.evaluator_action} within ' \
+                             f'{settings.service_timeout} s'
+            if not handle.accepted:
+                return None, f'{self.evaluator_action} rejected the window goal'
+            # The evaluator ends the goal itself after result_timeout; the margin is for an
+            # evaluator that died with the goal.
+            response = await self.wait(handle.get_result_async(),
+                                       settings.result_timeout + settings.service_timeout, stop)
+        finally:
+            if response is None:
+                # Not awaited: the evaluator drops the window; if it is gone, nothing is lost.
+                ClientGoalHandle(self._window_client, goal_id, None).cancel_goal_async()
         if response is None:
-            return None, f'no answer from {settings.evaluator_service} within ' \
-                         f'{settings.service_timeout} s', 0
-        if not response.accepted:
-            return None, f'window request refused: {response.message}', 0
-        window_id = response.window_id
-        future = Future()
-        with self._results_lock:
-            # Looked up and registered at once: a result arriving in between is not stranded.
-            result = self._take_early_result(window_id, gains)
-            if result is None:
-                self._waiting[window_id] = (gains, future)
-        if result is None:
-            try:
-                result = await self.wait(future, settings.result_timeout, stop)
-            finally:
-                with self._results_lock:
-                    if self._waiting.get(window_id, (None, None))[1] is future:
-                        del self._waiting[window_id]
-        if result is None:
-            return None, f'no result for window {window_id} within ' \
-                         f'{settings.result_timeout} s', window_id
-        return result, '', window_id
+            return None, f'no result from {self.evaluator_action} within ' \
+                         f'{settings.result_timeout + settings.service_timeout} s'
+        return response.result, ''
 
     async def measure_reliably(self, gains: Gains, settings: TunerSettings,
                                stop: Callable[[], bool] | None = None
@@ -366,7 +315,8 @@ class GraphObjective:
         Returns
         -------
         (str, str, int, ContourResult or None)
-            Status (ok / infeasible / failed), reason, window id, the last result.
+            Status (ok / infeasible / failed), reason, window id, the last window evaluated
+            (None when none was).
 
         Raises
         ------
@@ -381,13 +331,15 @@ class GraphObjective:
             if refusal:
                 return 'infeasible', refusal, window_id, result
             if not reason:
-                measured, reason, window_id = await self.measure(gains, settings, stop)
-                if measured is not None:
-                    result = measured
-                    if result.valid:
+                measured, reason = await self.measure(gains, settings, stop)
+                if measured is not None and measured.status in (
+                        EvaluateWindow.Result.STATUS_OK, EvaluateWindow.Result.STATUS_TRIPPED,
+                        *MEASURED_AGAIN):
+                    result, window_id = measured.window, measured.window.window_id
+                    if measured.status == EvaluateWindow.Result.STATUS_OK:
                         return 'ok', '', window_id, result
-                    reason = result.reason or 'invalid window'
-                    if TRIP_MARKER in reason:
+                    reason = measured.reason
+                    if measured.status == EvaluateWindow.Result.STATUS_TRIPPED:
                         return 'infeasible', reason, window_id, result
                     # Incomplete data is nobody's fitness: measure the candidate again.
                     invalid_windows += 1
@@ -397,6 +349,9 @@ class GraphObjective:
                     self._node.get_logger().warning(f'window {window_id} invalid ({reason}); '
                                                     'measuring the candidate again')
                     continue
+                if measured is not None:
+                    # Timed out or refused: the graph is slow or the evaluator restarted.
+                    reason = f'{self.evaluator_action}: {measured.reason}'
             # No answer: a node died or is slow. Wait for the graph, then set and measure again.
             silent_attempts += 1
             now = time.monotonic()

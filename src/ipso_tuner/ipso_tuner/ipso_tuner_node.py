@@ -9,17 +9,16 @@ Node ``ipso_tuner`` (class :class:`IpsoTunerNode`). A ``Tune`` goal on ``~/tune`
    once the evaluator has reported a first circle period (the table is past the lead-in),
    evaluated first (generation 0, the "initial" fitness).
 2. For each particle: the six gains are set on both axis nodes (``set_parameters_atomically``,
-   both requests in flight at once), then ``request_window`` is called on the evaluator and the
-   ``ContourResult`` with that ``window_id`` awaited. A refused set, a trip or an invalid window
-   or a refused set makes the evaluation infeasible. A window that is invalid for any other
-   reason (samples lost, gains changed inside it: incomplete data) is measured again, after the
-   candidate is set again, up to ``retries`` times. A missing answer (a node died, a result
-   did not come within ``result_timeout``) is retried after waiting for the graph, for at
-   least ``retries`` attempts and until ``reconnect_timeout`` has passed, then recorded as
-   failed. A result answers a request only if it carries the request's ``window_id`` and the
-   requested gains (a respawned evaluator counts its ids from 1 again). After any evaluation
-   that is not ok, the last gains that evaluated ok are restored and both axes' trips reset
-   before the next candidate.
+   both requests in flight at once), then an ``EvaluateWindow`` goal is sent to the evaluator
+   and its result awaited: a window of one circle period with those gains and a status. A
+   refused set or a trip makes the evaluation infeasible. A window whose samples are missing
+   or whose gains did not hold (incomplete data) is measured again, after the candidate is
+   set again, up to ``retries`` times. A missing answer (a node died, no result within
+   ``result_timeout``) is retried after waiting for the graph, for at least ``retries``
+   attempts and until ``reconnect_timeout`` has passed, then recorded as failed. A goal's id
+   is a UUID: a result answers the goal that asked for it, also across evaluator restarts.
+   After any evaluation that is not ok, the last gains that evaluated ok are restored and both
+   axes' trips reset before the next candidate.
 3. Every evaluation is published on ``/evaluation_record``, appended to
    ``<output_dir>/evaluations.jsonl`` and reported as action feedback; each generation's
    summary is one line of the ROS log. ``<output_dir>/checkpoint.json`` (optimizer state and
@@ -254,6 +253,7 @@ class IpsoTunerNode(Node):
         # A server left behind keeps answering nothing under /ipso_tuner/tune and keeps this
         # process's DDS participant alive: a later tuner of the same name never gets a goal.
         self._action_server.destroy()
+        self._objective.destroy()
         if self._autostart_client is not None:
             self._autostart_client.destroy()
         super().destroy_node()
@@ -473,7 +473,7 @@ class IpsoTunerNode(Node):
         if not await self._objective.wait_until(self._objective.graph_ready, timeout, stop):
             nodes = ', '.join(self._objective.axis_nodes.values())
             raise TuningAborted(f'the axis nodes {nodes} and '
-                                f'{run.settings.evaluator_service} are not all available '
+                                f'{self._objective.evaluator_action} are not all available '
                                 f'after {timeout} s')
         await self._objective.read_axis_limits(timeout, stop)
         # The run's own bounds (a resumed run's are its checkpoint's), not the live parameters.

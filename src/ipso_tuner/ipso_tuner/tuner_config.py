@@ -48,9 +48,9 @@ class TunerSettings:
     y_axis_node: str = dataclasses.field(default='y/axis_sim', metadata=spec(
         'Name of the Y axis node whose kpp, kvp, kvi are tuned (relative to this node\'s '
         'namespace, or absolute)', '', read_only=True))
-    evaluator_service: str = dataclasses.field(
-        default='contour_evaluator/request_window', metadata=spec(
-            'RequestWindow service of the contour evaluator (relative to this node\'s '
+    evaluator_action: str = dataclasses.field(
+        default='contour_evaluator/evaluate_window', metadata=spec(
+            'EvaluateWindow action of the contour evaluator (relative to this node\'s '
             'namespace, or absolute)', '', read_only=True))
     settle_samples: int = dataclasses.field(default=200, metadata=spec(
         'Samples skipped after a gain switch before the evaluated period starts', 'samples',
