@@ -6,7 +6,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from ipso_tuner import report
+from ipso_tuner import report, report_bag, report_figures, report_samples
 
 PNG_MAGIC = b'\x89PNG\r\n\x1a\n'
 BEFORE_GAINS = {'x': {'kpp': 460.0, 'kvp': 0.03, 'kvi': 0.6},
@@ -28,7 +28,7 @@ def _result(algorithm: str, final_fitness: float, generations: int = 8) -> dict:
             'best': {'gains': AFTER_GAINS, 'fitness_mm': float(best[-1])}}
 
 
-def _circle_trace(lag_s: float, radial_mm: float, seed: int) -> report.TraceSamples:
+def _circle_trace(lag_s: float, radial_mm: float, seed: int) -> report_samples.TraceSamples:
     """Return one period of the R = 25 mm, 600 mm/min circle followed with a time lag.
 
     The actual point lags the command by ``lag_s`` and sits ``radial_mm`` off the circle with
@@ -40,14 +40,14 @@ def _circle_trace(lag_s: float, radial_mm: float, seed: int) -> report.TraceSamp
     phase = speed * t / radius
     lagged = speed * (t - lag_s) / radius
     actual_radius = radius + radial_mm * np.cos(2 * lagged) + rng.normal(0.0, 2e-4, t.size)
-    return report.TraceSamples.from_columns({
+    return report_samples.TraceSamples.from_columns({
         't_s': t,
         'x_ref_mm': 100 + radius * np.cos(phase), 'y_ref_mm': 50 + radius * np.sin(phase),
         'x_mm': 100 + actual_radius * np.cos(lagged), 'y_mm': 50 + actual_radius * np.sin(lagged)})
 
 
 @pytest.fixture(scope='module')
-def traces() -> tuple[report.TraceSamples, report.TraceSamples]:
+def traces() -> tuple[report_samples.TraceSamples, report_samples.TraceSamples]:
     return _circle_trace(3e-3, 0.012, seed=1), _circle_trace(1e-3, 0.004, seed=2)
 
 
@@ -62,15 +62,15 @@ def test_trace_fits_the_commanded_circle(traces) -> None:
 
 def test_trace_rejects_missing_columns() -> None:
     with pytest.raises(ValueError, match='y_mm'):
-        report.TraceSamples.from_columns({'t_s': [0, 1, 2], 'x_ref_mm': [0, 1, 2],
-                                          'y_ref_mm': [0, 1, 2], 'x_mm': [0, 1, 2]})
+        report_samples.TraceSamples.from_columns({'t_s': [0, 1, 2], 'x_ref_mm': [0, 1, 2],
+                                                  'y_ref_mm': [0, 1, 2], 'x_mm': [0, 1, 2]})
 
 
 @pytest.mark.parametrize(('max_error', 'radius', 'expected'), [
     (0.012, 25.0, 500.0), (0.004, 25.0, 1000.0), (0.3, 10.0, 10.0), (100.0, 10.0, 1.0),
     (0.0, 25.0, 1.0)])
 def test_polar_magnification_is_a_round_number(max_error, radius, expected) -> None:
-    assert report.polar_magnification(max_error, radius) == expected
+    assert report_figures.polar_magnification(max_error, radius) == expected
 
 
 def test_write_report_writes_every_figure_and_table(tmp_path: Path, traces) -> None:
@@ -103,7 +103,7 @@ def _gains_msg(gains: dict) -> SimpleNamespace:
     return SimpleNamespace(**gains)
 
 
-def _bag_messages(before: report.TraceSamples, after: report.TraceSamples,
+def _bag_messages(before: report_samples.TraceSamples, after: report_samples.TraceSamples,
                   block: int = 100) -> dict:
     """Return read_bag-like messages: two evaluation windows back to back, blocks of samples."""
     count = before.t_s.size
@@ -137,7 +137,7 @@ def _bag_messages(before: report.TraceSamples, after: report.TraceSamples,
 
 
 def test_run_from_bag_rebuilds_history_initial_and_best(traces) -> None:
-    run = report.run_from_bag(_bag_messages(*traces))
+    run = report_bag.run_from_bag(_bag_messages(*traces))
     assert run['evaluations'] == 5
     # Generation 0 (the initial gains) is not a particle: the swarm's best starts at gen. 1.
     assert [entry['generation'] for entry in run['history']] == [1, 2]
@@ -150,15 +150,15 @@ def test_run_from_bag_rebuilds_history_initial_and_best(traces) -> None:
 def test_evaluation_samples_join_setpoints_and_feedback(traces) -> None:
     before, after = traces
     messages = _bag_messages(before, after)
-    window = report.evaluation_samples(messages, 2)
+    window = report_bag.evaluation_samples(messages, 2)
     np.testing.assert_array_equal(window.x_mm, after.x_mm)
     np.testing.assert_array_equal(window.y_ref_mm, after.y_ref_mm)
     np.testing.assert_allclose(window.t_s, after.t_s + after.t_s.size * 0.001)
     assert window.radius_mm == 25.0 and window.center_mm == (100.0, 50.0)
-    whole = report.samples_from_bag(messages)
+    whole = report_bag.samples_from_bag(messages)
     assert whole.t_s.size == 2 * before.t_s.size
     with pytest.raises(ValueError, match='window_id 9'):
-        report.evaluation_samples(messages, 9)
+        report_bag.evaluation_samples(messages, 9)
 
 
 def test_write_report_from_bag(tmp_path: Path, traces) -> None:
@@ -172,7 +172,7 @@ def test_fig3_starts_at_the_initial_gains_in_um_and_names_the_run_best() -> None
     result = _result('ipso', 7.12e-5, generations=3)
     result['initial']['fitness_mm'] = 4.25e-5
     result['best']['fitness_mm'] = 4.25e-5
-    figure = report.best_fitness_figure([result])
+    figure = report_figures.best_fitness_figure([result])
     axes = figure.axes[0]
     run_line = axes.get_lines()[0]
     np.testing.assert_array_equal(run_line.get_xdata(), [0, 1, 2, 3])
@@ -191,7 +191,7 @@ def test_fig3_starts_at_the_initial_gains_in_um_and_names_the_run_best() -> None
 
 def test_fig3_compares_runs_and_ends_at_each_runs_best() -> None:
     ipso, pso = _result('ipso', 0.0025), _result('pso', 0.0041)
-    axes = report.best_fitness_figure([pso, ipso]).axes[0]
+    axes = report_figures.best_fitness_figure([pso, ipso]).axes[0]
     ends = [line.get_ydata()[-1] for line in axes.get_lines()]
     best_um = [1000 * run['best']['fitness_mm'] for run in (pso, ipso)]
     np.testing.assert_allclose(ends, best_um)
@@ -200,7 +200,7 @@ def test_fig3_compares_runs_and_ends_at_each_runs_best() -> None:
 
 
 def test_fig4_after_trace_does_not_hide_the_before_trace(traces) -> None:
-    figure = report.following_error_figure('x', *traces)
+    figure = report_figures.following_error_figure('x', *traces)
     for axes in figure.axes[:2]:
         before, after = axes.get_lines()[:2]
         assert before.get_label().startswith('before') and after.get_label().startswith('after')
@@ -209,7 +209,7 @@ def test_fig4_after_trace_does_not_hide_the_before_trace(traces) -> None:
 
 
 def test_fig4c_ring_labels_do_not_sit_on_a_trace(traces) -> None:
-    figure = report.contour_polar_figure(*traces)
+    figure = report_figures.contour_polar_figure(*traces)
     axes = figure.axes[0]
     figure.canvas.draw()
     renderer = figure.canvas.get_renderer()
@@ -232,24 +232,24 @@ def test_search_space_figure_marks_candidates_by_status() -> None:
                   {'gains': BEFORE_GAINS, 'status': 'unsafe', 'fitness_mm': None}]
     bounds = {axis: {'kpp': [50.0, 500.0], 'kvp': [0.02, 0.06], 'kvi': [0.0, 1.0]}
               for axis in ('x', 'y')}
-    figure = report.search_space_figure(candidates, bounds, {'gains': BEFORE_GAINS},
-                                        {'gains': AFTER_GAINS})
+    figure = report_figures.search_space_figure(candidates, bounds, {'gains': BEFORE_GAINS},
+                                                {'gains': AFTER_GAINS})
     panels = [axes for axes in figure.axes if axes.get_label() != 'colorbar']
     assert len(panels) == 15  # every pair of the six gains
     assert panels[0].get_xlim()[0] < 50.0 < 500.0 < panels[0].get_xlim()[1]
     legend = [t.get_text() for t in figure.legends[0].get_texts()]
     assert legend == ['infeasible', 'unsafe', 'initial gains', 'best gains']
     assert '2 ok' in figure._suptitle.get_text() and '1 unsafe' in figure._suptitle.get_text()
-    assert report.figure_png(figure).startswith(PNG_MAGIC)
+    assert report_figures.figure_png(figure).startswith(PNG_MAGIC)
 
 
 def test_evaluations_from_bag_keep_status_and_reason(traces) -> None:
     messages = _bag_messages(*traces)
     messages['/evaluation_record'][0][1].reason = 'x axis tripped'  # evaluation 5
-    listed = report.evaluations_from_bag(messages)
+    listed = report_bag.evaluations_from_bag(messages)
     assert [e['evaluation'] for e in listed] == [1, 2, 3, 4, 5]
     assert [e['status'] for e in listed] == ['ok', 'infeasible', 'ok', 'ok', 'ok']
     assert listed[1]['fitness_mm'] is None and listed[3]['fitness_mm'] == 0.004
     assert listed[4]['reason'] == 'x axis tripped' and listed[0]['reason'] == ''
-    run = report.run_from_bag(messages)
+    run = report_bag.run_from_bag(messages)
     assert [p['status'] for p in run['history'][0]['particles']] == ['infeasible', 'ok']

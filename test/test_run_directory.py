@@ -108,7 +108,7 @@ def test_a_terminated_offline_run_exits_143_and_leaves_a_canceled_result(tmp_pat
     import sys
     import time
 
-    from ipso_tuner import report
+    from ipso_tuner import report_tables
     from ipso_tuner.run_log import read_checkpoint
 
     out = tmp_path / 'run'
@@ -135,7 +135,7 @@ def test_a_terminated_offline_run_exits_143_and_leaves_a_canceled_result(tmp_pat
     result = json.loads((out / 'result.json').read_text())
     assert result['outcome'] == 'canceled' and f'--resume {out}' in result['message']
     assert 0 < result['evaluations'] < 301
-    table = report.gains_table_markdown(result)
+    table = report_tables.gains_table_markdown(result)
     assert 'best so far (IPSO run canceled)' in table and 'after IPSO' not in table
 
 

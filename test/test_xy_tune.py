@@ -352,7 +352,7 @@ def _check_streams(messages: dict, records: list, sample_period: float = 0.001) 
 
 
 def test_a_recorded_bag_holds_every_stream_and_redraws_the_report(soft_start, tmp_path):
-    from ipso_tuner import report
+    from ipso_tuner import report, report_bag
     from ipso_tuner.bag_recorder import read_bag
 
     out, bag = tmp_path / 'run', tmp_path / 'bag'
@@ -379,7 +379,7 @@ def test_a_recorded_bag_holds_every_stream_and_redraws_the_report(soft_start, tm
 
     # The report of the real bag: every figure, and Table 2 with the run's initial and best
     # gains and the errors of their own evaluation windows.
-    rebuilt = report.run_from_bag(messages)
+    rebuilt = report_bag.run_from_bag(messages)
     for which in ('initial', 'best'):
         assert rebuilt[which]['gains'] == result[which]['gains']
         assert rebuilt[which]['fitness_mm'] == result[which]['fitness_mm']

@@ -294,7 +294,7 @@ def finish_run(out: Path, result: dict[str, Any], params_file: Path,
         The files written.
 
     """
-    from ipso_tuner import report, twin
+    from ipso_tuner import report, report_samples, twin
 
     table = evaluation_circle(load_table_config(params_file, result.get('namespace', '/')))
     before = twin.evaluate_gains(table, gains_to_vector(result['initial']['gains']))
@@ -312,8 +312,8 @@ def finish_run(out: Path, result: dict[str, Any], params_file: Path,
     circle = {'center_mm': (table.trajectory.center_x, table.trajectory.center_y),
               'radius_mm': table.trajectory.radius, 'feed_mm_min': table.trajectory.feed}
     written += report.write_report(
-        out, result, report.TraceSamples.from_columns(before.samples_table(), **circle),
-        report.TraceSamples.from_columns(after.samples_table(), **circle),
+        out, result, report_samples.TraceSamples.from_columns(before.samples_table(), **circle),
+        report_samples.TraceSamples.from_columns(after.samples_table(), **circle),
         compare_result=compare)
     return written
 
@@ -336,21 +336,21 @@ def report_command(source: Path, out: Path | None) -> int:
         The exit code.
 
     """
-    from ipso_tuner import report, report_page
+    from ipso_tuner import report, report_bag, report_page, report_samples
 
     if (source / 'metadata.yaml').is_file():
         from ipso_tuner.bag_recorder import read_bag
 
-        messages = report.table_messages(read_bag(source))
+        messages = report_bag.table_messages(read_bag(source))
         target = out or source.with_name(source.name + '_report')
         written = report.write_report_from_bag(target, messages)
         written.append(report_page.write_report_page(
-            target, result=report.run_from_bag(messages),
-            evaluations=report.evaluations_from_bag(messages)))
+            target, result=report_bag.run_from_bag(messages),
+            evaluations=report_bag.evaluations_from_bag(messages)))
     elif (source / 'result.json').is_file():
         result = json.loads((source / 'result.json').read_text())
         samples = [source / f'samples_{name}.csv' for name in ('before', 'after')]
-        before, after = ((report.read_samples_csv(path) if path.is_file() else None)
+        before, after = ((report_samples.read_samples_csv(path) if path.is_file() else None)
                          for path in samples)
         compare = sorted(source.glob('compare_*/result.json'))
         written = report.write_report(

@@ -15,7 +15,8 @@ the rebuilt result):
   particles, which carry no reason);
 - ``evaluation.json``: the evaluation circle's errors before/after, at the loop feedback and
   at the table;
-- the figure PNGs of :mod:`ipso_tuner.report` (Fig. 3, Fig. 4a-c).
+- the figure PNGs of :mod:`ipso_tuner.report` (Fig. 3, Fig. 4a-c, drawn by
+  :mod:`ipso_tuner.report_figures`).
 
 Every image is embedded as a base64 ``data:`` URI and the style sheet is inline: the page loads
 nothing from anywhere. A tiny inline script counts the images that decoded and writes the count
@@ -34,7 +35,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from ipso_tuner import report
+from ipso_tuner import report, report_figures, report_tables
 from xy_tune_common.names import AXES, GAIN_NAMES
 
 REPORT_FILE = 'report.html'
@@ -264,7 +265,7 @@ def summary_table(result: Mapping[str, Any] | None,
         for axis in AXES:
             for gain in GAIN_NAMES:
                 values = [g.get(axis, {}).get(gain) for g in gains]
-                rows.append(_row(f'K{axis.upper()}{report.GAIN_LABELS[gain]}',
+                rows.append(_row(f'K{axis.upper()}{report_tables.GAIN_LABELS[gain]}',
                                  [_gain(v) for v in values],
                                  _change_cell(*values, lower_is_better=False)))
     if result:
@@ -358,7 +359,7 @@ def _candidates_table(candidates: Sequence[Mapping[str, Any]], source: str) -> s
     if not bad:
         return (f'<p class="ok">All {len(candidates)} evaluated candidates were feasible '
                 f'(from {html.escape(source)}).</p>')
-    gain_heads = ''.join(f'<th>K{axis.upper()}{html.escape(report.GAIN_LABELS[gain])}</th>'
+    gain_heads = ''.join(f'<th>K{axis.upper()}{html.escape(report_tables.GAIN_LABELS[gain])}</th>'
                          for axis in AXES for gain in GAIN_NAMES)
     lines = [f'<p>{len(bad)} of {len(candidates)} evaluated candidates were not feasible '
              f'(from {html.escape(source)}).</p>',
@@ -398,7 +399,7 @@ def _figures(run_dir: Path, result: Mapping[str, Any] | None) -> str:
         if path.is_file():
             blocks.append(_image(path.read_bytes(), name, caption, css_class))
         elif name == report.FIG3_FILE and result and result.get('history'):
-            png = report.figure_png(report.best_fitness_figure([result]))
+            png = report_figures.figure_png(report_figures.best_fitness_figure([result]))
             blocks.append(_image(png, name, caption + f' (drawn from {RESULT_FILE})',
                                  css_class))
         else:
@@ -474,12 +475,12 @@ def render_page(run_dir: Path, result: Mapping[str, Any] | None,
     title = f'{algorithm} servo tuning report - {run_dir.resolve().name}'
     search = '<p class="missing">No evaluated candidates to show.</p>'
     if candidates:
-        figure = report.search_space_figure(candidates, (result or {}).get('bounds'),
-                                            (result or {}).get('initial'),
-                                            (result or {}).get('best'))
+        figure = report_figures.search_space_figure(
+            candidates, (result or {}).get('bounds'), (result or {}).get('initial'),
+            (result or {}).get('best'))
         search = (f'<p>Every evaluated candidate (from {html.escape(source)}), each pair of the '
                   'six gains; the axes span the search box.</p>'
-                  + _image(report.figure_png(figure), 'search space',
+                  + _image(report_figures.figure_png(figure), 'search space',
                            'Where the swarm searched: pairwise projections of the six gains.'))
     stamp = datetime.datetime.now(datetime.timezone.utc).strftime('%Y-%m-%d %H:%M UTC')
     return '\n'.join([
@@ -513,10 +514,10 @@ def write_report_page(run_dir: Path | str, out_dir: Path | str | None = None, *,
         Where ``report.html`` goes (created if needed); ``run_dir`` by default.
     result : mapping, optional
         The run's result instead of ``run_dir/result.json`` (e.g.
-        :func:`ipso_tuner.report.run_from_bag` for a report rebuilt from a bag).
+        :func:`ipso_tuner.report_bag.run_from_bag` for a report rebuilt from a bag).
     evaluations : sequence of mapping, optional
         The evaluations instead of ``run_dir/evaluations.jsonl`` (e.g.
-        :func:`ipso_tuner.report.evaluations_from_bag`).
+        :func:`ipso_tuner.report_bag.evaluations_from_bag`).
 
     Returns
     -------
