@@ -102,7 +102,7 @@ class Core:
 
 
 CORES = {
-    'optimizer': Core('ipso_tuner', ('swarm.py',),
+    'optimizer': Core('ipso_tuner', ('swarm.py', 'swarm_state.py'),
                       ('test/test_swarm.py', 'test/test_swarm_update.py',
                        'test/test_swarm_mutants.py')),
     # The session: TuningSession, the run log and the loop of the offline twin (tune() and
@@ -158,7 +158,8 @@ def _equivalent(file: str, function: str, pairs: Sequence[tuple[str, str]], why:
 
 
 _SWARM = 'ipso_tuner/swarm.py'
-_equivalent(_SWARM, '_array_to_json', [
+_SWARM_STATE = 'ipso_tuner/swarm_state.py'
+_equivalent(_SWARM_STATE, '_array_to_json', [
     ('return _nested_finite_or_none(np.asarray(values, dtype=float).tolist())',
      'return _nested_finite_or_none(np.asarray(values, dtype=None).tolist())'),
     ('return _nested_finite_or_none(np.asarray(values, dtype=float).tolist())',
@@ -175,30 +176,39 @@ _equivalent(_SWARM, 'minimize', [
 _equivalent(_SWARM, '_to_real', [
     ('return np.clip(low + u * (high - low), low, high)',
      'return np.clip(low + u * (high - low), None, high)')], _UNIT_LOW)
-_equivalent(_SWARM, 'from_dict', [
+_equivalent(_SWARM_STATE, 'solver_from_json', [
     ("bit_generator = getattr(np.random, rng_state['bit_generator'])(0)",
      "bit_generator = getattr(np.random, rng_state['bit_generator'])(None)"),
     ("bit_generator = getattr(np.random, rng_state['bit_generator'])(0)",
      "bit_generator = getattr(np.random, rng_state['bit_generator'])(1)")], _SEED_OVERWRITTEN)
-_equivalent(_SWARM, 'from_dict', [
-    ("solver._u = np.array(data['positions'], dtype=float)",
-     "solver._u = np.array(data['positions'], dtype=None)"),
-    ("solver._u = np.array(data['positions'], dtype=float)",
-     "solver._u = np.array(data['positions'], )"),
-    ("solver._v = np.array(data['velocities'], dtype=float)",
-     "solver._v = np.array(data['velocities'], dtype=None)"),
-    ("solver._v = np.array(data['velocities'], dtype=float)",
-     "solver._v = np.array(data['velocities'], )")],
+_POSITIONS_READ = (
     'the positions and velocities are only read (the first move replaces both with float '
-    'arrays, `_to_real` and `to_dict` give the same numbers for ints); the personal best '
+    'arrays, `_to_real` and `solver_to_json` give the same numbers for ints); the personal best '
     'positions, which are written into, are checked (test_swarm_mutants.py).')
-
-_equivalent(_SWARM, '_array_from_json', [
-    ('return np.array(_nested_none_to_nan(values), dtype=float)',
-     'return np.array(_nested_none_to_nan(values), dtype=None)'),
-    ('return np.array(_nested_none_to_nan(values), dtype=float)',
-     'return np.array(_nested_none_to_nan(values), )')],
-    '`_nested_none_to_nan` already turns every leaf into `float(value)` or NaN.')
+_equivalent(_SWARM_STATE, 'solver_from_json', [
+    ("positions=np.array(data['positions'], dtype=float)",
+     "positions=np.array(data['positions'], dtype=None)"),
+    ("positions=np.array(data['positions'], dtype=float)",
+     "positions=np.array(data['positions'], )"),
+    ("velocities=np.array(data['velocities'], dtype=float)",
+     "velocities=np.array(data['velocities'], dtype=None)"),
+    ("velocities=np.array(data['velocities'], dtype=float)",
+     "velocities=np.array(data['velocities'], )")], _POSITIONS_READ)
+_equivalent(_SWARM, 'from_state', [
+    ("solver._u = np.array(state.positions, dtype=float)",
+     "solver._u = np.array(state.positions, dtype=None)"),
+    ("solver._u = np.array(state.positions, dtype=float)",
+     "solver._u = np.array(state.positions, )"),
+    ("solver._v = np.array(state.velocities, dtype=float)",
+     "solver._v = np.array(state.velocities, dtype=None)"),
+    ("solver._v = np.array(state.velocities, dtype=float)",
+     "solver._v = np.array(state.velocities, )")], _POSITIONS_READ)
+_equivalent(_SWARM_STATE, '_array_from_json', [
+    ('return np.array(_nested_none_to(values, missing), dtype=float)',
+     'return np.array(_nested_none_to(values, missing), dtype=None)'),
+    ('return np.array(_nested_none_to(values, missing), dtype=float)',
+     'return np.array(_nested_none_to(values, missing), )')],
+    '`_nested_none_to` already turns every leaf into `float(value)` or `missing`.')
 
 _equivalent('ipso_tuner/session.py', 'tell', [
     ('record = self.solver.tell([e.fitness_mm if e.ok else math.nan for e in evaluations])',

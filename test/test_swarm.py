@@ -8,6 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ipso_tuner.swarm import (SwarmOptimizer, SwarmOptions, check_bounds, minimize, schedule)
+from ipso_tuner.swarm_state import solver_from_json, solver_to_json
 
 DIM = 6
 SEEDS = range(7)
@@ -201,8 +202,8 @@ def test_state_round_trip_continues_bit_identically(variant, stop_after):
                             rng=np.random.default_rng(9))
     for _ in range(stop_after):
         solver.tell(fitness(solver.ask()))
-    state = json.loads(json.dumps(solver.to_dict(), allow_nan=False))
-    resumed = SwarmOptimizer.from_dict(state)
+    state = json.loads(json.dumps(solver_to_json(solver), allow_nan=False))
+    resumed = solver_from_json(state)
     while not resumed.done:
         resumed.tell(fitness(resumed.ask()))
     result = resumed.result()
@@ -236,13 +237,13 @@ def test_zero_mode_stops_the_velocity_at_a_bound_and_keep_mode_does_not():
         solver = SwarmOptimizer([[0.0, 1.0]], particles=1, generations=3,
                                 rng=np.random.default_rng(0),
                                 options=SwarmOptions(bound_velocity=mode, vmax_fraction=1.0))
-        state = solver.to_dict()
+        state = solver_to_json(solver)
         # One particle is its own personal and global best: only inertia moves it, outwards.
         state['positions'], state['velocities'] = [[0.95]], [[0.5]]
-        solver = SwarmOptimizer.from_dict(state)
+        solver = solver_from_json(state)
         solver.tell([1.0])
         assert solver.ask()[0, 0] == 1.0
-        assert (solver.to_dict()['velocities'][0][0] == 0.0) == expect_zero
+        assert (solver_to_json(solver)['velocities'][0][0] == 0.0) == expect_zero
 
 
 @pytest.mark.parametrize('bounds, reason', [
@@ -294,9 +295,9 @@ def test_state_round_trip_works_for_every_bit_generator(name):
         uninterrupted.tell(sphere(uninterrupted.ask()))
     for _ in range(3):
         interrupted.tell(sphere(interrupted.ask()))
-    state = json.loads(json.dumps(interrupted.to_dict(), allow_nan=False))
-    resumed = SwarmOptimizer.from_dict(state)
-    assert resumed.to_dict()['rng_state']['bit_generator'] == name
+    state = json.loads(json.dumps(solver_to_json(interrupted), allow_nan=False))
+    resumed = solver_from_json(state)
+    assert solver_to_json(resumed)['rng_state']['bit_generator'] == name
     while not resumed.done:
         resumed.tell(sphere(resumed.ask()))
     for a, b in zip(resumed.history, uninterrupted.history):
@@ -305,10 +306,10 @@ def test_state_round_trip_works_for_every_bit_generator(name):
 
 
 def test_an_unknown_bit_generator_in_a_state_is_refused():
-    state = SwarmOptimizer([[0.0, 1.0]], rng=np.random.default_rng(0)).to_dict()
+    state = solver_to_json(SwarmOptimizer([[0.0, 1.0]], rng=np.random.default_rng(0)))
     state['rng_state']['bit_generator'] = 'RandomState'
     with pytest.raises(ValueError, match='unknown bit generator'):
-        SwarmOptimizer.from_dict(state)
+        solver_from_json(state)
 
 
 @pytest.mark.parametrize('rng', [np.random, 0, None, np.random.PCG64(0)])

@@ -13,8 +13,9 @@ import re
 import numpy as np
 import pytest
 
-from ipso_tuner.swarm import (BIT_GENERATORS, GenerationRecord, STATE_FORMAT, SwarmOptimizer,
-                              SwarmOptions, check_bounds, minimize)
+from ipso_tuner.swarm import SwarmOptimizer, SwarmOptions, check_bounds, minimize
+from ipso_tuner.swarm_state import (BIT_GENERATORS, STATE_FORMAT, generation_from_json,
+                                    generation_to_json, solver_from_json, solver_to_json)
 
 BOX = np.array([[0.0, 1.0], [-2.0, 3.0]])
 
@@ -90,7 +91,7 @@ def test_a_run_without_a_feasible_evaluation_says_so_in_its_message():
 def test_a_generation_record_round_trips_through_json_field_by_field():
     solver = _solver()
     record = solver.tell([3.0, np.nan, 1.0])
-    again = GenerationRecord.from_dict(json.loads(json.dumps(record.to_dict())))
+    again = generation_from_json(json.loads(json.dumps(generation_to_json(record))))
     assert isinstance(again.generation, int) and again.generation == record.generation == 1
     for name in ('w', 'c1', 'c2', 'vmax_scale', 'best_fitness'):
         assert getattr(again, name) == getattr(record, name)
@@ -98,38 +99,38 @@ def test_a_generation_record_round_trips_through_json_field_by_field():
         np.testing.assert_array_equal(getattr(again, name), getattr(record, name))
     np.testing.assert_array_equal(record.best_x, record.positions[2])
     # JSON written by hand may hold ints; the record still holds float arrays.
-    data = {**record.to_dict(), 'best_x': [0, 1], 'positions': [[0, 1]] * 3,
+    data = {**generation_to_json(record), 'best_x': [0, 1], 'positions': [[0, 1]] * 3,
             'fitness': [1, None, 2]}
-    typed = GenerationRecord.from_dict(data)
+    typed = generation_from_json(data)
     for name in ('best_x', 'positions', 'fitness'):
         assert getattr(typed, name).dtype == np.float64
 
 
 def test_a_state_with_integer_positions_continues_like_the_same_state_in_floats():
     solver = _solver(generations=6)
-    state = solver.to_dict()
+    state = solver_to_json(solver)
     corner = [[0.0, 1.0], [1.0, 0.0], [0.0, 0.0]]
     state.update(positions=corner, velocities=[[0.0, 0.0]] * 3,
                  personal_best_positions=corner)
     integral = [[int(v) for v in row] for row in corner]
     integers = {**state, 'positions': integral, 'velocities': [[0, 0]] * 3,
                 'personal_best_positions': integral}
-    runs = [SwarmOptimizer.from_dict(s) for s in (state, integers)]
+    runs = [solver_from_json(s) for s in (state, integers)]
     fitness = np.random.default_rng(5).random((6, 3))
     for f in fitness:
         records = [r.tell(f) for r in runs]
         np.testing.assert_array_equal(records[1].positions, records[0].positions)
-    assert json.dumps(runs[1].to_dict()) == json.dumps(runs[0].to_dict())
+    assert json.dumps(solver_to_json(runs[1])) == json.dumps(solver_to_json(runs[0]))
 
 
 def test_state_errors_name_the_format_and_the_known_bit_generators():
-    state = _solver().to_dict()
+    state = solver_to_json(_solver())
     with pytest.raises(ValueError, match=f'^not a swarm state of format {STATE_FORMAT}$'):
-        SwarmOptimizer.from_dict({**state, 'format': 'other'})
+        solver_from_json({**state, 'format': 'other'})
     bad = {**state, 'rng_state': {**state['rng_state'], 'bit_generator': 'Xoshiro'}}
     with pytest.raises(ValueError, match=re.escape(
             f"unknown bit generator 'Xoshiro'; known: {', '.join(BIT_GENERATORS)}")):
-        SwarmOptimizer.from_dict(bad)
+        solver_from_json(bad)
     assert BIT_GENERATORS[:2] == ('PCG64', 'PCG64DXSM')
 
 
@@ -139,9 +140,9 @@ def test_a_particle_on_the_upper_wall_maps_exactly_to_the_upper_bound():
     assert low + 1.0 * (high - low) > high
     solver = SwarmOptimizer([[low, high]], generations=2, particles=1,
                             rng=np.random.default_rng(0))
-    state = solver.to_dict()
+    state = solver_to_json(solver)
     state['positions'] = [[1.0]]
-    assert SwarmOptimizer.from_dict(state).ask()[0, 0] == high
+    assert solver_from_json(state).ask()[0, 0] == high
 
 
 def test_a_particle_that_lands_exactly_on_a_wall_keeps_its_velocity():
@@ -150,13 +151,13 @@ def test_a_particle_that_lands_exactly_on_a_wall_keeps_its_velocity():
     solver = SwarmOptimizer([[0.0, 1.0], [0.0, 1.0]], variant='pso', generations=3,
                             particles=1, rng=np.random.default_rng(0),
                             options=SwarmOptions(vmax_fraction=0.25))
-    state = solver.to_dict()
+    state = solver_to_json(solver)
     state.update(positions=[[0.25, 0.75]], velocities=[[-10.0, 10.0]],
                  personal_best_positions=[[0.25, 0.75]], personal_best_fitness=[1.0],
                  global_best_position=[0.25, 0.75], global_best_fitness=1.0)
-    solver = SwarmOptimizer.from_dict(state)
+    solver = solver_from_json(state)
     solver.tell([2.0])
-    moved = solver.to_dict()
+    moved = solver_to_json(solver)
     assert moved['positions'] == [[0.0, 1.0]]
     assert moved['velocities'] == [[-0.25, 0.25]]
 

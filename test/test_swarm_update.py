@@ -13,8 +13,8 @@ the hand computation is one IEEE-754 operation on the same operands in the same 
 formula is written in the doc, so no rounding difference is possible.
 
 The solver's normalized state (positions, velocities, personal and global bests) is read from
-``to_dict()``, the public, documented full state; a crafted state is loaded with
-``from_dict()``. No private attribute is used.
+``swarm_state.solver_to_json``, the public, documented full state; a crafted state is
+loaded with ``solver_from_json``. No private attribute is used.
 """
 
 import math
@@ -22,6 +22,7 @@ import math
 import numpy as np
 
 from ipso_tuner.swarm import SwarmOptimizer
+from ipso_tuner.swarm_state import solver_from_json, solver_to_json
 
 # Table 1 bounds of one axis: Kpp [1/s], Kvp [V s/mm], Kvi; the ranges differ by 4 decades.
 BOX = np.array([[50.0, 500.0], [0.02, 0.06], [0.0, 1.0]])
@@ -132,8 +133,8 @@ class HandSwarm:
 
 
 def state_arrays(solver):
-    """Return the solver's documented state (to_dict) as float arrays, None -> NaN."""
-    state = solver.to_dict()
+    """Return the solver's documented state (solver_to_json) as float arrays, None -> NaN."""
+    state = solver_to_json(solver)
 
     def array(key):
         return np.array(state[key], dtype=float)
@@ -153,7 +154,7 @@ def assert_same_state(solver, hand):
     np.testing.assert_array_equal(got['positions'], hand.u, err_msg='positions')
     np.testing.assert_array_equal(got['velocities'], hand.v, err_msg='velocities')
     np.testing.assert_array_equal(got['pbest_u'], hand.pbest_u, err_msg='personal bests')
-    # to_dict writes a missing best (inf internally) as null.
+    # solver_to_json writes a missing best (inf internally) as null.
     np.testing.assert_array_equal(got['pbest_f'], [f if f < INF else NAN for f in hand.pbest_f],
                                   err_msg='personal best fitness')
     np.testing.assert_array_equal(got['gbest_u'], hand.gbest_u, err_msg='global best')
@@ -163,8 +164,8 @@ def assert_same_state(solver, hand):
     assert got['rng_state'] == hand.rng.bit_generator.state
 
 
-# A crafted swarm of six particles in normalized coordinates, loaded with from_dict, then one
-# generation told. The global best g sits at (0.9, 0.1, 0.7) with fitness 2.0.
+# A crafted swarm of six particles in normalized coordinates, loaded with solver_from_json, then
+# one generation told. The global best g sits at (0.9, 0.1, 0.7) with fitness 2.0.
 GBEST_U, GBEST_F = [0.9, 0.1, 0.7], 2.0
 CRAFTED = [
     # u, v, personal best u, personal best fitness, fitness told now, feasible
@@ -192,14 +193,14 @@ def crafted(variant, t):
     particles = len(CRAFTED)
     solver = SwarmOptimizer(BOX, variant=variant, generations=N, particles=particles,
                             rng=np.random.default_rng(SEED))
-    state = solver.to_dict()
+    state = solver_to_json(solver)
     state.update(generation=t - 1,
                  positions=[row[0] for row in CRAFTED],
                  velocities=[row[1] for row in CRAFTED],
                  personal_best_positions=[row[2] for row in CRAFTED],
                  personal_best_fitness=[row[3] if row[3] < INF else None for row in CRAFTED],
                  global_best_position=GBEST_U, global_best_fitness=GBEST_F)
-    solver = SwarmOptimizer.from_dict(state)
+    solver = solver_from_json(state)
     rng = np.random.default_rng(SEED)
     rng.random((particles, len(BOX)))  # the initial positions ...
     rng.random((particles, len(BOX)))  # ... and velocities the constructor drew

@@ -136,7 +136,7 @@ def write_checkpoint(output_dir: str | Path, solver_state: Mapping[str, Any],
     output_dir : path
         The run directory.
     solver_state : mapping
-        ``SwarmOptimizer.to_dict()`` at the start of the generation in progress.
+        ``swarm_state.solver_to_json(solver)`` at the start of the generation in progress.
     log_state : mapping
         :meth:`RunLog.to_dict`: every evaluation so far.
     **extra

@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 
 from ipso_tuner.run_log import Evaluation, RunLog, read_checkpoint, write_checkpoint
 from ipso_tuner.swarm import GenerationRecord, SwarmOptimizer, SwarmOptions
+from ipso_tuner.swarm_state import solver_from_json, solver_to_json
 from xy_tune_common.gains import GainBounds, bounds_matrix
 
 
@@ -98,7 +99,7 @@ class TuningSession:
         after it, by a run that was then killed, are evaluated again).
         """
         own = {'format', 'solver', 'log', 'resumed', 'wall_time_s', 'simulated_samples'}
-        return cls(SwarmOptimizer.from_dict(checkpoint['solver']),
+        return cls(solver_from_json(checkpoint['solver']),
                    RunLog.restore(checkpoint['log'], output_dir),
                    resumed=int(checkpoint['resumed']) + 1,
                    wall_time_s=float(checkpoint.get('wall_time_s') or 0.0),
@@ -165,7 +166,8 @@ class TuningSession:
         """Replace ``checkpoint.json`` (nothing without an output directory)."""
         if self.log.output_dir is None:
             return None
-        return write_checkpoint(self.log.output_dir, self.solver.to_dict(), self.log.to_dict(),
+        return write_checkpoint(self.log.output_dir, solver_to_json(self.solver),
+                                self.log.to_dict(),
                                 resumed=self.resumed, wall_time_s=self.wall_time_s,
                                 simulated_samples=self.simulated_samples, **self.state)
 

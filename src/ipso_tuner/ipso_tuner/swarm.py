@@ -79,12 +79,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from xy_tune_common.param_spec import from_mapping, spec, to_mapping, validate_fields
+from xy_tune_common.param_spec import from_mapping, spec, validate_fields
 
 VARIANTS = ('ipso', 'pso')
 BOUND_VELOCITY_MODES = ('zero', 'keep')
-STATE_FORMAT = 'xy_servo_tune.swarm/1'
-BIT_GENERATORS = ('PCG64', 'PCG64DXSM', 'MT19937', 'Philox', 'SFC64')
 
 _field = dataclasses.field
 
@@ -183,39 +181,6 @@ def schedule(t: int, generations: int, variant: str, options: SwarmOptions) -> S
     return Schedule(w, c1, c2, scale)
 
 
-def _finite_or_none(value: float) -> float | None:
-    return float(value) if np.isfinite(value) else None
-
-
-def _array_to_json(values: NDArray[np.float64]) -> list[Any]:
-    return _nested_finite_or_none(np.asarray(values, dtype=float).tolist())
-
-
-def _nested_finite_or_none(values: Any) -> Any:
-    if isinstance(values, list):
-        return [_nested_finite_or_none(v) for v in values]
-    return _finite_or_none(values)
-
-
-def _array_from_json(values: Any) -> NDArray[np.float64]:
-    return np.array(_nested_none_to_nan(values), dtype=float)
-
-
-def _nested_none_to_nan(values: Any) -> Any:
-    if isinstance(values, list):
-        return [_nested_none_to_nan(v) for v in values]
-    return np.nan if values is None else float(values)
-
-
-def _rng_state_to_json(state: Any) -> Any:
-    """Return a bit generator's state with its arrays as lists (MT19937, Philox, SFC64)."""
-    if isinstance(state, dict):
-        return {key: _rng_state_to_json(value) for key, value in state.items()}
-    # Unsigned integer arrays: tolist() gives exact Python ints, and the state setter of
-    # every numpy bit generator converts lists back to its own dtype.
-    return state.tolist() if isinstance(state, np.ndarray) else state
-
-
 def _check_generator(rng: Any) -> np.random.Generator:
     if not isinstance(rng, np.random.Generator):
         raise TypeError(f'rng must be a numpy.random.Generator (e.g. '
@@ -256,23 +221,55 @@ class GenerationRecord:
     best_fitness: float
     best_x: NDArray[np.float64]
 
-    def to_dict(self) -> dict[str, Any]:
-        """Return a strict-JSON mapping (NaN as None, floats exact)."""
-        return {'generation': self.generation, 'w': self.w, 'c1': self.c1, 'c2': self.c2,
-                'vmax_scale': self.vmax_scale,
-                'positions': _array_to_json(self.positions),
-                'fitness': _array_to_json(self.fitness),
-                'best_fitness': _finite_or_none(self.best_fitness),
-                'best_x': _array_to_json(self.best_x)}
 
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> GenerationRecord:
-        """Inverse of :meth:`to_dict`."""
-        best = data['best_fitness']
-        return cls(int(data['generation']), float(data['w']), float(data['c1']),
-                   float(data['c2']), float(data['vmax_scale']),
-                   _array_from_json(data['positions']), _array_from_json(data['fitness']),
-                   np.nan if best is None else float(best), _array_from_json(data['best_x']))
+@dataclasses.dataclass(frozen=True)
+class SwarmState:
+    """
+    Everything a :class:`SwarmOptimizer` is, as plain data.
+
+    :mod:`ipso_tuner.swarm_state` stores it as JSON.
+
+    Attributes
+    ----------
+    variant : str
+        ``'ipso'`` or ``'pso'``.
+    generations, particles : int
+        ``N`` and ``L``.
+    bounds : ndarray, shape (d, 2)
+        Search box, real units.
+    options : SwarmOptions
+        Constants.
+    completed : int
+        Generations told so far.
+    positions, velocities, personal_best_positions : ndarray, shape (L, d)
+        The swarm in the unit box.
+    personal_best_fitness : ndarray, shape (L,)
+        Inf where a particle has no feasible evaluation yet.
+    global_best_position : ndarray, shape (d,)
+        Unit box; NaN while none was feasible.
+    global_best_fitness : float
+        Inf while none was feasible.
+    history : list of GenerationRecord
+        One record per generation told.
+    rng_state : dict
+        ``bit_generator.state`` of the solver's generator.
+
+    """
+
+    variant: str
+    generations: int
+    particles: int
+    bounds: NDArray[np.float64]
+    options: SwarmOptions
+    completed: int
+    positions: NDArray[np.float64]
+    velocities: NDArray[np.float64]
+    personal_best_positions: NDArray[np.float64]
+    personal_best_fitness: NDArray[np.float64]
+    global_best_position: NDArray[np.float64]
+    global_best_fitness: float
+    history: list[GenerationRecord]
+    rng_state: dict[str, Any]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -554,60 +551,50 @@ class SwarmOptimizer:
         return SwarmResult(self.best_x, self.best_fitness, self._completed * self._particles,
                            self._completed, feasible, message, self.history)
 
-    def to_dict(self) -> dict[str, Any]:
+    def state(self) -> SwarmState:
         """
-        Export the complete state as strict JSON (exact floats, NaN/inf as None).
+        Return a copy of the complete state.
 
         Returns
         -------
-        dict
-            Restoring it with :meth:`from_dict` continues bit for bit as if never stopped.
+        SwarmState
+            :meth:`from_state` of it continues bit for bit as if never stopped.
 
         """
-        return {
-            'format': STATE_FORMAT,
-            'variant': self._variant,
-            'generations': self._generations,
-            'particles': self._particles,
-            'bounds': self._bounds.tolist(),
-            'options': to_mapping(self._options),
-            'generation': self._completed,
-            'positions': self._u.tolist(),
-            'velocities': self._v.tolist(),
-            'personal_best_positions': self._pbest_u.tolist(),
-            'personal_best_fitness': _array_to_json(self._pbest_f),
-            'global_best_position': _array_to_json(self._gbest_u),
-            'global_best_fitness': _finite_or_none(self._gbest_f),
-            'rng_state': _rng_state_to_json(self._rng.bit_generator.state),
-            'history': [record.to_dict() for record in self._history],
-        }
+        return SwarmState(
+            variant=self._variant, generations=self._generations, particles=self._particles,
+            bounds=self._bounds.copy(), options=self._options, completed=self._completed,
+            positions=self._u.copy(), velocities=self._v.copy(),
+            personal_best_positions=self._pbest_u.copy(),
+            personal_best_fitness=self._pbest_f.copy(),
+            global_best_position=self._gbest_u.copy(), global_best_fitness=float(self._gbest_f),
+            history=list(self._history), rng_state=self._rng.bit_generator.state)
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> SwarmOptimizer:
-        """Rebuild a solver from :meth:`to_dict` output, with its own restored generator."""
-        if data.get('format') != STATE_FORMAT:
-            raise ValueError(f'not a swarm state of format {STATE_FORMAT}')
-        rng_state = data['rng_state']
-        if rng_state.get('bit_generator') not in BIT_GENERATORS:
-            raise ValueError(f'unknown bit generator {rng_state.get("bit_generator")!r}; '
-                             f'known: {", ".join(BIT_GENERATORS)}')
-        # Seeded with 0 only to avoid drawing OS entropy: the state is overwritten at once.
-        bit_generator = getattr(np.random, rng_state['bit_generator'])(0)
-        bit_generator.state = rng_state
+    def from_state(cls, state: SwarmState, rng: np.random.Generator) -> SwarmOptimizer:
+        """
+        Rebuild a solver from :meth:`state`.
+
+        Parameters
+        ----------
+        state : SwarmState
+            The state to continue from.
+        rng : numpy.random.Generator
+            The solver's generator, already in ``state.rng_state`` (the caller builds it: the
+            state is plain data).
+
+        """
         solver = cls.__new__(cls)
-        solver._configure(data['bounds'], data['variant'], data['generations'],
-                          data['particles'], np.random.Generator(bit_generator),
-                          from_mapping(SwarmOptions, data['options']))
-        solver._completed = int(data['generation'])
-        solver._u = np.array(data['positions'], dtype=float)
-        solver._v = np.array(data['velocities'], dtype=float)
-        solver._pbest_u = np.array(data['personal_best_positions'], dtype=float)
-        personal_best = _array_from_json(data['personal_best_fitness'])
-        solver._pbest_f = np.where(np.isnan(personal_best), np.inf, personal_best)
-        solver._gbest_u = _array_from_json(data['global_best_position'])
-        best = data['global_best_fitness']
-        solver._gbest_f = np.inf if best is None else float(best)
-        solver._history = [GenerationRecord.from_dict(r) for r in data['history']]
+        solver._configure(state.bounds, state.variant, state.generations, state.particles, rng,
+                          state.options)
+        solver._completed = int(state.completed)
+        solver._u = np.array(state.positions, dtype=float)
+        solver._v = np.array(state.velocities, dtype=float)
+        solver._pbest_u = np.array(state.personal_best_positions, dtype=float)
+        solver._pbest_f = np.array(state.personal_best_fitness, dtype=float)
+        solver._gbest_u = np.array(state.global_best_position, dtype=float)
+        solver._gbest_f = float(state.global_best_fitness)
+        solver._history = list(state.history)
         return solver
 
 
