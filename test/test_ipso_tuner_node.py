@@ -11,7 +11,7 @@ pytest.importorskip('interfaces_msgs.msg')
 from interfaces_msgs.action import EvaluateWindow, Tune  # noqa: E402
 from interfaces_msgs.msg import AxisGains, ContourResult, EvaluationRecord  # noqa: E402
 from rcl_interfaces.msg import SetParametersResult  # noqa: E402
-from rclpy.action import ActionClient, ActionServer, CancelResponse, GoalResponse  # noqa: E402
+from rclpy.action import ActionClient, ActionServer, CancelResponse  # noqa: E402
 from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
@@ -19,6 +19,7 @@ from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
 from rclpy.task import Future  # noqa: E402
 
 from contour_eval.contour_evaluator_node import ContourEvaluatorNode  # noqa: E402
+from ipso_tuner.goal_reservation import GoalReservation  # noqa: E402
 from ipso_tuner.ipso_tuner_node import (  # noqa: E402
     GOAL_START_TIMEOUT_S, IpsoTunerNode, tune_goal_refusal)
 from xy_tune_common.names import GAIN_NAMES  # noqa: E402
@@ -356,12 +357,24 @@ def test_a_goal_sent_while_another_is_accepted_is_refused(graph, tmp_path):
     after = g.send_goal()
     assert g.call(after.get_result_async()).result.outcome == Tune.Result.OUTCOME_ABORTED
     g.spin_until(lambda: not g.tuner.tuning)
+
+
+def test_a_goal_accepted_but_never_started_gives_its_reservation_up_after_the_timeout():
     # The window of the race, held open: a goal accepted whose execution has not started yet.
-    responses = [g.tuner._on_goal(Tune.Goal()) for _ in range(2)]
-    assert responses == [GoalResponse.ACCEPT, GoalResponse.REJECT] and g.tuner.tuning
+    now = [100.0]
+    reservation = GoalReservation(GOAL_START_TIMEOUT_S, clock=lambda: now[0])
+    assert reservation.reserve() == (True, '') and reservation.held
+    assert reservation.reserve() == (False, 'a tuning is already running')
     # An accepted goal that never starts (rclpy dropped it) does not block the node for ever.
-    g.tuner._reserved_at -= GOAL_START_TIMEOUT_S + 1.0
-    assert g.tuner._on_goal(Tune.Goal()) == GoalResponse.ACCEPT
+    now[0] += GOAL_START_TIMEOUT_S + 1.0
+    taken, note = reservation.reserve()
+    assert taken and 'never started' in note
+    # One that started is never given up, however long it runs, until it is released.
+    reservation.started()
+    now[0] += 1e6
+    assert reservation.reserve() == (False, 'a tuning is already running')
+    reservation.release()
+    assert not reservation.held and reservation.reserve() == (True, '')
 
 
 @pytest.mark.graph
