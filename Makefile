@@ -10,8 +10,11 @@ setup:
 demo: setup
 	$(ENV) xy_tune online --fast
 
+# One pytest-xdist worker per CPU: the suite is CPU-bound (whole-graph runs in fast mode), so
+# more workers than cores would only slow each graph down. Each worker gets its own ROS domain
+# (test/conftest.py).
 test: setup
-	$(ENV) python -m pytest test
+	$(ENV) python -m pytest -n auto test
 
 lint: setup
 	$(ENV) python -m flake8 src test scripts

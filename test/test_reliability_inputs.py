@@ -72,8 +72,8 @@ class NodesUnderTest:
                             for key in self.nodes}
             for client in self.clients.values():
                 self.spin_until(client.services_are_ready)
-            self.names = {key: sorted(n for n in node._parameters if n != 'use_sim_time')
-                          for key, node in self.nodes.items()}
+            self.names = {key: sorted(n for n in self.call(self.clients[key].list_parameters(
+                [], 0)).result.names if n != 'use_sim_time') for key in self.nodes}
             self.descriptors = {key: dict(zip(self.names[key], self.call(
                 self.clients[key].describe_parameters(self.names[key])).descriptors))
                 for key in self.nodes}

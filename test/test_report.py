@@ -239,7 +239,7 @@ def test_search_space_figure_marks_candidates_by_status() -> None:
     assert panels[0].get_xlim()[0] < 50.0 < 500.0 < panels[0].get_xlim()[1]
     legend = [t.get_text() for t in figure.legends[0].get_texts()]
     assert legend == ['infeasible', 'unsafe', 'initial gains', 'best gains']
-    assert '2 ok' in figure._suptitle.get_text() and '1 unsafe' in figure._suptitle.get_text()
+    assert '2 ok' in figure.get_suptitle() and '1 unsafe' in figure.get_suptitle()
     assert report_figures.figure_png(figure).startswith(PNG_MAGIC)
 
 

@@ -146,15 +146,15 @@ def test_flow_control_waits_for_the_slowest_axis(ros_context, graph):
                                max_blocks_in_flight=3, flow_control_timeout=3600.0))
     spin_until(executor, lambda: len(echo.blocks) >= 3)
     # The node has taken X's answers to all three blocks: a stream paced by the fastest axis
-    # would have published more by now. (No public view of the answers a node has taken.)
-    spin_until(executor, lambda: node._answered[0] == 20)
+    # would have published more by now.
+    spin_until(executor, lambda: node.answered[0] == 20)
     # Delivered (or, when the stream wrongly goes on, a fourth block: fail now, not at the
     # spin limit).
     spin_until(executor, lambda: echo.samples == node.next_seq or len(echo.blocks) > 3)
     assert len(echo.blocks) == 3
     # Y answers the first block: there is room for exactly one more.
     echo.publishers_by_axis['y'].publish(AxisFeedback(axis='y', first_seq=0))
-    spin_until_delivered(executor, node, echo, also=lambda: node._answered[1] == 0)
+    spin_until_delivered(executor, node, echo, also=lambda: node.answered[1] == 0)
     assert [block.first_seq for block in echo.blocks] == [0, 10, 20, 30]
     y_answers['on'] = True
     echo.publishers_by_axis['y'].publish(AxisFeedback(axis='y', first_seq=20))
@@ -184,14 +184,14 @@ def test_start_waits_for_every_axis_node_not_just_any_subscriber(ros_context, gr
     # Each monitor tick asks whether to start: record what it answered, and whether the node
     # could see the recorder's subscription and the Y feedback publisher at the time.
     checks = []
-    consumers_ready = node._consumers_ready
+    consumers_ready = node.consumers_ready
 
     def checked():
         ready = consumers_ready()
         checks.append((ready, node.count_subscribers('/path_setpoint') >= 2
                        and node.count_publishers('/y/axis_feedback') >= 1))
         return ready
-    node._consumers_ready = checked
+    node.consumers_ready = checked
     add(node)
     # Three decisions with the impostors in sight: the node had its chances to start.
     spin_until(executor, lambda: sum(seen for _, seen in checks) >= 3

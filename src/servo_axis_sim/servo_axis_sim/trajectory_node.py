@@ -128,6 +128,11 @@ class TrajectoryNode(Node):
         """Index of the next sample to publish (= samples published so far)."""
         return self._next_seq
 
+    @property
+    def answered(self) -> tuple[int, ...]:
+        """Per axis feedback topic, the newest block (its ``first_seq``) answered; -1: none."""
+        return tuple(self._answered)
+
     def _message_template(self) -> PathSetpoint:
         # The geometry is the same in every block; only the per-block fields change.
         trajectory = self._trajectory
@@ -165,7 +170,7 @@ class TrajectoryNode(Node):
 
     def _on_monitor(self) -> None:
         if not self._started:
-            if not self._consumers_ready():
+            if not self.consumers_ready():
                 return
             self._started = True
             self._start_pacing()
@@ -186,7 +191,8 @@ class TrajectoryNode(Node):
         self._publish_flow_block()
         self._publish_clock()
 
-    def _consumers_ready(self) -> bool:
+    def consumers_ready(self) -> bool:
+        """Return whether every axis node is connected both ways (sample 0 may go out)."""
         # Sample 0 waits until every axis is connected both ways: a block published before an
         # axis subscribed would be lost to it (and, with flow control, never answered). The
         # axes are named: other nodes (the evaluator, a bag recorder) subscribe too. The
