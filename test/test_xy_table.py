@@ -9,6 +9,7 @@ import pytest
 from servo_axis_sim.axis_model import AxisParameters, AxisSimulator
 from servo_axis_sim.table_config import TableConfig, default_config_path, load_table_config
 from servo_axis_sim.trajectory import CircleTrajectory
+from servo_axis_sim import xy_table
 from servo_axis_sim.xy_table import simulate_circle
 
 SMALL_CIRCLE = CircleTrajectory(radius=1.0, feed=600.0, lead_in_time=0.05)
@@ -57,6 +58,25 @@ def test_circle_run_equals_two_axis_simulators(table):
     sim.reset(SMALL_CIRCLE.start_point[1])
     trace = sim.run(block.y, block.vy, block.ay)
     np.testing.assert_array_equal(run.y_feedback, trace.feedback_position[:, run.first_seq:])
+
+
+def test_the_axes_in_two_threads_give_exactly_what_they_give_one_after_the_other(
+        table, monkeypatch):
+    # With measurement noise and a tripping candidate: every array and reason bit for bit.
+    noisy = TableConfig(x=dataclasses.replace(table.x, measurement_noise=1e-4,
+                                              max_following_error=0.1, feedforward_mode='off'),
+                        y=dataclasses.replace(table.y, measurement_noise=1e-4))
+    gains = [BEFORE, [50.0, 0.02, 0.0] * 2]
+
+    def run():
+        return simulate_circle(noisy, gains, SMALL_CIRCLE, settle_time=0.02,
+                               rng=np.random.default_rng(5))
+    threaded = run()
+    monkeypatch.setattr(xy_table, '_axis_threads', lambda: None)
+    serial = run()
+    assert serial.trip_reason == threaded.trip_reason and any(serial.trip_reason)
+    for name in ('x_feedback', 'y_feedback', 'x_table', 'y_table', 'tripped'):
+        np.testing.assert_array_equal(getattr(threaded, name), getattr(serial, name))
 
 
 def test_trip_of_one_candidate_is_reported_per_axis(table):

@@ -377,7 +377,8 @@ def _quantize_array(values: FloatArray, quantum: float) -> FloatArray:
     return quantum * np.floor(values / quantum + 0.5) if quantum > 0.0 else values.copy()
 
 
-@numba.njit(cache=True)
+# nogil: the X and Y axes of a batched circle run step in two threads at once (xy_table).
+@numba.njit(cache=True, nogil=True)
 def _step_kernel(state, gains, feedforward, const, flags, x_ref, v_ref, a_ref, first, stop,
                  noise, out_feedback, out_velocity, out_output, out_table):  # pragma: no cover
     """

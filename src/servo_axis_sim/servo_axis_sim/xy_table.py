@@ -11,17 +11,41 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from servo_axis_sim.axis_model import AxisSimulator
+from servo_axis_sim.axis_model import AxisSimulator, AxisTrace
 from servo_axis_sim.table_config import TableConfig
 from servo_axis_sim.trajectory import CircleTrajectory
 
 FloatArray = NDArray[np.float64]
+
+_AXIS_THREADS: ThreadPoolExecutor | None = None
+"""Steps the X and the Y axis of a circle at once (the kernel releases the GIL); made on first
+use, only on a machine with more than one CPU for this process."""
+
+
+def _axis_threads() -> ThreadPoolExecutor | None:
+    global _AXIS_THREADS
+    if _AXIS_THREADS is None and len(os.sched_getaffinity(0)) > 1:
+        _AXIS_THREADS = ThreadPoolExecutor(max_workers=2, thread_name_prefix='xy_table_axis')
+    return _AXIS_THREADS
+
+
+def _forget_axis_threads() -> None:
+    # A forked child (the benchmarks' worker processes) has the pool object but not its
+    # threads: it would wait for ever on work no thread takes. It makes its own.
+    global _AXIS_THREADS
+    _AXIS_THREADS = None
+
+
+os.register_at_fork(after_in_child=_forget_axis_threads)
+
 
 BATCH_CHUNK = 64
 """Candidates simulated together; bounds the memory of the intermediate traces."""
@@ -134,19 +158,27 @@ def simulate_circle(table: TableConfig, gains: ArrayLike,
             raise ValueError(f'rng must be one Generator or {n_candidates} of them')
         per_candidate = [g.spawn(2) for g in rng]
         axis_rngs = [[pair[index] for pair in per_candidate] for index in range(2)]
+
+    def simulate(index: int, axis: str, params: Any, rows: slice) -> AxisTrace:
+        """One axis of the candidates ``rows``: the lead-in and settle time, then the window."""
+        axis_rng = axis_rngs[index]
+        sim = AxisSimulator(params, rows.stop - rows.start, sample_period=sample_period,
+                            rng=axis_rng if not isinstance(axis_rng, list) else axis_rng[rows])
+        sim.set_gains(candidates[rows, 3 * index:3 * index + 3])
+        sim.reset(start[index])
+        sim.run(getattr(lead, axis), getattr(lead, 'v' + axis), getattr(lead, 'a' + axis))
+        return sim.run(getattr(window, axis), getattr(window, 'v' + axis),
+                       getattr(window, 'a' + axis))
+
+    threads = _axis_threads()
+    # The axes are independent (each has its own noise generator): the results are the same in
+    # two threads as one after the other.
+    run_axes = map if threads is None else threads.map
     for first in range(0, n_candidates, BATCH_CHUNK):
         rows = slice(first, min(first + BATCH_CHUNK, n_candidates))
         chunk_reasons: list[list[str]] = [[] for _ in range(rows.stop - first)]
-        for index, (axis, params) in enumerate((('x', table.x), ('y', table.y))):
-            axis_rng = axis_rngs[index]
-            sim = AxisSimulator(params, rows.stop - first, sample_period=sample_period,
-                                rng=axis_rng if not isinstance(axis_rng, list)
-                                else axis_rng[rows])
-            sim.set_gains(candidates[rows, 3 * index:3 * index + 3])
-            sim.reset(start[index])
-            sim.run(getattr(lead, axis), getattr(lead, 'v' + axis), getattr(lead, 'a' + axis))
-            trace = sim.run(getattr(window, axis), getattr(window, 'v' + axis),
-                            getattr(window, 'a' + axis))
+        traces = run_axes(simulate, (0, 1), ('x', 'y'), (table.x, table.y), (rows, rows))
+        for axis, trace in zip('xy', traces):
             feedback[axis][rows] = trace.feedback_position
             table_position[axis][rows] = trace.table_scale_position
             tripped[rows] |= trace.tripped
