@@ -332,6 +332,41 @@ class AxisTrace:
     table_scale_position: FloatArray
     tripped: NDArray[np.bool_]
     trip_reason: list[str]
+    drive_rate: DriveRateRecord | None = None
+
+
+@dataclass(frozen=True)
+class DriveRateRecord:
+    """
+    What the drive saw at every drive sub-step of :meth:`AxisSimulator.run` (``record=True``).
+
+    Sub-step ``i = k * M + j`` is the ``j``-th of the ``M = loop_rate_multiple`` sub-steps of
+    command sample ``k``. These are the signals a drive's built-in measurement function
+    records: the input and outputs of the plant as
+    :class:`servo_axis_sim.loop_margins.PlantResponse` defines them.
+
+    Attributes
+    ----------
+    applied_output : ndarray, shape (B, N * M)
+        Drive output held from the end of the sub-step on (the one the mechanics get during
+        the next sub-step, after the computation delay when it is on), the excitation
+        included [V].
+    velocity_feedback : ndarray, shape (B, N * M)
+        Motor-encoder velocity feedback at the end of the sub-step, as table speed [mm/s].
+    position_feedback : ndarray, shape (B, N * M)
+        Position-loop feedback at the end of the sub-step [mm].
+    table_position : ndarray, shape (B, N * M)
+        True table position at the end of the sub-step [mm].
+    drive_period : float
+        Sub-step ``dt = Ts / M`` [s].
+
+    """
+
+    applied_output: FloatArray
+    velocity_feedback: FloatArray
+    position_feedback: FloatArray
+    table_position: FloatArray
+    drive_period: float
 
 
 # Layout of the kernel's per-axis state vector.
@@ -347,7 +382,8 @@ _STATE_SIZE = 20
  _C_MAX_TORQUE_SQUARED) = range(28)
 _CONST_SIZE = 28
 # Layout of the kernel's integer flags.
-_F_SUBSTEPS, _F_COMPLIANT, _F_LINEAR_SCALE, _F_DELAY, _F_NOISE, _F_COMPUTE_DELAY = range(6)
+(_F_SUBSTEPS, _F_COMPLIANT, _F_LINEAR_SCALE, _F_DELAY, _F_NOISE, _F_COMPUTE_DELAY, _F_EXCITE,
+ _F_RECORD) = range(8)
 
 
 @numba.njit(cache=True, inline='always')
@@ -380,13 +416,16 @@ def _quantize_array(values: FloatArray, quantum: float) -> FloatArray:
 # nogil: the X and Y axes of a batched circle run step in two threads at once (xy_table).
 @numba.njit(cache=True, nogil=True)
 def _step_kernel(state, gains, feedforward, const, flags, x_ref, v_ref, a_ref, first, stop,
-                 noise, out_feedback, out_velocity, out_output, out_table):  # pragma: no cover
+                 noise, out_feedback, out_velocity, out_output, out_table, excitation,
+                 sub_applied, sub_velocity, sub_position, sub_table):  # pragma: no cover
     """
     Step every axis of the batch through command samples ``first .. stop - 1``.
 
     One code path for any B. ``state`` (B, _STATE_SIZE) is updated in place; ``gains`` (B, 3);
     ``feedforward`` (2,); commands (R, N) with R = 1 (shared) or B; ``noise`` (B, stop - first,
     M) standard normal draws, read only when ``flags[_F_NOISE]``; outputs (B, N).
+    ``excitation`` (R, N, M) [V], added to the drive output of every sub-step when
+    ``flags[_F_EXCITE]``; ``sub_*`` (B, N * M), written when ``flags[_F_RECORD]``.
     """
     n_axes = state.shape[0]
     substeps = flags[_F_SUBSTEPS]
@@ -395,6 +434,8 @@ def _step_kernel(state, gains, feedforward, const, flags, x_ref, v_ref, a_ref, f
     delayed = flags[_F_DELAY] != 0
     noisy = flags[_F_NOISE] != 0
     compute_delay = flags[_F_COMPUTE_DELAY] != 0
+    exciting = flags[_F_EXCITE] != 0
+    recording = flags[_F_RECORD] != 0
     rg = const[_C_RG]               # m/rad
     rg_mm = rg * 1e3
     dt = const[_C_DT]               # drive sub-step [s]
@@ -476,6 +517,8 @@ def _step_kernel(state, gains, feedforward, const, flags, x_ref, v_ref, a_ref, f
                     velocity_error = kpp * (sp_x - position_fb) + kvf * sp_v - velocity_fb
                     integral = s[_INTEGRAL] + velocity_error * dt
                     unsaturated = kvp * velocity_error + kvi * integral + kaf * sp_a
+                    if exciting:
+                        unsaturated += excitation[r, k, j - 1]
                     limit = const[_C_ULIM]
                     if limit > 0.0 and abs(unsaturated) > limit:
                         s[_OUTPUT] = math.copysign(limit, unsaturated)
@@ -486,6 +529,14 @@ def _step_kernel(state, gains, feedforward, const, flags, x_ref, v_ref, a_ref, f
                         s[_SATURATED_TIME] = 0.0
                     s[_FEEDBACK] = position_fb
                     s[_VELOCITY_FB] = velocity_fb
+                    if recording:
+                        i = k * substeps + j - 1
+                        # The output the mechanics hold from this measurement on (the next
+                        # sub-step's applied value): the plant's input as loop_margins has it.
+                        sub_applied[b, i] = s[_APPLIED] if compute_delay else s[_OUTPUT]
+                        sub_velocity[b, i] = velocity_fb
+                        sub_position[b, i] = position_fb
+                        sub_table[b, i] = s[_TABLE_X] * 1e3
                     torque = const[_C_KT] * s[_CURRENT]
                     s[_TORQUE_SQUARED] += (torque * torque - s[_TORQUE_SQUARED]) \
                         * const[_C_OVERLOAD_ALPHA]
@@ -560,13 +611,14 @@ class AxisSimulator:
         self._flags = np.array([
             params.loop_rate_multiple, int(params.compliant_screw),
             int(params.position_feedback == 'linear_scale'), int(params.transport_delay),
-            int(params.measurement_noise > 0.0), int(params.computation_delay)],
+            int(params.measurement_noise > 0.0), int(params.computation_delay), 0, 0],
             dtype=np.int64)
         self._feedforward = np.array(params.feedforward_gains(), dtype=np.float64)
         self._gains = np.empty((batch_size, 3))
         self._gains[:] = (params.kpp, params.kvp, params.kvi)
         self._state = np.zeros((batch_size, _STATE_SIZE))
         self._no_noise = np.zeros((1, 1, 1))
+        self._no_record = np.zeros((1, 1))
         self.reset(0.0)
 
     @staticmethod
@@ -700,7 +752,8 @@ class AxisSimulator:
         """RMS motor torque as the I2t monitor filters it, shape (B,) [N*m]."""
         return np.sqrt(self._state[:, _TORQUE_SQUARED])
 
-    def run(self, x_ref: ArrayLike, v_ref: ArrayLike, a_ref: ArrayLike) -> AxisTrace:
+    def run(self, x_ref: ArrayLike, v_ref: ArrayLike, a_ref: ArrayLike, *,
+            excitation: ArrayLike | None = None, record: bool = False) -> AxisTrace:
         """
         Step all axes through ``N`` command samples.
 
@@ -709,6 +762,13 @@ class AxisSimulator:
         x_ref, v_ref, a_ref : array_like, shape (N,) or (B, N)
             Position [mm], velocity [mm/s] and acceleration [mm/s^2] command samples, shared
             by all axes or per axis.
+        excitation : array_like, shape (N * M,) or (B, N * M), optional
+            Added to the drive output (the torque command) of every drive sub-step, before the
+            output limit, as a drive's measurement function injects its test signal [V];
+            ``M = loop_rate_multiple``.
+        record : bool
+            Also return every sub-step's drive output and feedbacks
+            (:attr:`AxisTrace.drive_rate`).
 
         Returns
         -------
@@ -726,6 +786,22 @@ class AxisSimulator:
         n_samples = shape[1]
         size = (self.batch_size, n_samples)
         feedback, velocity, output, table = (np.empty(size) for _ in range(4))
+        substeps = self.params.loop_rate_multiple
+        flags = self._flags.copy()
+        excite = self._no_noise
+        if excitation is not None:
+            excite = np.ascontiguousarray(np.atleast_2d(np.asarray(excitation, np.float64)))
+            if excite.ndim != 2 or excite.shape[0] not in (1, self.batch_size) \
+                    or excite.shape[1] != n_samples * substeps:
+                raise ValueError(f'excitation must have shape ({n_samples * substeps},) or '
+                                 f'({self.batch_size}, {n_samples * substeps}), got '
+                                 f'{np.shape(excitation)}')
+            excite = excite.reshape(excite.shape[0], n_samples, substeps)
+            flags[_F_EXCITE] = 1
+        records = [self._no_record] * 4
+        if record:
+            records = [np.empty((self.batch_size, n_samples * substeps)) for _ in range(4)]
+            flags[_F_RECORD] = 1
         noisy = self._flags[_F_NOISE] != 0
         chunk = CHUNK_SAMPLES if noisy else max(n_samples, 1)
         for first in range(0, n_samples, chunk):
@@ -738,8 +814,8 @@ class AxisSimulator:
                 else:
                     noise = np.stack([g.standard_normal(noise_shape) for g in self._rng])
             _step_kernel(self._state, self._gains, self._feedforward, self._const,
-                         self._flags, commands[0], commands[1], commands[2], first, stop,
-                         noise, feedback, velocity, output, table)
+                         flags, commands[0], commands[1], commands[2], first, stop,
+                         noise, feedback, velocity, output, table, excite, *records)
         command = np.broadcast_to(commands[0], size).copy()
         return AxisTrace(
             command_position=command,
@@ -751,4 +827,6 @@ class AxisSimulator:
             table_scale_position=_quantize_array(table, self._const[_C_SCALE_Q]),
             tripped=self.tripped,
             trip_reason=self.trip_reasons,
+            drive_rate=DriveRateRecord(*records, drive_period=self.sample_period / substeps)
+            if record else None,
         )

@@ -1,0 +1,220 @@
+r"""
+The plant's frequency response measured as a drive's built-in measurement function does it.
+
+Plain numpy + scipy, no ROS. At standstill, with the position and velocity loops closed, a
+broadband test signal is added to the drive output (the torque command) of every drive
+sub-step, and the drive output applied, the motor-encoder velocity, the position feedback and
+the table position are recorded at the drive rate (:class:`servo_axis_sim.axis_model.
+DriveRateRecord`). From these records :func:`estimate_plant_response` estimates the plant as
+:class:`servo_axis_sim.loop_margins.PlantResponse` defines it (from the applied drive output),
+so :func:`servo_axis_sim.loop_margins.loop_margins` gives the margins of any gains on the
+measured plant with the same code as on the modelled one.
+
+Test signal (:func:`multisine`): random-phase multisines of one period of ``period_samples``
+drive sub-steps each, flat amplitude on every DFT bin from ``f_min`` to ``f_max``, a new
+random phase realization per period. Periodic excitation analysed with a rectangular window of
+exactly one period has no leakage; new phases every period turn the response to the nonlinear
+parts of the plant (Coulomb and Stribeck friction, quantization) into noise that averages out,
+so the estimate converges to the best linear approximation of the plant.
+
+Estimator: the loops are closed, so the drive output ``u`` contains the controller's answer to
+the response ``y`` and to its disturbances; the plain H1 estimate ``S_uy / S_uu`` would be
+biased by them. The excitation ``r`` is uncorrelated with the disturbances, so the ratio of
+cross-spectra ``G = S_ry / S_ru`` (Welch averages, :func:`scipy.signal.csd`) is not (the
+indirect, or joint input-output, closed-loop estimate). The coherence of ``u`` and ``y``
+(:func:`scipy.signal.coherence`) says where the estimate can be trusted.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import signal
+
+from servo_axis_sim.axis_model import AxisParameters, AxisSimulator, DriveRateRecord
+from servo_axis_sim.loop_margins import PlantResponse
+
+FloatArray = NDArray[np.float64]
+
+DEFAULT_PERIOD_SAMPLES = 4096
+"""Drive sub-steps per multisine period: 0.512 s, 1.95 Hz resolution at 8 kHz."""
+
+
+@dataclass(frozen=True)
+class FrequencyResponseMeasurement:
+    """
+    A measured plant response with what the measurement saw.
+
+    Attributes
+    ----------
+    plant : PlantResponse
+        The estimate on the excited DFT bins (``f_min`` .. ``f_max``).
+    coherence : dict of str to ndarray, shape (F,)
+        Coherence of the applied drive output and each output (``motor_velocity``,
+        ``position_feedback``, ``table_position``), 0 .. 1.
+    peak_motion : float
+        Largest excursion of the position feedback from its start [mm].
+    peak_output : float
+        Largest absolute applied drive output [V].
+    tripped : bool
+        Whether the drive tripped (the estimate is then not usable).
+
+    """
+
+    plant: PlantResponse
+    coherence: dict[str, FloatArray]
+    peak_motion: float
+    peak_output: float
+    tripped: bool
+
+
+def excited_bins(period_samples: int, drive_period: float, f_min: float,
+                 f_max: float) -> NDArray[np.int64]:
+    """Return the DFT bins of one period that lie in ``[f_min, f_max]`` (never bin 0)."""
+    resolution = 1.0 / (period_samples * drive_period)
+    low = max(1, math.ceil(f_min / resolution - 1e-9))
+    high = min(period_samples // 2 - 1, math.floor(f_max / resolution + 1e-9))
+    if high < low:
+        raise ValueError(f'no DFT bin of {resolution:.3g} Hz between {f_min} and {f_max} Hz')
+    return np.arange(low, high + 1)
+
+
+def multisine(periods: int, period_samples: int, drive_period: float, f_min: float,
+              f_max: float, amplitude: float, rng: np.random.Generator) -> FloatArray:
+    """
+    Return ``periods`` random-phase multisine periods, one new phase realization each.
+
+    Parameters
+    ----------
+    periods : int
+        Periods (realizations).
+    period_samples : int
+        Drive sub-steps per period.
+    drive_period : float
+        Drive sub-step [s].
+    f_min, f_max : float
+        Band of the excited bins [Hz].
+    amplitude : float
+        Peak value of every period [V].
+    rng : numpy.random.Generator
+        Source of the phases.
+
+    Returns
+    -------
+    ndarray, shape (periods * period_samples,)
+        The test signal [V].
+
+    """
+    bins = excited_bins(period_samples, drive_period, f_min, f_max)
+    spectrum = np.zeros((periods, period_samples // 2 + 1), dtype=np.complex128)
+    spectrum[:, bins] = np.exp(2j * math.pi * rng.random((periods, bins.size)))
+    waves = np.fft.irfft(spectrum, n=period_samples, axis=1)
+    waves *= amplitude / np.max(np.abs(waves), axis=1, keepdims=True)
+    return waves.reshape(-1)
+
+
+def estimate_plant_response(record: DriveRateRecord, excitation: FloatArray,
+                            period_samples: int, f_min: float, f_max: float,
+                            skip_periods: int = 1) -> tuple[PlantResponse, dict[str, FloatArray]]:
+    """
+    Estimate the plant from drive-rate records of a multisine measurement of one axis.
+
+    Parameters
+    ----------
+    record : DriveRateRecord
+        Records of shape (1, n) (one axis).
+    excitation : ndarray, shape (n,)
+        The test signal added to the drive output [V].
+    period_samples : int
+        Multisine period [sub-steps]; the Welch segments are exactly one period, unwindowed.
+    f_min, f_max : float
+        The excited band [Hz].
+    skip_periods : int
+        Leading periods left out (the transient from standstill).
+
+    Returns
+    -------
+    (PlantResponse, dict of str to ndarray)
+        The estimate on the excited bins and the coherence of each output with the input.
+
+    """
+    fs = 1.0 / record.drive_period
+    start = skip_periods * period_samples
+    r = np.asarray(excitation, dtype=np.float64)[start:]
+    u = record.applied_output[0, start:]
+    outputs = {'motor_velocity': record.velocity_feedback[0, start:],
+               'position_feedback': record.position_feedback[0, start:],
+               'table_position': record.table_position[0, start:]}
+    if r.size < period_samples or r.size % period_samples:
+        raise ValueError('the records must hold whole periods after the skipped ones')
+    welch = {'fs': fs, 'window': 'boxcar', 'nperseg': period_samples, 'noverlap': 0,
+             'detrend': False}
+    bins = excited_bins(period_samples, record.drive_period, f_min, f_max)
+    frequency, s_ru = signal.csd(r, u, **welch)
+    responses, coherence = {}, {}
+    for name, y in outputs.items():
+        _, s_ry = signal.csd(r, y, **welch)
+        responses[name] = (s_ry / s_ru)[bins]
+        coherence[name] = signal.coherence(u, y, **welch)[1][bins]
+    plant = PlantResponse(frequency_hz=frequency[bins], motor_velocity=responses['motor_velocity'],
+                          position_feedback=responses['position_feedback'],
+                          table_position=responses['table_position'],
+                          drive_period=record.drive_period)
+    return plant, coherence
+
+
+def simulate_measurement(params: AxisParameters, *, amplitude: float, periods: int = 16,
+                         period_samples: int = DEFAULT_PERIOD_SAMPLES, f_min: float = 10.0,
+                         f_max: float | None = None, sample_period: float = 1e-3,
+                         rng: np.random.Generator) -> FrequencyResponseMeasurement:
+    """
+    Measure the frequency response of a simulated axis at standstill, loops closed.
+
+    The axis holds position 0 with its configured gains (``params.kpp``, ``kvp``, ``kvi``);
+    one period more than ``periods`` is run and the first left out.
+
+    Parameters
+    ----------
+    params : AxisParameters
+        The axis, its gains and monitors included.
+    amplitude : float
+        Peak test signal [V].
+    periods : int
+        Periods averaged.
+    period_samples : int
+        Drive sub-steps per period; a multiple of ``params.loop_rate_multiple``.
+    f_min, f_max : float
+        Excited band [Hz]; ``f_max`` defaults to 0.9 times the drive's Nyquist frequency.
+    sample_period : float
+        Command sample period [s].
+    rng : numpy.random.Generator
+        Phases of the test signal and the measurement noise.
+
+    Returns
+    -------
+    FrequencyResponseMeasurement
+
+    """
+    substeps = params.loop_rate_multiple
+    if period_samples % substeps:
+        raise ValueError(f'period_samples must be a multiple of loop_rate_multiple {substeps}')
+    dt = sample_period / substeps
+    f_max = 0.45 / dt if f_max is None else f_max
+    excitation = multisine(periods + 1, period_samples, dt, f_min, f_max, amplitude, rng)
+    simulator = AxisSimulator(params, 1, sample_period=sample_period, rng=rng)
+    simulator.reset(0.0)
+    standstill = np.zeros(excitation.size // substeps)
+    trace = simulator.run(standstill, standstill, standstill, excitation=excitation,
+                          record=True)
+    record = trace.drive_rate
+    assert record is not None
+    plant, coherence = estimate_plant_response(record, excitation, period_samples, f_min,
+                                               f_max)
+    return FrequencyResponseMeasurement(
+        plant=plant, coherence=coherence,
+        peak_motion=float(np.max(np.abs(record.position_feedback))),
+        peak_output=float(np.max(np.abs(record.applied_output))),
+        tripped=bool(trace.tripped[0]))

@@ -1,0 +1,91 @@
+"""The simulated drive measurement of the plant's frequency response, against the model."""
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from servo_axis_sim.axis_model import AxisSimulator
+from servo_axis_sim.frequency_response import (excited_bins, multisine,
+                                               simulate_measurement)
+from servo_axis_sim.loop_margins import model_plant_response
+from servo_axis_sim.table_config import load_table_config
+
+ROOT = Path(__file__).resolve().parents[1]
+TABLES = ('table.yaml', 'table_heavy.yaml')
+AMPLITUDE = 1.0  # peak test signal [V]: 5 N*m on the default table, below its 7.2 N*m peak
+
+
+def frictionless(params):
+    """The axis without Coulomb and Stribeck friction: the linear plant the model describes."""
+    return dataclasses.replace(params, motor_coulomb_friction=0.0, table_coulomb_friction=0.0,
+                               stribeck_ratio=1.0)
+
+
+def test_the_multisine_excites_exactly_its_band_with_the_given_peak():
+    dt = 1e-3 / 8
+    wave = multisine(3, 4096, dt, 10.0, 1000.0, 0.7, np.random.default_rng(0))
+    periods = wave.reshape(3, 4096)
+    np.testing.assert_allclose(np.max(np.abs(periods), axis=1), 0.7)
+    spectrum = np.abs(np.fft.rfft(periods, axis=1))
+    bins = excited_bins(4096, dt, 10.0, 1000.0)
+    # 1 / (4096 * 125 us) = 1.953 Hz: bins 6 (11.7 Hz) to 512 (1000 Hz).
+    assert (bins[0], bins[-1]) == (6, 512)
+    others = np.setdiff1d(np.arange(spectrum.shape[1]), bins)
+    assert np.max(spectrum[:, others]) < 1e-9 * np.max(spectrum)
+    # Flat: every excited bin of a period has the same magnitude.
+    np.testing.assert_allclose(spectrum[:, bins] / spectrum[:, bins[:1]], 1.0, rtol=1e-9)
+    # A new phase realization every period.
+    assert not np.allclose(periods[0], periods[1])
+
+
+def test_the_excitation_is_added_to_the_drive_output_of_every_sub_step():
+    params = load_table_config().x
+    substeps = params.loop_rate_multiple
+    excitation = np.zeros(50 * substeps)
+    excitation[7] = 0.3  # one sub-step of sample 0
+    runs = []
+    for signal in (None, excitation):
+        simulator = AxisSimulator(params, 1)
+        simulator.reset(0.0)
+        runs.append(simulator.run(np.zeros(50), np.zeros(50), np.zeros(50),
+                                  excitation=signal, record=True).drive_rate)
+    quiet, kicked = runs
+    np.testing.assert_array_equal(quiet.applied_output, 0.0)
+    # Held from the end of sub-step 7 on, after the computation delay: applied in sub-step 9.
+    change = np.flatnonzero(kicked.applied_output[0] != 0.0)
+    assert change[0] == 7 + int(params.computation_delay)
+    assert kicked.applied_output[0, change[0]] == pytest.approx(0.3)
+    assert kicked.drive_period == pytest.approx(1e-3 / substeps)
+    assert kicked.applied_output.shape == (1, 50 * substeps)
+
+
+@pytest.mark.parametrize('table_file', TABLES)
+@pytest.mark.parametrize('axis', ['x', 'y'])
+def test_the_measured_linear_plant_is_the_model_below_its_axial_mode(table_file, axis):
+    params = frictionless(getattr(load_table_config(ROOT / 'config' / table_file), axis))
+    measured = simulate_measurement(params, amplitude=AMPLITUDE, periods=64,
+                                    rng=np.random.default_rng(3))
+    assert not measured.tripped
+    # Within the "micrometres to tens of micrometres" window at standstill.
+    assert measured.peak_motion < 0.03
+    frequency = measured.plant.frequency_hz
+    model = model_plant_response(params, frequency)
+
+    def axial_mode(plant):
+        # The table's resonance against the motor: the peak of table / motor position.
+        below = frequency <= 1000.0
+        ratio = np.abs(plant.table_position / plant.position_feedback)
+        return frequency[below][np.argmax(ratio[below])]
+    mode = axial_mode(model)
+    assert 100.0 < mode < 250.0
+    assert axial_mode(measured.plant) == pytest.approx(mode, rel=0.02)
+    # Below the mode the loop's coherence is high; at and above it the closed loop's own
+    # answer dominates the drive output and the estimate scatters more.
+    band = (frequency >= 60.0) & (frequency <= 0.8 * mode)
+    for name in ('motor_velocity', 'position_feedback', 'table_position'):
+        ratio = getattr(measured.plant, name)[band] / getattr(model, name)[band]
+        assert np.max(np.abs(20.0 * np.log10(np.abs(ratio)))) < 0.5, name
+        assert np.max(np.abs(np.degrees(np.angle(ratio)))) < 3.0, name
+        assert np.min(measured.coherence[name][band]) > 0.9, name
