@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from ipso_tuner.run_log import read_checkpoint
+from test_reliability_resume import checkpoint_evaluations
 from test_xy_tune import small_circle  # noqa: F401 - the module-scoped fixture
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -37,14 +37,6 @@ def quick_timeouts(small_circle, tmp_path):  # noqa: F811 - the imported fixture
     path = tmp_path / 'quick.yaml'
     path.write_text(small_circle.read_text() + TUNER_SECTION)
     return path
-
-
-def _evaluations_done(out):
-    try:
-        checkpoint = read_checkpoint(out)
-    except ValueError:
-        return 0
-    return 0 if checkpoint is None else len(checkpoint['log']['evaluations'])
 
 
 def _wait_for(process, condition):
@@ -94,7 +86,7 @@ def test_an_axis_process_killed_mid_tuning_comes_back_and_nothing_is_lost(quick_
                       '--seed', '7', '--no-figures', '--params-file', str(quick_timeouts),
                       '--out', str(out)])
     try:
-        _wait_for(process, lambda: _evaluations_done(out) >= 3)
+        _wait_for(process, lambda: checkpoint_evaluations(out) >= 3)
         (x_axis,) = [pid for command, pid in _children(process.pid).items()
                      if '__ns:=/x' in command]
         os.kill(x_axis, signal.SIGKILL)
@@ -124,7 +116,7 @@ def test_ctrl_c_of_xy_tune_cancels_and_leaves_the_initial_gains(quick_timeouts, 
     process = _start(['--generations', '40', '--particles', '3', '--seed', '3', '--no-figures',
                       '--params-file', str(quick_timeouts), '--out', str(out)])
     try:
-        _wait_for(process, lambda: _evaluations_done(out) >= 4)
+        _wait_for(process, lambda: checkpoint_evaluations(out) >= 4)
         # What a Ctrl-C at the terminal does: the node processes are in their own sessions,
         # so only xy_tune gets it.
         process.send_signal(signal.SIGINT)

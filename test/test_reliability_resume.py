@@ -68,7 +68,8 @@ def _kill_when(process, condition):
             process.wait()
 
 
-def _checkpoint_evaluations(out):
+def checkpoint_evaluations(out):
+    """Return the evaluations the run in ``out`` has checkpointed (0 before any, or mid-write)."""
     try:
         checkpoint = read_checkpoint(out)
     except ValueError:
@@ -124,7 +125,7 @@ def test_offline_run_killed_by_sigkill_resumes_to_the_same_result(
     process = subprocess.Popen([sys.executable, str(XY_TUNE), 'offline', *arguments, '--out',
                                 str(killed)], env=environment, stdout=subprocess.DEVNULL,
                                stderr=subprocess.DEVNULL)
-    assert _kill_when(process, lambda: _checkpoint_evaluations(killed) >= 1 + 2 * 4), \
+    assert _kill_when(process, lambda: checkpoint_evaluations(killed) >= 1 + 2 * 4), \
         'the run finished before it could be killed'
     assert not (killed / 'result.json').exists()
     assert xy_tune.main(['offline', *arguments, '--out', str(whole)]) == 0
@@ -227,7 +228,7 @@ def test_online_tuner_killed_mid_generation_resumes_and_records_every_evaluation
         stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         # Killed inside generation 2: after the initial, 3 candidates and one more.
-        assert _kill_when(process, lambda: _checkpoint_evaluations(out) >= 1 + particles + 1)
+        assert _kill_when(process, lambda: checkpoint_evaluations(out) >= 1 + particles + 1)
     finally:
         if process.poll() is None:
             os.killpg(process.pid, signal.SIGKILL)
