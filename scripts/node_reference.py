@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 import rclpy
+from rclpy.action import get_action_server_names_and_types_by_node
 from rcl_interfaces.msg import ParameterType
 from rclpy.context import Context
 
@@ -87,9 +88,10 @@ def _endpoints(node) -> list[str]:
             continue
         name = node.resolve_service_name(service.srv_name)
         rows.append(f'| service | `{name}` | `{_type_name(service.srv_type)}` |')
-    for server in getattr(node, '_action_servers', []):
-        rows.append(f'| action server | `{node.resolve_topic_name(server._action_name)}` | '
-                    f'`{_type_name(server._action_type)}` |')
+    # The node's own action servers, from the graph (rclpy keeps no public list of them).
+    for name, types in get_action_server_names_and_types_by_node(
+            node, node.get_name(), node.get_namespace()):
+        rows.append(f'| action server | `{name}` | `{", ".join(types)}` |')
     return sorted(rows)
 
 

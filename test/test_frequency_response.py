@@ -67,7 +67,6 @@ def test_the_measured_linear_plant_is_the_model_below_its_axial_mode(table_file,
     params = frictionless(getattr(load_table_config(ROOT / 'config' / table_file), axis))
     measured = simulate_measurement(params, amplitude=AMPLITUDE, periods=64,
                                     rng=np.random.default_rng(3))
-    assert not measured.tripped
     # Within the "micrometres to tens of micrometres" window at standstill.
     assert measured.peak_motion < 0.03
     frequency = measured.plant.frequency_hz

@@ -13,6 +13,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/EvaluationRecord.msg"
   "action/Tune.action"
   "action/EvaluateWindow.action"
+  "action/MeasureFrequencyResponse.action"
   DEPENDENCIES std_msgs
 )
 

@@ -28,21 +28,34 @@ index (setpoints were lost) is logged as a warning and stepped as the continuati
 one (the drive's setpoint interpolation bridges the gap); an older block is a duplicate and is
 dropped with a warning; a block with ``first_seq`` 0 after others starts a new run (the axis is
 reset at rest at its first setpoint).
+
+Action ``~/measure_frequency_response`` (``MeasureFrequencyResponse``): the drive's built-in
+measurement of the plant (:class:`servo_axis_sim.frequency_response.StandstillMeasurement`),
+at standstill with the loops closed, one multisine period per step of a timer. Refused, with a
+reason, while the axis follows a moving path (a setpoint block arrived within
+``STANDSTILL_AFTER_S``), is tripped, or already measures; a setpoint block that arrives during
+the measurement aborts it (the path has priority).
 """
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
+from interfaces_msgs.action import MeasureFrequencyResponse
 from interfaces_msgs.msg import AxisFeedback, AxisGains, PathSetpoint
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.action import ActionServer, CancelResponse
+from rclpy.action.server import ServerGoalHandle
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
 from servo_axis_sim.axis_model import AxisParameters, AxisSimulator, AxisTrace
+from servo_axis_sim.frequency_response import StandstillMeasurement
+from rclpy.task import Future
 from xy_tune_common.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, NodeStatus
 from xy_tune_common.names import GAIN_NAMES
 from xy_tune_common.node_runner import spin_node
@@ -52,6 +65,12 @@ from xy_tune_common.param_spec import field_specs, from_mapping
 from xy_tune_common.ros_parameters import (check_parameters, declare_dataclass_parameters,
                                            read_dataclass_parameters)
 from xy_tune_common.qos import DATA_QOS, float64_array
+
+
+STANDSTILL_AFTER_S = 1.0
+"""Wall time without a setpoint block after which the axis counts as at standstill [s]."""
+MEASUREMENT_STEP_S = 0.005
+"""Timer period of the measurement's steps, one multisine period each [s]."""
 
 
 class AxisSimNode(Node):
@@ -104,6 +123,17 @@ class AxisSimNode(Node):
         self.create_service(Trigger, '~/reset_trip', self._on_reset_trip)
         self._publisher = self.create_publisher(AxisFeedback, 'axis_feedback', feedback_qos)
         self._diagnostics = DiagnosticsPublisher(self, f'{axis} axis', self._status)
+        self._last_setpoint_at = -math.inf
+        self._measurement: StandstillMeasurement | None = None
+        self._measurement_aborted = ''
+        self._measure_server = ActionServer(
+            self, MeasureFrequencyResponse, '~/measure_frequency_response',
+            execute_callback=self._measure, cancel_callback=lambda _: CancelResponse.ACCEPT)
+
+    def destroy_node(self) -> None:
+        """Destroy the action server too (``Node.destroy_node`` does not)."""
+        self._measure_server.destroy()
+        super().destroy_node()
 
     @property
     def gain_revision(self) -> int:
@@ -185,6 +215,10 @@ class AxisSimNode(Node):
         return (params.kpp, params.kvp, params.kvi)
 
     def _on_setpoint(self, message: PathSetpoint) -> None:
+        self._last_setpoint_at = time.monotonic()
+        if self._measurement is not None:
+            # The path has priority: the measurement ends, the block runs from the held state.
+            self._measurement_aborted = f'setpoint block {message.first_seq} arrived'
         first_seq = message.first_seq
         position, velocity, acceleration = (
             np.frombuffer(getattr(message, name), dtype=np.float64)
@@ -258,6 +292,100 @@ class AxisSimNode(Node):
         feedback.status = AxisFeedback.STATUS_TRIPPED if tripped else AxisFeedback.STATUS_OK
         feedback.trip_reason = trace.trip_reason[0] if tripped else ''
         self._publisher.publish(feedback)
+
+    def _measurement_refusal(self) -> str:
+        """Say why a measurement cannot start now, or return ''."""
+        if self._measurement is not None:
+            return 'a measurement is running'
+        if self._simulator is not None and self._simulator.tripped[0]:
+            return f'the axis is tripped ({self._simulator.trip_reasons[0]}); reset it first'
+        if time.monotonic() - self._last_setpoint_at < STANDSTILL_AFTER_S:
+            return ('the axis follows a moving path (a setpoint block arrived less than '
+                    f'{STANDSTILL_AFTER_S} s ago)')
+        return ''
+
+    async def _measure(self, handle: ServerGoalHandle) -> MeasureFrequencyResponse.Result:
+        goal = handle.request
+        refusal = self._measurement_refusal()
+        measurement = None
+        if not refusal:
+            if self._simulator is None:
+                # Never run: the axis stands at 0 mm with its parameters.
+                self._sample_period = self._sample_period or 1e-3
+                self._simulator = AxisSimulator(self._params, 1,
+                                                sample_period=self._sample_period,
+                                                rng=np.random.default_rng(self._params.seed))
+                self._simulator.reset(0.0)
+            self._apply_new_gains()
+            try:
+                measurement = StandstillMeasurement(
+                    self._simulator, self._last_command, amplitude=goal.amplitude,
+                    periods=goal.periods or 16, f_min=goal.f_min or 10.0,
+                    f_max=goal.f_max or None, rng=np.random.default_rng(goal.seed))
+            except ValueError as error:
+                refusal = str(error)
+        if measurement is None:
+            self.get_logger().warning(f'frequency response measurement refused: {refusal}')
+            handle.abort()
+            return MeasureFrequencyResponse.Result(success=False, message=refusal)
+        self._measurement, self._measurement_aborted = measurement, ''
+        self.get_logger().info(
+            f'measuring the frequency response: {goal.amplitude:g} V peak, '
+            f'{measurement.f_min:g}..{measurement.f_max:g} Hz, {measurement.periods_total} '
+            f'periods of {measurement.period_samples} sub-steps')
+        try:
+            while not measurement.done and not self._measurement_aborted \
+                    and not handle.is_cancel_requested:
+                measurement.step()
+                handle.publish_feedback(MeasureFrequencyResponse.Feedback(
+                    periods_done=measurement.periods_done,
+                    periods_total=measurement.periods_total))
+                await self._pause(MEASUREMENT_STEP_S)
+        finally:
+            self._measurement = None
+        if handle.is_cancel_requested:
+            handle.canceled()
+            return MeasureFrequencyResponse.Result(success=False, message='canceled')
+        why = self._measurement_aborted or (
+            f'the drive tripped ({self._simulator.trip_reasons[0]})' if measurement.tripped
+            else '')
+        if why:
+            self.get_logger().warning(f'frequency response measurement aborted: {why}')
+            handle.abort()
+            return MeasureFrequencyResponse.Result(success=False, message=why)
+        handle.succeed()
+        return self._measurement_result(measurement)
+
+    async def _pause(self, seconds: float) -> None:
+        """Let the executor run other callbacks for ``seconds`` (a one-shot timer)."""
+        woken = Future()
+        timer = self.create_timer(seconds, lambda: woken.done() or woken.set_result(None))
+        try:
+            await woken
+        finally:
+            self.destroy_timer(timer)
+
+    @staticmethod
+    def _measurement_result(
+            measurement: StandstillMeasurement) -> MeasureFrequencyResponse.Result:
+        record, estimate = measurement.record(), measurement.result()
+        response = estimate.plant.motor_velocity
+        return MeasureFrequencyResponse.Result(
+            success=True,
+            message=(f'{measurement.periods_total - 1} periods averaged, peak motion '
+                     f'{estimate.peak_motion * 1e3:.3g} um, peak drive output '
+                     f'{estimate.peak_output:.3g} V'),
+            drive_period=measurement.drive_period, period_samples=measurement.period_samples,
+            excitation=float64_array(measurement.excitation),
+            drive_output=float64_array(record.applied_output[0]),
+            motor_velocity=float64_array(record.velocity_feedback[0]),
+            position_feedback=float64_array(record.position_feedback[0]),
+            table_position=float64_array(record.table_position[0]),
+            frequency_hz=float64_array(estimate.plant.frequency_hz),
+            magnitude_db=float64_array(20.0 * np.log10(np.abs(response))),
+            phase_deg=float64_array(np.degrees(np.angle(response))),
+            coherence=float64_array(estimate.coherence['motor_velocity']),
+            peak_motion=estimate.peak_motion)
 
     def _on_reset_trip(self, request: Trigger.Request,
                        response: Trigger.Response) -> Trigger.Response:

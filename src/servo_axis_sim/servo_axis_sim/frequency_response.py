@@ -56,11 +56,9 @@ class FrequencyResponseMeasurement:
         Coherence of the applied drive output and each output (``motor_velocity``,
         ``position_feedback``, ``table_position``), 0 .. 1.
     peak_motion : float
-        Largest excursion of the position feedback from its start [mm].
+        Largest excursion of the position feedback from the held position [mm].
     peak_output : float
         Largest absolute applied drive output [V].
-    tripped : bool
-        Whether the drive tripped (the estimate is then not usable).
 
     """
 
@@ -68,7 +66,6 @@ class FrequencyResponseMeasurement:
     coherence: dict[str, FloatArray]
     peak_motion: float
     peak_output: float
-    tripped: bool
 
 
 def excited_bins(period_samples: int, drive_period: float, f_min: float,
@@ -166,6 +163,101 @@ def estimate_plant_response(record: DriveRateRecord, excitation: FloatArray,
     return plant, coherence
 
 
+class StandstillMeasurement:
+    """
+    A measurement on an axis simulator at standstill, stepped one multisine period at a time.
+
+    The axis node steps it from a timer (its executor is never blocked for the whole
+    measurement); :func:`simulate_measurement` runs it to the end at once.
+
+    Parameters
+    ----------
+    simulator : AxisSimulator
+        One axis (B = 1) at rest, with its gains; it is stepped in place.
+    hold_position : float
+        The position it holds [mm] (the command of every sample).
+    amplitude : float
+        Peak test signal [V].
+    periods : int
+        Periods averaged; one more is run first and left out (the transient).
+    period_samples : int
+        Drive sub-steps per period; a multiple of the simulator's ``loop_rate_multiple``.
+    f_min, f_max : float or None
+        Excited band [Hz]; ``f_max`` None = 0.9 times the drive's Nyquist frequency.
+    rng : numpy.random.Generator
+        Phases of the test signal.
+
+    """
+
+    def __init__(self, simulator: AxisSimulator, hold_position: float, *, amplitude: float,
+                 periods: int = 16, period_samples: int = DEFAULT_PERIOD_SAMPLES,
+                 f_min: float = 10.0, f_max: float | None = None,
+                 rng: np.random.Generator) -> None:
+        substeps = simulator.params.loop_rate_multiple
+        if simulator.batch_size != 1:
+            raise ValueError('a measurement takes one axis (batch_size 1)')
+        if period_samples % substeps:
+            raise ValueError(f'period_samples must be a multiple of loop_rate_multiple '
+                             f'{substeps}')
+        if not (math.isfinite(amplitude) and amplitude > 0.0) or periods < 1:
+            raise ValueError('amplitude must be positive and periods at least 1')
+        self.drive_period = simulator.sample_period / substeps
+        self.f_min = f_min
+        self.f_max = 0.45 / self.drive_period if f_max is None else f_max
+        self.period_samples = period_samples
+        self.periods_total = periods + 1
+        self.excitation = multisine(self.periods_total, period_samples, self.drive_period,
+                                    self.f_min, self.f_max, amplitude, rng)
+        self._simulator = simulator
+        self._hold = np.full(period_samples // substeps, float(hold_position))
+        self._still = np.zeros(period_samples // substeps)
+        self._records: list[DriveRateRecord] = []
+        self.tripped = False
+
+    @property
+    def periods_done(self) -> int:
+        """Periods run so far."""
+        return len(self._records)
+
+    @property
+    def done(self) -> bool:
+        """Whether every period has run, or the drive tripped."""
+        return self.tripped or self.periods_done == self.periods_total
+
+    def step(self) -> None:
+        """Run the next period."""
+        if self.done:
+            raise RuntimeError('the measurement is over')
+        start = self.periods_done * self.period_samples
+        trace = self._simulator.run(self._hold, self._still, self._still, record=True,
+                                    excitation=self.excitation[start:start
+                                                               + self.period_samples])
+        assert trace.drive_rate is not None
+        self._records.append(trace.drive_rate)
+        self.tripped = bool(trace.tripped[0])
+
+    def record(self) -> DriveRateRecord:
+        """Return the records of the periods run so far, one array each."""
+        return DriveRateRecord(*(np.concatenate([getattr(r, name) for r in self._records],
+                                                axis=1)
+                                 for name in ('applied_output', 'velocity_feedback',
+                                              'position_feedback', 'table_position')),
+                               drive_period=self.drive_period)
+
+    def result(self) -> FrequencyResponseMeasurement:
+        """Return the estimate; call once :attr:`done` (and not tripped)."""
+        if not self.done or self.tripped:
+            raise RuntimeError('the measurement did not run to its end')
+        record = self.record()
+        plant, coherence = estimate_plant_response(record, self.excitation,
+                                                   self.period_samples, self.f_min,
+                                                   self.f_max)
+        return FrequencyResponseMeasurement(
+            plant=plant, coherence=coherence,
+            peak_motion=float(np.max(np.abs(record.position_feedback - self._hold[0]))),
+            peak_output=float(np.max(np.abs(record.applied_output))))
+
+
 def simulate_measurement(params: AxisParameters, *, amplitude: float, periods: int = 16,
                          period_samples: int = DEFAULT_PERIOD_SAMPLES, f_min: float = 10.0,
                          f_max: float | None = None, sample_period: float = 1e-3,
@@ -174,47 +266,28 @@ def simulate_measurement(params: AxisParameters, *, amplitude: float, periods: i
     Measure the frequency response of a simulated axis at standstill, loops closed.
 
     The axis holds position 0 with its configured gains (``params.kpp``, ``kvp``, ``kvi``);
-    one period more than ``periods`` is run and the first left out.
-
-    Parameters
-    ----------
-    params : AxisParameters
-        The axis, its gains and monitors included.
-    amplitude : float
-        Peak test signal [V].
-    periods : int
-        Periods averaged.
-    period_samples : int
-        Drive sub-steps per period; a multiple of ``params.loop_rate_multiple``.
-    f_min, f_max : float
-        Excited band [Hz]; ``f_max`` defaults to 0.9 times the drive's Nyquist frequency.
-    sample_period : float
-        Command sample period [s].
-    rng : numpy.random.Generator
-        Phases of the test signal and the measurement noise.
+    see :class:`StandstillMeasurement` for the arguments; ``rng`` gives the test signal's
+    phases and then the simulator's measurement noise.
 
     Returns
     -------
     FrequencyResponseMeasurement
 
+    Raises
+    ------
+    RuntimeError
+        When the drive trips during the measurement.
+
     """
-    substeps = params.loop_rate_multiple
-    if period_samples % substeps:
-        raise ValueError(f'period_samples must be a multiple of loop_rate_multiple {substeps}')
-    dt = sample_period / substeps
-    f_max = 0.45 / dt if f_max is None else f_max
-    excitation = multisine(periods + 1, period_samples, dt, f_min, f_max, amplitude, rng)
-    simulator = AxisSimulator(params, 1, sample_period=sample_period, rng=rng)
+    phases, noise = rng.spawn(2)
+    simulator = AxisSimulator(params, 1, sample_period=sample_period, rng=noise)
     simulator.reset(0.0)
-    standstill = np.zeros(excitation.size // substeps)
-    trace = simulator.run(standstill, standstill, standstill, excitation=excitation,
-                          record=True)
-    record = trace.drive_rate
-    assert record is not None
-    plant, coherence = estimate_plant_response(record, excitation, period_samples, f_min,
-                                               f_max)
-    return FrequencyResponseMeasurement(
-        plant=plant, coherence=coherence,
-        peak_motion=float(np.max(np.abs(record.position_feedback))),
-        peak_output=float(np.max(np.abs(record.applied_output))),
-        tripped=bool(trace.tripped[0]))
+    measurement = StandstillMeasurement(simulator, 0.0, amplitude=amplitude, periods=periods,
+                                        period_samples=period_samples, f_min=f_min,
+                                        f_max=f_max, rng=phases)
+    while not measurement.done:
+        measurement.step()
+    if measurement.tripped:
+        raise RuntimeError(f'the drive tripped during the measurement '
+                           f'({simulator.trip_reasons[0]}): lower the amplitude')
+    return measurement.result()
