@@ -20,7 +20,7 @@ import signal
 import subprocess
 import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Collection, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -103,19 +103,23 @@ class InProcessGraph:
         its lines would break the bar).
     namespace : str
         The table's namespace.
+    only : collection of str, optional
+        Bring up only the nodes of these keys (``NodeLaunch.key``, e.g. ``/x/axis_sim``).
 
     """
 
     def __init__(self, params_file: Path | None, overrides: Mapping[str, Mapping[str, Any]],
                  *, executor_class: type[Executor] = SingleThreadedExecutor,
                  quiet: bool = False, quiet_tuner: bool = False,
-                 namespace: str = '/') -> None:
+                 namespace: str = '/', only: Collection[str] | None = None) -> None:
         self.context = Context()
         rclpy.init(context=self.context)
         self.executor = executor_class(context=self.context)
         self.nodes: list[Node] = []
         try:
             for launch in graph_nodes(namespace):
+                if only is not None and launch.key not in only:
+                    continue
                 module_name, class_name = launch.node_class.split(':')
                 node_class = getattr(importlib.import_module(module_name), class_name)
                 node = node_class(context=self.context,

@@ -15,6 +15,9 @@ Subcommands:
     their plant is not the run's).
 ``report``
     The paper's figures from a finished run directory or a recorded bag.
+``frf``
+    Measure one axis's plant frequency response through its axis node (the drive's
+    measurement at standstill): ``frf.json`` and a Bode plot beside the linearized model.
 """
 
 from __future__ import annotations
@@ -151,6 +154,23 @@ def build_parser() -> argparse.ArgumentParser:
                        help='the namespace of the table whose axis nodes get the gains '
                             '(default: /)')
 
+    frf = sub.add_parser('frf', help='measure an axis\'s plant frequency response through '
+                                     'its axis node')
+    frf.add_argument('--axis', choices=('x', 'y'), required=True, help='the axis to measure')
+    frf.add_argument('--params-file', type=Path, default=None,
+                     help='ROS 2 parameters YAML (default: the installed config/table.yaml)')
+    frf.add_argument('--namespace', type=_namespace, default='/', metavar='NS',
+                     help='the table\'s namespace (default: /)')
+    frf.add_argument('--amplitude', type=_finite_float, default=1.0,
+                     help='peak test signal at the drive output [V] (default 1.0)')
+    frf.add_argument('--periods', type=_positive_int, default=64,
+                     help='multisine periods averaged, 0.512 s each (default 64)')
+    frf.add_argument('--seed', type=_nonnegative_int, default=0,
+                     help='seed of the test signal\'s phases (default 0)')
+    frf.add_argument('--out', type=Path, default=None,
+                     help='a new or empty directory for frf.json and frf_bode.png '
+                          '(default: a new runs/<timestamp>)')
+
     report = sub.add_parser('report', help='draw the figures of a run directory or a bag')
     report.add_argument('source', type=Path, help='run directory or rosbag2 bag directory')
     report.add_argument('--out', type=Path, default=None,
@@ -179,6 +199,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == 'apply':
             from ipso_tuner import apply_run
             return apply_run.apply(args.run_dir, args.namespace)
+        if args.command == 'frf':
+            from ipso_tuner import frf_run
+            return frf_run.run(args)
         from ipso_tuner import outputs
         return outputs.report_command(args.source, args.out)
     except (ValueError, OSError, yaml.YAMLError) as error:
