@@ -618,7 +618,7 @@ class AxisSimulator:
         self._gains[:] = (params.kpp, params.kvp, params.kvi)
         self._state = np.zeros((batch_size, _STATE_SIZE))
         self._no_noise = np.zeros((1, 1, 1))
-        self._no_record = np.zeros((1, 1))
+        self._no_records = [np.zeros((1, 1))] * 4
         self.reset(0.0)
 
     @staticmethod
@@ -787,7 +787,8 @@ class AxisSimulator:
         size = (self.batch_size, n_samples)
         feedback, velocity, output, table = (np.empty(size) for _ in range(4))
         substeps = self.params.loop_rate_multiple
-        flags = self._flags.copy()
+        # The node path (one call per sample) runs without a copy of the flags.
+        flags = self._flags if excitation is None and not record else self._flags.copy()
         excite = self._no_noise
         if excitation is not None:
             excite = np.ascontiguousarray(np.atleast_2d(np.asarray(excitation, np.float64)))
@@ -798,7 +799,7 @@ class AxisSimulator:
                                  f'{np.shape(excitation)}')
             excite = excite.reshape(excite.shape[0], n_samples, substeps)
             flags[_F_EXCITE] = 1
-        records = [self._no_record] * 4
+        records = self._no_records
         if record:
             records = [np.empty((self.batch_size, n_samples * substeps)) for _ in range(4)]
             flags[_F_RECORD] = 1
