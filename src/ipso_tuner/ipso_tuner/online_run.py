@@ -25,6 +25,7 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.action import ActionClient
 from rclpy.context import Context
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 
 from interfaces_msgs.action import Tune
@@ -197,9 +198,12 @@ def _tune_in_graph(args: argparse.Namespace, out: Path, params_file: Path,
             params_file, overrides, install_base=outputs.install_base(),
             log_dir=out / 'node_logs', namespace=namespace)
     else:
+        # rclpy's C++ EventsExecutor, as the data-plane nodes spin in their own processes: in
+        # one process the Python executor's wait-set work per spin was most of the run's time
+        # (README, "Performance").
         graph = InProcessGraph(params_file, overrides, quiet=not args.verbose,
                                quiet_tuner=sys.stderr.isatty(),
-                               namespace=namespace)
+                               namespace=namespace, executor_class=EventsExecutor)
     recorder = None
     client = TuneClientNode(context=graph.context, namespace=namespace)
     respawns = 0
