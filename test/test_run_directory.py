@@ -158,11 +158,3 @@ def test_bounds_outside_the_axis_limits_are_refused_before_anything_starts(
     error = capsys.readouterr().err
     assert 'bounds.y.kvp = [0.01, 0.5] is outside the range the axis node admits' in error
     assert not out.exists()
-
-
-def test_real_time_in_one_process_is_refused_up_front(tmp_path, capsys):
-    out = tmp_path / 'run'
-    assert xy_tune.main(['online', *TINY, '--real-time-factor', '1', '--out', str(out)]) == 2
-    error = capsys.readouterr().err
-    assert '--real-time-factor 1 in one process' in error and '--processes' in error
-    assert not out.exists()

@@ -78,6 +78,20 @@ def test_offline_tuning_writes_a_consistent_run_directory(small_circle, tmp_path
     assert result['algorithm'] == 'ipso'
 
 
+def test_real_time_in_one_process_holds_the_stream(small_circle, tmp_path):
+    # One sample per message at 1 kHz, every node on one EventsExecutor (the Python executor
+    # lost ~60 % of the samples and no window was valid): every evaluation is ok.
+    out = tmp_path / 'real_time'
+    assert xy_tune.main(['online', '--generations', '1', '--particles', '2', '--seed', '4',
+                         '--real-time-factor', '1', '--no-figures', '--params-file',
+                         str(small_circle), '--out', str(out)]) == 0
+    result = json.loads((out / 'result.json').read_text())
+    records = [json.loads(line) for line in (out / 'evaluations.jsonl').read_text().splitlines()]
+    assert result['outcome'] == 'succeeded' and result['graph'] == 'in-process'
+    assert len(records) == result['evaluations'] == 3
+    assert [r['status'] for r in records] == ['ok'] * 3, [r['reason'] for r in records]
+
+
 def test_online_tuning_in_process_matches_the_offline_schedule(small_circle, tmp_path):
     online, offline = tmp_path / 'online', tmp_path / 'offline'
     assert xy_tune.main(['online', *SHORT, '--params-file', str(small_circle),

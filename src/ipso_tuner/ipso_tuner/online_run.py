@@ -306,13 +306,6 @@ def _spin_until(graph: InProcessGraph | ProcessGraph, condition: Any, timeout: f
 def run(args: argparse.Namespace) -> int:
     """Run ``xy_tune online``; return the exit code."""
     params_file = args.params_file or default_config_path()
-    rtf = args.real_time_factor
-    if rtf is not None and 0.0 < rtf <= 1.0 and not args.processes:
-        # Measured (docs/performance.md): in one process at --real-time-factor 1 about 3 700
-        # of 6 283 samples per window were lost and no evaluation was valid.
-        raise ValueError(f'--real-time-factor {rtf:g} in one process: one executor for all '
-                         f'five nodes cannot hold a 1 kHz stream of one sample per message; '
-                         f'add --processes (each node its own process), or use --fast')
     table = outputs.check_params_file(params_file, args.namespace)
     check_bounds_against_axes(load_tuner_config(params_file, args.namespace),
                               {'x': table.x, 'y': table.y})
