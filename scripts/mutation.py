@@ -176,24 +176,36 @@ _equivalent(_SWARM, 'minimize', [
 _equivalent(_SWARM, '_to_real', [
     ('return np.clip(low + u * (high - low), low, high)',
      'return np.clip(low + u * (high - low), None, high)')], _UNIT_LOW)
+_equivalent(_SWARM, 'from_state', [
+    ("bit_generator = getattr(np.random, state.rng_state['bit_generator'])(0)",
+     "bit_generator = getattr(np.random, state.rng_state['bit_generator'])(None)"),
+    ("bit_generator = getattr(np.random, state.rng_state['bit_generator'])(0)",
+     "bit_generator = getattr(np.random, state.rng_state['bit_generator'])(1)")],
+    _SEED_OVERWRITTEN)
+_FLOAT_STATE = ('`SwarmState` holds float arrays (`state()` copies the solver\'s, '
+                '`solver_from_json` converts the JSON with dtype=float), so the conversion in '
+                '`from_state` gives the same float64 array with or without the dtype.')
+_equivalent(_SWARM, 'from_state', [
+    (f"solver.{name} = np.array(state.{field}, dtype=float)",
+     f"solver.{name} = np.array(state.{field}, {mutated})")
+    for name, field in (('_pbest_u', 'personal_best_positions'),
+                        ('_pbest_f', 'personal_best_fitness'),
+                        ('_gbest_u', 'global_best_position'))
+    for mutated in ('dtype=None)', ')')], _FLOAT_STATE)
 _equivalent(_SWARM_STATE, 'solver_from_json', [
-    ("bit_generator = getattr(np.random, rng_state['bit_generator'])(0)",
-     "bit_generator = getattr(np.random, rng_state['bit_generator'])(None)"),
-    ("bit_generator = getattr(np.random, rng_state['bit_generator'])(0)",
-     "bit_generator = getattr(np.random, rng_state['bit_generator'])(1)")], _SEED_OVERWRITTEN)
+    ("particles=data['particles'], bounds=np.array(data['bounds'], dtype=float),",
+     f"particles=data['particles'], bounds=np.array(data['bounds'], {mutated}")
+    for mutated in ('dtype=None),', '),')],
+    '`_configure` converts the bounds with `check_bounds` (dtype=float) itself.')
 _POSITIONS_READ = (
     'the positions and velocities are only read (the first move replaces both with float '
     'arrays, `_to_real` and `solver_to_json` give the same numbers for ints); the personal best '
     'positions, which are written into, are checked (test_swarm_mutants.py).')
 _equivalent(_SWARM_STATE, 'solver_from_json', [
-    ("positions=np.array(data['positions'], dtype=float)",
-     "positions=np.array(data['positions'], dtype=None)"),
-    ("positions=np.array(data['positions'], dtype=float)",
-     "positions=np.array(data['positions'], )"),
-    ("velocities=np.array(data['velocities'], dtype=float)",
-     "velocities=np.array(data['velocities'], dtype=None)"),
-    ("velocities=np.array(data['velocities'], dtype=float)",
-     "velocities=np.array(data['velocities'], )")], _POSITIONS_READ)
+    (f"{field}=np.array(data['{field}'], dtype=float),",
+     f"{field}=np.array(data['{field}'], {mutated}")
+    for field in ('positions', 'velocities') for mutated in ('dtype=None),', '),')],
+    _POSITIONS_READ)
 _equivalent(_SWARM, 'from_state', [
     ("solver._u = np.array(state.positions, dtype=float)",
      "solver._u = np.array(state.positions, dtype=None)"),
@@ -299,6 +311,7 @@ _equivalent(_METRICS, 'evaluate_contour', [
 _ASSEMBLER = 'contour_eval/window_assembler.py'
 for _function, _line in (
         ('_evaluate', 'dtype=np.int64)'),
+        ('request_progress', 'dtype=np.int64)'),
         ('_place', 'seqs = np.arange(start, limit + 1, dtype=np.int64)'),
         ('_try_finish', 'seqs = np.arange(window.first_seq, last_seq + 1, dtype=np.int64)'),
         ('write', 'seqs = np.arange(first_seq + skip, first_seq + count, dtype=np.int64)'),

@@ -214,12 +214,26 @@ def test_progress_of_a_requested_window_and_its_cancel():
     new_from_80 = lambda axis, first: NEW_GAINS if first >= 80 else GAINS  # noqa: E731
     deliver(assembler, events[3 * 6:3 * 10], gains=new_from_80)  # samples up to 99
     assert assembler.request_progress(window_id) == (85, 15)
-    with pytest.raises(KeyError):
+    with pytest.raises(KeyError) as unknown:
         assembler.request_progress(window_id + 1)
+    assert unknown.value.args == (window_id + 1,)
+    # A second request: cancelling one leaves the other pending.
+    other = assembler.request_window(NEW_GAINS, NEW_GAINS, settle_samples=0)
     assert assembler.cancel_request(window_id) and not assembler.cancel_request(window_id)
-    assert assembler.pending_requests == 0
+    assert assembler.pending_requests == 1 and assembler.request_progress(other) == (None, 0)
+    assert assembler.cancel_request(other) and assembler.pending_requests == 0
     results = deliver(assembler, events[3 * 10:], gains=new_from_80)
     assert [(r.window_id, r.period_index) for r in results] == [(0, 2), (0, 3)]
+
+
+def test_progress_counts_only_the_samples_every_stream_holds():
+    assembler = WindowAssembler(CONFIG)
+    events = blocks(4)
+    deliver(assembler, events[:3 * 6])
+    window_id = assembler.request_window(GAINS, GAINS, settle_samples=0)
+    # Samples 60..99 of the setpoint and Y, of X only 60..89: the window holds 30 of them.
+    deliver(assembler, [e for e in events[3 * 6:3 * 10] if e != ('x', 90)])
+    assert assembler.request_progress(window_id) == (60, 30)
 
 
 def test_requests_beyond_the_limit_are_refused():
@@ -247,6 +261,7 @@ def test_geometry_change_invalidates_pending_windows():
     results = assembler.add_setpoint(0, x, y, dataclasses.replace(GEOMETRY, radius=5.0))
     assert sorted(r.window_id for r in results) == [0, window_id]
     assert all(not r.valid and 'geometry changed' in r.reason for r in results)
+    assert [r.status for r in results] == ['samples_missing'] * 2
     assert assembler.geometry.radius == 5.0 and assembler.pending_windows == 0
 
 
@@ -263,6 +278,7 @@ def test_restart_from_sample_0_with_the_same_circle_starts_a_new_run(first_strea
     abandoned = [r for r in results if not r.valid]
     assert sorted((r.window_id, r.period_index) for r in abandoned) == [(0, 1), (window_id, 1)]
     assert all('restarted from sample 0' in r.reason for r in abandoned)
+    assert [r.status for r in abandoned] == ['samples_missing'] * 2
     # Both periods of the new run are complete and hold its samples only.
     new_periods = [r for r in results if r.valid]
     assert [r.period_index for r in new_periods] == [0, 1]

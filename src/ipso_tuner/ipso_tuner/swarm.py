@@ -571,22 +571,22 @@ class SwarmOptimizer:
             history=list(self._history), rng_state=self._rng.bit_generator.state)
 
     @classmethod
-    def from_state(cls, state: SwarmState, rng: np.random.Generator) -> SwarmOptimizer:
+    def from_state(cls, state: SwarmState) -> SwarmOptimizer:
         """
-        Rebuild a solver from :meth:`state`.
+        Rebuild a solver from :meth:`state`, with its own generator in ``state.rng_state``.
 
         Parameters
         ----------
         state : SwarmState
             The state to continue from.
-        rng : numpy.random.Generator
-            The solver's generator, already in ``state.rng_state`` (the caller builds it: the
-            state is plain data).
 
         """
+        # Seeded with 0 only to avoid drawing OS entropy: the state is overwritten at once.
+        bit_generator = getattr(np.random, state.rng_state['bit_generator'])(0)
+        bit_generator.state = state.rng_state
         solver = cls.__new__(cls)
-        solver._configure(state.bounds, state.variant, state.generations, state.particles, rng,
-                          state.options)
+        solver._configure(state.bounds, state.variant, state.generations, state.particles,
+                          np.random.Generator(bit_generator), state.options)
         solver._completed = int(state.completed)
         solver._u = np.array(state.positions, dtype=float)
         solver._v = np.array(state.velocities, dtype=float)

@@ -122,9 +122,6 @@ def solver_from_json(data: dict[str, Any]) -> SwarmOptimizer:
     if rng_state.get('bit_generator') not in BIT_GENERATORS:
         raise ValueError(f'unknown bit generator {rng_state.get("bit_generator")!r}; '
                          f'known: {", ".join(BIT_GENERATORS)}')
-    # Seeded with 0 only to avoid drawing OS entropy: the state is overwritten at once.
-    bit_generator = getattr(np.random, rng_state['bit_generator'])(0)
-    bit_generator.state = rng_state
     best = data['global_best_fitness']
     state = SwarmState(
         variant=data['variant'], generations=data['generations'],
@@ -138,4 +135,4 @@ def solver_from_json(data: dict[str, Any]) -> SwarmOptimizer:
         global_best_fitness=np.inf if best is None else float(best),
         history=[generation_from_json(record) for record in data['history']],
         rng_state=rng_state)
-    return SwarmOptimizer.from_state(state, np.random.Generator(bit_generator))
+    return SwarmOptimizer.from_state(state)
