@@ -187,7 +187,7 @@ _FLOAT_STATE = ('`SwarmState` holds float arrays (`state()` copies the solver\'s
                 '`from_state` gives the same float64 array with or without the dtype.')
 _equivalent(_SWARM, 'from_state', [
     (f"solver.{name} = np.array(state.{field}, dtype=float)",
-     f"solver.{name} = np.array(state.{field}, {mutated})")
+     f"solver.{name} = np.array(state.{field}, {mutated}")
     for name, field in (('_pbest_u', 'personal_best_positions'),
                         ('_pbest_f', 'personal_best_fitness'),
                         ('_gbest_u', 'global_best_position'))
@@ -206,6 +206,12 @@ _equivalent(_SWARM_STATE, 'solver_from_json', [
      f"{field}=np.array(data['{field}'], {mutated}")
     for field in ('positions', 'velocities') for mutated in ('dtype=None),', '),')],
     _POSITIONS_READ)
+_equivalent(_SWARM_STATE, 'solver_from_json', [
+    ("personal_best_positions=np.array(data['personal_best_positions'], dtype=float),",
+     f"personal_best_positions=np.array(data['personal_best_positions'], {mutated}")
+    for mutated in ('dtype=None),', '),')],
+    '`SwarmOptimizer.from_state` converts the personal best positions with dtype=float '
+    'again (it takes any SwarmState), so ints from the JSON become floats there.')
 _equivalent(_SWARM, 'from_state', [
     ("solver._u = np.array(state.positions, dtype=float)",
      "solver._u = np.array(state.positions, dtype=None)"),
