@@ -9,13 +9,12 @@ loops closed, multisine of 1 V peak, 64 periods of 0.512 s. Run: ``source env.sh
 scripts/frequency_response_check.py``.
 """
 
-import dataclasses
 from pathlib import Path
 
 import numpy as np
 
 from servo_axis_sim.frequency_response import simulate_measurement
-from servo_axis_sim.loop_margins import model_plant_response
+from servo_axis_sim.loop_margins import model_plant_response, without_nonlinear_friction
 from servo_axis_sim.table_config import load_table_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -36,9 +35,8 @@ def main() -> None:
         for axis in 'xy':
             params = getattr(table, axis)
             for friction in ('on', 'off'):
-                axis_params = params if friction == 'on' else dataclasses.replace(
-                    params, motor_coulomb_friction=0.0, table_coulomb_friction=0.0,
-                    stribeck_ratio=1.0)
+                axis_params = params if friction == 'on' \
+                    else without_nonlinear_friction(params)
                 measured = simulate_measurement(axis_params, amplitude=1.0, periods=64,
                                                 rng=np.random.default_rng(3))
                 frequency = measured.plant.frequency_hz

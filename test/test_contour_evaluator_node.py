@@ -232,7 +232,9 @@ def test_a_canceled_goal_drops_its_window(graph):
     graph.spin_until(lambda: graph.evaluator.assembler.pending_requests == 1)
     cancel = handle.cancel_goal_async()
     graph.spin_until(cancel.done)
-    assert graph.result(result_future).status == GoalStatus.STATUS_CANCELED
+    canceled = graph.result(result_future)
+    assert canceled.status == GoalStatus.STATUS_CANCELED
+    assert canceled.result.status == EvaluateWindow.Result.STATUS_CANCELED
     assert graph.evaluator.assembler.pending_requests == 0
     graph.publish_run(60, 200, gains=lambda first: NEW_GAINS)
     graph.spin_until(lambda: len(graph.results) >= 4)

@@ -1,6 +1,5 @@
 """The simulated drive measurement of the plant's frequency response, against the model."""
 
-import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -9,18 +8,12 @@ import pytest
 from servo_axis_sim.axis_model import AxisSimulator
 from servo_axis_sim.frequency_response import (excited_bins, multisine,
                                                simulate_measurement)
-from servo_axis_sim.loop_margins import model_plant_response
+from servo_axis_sim.loop_margins import model_plant_response, without_nonlinear_friction
 from servo_axis_sim.table_config import load_table_config
 
 ROOT = Path(__file__).resolve().parents[1]
 TABLES = ('table.yaml', 'table_heavy.yaml')
 AMPLITUDE = 1.0  # peak test signal [V]: 5 N*m on the default table, below its 7.2 N*m peak
-
-
-def frictionless(params):
-    """The axis without Coulomb and Stribeck friction: the linear plant the model describes."""
-    return dataclasses.replace(params, motor_coulomb_friction=0.0, table_coulomb_friction=0.0,
-                               stribeck_ratio=1.0)
 
 
 def test_the_multisine_excites_exactly_its_band_with_the_given_peak():
@@ -64,7 +57,8 @@ def test_the_excitation_is_added_to_the_drive_output_of_every_sub_step():
 @pytest.mark.parametrize('table_file', TABLES)
 @pytest.mark.parametrize('axis', ['x', 'y'])
 def test_the_measured_linear_plant_is_the_model_below_its_axial_mode(table_file, axis):
-    params = frictionless(getattr(load_table_config(ROOT / 'config' / table_file), axis))
+    table = load_table_config(ROOT / 'config' / table_file)
+    params = without_nonlinear_friction(getattr(table, axis))
     measured = simulate_measurement(params, amplitude=AMPLITUDE, periods=64,
                                     rng=np.random.default_rng(3))
     # Within the "micrometres to tens of micrometres" window at standstill.

@@ -110,7 +110,7 @@ class StandInEvaluator(Node):
             self.destroy_timer(timer)
         self.canceled.append(goal)
         handle.canceled()
-        return EvaluateWindow.Result(status=EvaluateWindow.Result.STATUS_REFUSED,
+        return EvaluateWindow.Result(status=EvaluateWindow.Result.STATUS_CANCELED,
                                      reason='canceled')
 
 

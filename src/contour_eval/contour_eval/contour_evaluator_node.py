@@ -234,7 +234,7 @@ class ContourEvaluatorNode(Node):
                                          reason=outcome.reason, window=result_message(outcome))
         if outcome == 'canceled':
             handle.canceled()
-            return _unevaluated(EvaluateWindow.Result.STATUS_REFUSED, 'canceled', window_id)
+            return _unevaluated(EvaluateWindow.Result.STATUS_CANCELED, 'canceled', window_id)
         handle.abort()
         return _unevaluated(EvaluateWindow.Result.STATUS_TIMEOUT,
                             f'window {window_id} not complete after {goal.timeout} s',

@@ -45,6 +45,9 @@ MEASURED_AGAIN = (EvaluateWindow.Result.STATUS_SAMPLES_MISSING,
                   EvaluateWindow.Result.STATUS_GAINS_MISMATCH)
 """Window statuses that are the data's fault, not the candidate's: the candidate is measured
 again (up to ``retries`` times)."""
+NO_WINDOW = (EvaluateWindow.Result.STATUS_TIMEOUT, EvaluateWindow.Result.STATUS_REFUSED,
+             EvaluateWindow.Result.STATUS_CANCELED)
+"""Goal endings without an evaluated window: the graph is slow or the evaluator restarted."""
 
 
 class TuningAborted(Exception):
@@ -332,9 +335,9 @@ class GraphObjective:
                 return 'infeasible', refusal, window_id, result
             if not reason:
                 measured, reason = await self.measure(gains, settings, stop)
-                if measured is not None and measured.status in (
-                        EvaluateWindow.Result.STATUS_OK, EvaluateWindow.Result.STATUS_TRIPPED,
-                        *MEASURED_AGAIN):
+                if measured is not None and measured.status in NO_WINDOW:
+                    reason = f'{self.evaluator_action}: {measured.reason}'
+                elif measured is not None:
                     result, window_id = measured.window, measured.window.window_id
                     if measured.status == EvaluateWindow.Result.STATUS_OK:
                         return 'ok', '', window_id, result
@@ -349,9 +352,6 @@ class GraphObjective:
                     self._node.get_logger().warning(f'window {window_id} invalid ({reason}); '
                                                     'measuring the candidate again')
                     continue
-                if measured is not None:
-                    # Timed out or refused: the graph is slow or the evaluator restarted.
-                    reason = f'{self.evaluator_action}: {measured.reason}'
             # No answer: a node died or is slow. Wait for the graph, then set and measure again.
             silent_attempts += 1
             now = time.monotonic()

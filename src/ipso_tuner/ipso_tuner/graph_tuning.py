@@ -39,8 +39,6 @@ from ipso_tuner.swarm import GenerationRecord, SwarmOptimizer, SwarmOptions
 from ipso_tuner.tuner_config import TunerSettings
 from xy_tune_common.gains import GainBounds, Gains, bounds_reason, gains_to_dict
 
-OUTCOMES = ('succeeded', 'canceled', 'aborted')
-
 
 def _stamp_seconds(message: ContourResult) -> float:
     return message.header.stamp.sec + message.header.stamp.nanosec * 1e-9
@@ -174,8 +172,9 @@ class GraphTuning:
         Returns
         -------
         (str, str, dict)
-            The outcome (one of OUTCOMES), the message saying what happened and which gains
-            were left, and ``final`` of ``result.json`` (``source``, ``gains``).
+            The outcome (``'succeeded'``, ``'canceled'`` or ``'aborted'``), the message
+            saying what happened and which gains were left, and ``final`` of ``result.json``
+            (``source``, ``gains``).
 
         """
         outcome, message = 'aborted', ''

@@ -368,7 +368,8 @@ class AxisSimNode(Node):
     @staticmethod
     def _measurement_result(
             measurement: StandstillMeasurement) -> MeasureFrequencyResponse.Result:
-        record, estimate = measurement.record(), measurement.result()
+        estimate = measurement.result()
+        record = estimate.record
         response = estimate.plant.motor_velocity
         return MeasureFrequencyResponse.Result(
             success=True,

@@ -59,6 +59,8 @@ class FrequencyResponseMeasurement:
         Largest excursion of the position feedback from the held position [mm].
     peak_output : float
         Largest absolute applied drive output [V].
+    record : DriveRateRecord
+        The drive-rate records of every period, the left-out first one included.
 
     """
 
@@ -66,6 +68,7 @@ class FrequencyResponseMeasurement:
     coherence: dict[str, FloatArray]
     peak_motion: float
     peak_output: float
+    record: DriveRateRecord
 
 
 def excited_bins(period_samples: int, drive_period: float, f_min: float,
@@ -255,7 +258,7 @@ class StandstillMeasurement:
         return FrequencyResponseMeasurement(
             plant=plant, coherence=coherence,
             peak_motion=float(np.max(np.abs(record.position_feedback - self._hold[0]))),
-            peak_output=float(np.max(np.abs(record.applied_output))))
+            peak_output=float(np.max(np.abs(record.applied_output))), record=record)
 
 
 def simulate_measurement(params: AxisParameters, *, amplitude: float, periods: int = 16,

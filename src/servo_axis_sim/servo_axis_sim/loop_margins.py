@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -379,6 +379,17 @@ def _transfer(a: FloatArray, b: FloatArray, c: FloatArray, z: ComplexArray) -> C
     matrices = z[:, None, None] * np.eye(n) - a
     states = np.linalg.solve(matrices, np.broadcast_to(b[:, None], (z.size, n, 1)))
     return (c @ states[..., 0].T).astype(np.complex128)
+
+
+def without_nonlinear_friction(params: AxisParameters) -> AxisParameters:
+    """
+    Return the axis without the Coulomb and Stribeck friction the linearized plant leaves out.
+
+    Its simulation is the linear system :func:`model_plant_response` describes, up to
+    quantization and saturation (a measurement of it checks the measurement itself).
+    """
+    return replace(params, motor_coulomb_friction=0.0, table_coulomb_friction=0.0,
+                   stribeck_ratio=1.0)
 
 
 def model_plant_response(params: AxisParameters, frequency_hz: ArrayLike | None = None,
