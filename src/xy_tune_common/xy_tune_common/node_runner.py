@@ -80,7 +80,15 @@ def spin_node(node_class: type[Node], args: list[str] | None = None, *,
         executor = executor_class(context=node.context)
         executor.add_node(node)
         while node.context.ok():
-            executor.spin_once(timeout_sec=SHUTDOWN_POLL_PERIOD)
+            try:
+                executor.spin_once(timeout_sec=SHUTDOWN_POLL_PERIOD)
+            except RuntimeError:
+                # rclpy's SIGINT handler shuts the context down between two calls of a
+                # running callback: the callback's next rcl call fails (an RCLError, or the
+                # EventsExecutor's "Unable to convert call argument"). That is the Ctrl-C,
+                # not a fault; any other error is.
+                if node.context.ok():
+                    raise
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
