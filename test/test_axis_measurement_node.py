@@ -9,7 +9,7 @@ from rclpy.action import ActionClient
 from rclpy.node import Node
 
 from servo_axis_sim.axis_model import AxisParameters, AxisSimulator
-from servo_axis_sim.frequency_response import StandstillMeasurement
+from servo_axis_sim.frequency_response import DriveMeasurement
 from test_axis_sim_node import Recorder, make_axis, setpoint_block
 from test_trajectory_node import graph, spin_until  # noqa: F401 - graph is a fixture
 from xy_tune_common.qos import DATA_QOS
@@ -67,8 +67,8 @@ def test_a_measurement_at_standstill_is_the_core_measurement_bit_for_bit(setup):
     params = AxisParameters()
     simulator = AxisSimulator(params, 1, rng=np.random.default_rng(params.seed))
     simulator.reset(0.0)
-    core = StandstillMeasurement(simulator, 0.0, amplitude=1.0, periods=4,
-                                 rng=np.random.default_rng(7))
+    core = DriveMeasurement(simulator, 0.0, amplitude=1.0, periods=4,
+                            rng=np.random.default_rng(7))
     while not core.done:
         core.step()
     estimate, record = core.result(), core.record()

@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 from servo_axis_sim.axis_model import AxisSimulator
-from servo_axis_sim.frequency_response import (excited_bins, multisine,
-                                               simulate_measurement)
-from servo_axis_sim.loop_margins import model_plant_response, without_nonlinear_friction
+from servo_axis_sim.frequency_response import (TUNING_MEASUREMENT, DriveMeasurement,
+                                               excited_bins, multisine, simulate_measurement)
+from servo_axis_sim.loop_margins import (loop_margins_batch, model_plant_response,
+                                         without_nonlinear_friction)
 from servo_axis_sim.table_config import load_table_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -82,3 +83,61 @@ def test_the_measured_linear_plant_is_the_model_below_its_axial_mode(table_file,
         assert np.max(np.abs(20.0 * np.log10(np.abs(ratio)))) < 0.5, name
         assert np.max(np.abs(np.degrees(np.angle(ratio)))) < 3.0, name
         assert np.min(measured.coherence[name][band]) > 0.9, name
+
+
+# Candidates from the tuner's hard box: the default gains, stiff and soft velocity loops.
+MARGIN_GAINS = np.array([[460.0, 0.03, 0.6], [460.0, 0.06, 0.6], [50.0, 0.02, 0.0],
+                         [500.0, 0.1, 1.0], [300.0, 0.045, 0.3], [500.0, 0.02, 1.0]])
+
+
+def _velocity_loop_margin_errors(measured, params):
+    plant = measured.coherent_plant()
+    model = model_plant_response(params, plant.frequency_hz)
+    errors = []
+    for on_measured, on_model in zip(
+            loop_margins_batch(plant, MARGIN_GAINS, computation_delay=params.computation_delay),
+            loop_margins_batch(model, MARGIN_GAINS, computation_delay=params.computation_delay)):
+        errors.append((on_measured.velocity_loop.gain_margin_db
+                       - on_model.velocity_loop.gain_margin_db,
+                       on_measured.velocity_loop.phase_margin_deg
+                       - on_model.velocity_loop.phase_margin_deg))
+    return np.array(errors)
+
+
+@pytest.mark.parametrize('table_file', TABLES)
+@pytest.mark.parametrize('axis', ['x', 'y'])
+def test_with_a_velocity_offset_the_friction_leaves_the_measured_margins_the_models(
+        table_file, axis):
+    # The tuning's measurement (TUNING_MEASUREMENT): with the friction of the table file, in
+    # passes at 20 mm/s the friction slides one way and the plant is the linear model's.
+    params = getattr(load_table_config(ROOT / 'config' / table_file), axis)
+    measured = simulate_measurement(params, **TUNING_MEASUREMENT.as_kwargs(),
+                                    rng=np.random.default_rng(3))
+    errors = _velocity_loop_margin_errors(measured, params)
+    np.testing.assert_array_less(np.abs(errors[:, 0]), 0.5)   # dB
+    np.testing.assert_array_less(np.abs(errors[:, 1]), 2.5)   # deg
+    # The margins' band starts where the test signal's motion leaves the feedback resolution.
+    assert 20.0 < measured.coherent_plant().frequency_hz[0] < 60.0
+
+
+def test_at_standstill_the_friction_makes_the_phase_margins_optimistic():
+    # Why the tuning measures with an offset (docs/plant.md 7a): sticking friction adds
+    # damping the moving table does not have, up to tens of degrees of phase margin.
+    params = load_table_config(ROOT / 'config' / 'table.yaml').x
+    measured = simulate_measurement(params, amplitude=1.0, periods=32,
+                                    rng=np.random.default_rng(3))
+    errors = _velocity_loop_margin_errors(measured, params)
+    assert np.max(errors[:, 1]) > 10.0
+
+
+def test_the_measurement_s_duration_counts_every_period_run():
+    params = load_table_config(ROOT / 'config' / 'table.yaml').x
+    simulator = AxisSimulator(params, 1)
+    simulator.reset(0.0)
+    measurement = DriveMeasurement(simulator, 0.0, **TUNING_MEASUREMENT.as_kwargs(),
+                                   rng=np.random.default_rng(0))
+    # 32 kept periods, each after the reversal period of its 2-period pass: 64 periods.
+    assert measurement.periods_total == 64
+    assert measurement.kept_periods == list(range(1, 64, 2))
+    assert TUNING_MEASUREMENT.samples(params.loop_rate_multiple) == 64 * 4096 // 8
+    assert measurement.travel == pytest.approx(20.0 * 2 * 0.512)

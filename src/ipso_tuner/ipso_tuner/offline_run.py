@@ -18,14 +18,19 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ipso_tuner import outputs
+from ipso_tuner.margin_screen import MarginLimits, MarginScreen, margins_to_dict
 from ipso_tuner.run_log import Evaluation, resume_header
 from ipso_tuner.session import TuningSession
 from ipso_tuner.tuner_config import TunerConfig, check_bounds_against_axes, load_tuner_config
 from ipso_tuner.twin import GainEvaluation, TwinObjective, evaluate_gains
+from servo_axis_sim.frequency_response import TUNING_MEASUREMENT, simulate_measurement
+from servo_axis_sim.loop_margins import LoopMargins
 from servo_axis_sim.table_config import TableConfig, default_config_path, load_table_config
 from xy_tune_common.gains import gains_to_dict
+from xy_tune_common.names import AXES, GAIN_NAMES
 
 MODE = 'offline'
 SHOWN_DIFFERENCES = 3
@@ -103,7 +108,8 @@ def _check_resumable(checkpoint: Mapping[str, Any], fingerprint: Mapping[str, An
 
 
 def _record(session: TuningSession, evaluation: GainEvaluation, generation: int,
-            particles: list[int]) -> None:
+            particles: list[int],
+            predicted: list[dict[str, LoopMargins]] | None = None) -> None:
     """Record a batch's evaluations, row ``i`` as particle ``particles[i]``."""
     wall = session.wall_time_s
     for row, particle in enumerate(particles):
@@ -114,13 +120,65 @@ def _record(session: TuningSession, evaluation: GainEvaluation, generation: int,
             status='ok' if feasible else 'infeasible',
             fitness_mm=float(evaluation.fitness[row]),
             contour_error_max_mm=float(evaluation.metrics.contour_error_max[row]),
-            reason=evaluation.reasons[row], wall_time_s=wall))
+            reason=evaluation.reasons[row], wall_time_s=wall,
+            predicted_margins=None if predicted is None else margins_to_dict(predicted[row])))
+
+
+def _record_screened(session: TuningSession, objective: TwinObjective, screen: MarginScreen,
+                     generation: int, particles: list[int], gains: NDArray[np.float64]) -> None:
+    """Screen a batch by its predicted margins; run the safe rows, record all in order."""
+    screened = screen.screen(gains)
+    safe = [row for row in range(len(particles)) if screened.safe[row]]
+    if safe:
+        _record(session, objective.evaluate(gains[safe]), generation,
+                [particles[row] for row in safe], [screened.margins[row] for row in safe])
+    wall = session.wall_time_s
+    for row, particle in enumerate(particles):
+        if not screened.safe[row]:
+            session.record(Evaluation(
+                evaluation=session.log.evaluations + 1, generation=generation,
+                particle=particle, gains=gains_to_dict(gains[row]), status='unsafe',
+                reason=f'predicted margins below the limits: {screened.reasons[row]}',
+                wall_time_s=wall, predicted_margins=margins_to_dict(screened.margins[row])))
+
+
+def measure_for_screen(table: TableConfig, limits: MarginLimits, seed: int) -> MarginScreen:
+    """
+    Measure both axes of the twin as the graph measures them and build the margin screen.
+
+    Each axis is measured with :data:`servo_axis_sim.frequency_response.TUNING_MEASUREMENT`
+    (the same code as the axis node's measurement), its test signal's phases from
+    ``default_rng([seed, 1, axis index])``.
+
+    Raises
+    ------
+    ValueError
+        When the axes' own gains are below the limits (the run would start from unsafe
+        gains), with a one-line reason.
+
+    """
+    plants, delays = {}, {}
+    for index, axis in enumerate(AXES):
+        params = getattr(table, axis)
+        measured = simulate_measurement(params, **TUNING_MEASUREMENT.as_kwargs(),
+                                        sample_period=table.trajectory.sample_period,
+                                        rng=np.random.default_rng([seed, 1, index]))
+        plants[axis] = measured.coherent_plant()
+        delays[axis] = params.computation_delay
+    screen = MarginScreen(plants, delays, limits)
+    initial = np.array([[getattr(getattr(table, axis), gain) for axis in AXES
+                         for gain in GAIN_NAMES]])
+    reason = screen.screen(initial).reasons[0]
+    if reason:
+        raise ValueError(f'the axes\' own gains are below the margin limits on the measured '
+                         f'plants ({reason}): start from safer gains or lower the limits')
+    return screen
 
 
 def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int, seed: int,
          params_file: Path | None, out: Path | None,
          progress: outputs.ProgressBar | None = None, resume: bool = False,
-         namespace: str = '/') -> dict:
+         namespace: str = '/', limits: MarginLimits = MarginLimits()) -> dict:
     """
     Run one tuning on the twin and return its ``result.json`` document.
 
@@ -144,6 +202,11 @@ def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int
         checkpoint's. The twin is deterministic, so the result equals the uninterrupted run's.
     namespace : str
         The table's namespace: the ``params_file`` entries of the tuner there apply.
+    limits : MarginLimits
+        Least stability margins. When set, both axes are measured first
+        (:func:`measure_for_screen`, the measurement's motion counted in the simulated
+        time) and every candidate is screened by its predicted margins before it runs
+        (``unsafe`` ones never run). A resumed run takes the checkpoint's limits.
 
     Returns
     -------
@@ -155,7 +218,8 @@ def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int
     ValueError
         On resume, when the checkpoint is not of an offline run, or ``table`` and the
         ``settle_samples`` of ``params_file`` differ from the run's
-        (:func:`objective_fingerprint`); nothing in ``out`` is changed then.
+        (:func:`objective_fingerprint`); with limits, when the axes' own gains are below
+        them; nothing in ``out`` is changed then.
 
     """
     config = load_tuner_config(params_file, namespace)
@@ -165,19 +229,33 @@ def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int
     checkpoint = TuningSession.read(out) if resume else None
     if checkpoint is not None:
         _check_resumable(checkpoint, fingerprint, out)
+        limits = MarginLimits(**checkpoint.get('margin_limits', {}))
+        seed = checkpoint['log']['header']['seed']
+    screen = measure_for_screen(table, limits, seed) if limits.active else None
+    if checkpoint is not None:
         session = TuningSession.resume(checkpoint, out)
         objective.simulated_samples = session.simulated_samples
-        # The evaluation count decides each evaluation's measurement noise (TwinObjective).
-        objective.nfev = session.log.evaluations
-        objective.seed = session.log.header['seed']
+        # The count of circles run decides each one's measurement noise (TwinObjective).
+        objective.nfev = session.log.circles_run
+        objective.seed = seed
     else:
         session = TuningSession.new(mode=MODE, algorithm=algorithm, seed=seed,
                                     generations=generations, particles=particles,
                                     bounds=config.bounds, options=config.options,
-                                    output_dir=out, state={'objective': fingerprint})
+                                    output_dir=out, state={'objective': fingerprint,
+                                                           'margin_limits': limits.to_dict()})
+        if screen is not None:
+            # The machine time of the measurement of both axes.
+            objective.simulated_samples = sum(
+                TUNING_MEASUREMENT.samples(getattr(table, axis).loop_rate_multiple)
+                for axis in AXES)
 
     def evaluate(generation: int, particles: list[int], gains: Any) -> None:
-        _record(session, objective.evaluate(gains), generation, particles)
+        rows = np.atleast_2d(np.asarray(gains, dtype=np.float64))
+        if screen is None:
+            _record(session, objective.evaluate(rows), generation, particles)
+        else:
+            _record_screened(session, objective, screen, generation, particles, rows)
         session.simulated_samples = objective.simulated_samples
 
     def advance() -> None:
@@ -213,6 +291,10 @@ def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int
                 f'{session.log.evaluations} evaluations; continue it with --resume {out}')
             result['objective'] = config.settings.objective
             result['namespace'] = namespace
+            result['margin_limits'] = limits.to_dict()
+            best = session.log.best
+            if result.get('best') and best is not None and best.predicted_margins is not None:
+                result['best']['predicted_margins'] = best.to_dict()['predicted_margins']
             outputs.add_margins(result, table)
             if out is not None:
                 outputs.write_json(out / 'result.json', result)
@@ -231,6 +313,9 @@ def run(args: argparse.Namespace) -> int:
     out = args.resume or args.out or outputs.default_run_dir()
     if args.resume is None:
         outputs.check_new_run_dir(out)
+    # Checked before anything starts (MarginLimits refuses a phase margin of 90 deg or more).
+    limits = MarginLimits(min_gain_margin_db=args.min_gain_margin or 0.0,
+                          min_phase_margin_deg=args.min_phase_margin or 0.0)
     seed = settings.seed if args.seed is None else args.seed
     generations = args.generations or settings.generations
     particles = args.particles or settings.particles
@@ -253,7 +338,7 @@ def run(args: argparse.Namespace) -> int:
                                     particles=particles, seed=seed, params_file=params_file,
                                     out=run_out, progress=progress,
                                     resume=args.resume is not None and index == 0,
-                                    namespace=args.namespace))
+                                    namespace=args.namespace, limits=limits))
             finally:
                 progress.close()
         outputs.print_run_line(variant, results[-1])

@@ -34,7 +34,7 @@ from ipso_tuner.swarm import GenerationRecord
 from xy_tune_common.gains import Gains, GainBounds, bounds_to_dict
 from xy_tune_common.names import AXES, GAIN_NAMES
 
-STATUSES = ('ok', 'infeasible', 'failed')
+STATUSES = ('ok', 'infeasible', 'failed', 'unsafe')
 CHECKPOINT_NAME = 'checkpoint.json'
 RUN_FILES = ('evaluations.jsonl', 'result.json', CHECKPOINT_NAME)
 """Files whose presence means a directory holds a run (a new run refuses to start there)."""
@@ -60,9 +60,10 @@ class Evaluation:
         Particle within the generation, 0-based.
     gains : Gains
         The evaluated gains [kpp 1/s, kvp V*s/mm, kvi V/mm].
-    status : {'ok', 'infeasible', 'failed'}
+    status : {'ok', 'infeasible', 'failed', 'unsafe'}
         ``ok``: valid window; ``infeasible``: gains refused, trip or invalid window;
-        ``failed``: no result within the retries.
+        ``failed``: no result within the retries; ``unsafe``: its predicted stability
+        margins fall below the run's limits, so it never ran (no window, no fitness).
     fitness_mm : float
         Eq. 11 as RMS tracking error [mm]; NaN unless ``ok``.
     contour_error_max_mm : float
@@ -73,6 +74,11 @@ class Evaluation:
         The evaluator's window id; 0 when no window was evaluated.
     wall_time_s : float
         Wall-clock time since the start of the run when the evaluation ended [s].
+    predicted_margins : dict, optional
+        ``{axis: {loop: {gain_margin_db, phase_margin_deg, crossover_hz, bandwidth_hz}}}``
+        predicted from the measured plants when the run screens by margins; None otherwise.
+        A non-finite value is None in the JSON (a margin: no crossover on the measured band,
+        which meets any limit; a frequency: no such crossover) and NaN when read back.
 
     """
 
@@ -86,6 +92,7 @@ class Evaluation:
     reason: str = ''
     window_id: int = 0
     wall_time_s: float = math.nan
+    predicted_margins: Mapping[str, Any] | None = None
 
     @property
     def ok(self) -> bool:
@@ -99,7 +106,11 @@ class Evaluation:
                 'fitness_mm': _json_number(self.fitness_mm),
                 'contour_error_max_mm': _json_number(self.contour_error_max_mm),
                 'reason': self.reason, 'window_id': self.window_id,
-                'wall_time_s': _json_number(self.wall_time_s)}
+                'wall_time_s': _json_number(self.wall_time_s),
+                'predicted_margins': None if self.predicted_margins is None else {
+                    axis: {loop: {name: _json_number(value) for name, value in values.items()}
+                           for loop, values in loops.items()}
+                    for axis, loops in self.predicted_margins.items()}}
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> Evaluation:
@@ -113,7 +124,11 @@ class Evaluation:
                    status=str(data['status']), fitness_mm=number(data['fitness_mm']),
                    contour_error_max_mm=number(data['contour_error_max_mm']),
                    reason=str(data['reason']), window_id=int(data['window_id']),
-                   wall_time_s=number(data['wall_time_s']))
+                   wall_time_s=number(data['wall_time_s']),
+                   predicted_margins=None if data.get('predicted_margins') is None else {
+                       axis: {loop: {name: number(value) for name, value in values.items()}
+                              for loop, values in loops.items()}
+                       for axis, loops in data['predicted_margins'].items()})
 
 
 def _write_atomically(path: Path, text: str) -> None:
@@ -291,6 +306,11 @@ class RunLog:
     def evaluations(self) -> int:
         """Evaluations recorded so far (including the initial one)."""
         return len(self._evaluations)
+
+    @property
+    def circles_run(self) -> int:
+        """Evaluations that ran on the table (every one but the ``unsafe`` ones)."""
+        return sum(1 for e in self._evaluations if e.status != 'unsafe')
 
     @property
     def initial(self) -> Evaluation | None:

@@ -129,6 +129,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     offline = sub.add_parser('offline', help='tune on the digital twin (no ROS)')
     _add_tuning_options(offline)
+    offline.add_argument('--min-gain-margin', type=_nonnegative_float, default=None,
+                         metavar='DB',
+                         help='least gain margin of every loop [dB] predicted from both axes\' '
+                              'measured frequency responses before a candidate runs '
+                              '(0 = off, the default); a candidate below is unsafe and '
+                              'never runs')
+    offline.add_argument('--min-phase-margin', type=_nonnegative_float, default=None,
+                         metavar='DEG',
+                         help='least phase margin of every loop [deg], as --min-gain-margin')
 
     evaluate = sub.add_parser('evaluate', help='run one circle with fixed gains')
     evaluate.add_argument('--gains', type=_finite_float, nargs=6, required=True,
@@ -187,6 +196,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             parser.error('--resume cannot be combined with --compare')
         if args.out is not None and args.out.resolve() != args.resume.resolve():
             parser.error('--resume RUN_DIR continues in RUN_DIR; leave out --out')
+        if getattr(args, 'min_gain_margin', None) is not None \
+                or getattr(args, 'min_phase_margin', None) is not None:
+            parser.error('--resume keeps the run\'s margin limits; leave out --min-gain-margin '
+                         'and --min-phase-margin')
     try:
         if args.command == 'online':
             from ipso_tuner import online_run

@@ -30,7 +30,7 @@ dropped with a warning; a block with ``first_seq`` 0 after others starts a new r
 reset at rest at its first setpoint).
 
 Action ``~/measure_frequency_response`` (``MeasureFrequencyResponse``): the drive's built-in
-measurement of the plant (:class:`servo_axis_sim.frequency_response.StandstillMeasurement`),
+measurement of the plant (:class:`servo_axis_sim.frequency_response.DriveMeasurement`),
 at standstill with the loops closed, one multisine period per step of a timer. Refused, with a
 reason, while the axis follows a moving path (a setpoint block arrived within
 ``STANDSTILL_AFTER_S``), is tripped, or already measures; a setpoint block that arrives during
@@ -54,7 +54,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
 from servo_axis_sim.axis_model import AxisParameters, AxisSimulator, AxisTrace
-from servo_axis_sim.frequency_response import StandstillMeasurement
+from servo_axis_sim.frequency_response import DriveMeasurement
 from rclpy.task import Future
 from xy_tune_common.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, NodeStatus
 from xy_tune_common.names import GAIN_NAMES
@@ -124,7 +124,7 @@ class AxisSimNode(Node):
         self._publisher = self.create_publisher(AxisFeedback, 'axis_feedback', feedback_qos)
         self._diagnostics = DiagnosticsPublisher(self, f'{axis} axis', self._status)
         self._last_setpoint_at = -math.inf
-        self._measurement: StandstillMeasurement | None = None
+        self._measurement: DriveMeasurement | None = None
         self._measurement_aborted = ''
         self._measure_server = ActionServer(
             self, MeasureFrequencyResponse, '~/measure_frequency_response',
@@ -318,7 +318,7 @@ class AxisSimNode(Node):
                 self._simulator.reset(0.0)
             self._apply_new_gains()
             try:
-                measurement = StandstillMeasurement(
+                measurement = DriveMeasurement(
                     self._simulator, self._last_command, amplitude=goal.amplitude,
                     periods=goal.periods or 16, f_min=goal.f_min or 10.0,
                     f_max=goal.f_max or None, rng=np.random.default_rng(goal.seed))
@@ -367,7 +367,7 @@ class AxisSimNode(Node):
 
     @staticmethod
     def _measurement_result(
-            measurement: StandstillMeasurement) -> MeasureFrequencyResponse.Result:
+            measurement: DriveMeasurement) -> MeasureFrequencyResponse.Result:
         estimate = measurement.result()
         record = estimate.record
         response = estimate.plant.motor_velocity

@@ -28,6 +28,7 @@ indirect, or joint input-output, closed-loop estimate). The coherence of ``u`` a
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,6 +42,68 @@ FloatArray = NDArray[np.float64]
 
 DEFAULT_PERIOD_SAMPLES = 4096
 """Drive sub-steps per multisine period: 0.512 s, 1.95 Hz resolution at 8 kHz."""
+
+
+def measured_periods(periods: int, pass_periods: int) -> tuple[int, list[int]]:
+    """
+    Return how many periods a measurement runs and which of them it averages.
+
+    The periods run in passes of ``pass_periods``; the first period of every pass (the
+    transient from rest, or the reversal of a velocity offset) is left out, until
+    ``periods`` are kept.
+
+    Returns
+    -------
+    (int, list of int)
+        Periods run, and the indices of the kept ones.
+
+    """
+    total = periods + math.ceil(periods / (pass_periods - 1))
+    return total, [k for k in range(total) if k % pass_periods]
+
+
+@dataclass(frozen=True)
+class MeasurementSettings:
+    """
+    How a measurement for margin-constrained tuning is run (docs/plant.md §7a).
+
+    Attributes
+    ----------
+    amplitude : float
+        Peak test signal [V]: 1 V = 5 N*m on the default table, below its 1.44 V limit.
+    periods : int
+        Periods averaged (0.512 s each).
+    velocity_offset : float
+        Table speed of the passes [mm/s]: above the test signal's own peak speed (11 mm/s
+        at 1 V on the default table), so the friction slides one way in every kept period.
+    pass_periods : int
+        Periods per pass; the first, with the reversal, is left out.
+
+    """
+
+    amplitude: float = 1.0
+    periods: int = 32
+    velocity_offset: float = 20.0
+    pass_periods: int = 2
+
+    def samples(self, loop_rate_multiple: int,
+                period_samples: int = DEFAULT_PERIOD_SAMPLES) -> int:
+        """Return the measurement's duration in command samples (periods left out too)."""
+        passes = self.pass_periods if self.velocity_offset > 0.0 else self.periods + 1
+        return measured_periods(self.periods, passes)[0] * period_samples // loop_rate_multiple
+
+    def as_kwargs(self) -> dict[str, float | int]:
+        """Return the fields as keyword arguments of :func:`simulate_measurement`."""
+        return {'amplitude': self.amplitude, 'periods': self.periods,
+                'velocity_offset': self.velocity_offset, 'pass_periods': self.pass_periods}
+
+
+TUNING_MEASUREMENT = MeasurementSettings()
+"""The measurement margin-constrained tuning runs on each axis: 64 periods, 33 s, 20 mm
+passes."""
+
+MARGIN_COHERENCE = 0.9
+"""Least coherence of a frequency whose measured response margins are read from [-]."""
 
 
 @dataclass(frozen=True)
@@ -69,6 +132,31 @@ class FrequencyResponseMeasurement:
     peak_motion: float
     peak_output: float
     record: DriveRateRecord
+
+    def coherent_plant(self, threshold: float = MARGIN_COHERENCE) -> PlantResponse:
+        """
+        Return the plant on the bins where the motor velocity's coherence is ``threshold``+.
+
+        Where the motion the test signal leaves is close to the feedback resolution (at low
+        frequencies, under the loops' high gain) the estimate is quantization noise; margins
+        read there would find phase crossovers that are not the plant's.
+
+        Raises
+        ------
+        ValueError
+            When fewer than two bins are that coherent.
+
+        """
+        keep = self.coherence['motor_velocity'] >= threshold
+        if np.count_nonzero(keep) < 2:
+            raise ValueError(f'fewer than two frequencies with a coherence of {threshold} '
+                             'or more: raise the amplitude or the periods')
+        plant = self.plant
+        return PlantResponse(
+            frequency_hz=plant.frequency_hz[keep], motor_velocity=plant.motor_velocity[keep],
+            position_feedback=plant.position_feedback[keep],
+            table_position=None if plant.table_position is None else plant.table_position[keep],
+            drive_period=plant.drive_period)
 
 
 def excited_bins(period_samples: int, drive_period: float, f_min: float,
@@ -118,7 +206,8 @@ def multisine(periods: int, period_samples: int, drive_period: float, f_min: flo
 
 def estimate_plant_response(record: DriveRateRecord, excitation: FloatArray,
                             period_samples: int, f_min: float, f_max: float,
-                            skip_periods: int = 1) -> tuple[PlantResponse, dict[str, FloatArray]]:
+                            skip_periods: int = 1, kept_periods: Sequence[int] | None = None
+                            ) -> tuple[PlantResponse, dict[str, FloatArray]]:
     """
     Estimate the plant from drive-rate records of a multisine measurement of one axis.
 
@@ -129,11 +218,17 @@ def estimate_plant_response(record: DriveRateRecord, excitation: FloatArray,
     excitation : ndarray, shape (n,)
         The test signal added to the drive output [V].
     period_samples : int
-        Multisine period [sub-steps]; the Welch segments are exactly one period, unwindowed.
+        Multisine period [sub-steps]; the Welch segments are exactly one period, unwindowed,
+        each with its straight-line trend removed (the ramp of a velocity offset, the
+        constant friction torque of a moving axis).
     f_min, f_max : float
         The excited band [Hz].
     skip_periods : int
-        Leading periods left out (the transient from standstill).
+        Leading periods left out (the transient from standstill); used when
+        ``kept_periods`` is None.
+    kept_periods : sequence of int, optional
+        The periods the estimate averages (e.g. those after each reversal of a velocity
+        offset's pass); default: every period after ``skip_periods``.
 
     Returns
     -------
@@ -142,16 +237,25 @@ def estimate_plant_response(record: DriveRateRecord, excitation: FloatArray,
 
     """
     fs = 1.0 / record.drive_period
-    start = skip_periods * period_samples
-    r = np.asarray(excitation, dtype=np.float64)[start:]
-    u = record.applied_output[0, start:]
-    outputs = {'motor_velocity': record.velocity_feedback[0, start:],
-               'position_feedback': record.position_feedback[0, start:],
-               'table_position': record.table_position[0, start:]}
-    if r.size < period_samples or r.size % period_samples:
-        raise ValueError('the records must hold whole periods after the skipped ones')
+    r = np.asarray(excitation, dtype=np.float64)
+    if r.size < period_samples or r.size % period_samples \
+            or record.applied_output.shape[1] != r.size:
+        raise ValueError('the records and the excitation must hold the same whole periods')
+    periods = r.size // period_samples
+    kept = np.arange(skip_periods, periods) if kept_periods is None \
+        else np.asarray(kept_periods, dtype=np.int64)
+    if kept.size == 0 or kept.min() < 0 or kept.max() >= periods:
+        raise ValueError(f'no period to average, or a kept period outside 0..{periods - 1}')
+
+    def periods_of(values: FloatArray) -> FloatArray:
+        return values.reshape(periods, period_samples)[kept].reshape(-1)
+    r = periods_of(r)
+    u = periods_of(record.applied_output[0])
+    outputs = {'motor_velocity': periods_of(record.velocity_feedback[0]),
+               'position_feedback': periods_of(record.position_feedback[0]),
+               'table_position': periods_of(record.table_position[0])}
     welch = {'fs': fs, 'window': 'boxcar', 'nperseg': period_samples, 'noverlap': 0,
-             'detrend': False}
+             'detrend': 'linear'}
     bins = excited_bins(period_samples, record.drive_period, f_min, f_max)
     frequency, s_ru = signal.csd(r, u, **welch)
     responses, coherence = {}, {}
@@ -166,11 +270,17 @@ def estimate_plant_response(record: DriveRateRecord, excitation: FloatArray,
     return plant, coherence
 
 
-class StandstillMeasurement:
+class DriveMeasurement:
     """
-    A measurement on an axis simulator at standstill, stepped one multisine period at a time.
+    A measurement on an axis simulator, stepped one multisine period at a time.
 
-    The axis node steps it from a timer (its executor is never blocked for the whole
+    At standstill (``velocity_offset`` 0) the axis holds ``hold_position``; the first period is
+    left out (the transient). With a velocity offset the axis moves at ``velocity_offset``
+    in passes of ``pass_periods`` periods, forth and back from ``hold_position``, and the
+    first period of every pass (the reversal) is left out: a drive's measurement with an
+    offset, which keeps the friction sliding in one direction so that the estimate is the
+    plant of the moving table rather than of one sticking in its friction (docs/plant.md
+    §7a). The axis node steps it from a timer (its executor is never blocked for the whole
     measurement); :func:`simulate_measurement` runs it to the end at once.
 
     Parameters
@@ -178,23 +288,35 @@ class StandstillMeasurement:
     simulator : AxisSimulator
         One axis (B = 1) at rest, with its gains; it is stepped in place.
     hold_position : float
-        The position it holds [mm] (the command of every sample).
+        The position it holds, or starts its passes from [mm].
     amplitude : float
         Peak test signal [V].
     periods : int
-        Periods averaged; one more is run first and left out (the transient).
+        Periods averaged.
     period_samples : int
         Drive sub-steps per period; a multiple of the simulator's ``loop_rate_multiple``.
     f_min, f_max : float or None
         Excited band [Hz]; ``f_max`` None = 0.9 times the drive's Nyquist frequency.
+    velocity_offset : float
+        Table speed of the passes [mm/s]; 0 = standstill.
+    pass_periods : int
+        Periods per pass (at least 2) with a velocity offset.
     rng : numpy.random.Generator
         Phases of the test signal.
+
+    Attributes
+    ----------
+    kept_periods : list of int
+        The periods the estimate averages.
+    travel : float
+        Length of one pass [mm] (0 at standstill).
 
     """
 
     def __init__(self, simulator: AxisSimulator, hold_position: float, *, amplitude: float,
                  periods: int = 16, period_samples: int = DEFAULT_PERIOD_SAMPLES,
                  f_min: float = 10.0, f_max: float | None = None,
+                 velocity_offset: float = 0.0, pass_periods: int = 2,
                  rng: np.random.Generator) -> None:
         substeps = simulator.params.loop_rate_multiple
         if simulator.batch_size != 1:
@@ -204,17 +326,28 @@ class StandstillMeasurement:
                              f'{substeps}')
         if not (math.isfinite(amplitude) and amplitude > 0.0) or periods < 1:
             raise ValueError('amplitude must be positive and periods at least 1')
+        if not (math.isfinite(velocity_offset) and velocity_offset >= 0.0) or pass_periods < 2:
+            raise ValueError('velocity_offset must be at least 0 and pass_periods at least 2')
         self.drive_period = simulator.sample_period / substeps
         self.f_min = f_min
         self.f_max = 0.45 / self.drive_period if f_max is None else f_max
         self.period_samples = period_samples
-        self.periods_total = periods + 1
+        if velocity_offset == 0.0:
+            pass_periods = periods + 1  # one pass: the whole measurement
+        self.periods_total, self.kept_periods = measured_periods(periods, pass_periods)
         self.excitation = multisine(self.periods_total, period_samples, self.drive_period,
                                     self.f_min, self.f_max, amplitude, rng)
+        samples = period_samples // substeps
+        self.velocity_offset = float(velocity_offset)
+        self.travel = self.velocity_offset * pass_periods * samples * simulator.sample_period
+        self._pass_periods = pass_periods
+        self._ramp = np.arange(1, samples + 1) * (self.velocity_offset
+                                                  * simulator.sample_period)
+        self._position = float(hold_position)
+        self._still = np.zeros(samples)
         self._simulator = simulator
-        self._hold = np.full(period_samples // substeps, float(hold_position))
-        self._still = np.zeros(period_samples // substeps)
         self._records: list[DriveRateRecord] = []
+        self._commanded: list[FloatArray] = []
         self.tripped = False
 
     @property
@@ -231,12 +364,18 @@ class StandstillMeasurement:
         """Run the next period."""
         if self.done:
             raise RuntimeError('the measurement is over')
-        start = self.periods_done * self.period_samples
-        trace = self._simulator.run(self._hold, self._still, self._still, record=True,
+        period = self.periods_done
+        direction = 1.0 if (period // self._pass_periods) % 2 == 0 else -1.0
+        positions = self._position + direction * self._ramp
+        self._position = float(positions[-1])
+        start = period * self.period_samples
+        trace = self._simulator.run(positions, self._still + direction * self.velocity_offset,
+                                    self._still, record=True,
                                     excitation=self.excitation[start:start
                                                                + self.period_samples])
         assert trace.drive_rate is not None
         self._records.append(trace.drive_rate)
+        self._commanded.append(positions)
         self.tripped = bool(trace.tripped[0])
 
     def record(self) -> DriveRateRecord:
@@ -254,23 +393,28 @@ class StandstillMeasurement:
         record = self.record()
         plant, coherence = estimate_plant_response(record, self.excitation,
                                                    self.period_samples, self.f_min,
-                                                   self.f_max)
+                                                   self.f_max, kept_periods=self.kept_periods)
+        # The excursion from the commanded path: the test signal's motion.
+        path = np.repeat(np.concatenate(self._commanded),
+                         self._simulator.params.loop_rate_multiple)
         return FrequencyResponseMeasurement(
             plant=plant, coherence=coherence,
-            peak_motion=float(np.max(np.abs(record.position_feedback - self._hold[0]))),
+            peak_motion=float(np.max(np.abs(record.position_feedback[0] - path))),
             peak_output=float(np.max(np.abs(record.applied_output))), record=record)
 
 
 def simulate_measurement(params: AxisParameters, *, amplitude: float, periods: int = 16,
                          period_samples: int = DEFAULT_PERIOD_SAMPLES, f_min: float = 10.0,
                          f_max: float | None = None, sample_period: float = 1e-3,
+                         velocity_offset: float = 0.0, pass_periods: int = 2,
                          rng: np.random.Generator) -> FrequencyResponseMeasurement:
     """
-    Measure the frequency response of a simulated axis at standstill, loops closed.
+    Measure the frequency response of a simulated axis, loops closed.
 
-    The axis holds position 0 with its configured gains (``params.kpp``, ``kvp``, ``kvi``);
-    see :class:`StandstillMeasurement` for the arguments; ``rng`` gives the test signal's
-    phases and then the simulator's measurement noise.
+    The axis starts at rest at position 0 with its configured gains (``params.kpp``,
+    ``kvp``, ``kvi``) and holds it, or moves in passes with a velocity offset; see
+    :class:`DriveMeasurement` for the arguments; ``rng`` gives the test signal's phases and
+    then the simulator's measurement noise.
 
     Returns
     -------
@@ -285,9 +429,10 @@ def simulate_measurement(params: AxisParameters, *, amplitude: float, periods: i
     phases, noise = rng.spawn(2)
     simulator = AxisSimulator(params, 1, sample_period=sample_period, rng=noise)
     simulator.reset(0.0)
-    measurement = StandstillMeasurement(simulator, 0.0, amplitude=amplitude, periods=periods,
-                                        period_samples=period_samples, f_min=f_min,
-                                        f_max=f_max, rng=phases)
+    measurement = DriveMeasurement(simulator, 0.0, amplitude=amplitude, periods=periods,
+                                   period_samples=period_samples, f_min=f_min, f_max=f_max,
+                                   velocity_offset=velocity_offset, pass_periods=pass_periods,
+                                   rng=phases)
     while not measurement.done:
         measurement.step()
     if measurement.tripped:

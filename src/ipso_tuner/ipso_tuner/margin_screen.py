@@ -1,0 +1,176 @@
+"""
+Stability margins as constraints of the search: candidates screened before they run (no ROS).
+
+A :class:`MarginScreen` holds each axis' measured plant (a drive measurement,
+:mod:`servo_axis_sim.frequency_response`, read on its coherent band) and the least margins a
+candidate must keep. :meth:`MarginScreen.screen` predicts the margins of both loops of both
+axes for a batch of candidates with the same code as the model-based margins
+(:func:`servo_axis_sim.loop_margins.loop_margins_batch`) and says which candidates fall below
+the limits: those are ``unsafe``, never set on an axis, cost no circle and are told to the
+optimizer as infeasible. The optimizer knows nothing of it; the tuning session records what
+it says.
+
+The velocity loop is read with the position loop closed, the position loop with the velocity
+loop closed; a loop without a crossover on the measured band has an infinite margin there
+(the position loop of a low ``kpp`` crosses over below the band, where its phase margin is
+that of a P loop around an integrator, about 90 deg).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from servo_axis_sim.loop_margins import LoopMargins, PlantResponse, loop_margins_batch
+from xy_tune_common.names import AXES
+
+LOOPS = ('velocity_loop', 'position_loop')
+
+
+@dataclasses.dataclass(frozen=True)
+class MarginLimits:
+    """
+    Least stability margins of every loop of every axis.
+
+    Attributes
+    ----------
+    min_gain_margin_db : float
+        Least gain margin [dB]; 0 = not constrained.
+    min_phase_margin_deg : float
+        Least phase margin [deg]; 0 = not constrained.
+
+    """
+
+    min_gain_margin_db: float = 0.0
+    min_phase_margin_deg: float = 0.0
+
+    def __post_init__(self) -> None:
+        """Refuse negative or non-finite limits, and a phase margin of 90 deg or more."""
+        if not (math.isfinite(self.min_gain_margin_db) and self.min_gain_margin_db >= 0.0):
+            raise ValueError(f'the least gain margin must be 0 dB (off) or more, got '
+                             f'{self.min_gain_margin_db}')
+        if not (math.isfinite(self.min_phase_margin_deg)
+                and 0.0 <= self.min_phase_margin_deg < 90.0):
+            raise ValueError(f'the least phase margin must be 0 deg (off) to below 90 deg, '
+                             f'got {self.min_phase_margin_deg}')
+
+    @property
+    def active(self) -> bool:
+        """Whether any limit is set."""
+        return self.min_gain_margin_db > 0.0 or self.min_phase_margin_deg > 0.0
+
+    def violations(self, margins: Mapping[str, LoopMargins]) -> list[str]:
+        """
+        Say which margins of ``{axis: LoopMargins}`` fall below the limits.
+
+        A margin that is NaN counts as below (it could not be read).
+
+        Returns
+        -------
+        list of str
+            One phrase per violation, e.g. ``'x velocity loop 4.1 dB < 6 dB'``; empty when
+            every margin meets the limits.
+
+        """
+        found = []
+        for axis, loops in margins.items():
+            for loop in LOOPS:
+                margin = getattr(loops, loop)
+                name = f'{axis} {loop.replace("_", " ")}'
+                if self.min_gain_margin_db > 0.0 and \
+                        not margin.gain_margin_db >= self.min_gain_margin_db:
+                    found.append(f'{name} {margin.gain_margin_db:.1f} dB < '
+                                 f'{self.min_gain_margin_db:g} dB')
+                if self.min_phase_margin_deg > 0.0 and \
+                        not margin.phase_margin_deg >= self.min_phase_margin_deg:
+                    found.append(f'{name} {margin.phase_margin_deg:.1f} deg < '
+                                 f'{self.min_phase_margin_deg:g} deg')
+        return found
+
+    def to_dict(self) -> dict[str, float]:
+        """Return the limits as plain floats."""
+        return dataclasses.asdict(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class ScreenResult:
+    """
+    What the screen says of a batch of ``G`` candidates.
+
+    Attributes
+    ----------
+    safe : ndarray of bool, shape (G,)
+        Whether every margin meets the limits.
+    margins : list of dict, length G
+        Predicted ``{axis: LoopMargins}`` of each candidate.
+    reasons : list of str, length G
+        Why a candidate is unsafe (the violations, ``'; '``-joined); empty when safe.
+
+    """
+
+    safe: NDArray[np.bool_]
+    margins: list[dict[str, LoopMargins]]
+    reasons: list[str]
+
+
+class MarginScreen:
+    """
+    Predict the margins of candidates on measured plants and screen them against limits.
+
+    Parameters
+    ----------
+    plants : mapping of axis -> PlantResponse
+        The measured plant of each axis (``'x'``, ``'y'``).
+    computation_delay : mapping of axis -> bool
+        Whether each axis' drive applies its output one loop cycle late.
+    limits : MarginLimits
+        The least margins.
+
+    """
+
+    def __init__(self, plants: Mapping[str, PlantResponse],
+                 computation_delay: Mapping[str, bool], limits: MarginLimits) -> None:
+        if set(plants) != set(AXES) or set(computation_delay) != set(AXES):
+            raise ValueError(f'a plant and a computation delay for each of {AXES}')
+        self.plants = dict(plants)
+        self.computation_delay = dict(computation_delay)
+        self.limits = limits
+
+    def predict(self, candidates: ArrayLike) -> list[dict[str, LoopMargins]]:
+        """
+        Return the predicted margins of every candidate.
+
+        Parameters
+        ----------
+        candidates : array_like, shape (G, 6)
+            ``[x.kpp 1/s, x.kvp V*s/mm, x.kvi V/mm, y.kpp, y.kvp, y.kvi]`` per candidate.
+
+        Returns
+        -------
+        list of dict of axis -> LoopMargins, length G
+
+        """
+        rows = np.atleast_2d(np.asarray(candidates, dtype=np.float64))
+        if rows.ndim != 2 or rows.shape[1] != 3 * len(AXES):
+            raise ValueError(f'candidates must have shape (G, 6), got {rows.shape}')
+        per_axis = {axis: loop_margins_batch(self.plants[axis], rows[:, 3 * i:3 * i + 3],
+                                             computation_delay=self.computation_delay[axis])
+                    for i, axis in enumerate(AXES)}
+        return [{axis: per_axis[axis][g] for axis in AXES} for g in range(rows.shape[0])]
+
+    def screen(self, candidates: ArrayLike) -> ScreenResult:
+        """Predict the margins of ``candidates`` (G, 6) and say which are safe."""
+        margins = self.predict(candidates)
+        violations = [self.limits.violations(m) for m in margins]
+        return ScreenResult(safe=np.array([not v for v in violations], dtype=bool),
+                            margins=margins, reasons=['; '.join(v) for v in violations])
+
+
+def margins_to_dict(margins: Mapping[str, LoopMargins]) -> dict[str, Any]:
+    """Return ``{axis: {loop: {gain_margin_db, phase_margin_deg, ...}}}`` of plain floats."""
+    return {axis: loops.to_dict() for axis, loops in margins.items()}

@@ -1,0 +1,136 @@
+"""
+Margin-constrained tuning on the twin: ``xy_tune offline --min-gain-margin --min-phase-margin``.
+
+The search box is the axis nodes' hard limits, where the unconstrained optimum sits on a
+stability cliff: the screen must keep every candidate that runs, and the final gains, above
+the limits, and cost the unsafe ones no circle.
+"""
+
+import json
+
+import pytest
+
+from ipso_tuner import outputs, xy_tune
+from servo_axis_sim.frequency_response import TUNING_MEASUREMENT
+from test_reliability_resume import StopAfter, _comparable, _records
+from test_xy_tune import small_circle  # noqa: F401 - the module-scoped fixture
+
+HARD_LIMITS = """
+/ipso_tuner:
+  ros__parameters:
+    bounds:
+      x: {kpp: [1.0, 1000.0], kvp: [0.001, 0.1], kvi: [0.0, 5.0]}
+      y: {kpp: [1.0, 1000.0], kvp: [0.001, 0.1], kvi: [0.0, 5.0]}
+"""
+LIMITS = ['--min-gain-margin', '6', '--min-phase-margin', '30']
+LOOPS = ('velocity_loop', 'position_loop')
+
+
+@pytest.fixture(scope='module')
+def hard_box(small_circle, tmp_path_factory):  # noqa: F811 - the imported fixture
+    """The small circle, searched over the axis nodes' whole gain ranges."""
+    path = tmp_path_factory.mktemp('params') / 'hard_box.yaml'
+    path.write_text(small_circle.read_text() + HARD_LIMITS)
+    return path
+
+
+def _run(params_file, out, *extra, generations=4, particles=5):
+    return xy_tune.main(['offline', '--generations', str(generations), '--particles',
+                         str(particles), '--seed', '2', '--no-figures', '--params-file',
+                         str(params_file), '--out', str(out), *extra])
+
+
+def _meets(margins, gain_db=6.0, phase_deg=30.0):
+    # JSON null is a margin without a crossover on the measured band: met.
+    return all((m[loop]['gain_margin_db'] is None or m[loop]['gain_margin_db'] >= gain_db)
+               and (m[loop]['phase_margin_deg'] is None
+                    or m[loop]['phase_margin_deg'] >= phase_deg)
+               for m in margins.values() for loop in LOOPS)
+
+
+def test_unsafe_candidates_never_run_and_every_run_one_and_the_best_meet_the_limits(
+        hard_box, tmp_path):
+    assert _run(hard_box, tmp_path / 'safe', *LIMITS) == 0
+    assert _run(hard_box, tmp_path / 'free') == 0
+    records = _records(tmp_path / 'safe')
+    unsafe = [r for r in records if r['status'] == 'unsafe']
+    ran = [r for r in records if r['status'] != 'unsafe']
+    assert unsafe and ran
+    for record in unsafe:
+        assert record['fitness_mm'] is None and record['window_id'] == 0
+        assert record['reason'].startswith('predicted margins below the limits: ')
+        assert not _meets(record['predicted_margins'])
+    assert all(_meets(r['predicted_margins']) for r in ran)
+    result = json.loads((tmp_path / 'safe' / 'result.json').read_text())
+    assert result['margin_limits'] == {'min_gain_margin_db': 6.0, 'min_phase_margin_deg': 30.0}
+    assert _meets(result['best']['predicted_margins'])
+    # Without the screen this box's best is on the cliff: below the limits.
+    free = json.loads((tmp_path / 'free' / 'result.json').read_text())
+    assert not _meets({axis: free['best']['margins'][axis] for axis in 'xy'})
+    assert all(r['predicted_margins'] is None for r in _records(tmp_path / 'free'))
+    # Machine time: both axes' measurement, then one circle per candidate that ran.
+    per_circle = free['simulated_time_s'] / free['evaluations']
+    measurement = 2 * TUNING_MEASUREMENT.samples(8) * 1e-3
+    assert result['simulated_time_s'] == pytest.approx(measurement + len(ran) * per_circle,
+                                                       rel=1e-9)
+    history = [p['status'] for generation in result['history'] for p in generation['particles']]
+    assert history.count('unsafe') == len(unsafe)
+
+
+def test_limits_no_candidate_reaches_leave_the_search_as_it_was(
+        small_circle, tmp_path):  # noqa: F811
+    assert _run(small_circle, tmp_path / 'loose', '--min-gain-margin', '1', '--min-phase-margin',
+                '5') == 0
+    assert _run(small_circle, tmp_path / 'free') == 0
+    loose, free = _records(tmp_path / 'loose'), _records(tmp_path / 'free')
+    for record in loose:
+        assert record.pop('predicted_margins') is not None
+    assert loose == [{k: v for k, v in r.items() if k != 'predicted_margins'} for r in free]
+
+
+@pytest.mark.parametrize('stop_after', [2])
+def test_a_constrained_run_resumes_bit_for_bit(hard_box, tmp_path, monkeypatch, stop_after):
+    whole, resumed = tmp_path / 'whole', tmp_path / 'resumed'
+    assert _run(hard_box, whole, *LIMITS) == 0
+    assert _run(hard_box, tmp_path / 'again', *LIMITS) == 0
+    assert _records(tmp_path / 'again') == _records(whole)
+    monkeypatch.setattr(outputs, 'ProgressBar', lambda total: StopAfter(total, stop_after))
+    assert _run(hard_box, resumed, *LIMITS) == 130
+    monkeypatch.undo()
+    assert xy_tune.main(['offline', '--resume', str(resumed), '--no-figures',
+                         '--params-file', str(hard_box)]) == 0
+    assert _records(resumed) == _records(whole)
+    assert _comparable(resumed) == {**_comparable(whole), 'resumed': 1}
+
+
+def test_axes_whose_own_gains_are_below_the_limits_are_refused_before_anything_is_written(
+        small_circle, tmp_path, capsys):  # noqa: F811
+    # The default gains have 45-47 deg of velocity-loop phase margin.
+    assert _run(small_circle, tmp_path / 'run', '--min-phase-margin', '60') == 2
+    error = capsys.readouterr().err.strip()
+    assert error.startswith("xy_tune offline: error: the axes' own gains are below the margin "
+                            'limits on the measured plants (x velocity loop ')
+    assert '\n' not in error
+    assert not (tmp_path / 'run').exists()
+
+
+@pytest.mark.parametrize('arguments, message', [
+    (['--min-phase-margin', '90'], 'least phase margin'),
+    (['--min-gain-margin', '-3'], 'must be'),
+])
+def test_limits_out_of_range_are_refused_in_one_line(small_circle, tmp_path, capsys,  # noqa: F811
+                                                     arguments, message):
+    try:
+        code = _run(small_circle, tmp_path / 'run', *arguments)
+    except SystemExit as exit_:  # argparse's refusal of the value
+        code = exit_.code
+    assert code == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / 'run').exists()
+
+
+def test_resume_keeps_the_run_s_limits(tmp_path, capsys):
+    with pytest.raises(SystemExit) as refusal:
+        xy_tune.main(['offline', '--resume', str(tmp_path), *LIMITS])
+    assert refusal.value.code == 2
+    assert 'keeps the run\'s margin limits' in capsys.readouterr().err
