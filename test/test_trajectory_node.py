@@ -336,3 +336,27 @@ def test_starts_with_the_table_parameters_file(ros_context, graph):
     for name, value in expected.items():
         assert node.get_parameter(name).value == value
     assert node.trajectory.radius == expected.get('radius', CircleTrajectory().radius)
+
+
+def test_hold_stops_the_stream_and_the_path_continues_after_it(ros_context, graph):
+    executor, add = graph
+    echo = EchoAxes(ros_context, add)
+    node = add(make_trajectory(ros_context, real_time_factor=0.0, samples_per_message=10))
+    client = AsyncParameterClient(add(Node('param_client', context=ros_context)), 'trajectory')
+    spin_until(executor, lambda: client.services_are_ready() and len(echo.blocks) >= 4)
+
+    def set_hold(value):
+        future = client.set_parameters([Parameter('hold', value=value)])
+        spin_until(executor, future.done)
+        assert future.result().results[0].successful
+
+    set_hold(True)
+    spin_until_delivered(executor, node, echo)
+    held_at = node.next_seq
+    # Every block is answered at once: without the hold each callback would publish more.
+    for _ in range(200):
+        executor.spin_once(timeout_sec=0.001)
+    assert node.next_seq == held_at and echo.samples == held_at
+    set_hold(False)
+    spin_until(executor, lambda: echo.samples >= held_at + 100)
+    assert_contiguous_and_exact(echo.blocks, node.trajectory)

@@ -28,8 +28,9 @@ from rclpy.action import ActionClient
 
 from ipso_tuner import outputs
 from ipso_tuner.graph import InProcessGraph
-from servo_axis_sim.axis_model import AxisParameters, DriveRateRecord
-from servo_axis_sim.frequency_response import estimate_plant_response
+from ipso_tuner.measurement_result import plant_from_result
+from servo_axis_sim.axis_model import AxisParameters
+from servo_axis_sim.frequency_response import MARGIN_COHERENCE, coherent_band
 from servo_axis_sim.loop_margins import (LoopMargins, PlantResponse, loop_margins,
                                          model_plant_response)
 from servo_axis_sim.table_config import default_config_path
@@ -38,8 +39,6 @@ from xy_tune_common.params_file import join_name
 
 SERVER_TIMEOUT_S = 10.0
 """How long the axis node's action server may take to come up [s]."""
-COHERENT = 0.8
-"""Bins of the measured plant whose coherence is below this are left out of its margins."""
 FRF_FILE = 'frf.json'
 BODE_FILE = 'frf_bode.png'
 
@@ -125,31 +124,22 @@ def run(args: argparse.Namespace) -> int:
     out = args.out or outputs.default_run_dir()
     outputs.check_new_run_dir(out)
     goal = MeasureFrequencyResponse.Goal(amplitude=args.amplitude, periods=args.periods,
-                                         seed=args.seed)
+                                         seed=args.seed, velocity_offset=args.velocity_offset)
     result = _measure(params_file, args.namespace, args.axis, goal)
     if not result.success:
         print(f'xy_tune frf: the {args.axis} axis refused or aborted the measurement: '
               f'{result.message}', file=sys.stderr)
         return 1
-    record = DriveRateRecord(*(np.asarray(getattr(result, name))[None, :] for name in (
-        'drive_output', 'motor_velocity', 'position_feedback', 'table_position')),
-        drive_period=result.drive_period)
-    f_min, f_max = float(result.frequency_hz[0]), float(result.frequency_hz[-1])
-    measured, coherence = estimate_plant_response(record, np.asarray(result.excitation),
-                                                  result.period_samples, f_min, f_max)
+    measured, coherence = plant_from_result(result)
     model = model_plant_response(params, measured.frequency_hz, table.trajectory.sample_period)
-    keep = coherence['motor_velocity'] >= COHERENT
-    coherent = PlantResponse(
-        frequency_hz=measured.frequency_hz[keep],
-        motor_velocity=measured.motor_velocity[keep],
-        position_feedback=measured.position_feedback[keep],
-        table_position=measured.table_position[keep], drive_period=measured.drive_period)
+    coherent = coherent_band(measured, coherence)
     margins = {'measured': _margins(coherent, params), 'model': _margins(model, params)}
     out.mkdir(parents=True, exist_ok=True)
     outputs.write_json(out / FRF_FILE, {
         'axis': args.axis, 'params_file': str(params_file), 'namespace': args.namespace,
         'gains': {'kpp': params.kpp, 'kvp': params.kvp, 'kvi': params.kvi},
         'amplitude_v': args.amplitude, 'periods': args.periods, 'seed': args.seed,
+        'velocity_offset_mm_s': args.velocity_offset, 'travel_mm': result.travel,
         'drive_period_s': result.drive_period, 'peak_motion_mm': result.peak_motion,
         'frequency_hz': measured.frequency_hz,
         'magnitude_db': 20.0 * np.log10(np.abs(measured.motor_velocity)),
@@ -158,7 +148,7 @@ def run(args: argparse.Namespace) -> int:
         'model_magnitude_db': 20.0 * np.log10(np.abs(model.motor_velocity)),
         'model_phase_deg': np.degrees(np.angle(model.motor_velocity)),
         'margins': margins,
-        'margins_note': f'measured: over the bins of coherence >= {COHERENT} only'})
+        'margins_note': f'measured: over the bins of coherence >= {MARGIN_COHERENCE} only'})
     _bode(out / BODE_FILE, args.axis, measured, coherence['motor_velocity'], model, margins)
     for where in ('measured', 'model'):
         loop = margins[where]['velocity_loop']

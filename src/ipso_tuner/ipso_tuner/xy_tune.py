@@ -172,6 +172,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help='the table\'s namespace (default: /)')
     frf.add_argument('--amplitude', type=_finite_float, default=1.0,
                      help='peak test signal at the drive output [V] (default 1.0)')
+    frf.add_argument('--velocity-offset', type=_nonnegative_float, default=0.0, metavar='MM_S',
+                     help='measure in passes forth and back at this table speed [mm/s], so '
+                          'that the friction slides one way (margin-constrained tuning uses '
+                          '20); default 0: at standstill')
     frf.add_argument('--periods', type=_positive_int, default=64,
                      help='multisine periods averaged, 0.512 s each (default 64)')
     frf.add_argument('--seed', type=_nonnegative_int, default=0,

@@ -31,7 +31,8 @@ reset at rest at its first setpoint).
 
 Action ``~/measure_frequency_response`` (``MeasureFrequencyResponse``): the drive's built-in
 measurement of the plant (:class:`servo_axis_sim.frequency_response.DriveMeasurement`),
-at standstill with the loops closed, one multisine period per step of a timer. Refused, with a
+with the loops closed, at standstill or in passes forth and back at the goal's velocity offset
+(ending where it began), one multisine period per step of a timer. Refused, with a
 reason, while the axis follows a moving path (a setpoint block arrived within
 ``STANDSTILL_AFTER_S``), is tripped, or already measures; a setpoint block that arrives during
 the measurement aborts it (the path has priority).
@@ -321,7 +322,8 @@ class AxisSimNode(Node):
                 measurement = DriveMeasurement(
                     self._simulator, self._last_command, amplitude=goal.amplitude,
                     periods=goal.periods or 16, f_min=goal.f_min or 10.0,
-                    f_max=goal.f_max or None, rng=np.random.default_rng(goal.seed))
+                    f_max=goal.f_max or None, velocity_offset=goal.velocity_offset,
+                    pass_periods=goal.pass_periods or 2, rng=np.random.default_rng(goal.seed))
             except ValueError as error:
                 refusal = str(error)
         if measurement is None:
@@ -332,7 +334,9 @@ class AxisSimNode(Node):
         self.get_logger().info(
             f'measuring the frequency response: {goal.amplitude:g} V peak, '
             f'{measurement.f_min:g}..{measurement.f_max:g} Hz, {measurement.periods_total} '
-            f'periods of {measurement.period_samples} sub-steps')
+            f'periods of {measurement.period_samples} sub-steps'
+            + (f', passes of {measurement.travel:.4g} mm at {goal.velocity_offset:g} mm/s'
+               if measurement.travel else ', at standstill'))
         try:
             while not measurement.done and not self._measurement_aborted \
                     and not handle.is_cancel_requested:
@@ -373,7 +377,7 @@ class AxisSimNode(Node):
         response = estimate.plant.motor_velocity
         return MeasureFrequencyResponse.Result(
             success=True,
-            message=(f'{measurement.periods_total - 1} periods averaged, peak motion '
+            message=(f'{len(measurement.kept_periods)} periods averaged, peak motion '
                      f'{estimate.peak_motion * 1e3:.3g} um, peak drive output '
                      f'{estimate.peak_output:.3g} V'),
             drive_period=measurement.drive_period, period_samples=measurement.period_samples,
@@ -386,7 +390,8 @@ class AxisSimNode(Node):
             magnitude_db=float64_array(20.0 * np.log10(np.abs(response))),
             phase_deg=float64_array(np.degrees(np.angle(response))),
             coherence=float64_array(estimate.coherence['motor_velocity']),
-            peak_motion=estimate.peak_motion)
+            peak_motion=estimate.peak_motion, kept_periods=measurement.kept_periods,
+            travel=measurement.travel)
 
     def _on_reset_trip(self, request: Trigger.Request,
                        response: Trigger.Response) -> Trigger.Response:

@@ -44,7 +44,8 @@ DEFAULT_PERIOD_SAMPLES = 4096
 """Drive sub-steps per multisine period: 0.512 s, 1.95 Hz resolution at 8 kHz."""
 
 
-def measured_periods(periods: int, pass_periods: int) -> tuple[int, list[int]]:
+def measured_periods(periods: int, pass_periods: int,
+                     back_to_start: bool = False) -> tuple[int, list[int]]:
     """
     Return how many periods a measurement runs and which of them it averages.
 
@@ -52,14 +53,27 @@ def measured_periods(periods: int, pass_periods: int) -> tuple[int, list[int]]:
     transient from rest, or the reversal of a velocity offset) is left out, until
     ``periods`` are kept.
 
+    Parameters
+    ----------
+    periods, pass_periods : int
+        Periods to keep, and periods per pass.
+    back_to_start : bool
+        Run an even number of passes (forth and back end where they began), with one more
+        pass, not averaged, when needed.
+
     Returns
     -------
     (int, list of int)
         Periods run, and the indices of the kept ones.
 
     """
-    total = periods + math.ceil(periods / (pass_periods - 1))
-    return total, [k for k in range(total) if k % pass_periods]
+    passes = math.ceil(periods / (pass_periods - 1))
+    if back_to_start:
+        passes += passes % 2
+        total = passes * pass_periods
+    else:
+        total = periods + passes
+    return total, [k for k in range(total) if k % pass_periods][:periods]
 
 
 @dataclass(frozen=True)
@@ -88,9 +102,11 @@ class MeasurementSettings:
 
     def samples(self, loop_rate_multiple: int,
                 period_samples: int = DEFAULT_PERIOD_SAMPLES) -> int:
-        """Return the measurement's duration in command samples (periods left out too)."""
-        passes = self.pass_periods if self.velocity_offset > 0.0 else self.periods + 1
-        return measured_periods(self.periods, passes)[0] * period_samples // loop_rate_multiple
+        """Return how long the measurement runs, in command samples (left-out periods too)."""
+        moving = self.velocity_offset > 0.0
+        passes = self.pass_periods if moving else self.periods + 1
+        return measured_periods(self.periods, passes, moving)[0] * period_samples \
+            // loop_rate_multiple
 
     def as_kwargs(self) -> dict[str, float | int]:
         """Return the fields as keyword arguments of :func:`simulate_measurement`."""
@@ -134,29 +150,34 @@ class FrequencyResponseMeasurement:
     record: DriveRateRecord
 
     def coherent_plant(self, threshold: float = MARGIN_COHERENCE) -> PlantResponse:
-        """
-        Return the plant on the bins where the motor velocity's coherence is ``threshold``+.
+        """Return :func:`coherent_band` of this measurement."""
+        return coherent_band(self.plant, self.coherence, threshold)
 
-        Where the motion the test signal leaves is close to the feedback resolution (at low
-        frequencies, under the loops' high gain) the estimate is quantization noise; margins
-        read there would find phase crossovers that are not the plant's.
 
-        Raises
-        ------
-        ValueError
-            When fewer than two bins are that coherent.
+def coherent_band(plant: PlantResponse, coherence: dict[str, FloatArray],
+                  threshold: float = MARGIN_COHERENCE) -> PlantResponse:
+    """
+    Return the plant on the bins where the motor velocity's coherence is ``threshold``+.
 
-        """
-        keep = self.coherence['motor_velocity'] >= threshold
-        if np.count_nonzero(keep) < 2:
-            raise ValueError(f'fewer than two frequencies with a coherence of {threshold} '
-                             'or more: raise the amplitude or the periods')
-        plant = self.plant
-        return PlantResponse(
-            frequency_hz=plant.frequency_hz[keep], motor_velocity=plant.motor_velocity[keep],
-            position_feedback=plant.position_feedback[keep],
-            table_position=None if plant.table_position is None else plant.table_position[keep],
-            drive_period=plant.drive_period)
+    Where the motion the test signal leaves is close to the feedback resolution (at low
+    frequencies, under the loops' high gain) the estimate is quantization noise; margins read
+    there would find phase crossovers that are not the plant's.
+
+    Raises
+    ------
+    ValueError
+        When fewer than two bins are that coherent.
+
+    """
+    keep = coherence['motor_velocity'] >= threshold
+    if np.count_nonzero(keep) < 2:
+        raise ValueError(f'fewer than two frequencies with a coherence of {threshold} or '
+                         'more: raise the amplitude or the periods')
+    return PlantResponse(
+        frequency_hz=plant.frequency_hz[keep], motor_velocity=plant.motor_velocity[keep],
+        position_feedback=plant.position_feedback[keep],
+        table_position=None if plant.table_position is None else plant.table_position[keep],
+        drive_period=plant.drive_period)
 
 
 def excited_bins(period_samples: int, drive_period: float, f_min: float,
@@ -276,8 +297,9 @@ class DriveMeasurement:
 
     At standstill (``velocity_offset`` 0) the axis holds ``hold_position``; the first period is
     left out (the transient). With a velocity offset the axis moves at ``velocity_offset``
-    in passes of ``pass_periods`` periods, forth and back from ``hold_position``, and the
-    first period of every pass (the reversal) is left out: a drive's measurement with an
+    in passes of ``pass_periods`` periods, forth and back from ``hold_position`` (an even
+    number of passes: it ends where it began), and the first period of every pass (the
+    reversal) is left out: a drive's measurement with an
     offset, which keeps the friction sliding in one direction so that the estimate is the
     plant of the moving table rather than of one sticking in its friction (docs/plant.md
     §7a). The axis node steps it from a timer (its executor is never blocked for the whole
@@ -334,7 +356,8 @@ class DriveMeasurement:
         self.period_samples = period_samples
         if velocity_offset == 0.0:
             pass_periods = periods + 1  # one pass: the whole measurement
-        self.periods_total, self.kept_periods = measured_periods(periods, pass_periods)
+        self.periods_total, self.kept_periods = measured_periods(
+            periods, pass_periods, back_to_start=velocity_offset > 0.0)
         self.excitation = multisine(self.periods_total, period_samples, self.drive_period,
                                     self.f_min, self.f_max, amplitude, rng)
         samples = period_samples // substeps

@@ -52,3 +52,6 @@ class PublishingSettings:
         'long without any answer', 's', 0.1, 3600.0))
     publish_clock: bool = field(default=False, metadata=spec(
         'Publish /clock (rosgraph_msgs/Clock) with the simulated time of the newest sample', ''))
+    hold: bool = field(default=False, metadata=spec(
+        'Publish no setpoint while true: the axes stand at their last setpoint (what a drive '
+        'measurement needs); false again continues the path at the next sample', ''))

@@ -21,9 +21,10 @@ every topic in ``axis_feedback_topics`` has a publisher. Pacing:
   After ``flow_control_timeout`` without any answer the next block is published anyway, one
   block per timeout.
 
-Only a change of ``real_time_factor`` or ``samples_per_message`` re-anchors the pacing (at the
-next sample); the blocks in flight stay counted, so no change puts more than
-``max_blocks_in_flight`` blocks in flight.
+Only a change of ``real_time_factor``, ``samples_per_message`` or ``hold`` re-anchors the pacing
+(at the next sample); the blocks in flight stay counted, so no change puts more than
+``max_blocks_in_flight`` blocks in flight. While ``hold`` is true nothing is published (the
+axes stand still, e.g. for a drive measurement); the path continues at the next sample after.
 """
 
 from __future__ import annotations
@@ -161,8 +162,9 @@ class TrajectoryNode(Node):
             **read_dataclass_parameters(self, PublishingSettings))
         if not self._started:
             return
-        if (self._settings.real_time_factor, self._settings.samples_per_message) \
-                != (previous.real_time_factor, previous.samples_per_message):
+        if (self._settings.real_time_factor, self._settings.samples_per_message,
+                self._settings.hold) \
+                != (previous.real_time_factor, previous.samples_per_message, previous.hold):
             self._start_pacing()
         elif self._settings.real_time_factor == 0.0:
             # A larger max_blocks_in_flight has room now; the other settings need nothing.
@@ -175,7 +177,8 @@ class TrajectoryNode(Node):
             self._started = True
             self._start_pacing()
             return
-        if self._settings.real_time_factor == 0.0 and self._unanswered:
+        if self._settings.real_time_factor == 0.0 and self._unanswered \
+                and not self._settings.hold:
             waited = (self._now_ns() - self._last_progress_ns) * 1e-9
             if waited > self._settings.flow_control_timeout:
                 self._publish_after_timeout(waited)
@@ -214,6 +217,8 @@ class TrajectoryNode(Node):
         self._anchor_ns = self._now_ns()
         self._anchor_seq = self._next_seq
         self._last_progress_ns = self._anchor_ns
+        if self._settings.hold:
+            return
         rtf = self._settings.real_time_factor
         if rtf == 0.0:
             # The blocks in flight stay counted; those the axes answered while the stream was
@@ -257,6 +262,8 @@ class TrajectoryNode(Node):
         return dropped
 
     def _publish_within_flow_window(self) -> None:
+        if self._settings.hold:
+            return
         room = self._settings.max_blocks_in_flight - len(self._unanswered)
         for _ in range(min(room, MAX_BLOCKS_PER_TICK)):
             self._publish_flow_block()
