@@ -102,7 +102,7 @@ class MeasurementSettings:
 
     def samples(self, loop_rate_multiple: int,
                 period_samples: int = DEFAULT_PERIOD_SAMPLES) -> int:
-        """Return how long the measurement runs, in command samples (left-out periods too)."""
+        """Return how long the measurement runs [command samples], left-out periods included."""
         moving = self.velocity_offset > 0.0
         passes = self.pass_periods if moving else self.periods + 1
         return measured_periods(self.periods, passes, moving)[0] * period_samples \
