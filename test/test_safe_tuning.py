@@ -134,3 +134,45 @@ def test_resume_keeps_the_run_s_limits(tmp_path, capsys):
         xy_tune.main(['offline', '--resume', str(tmp_path), *LIMITS])
     assert refusal.value.code == 2
     assert 'keeps the run\'s margin limits' in capsys.readouterr().err
+
+
+def _axis_gains(message):
+    return (message.gains.kpp, message.gains.kvp, message.gains.kvi)
+
+
+@pytest.mark.graph
+def test_online_no_unsafe_candidate_s_gains_ever_reach_an_axis(hard_box, tmp_path):
+    from ipso_tuner.bag_recorder import read_bag
+
+    out, bag = tmp_path / 'run', tmp_path / 'bag'
+    assert xy_tune.main(['online', '--fast', '--generations', '3', '--particles', '4',
+                         '--seed', '2', '--no-figures', '--params-file', str(hard_box),
+                         '--out', str(out), '--record', str(bag), *LIMITS]) == 0
+    records = _records(out)
+    unsafe = [r for r in records if r['status'] == 'unsafe']
+    assert unsafe and any(r['status'] == 'ok' for r in records)
+    assert all(_meets(r['predicted_margins']) for r in records if r['status'] != 'unsafe')
+    messages = read_bag(bag, topics=['/x/axis_feedback', '/y/axis_feedback',
+                                     '/evaluation_record'])
+    only_unsafe = 0
+    for axis in 'xy':
+        ran = {_axis_gains(m) for _, m in messages[f'/{axis}/axis_feedback']}
+        allowed = {tuple(r['gains'][axis][g] for g in ('kpp', 'kvp', 'kvi'))
+                   for r in records if r['status'] != 'unsafe'}
+        # An axis runs only with gains of candidates that were screened safe (or the
+        # initial ones); the gains of an unsafe candidate (one axis may share them with a
+        # safe one at a corner of the box) never.
+        never = {tuple(r['gains'][axis][g] for g in ('kpp', 'kvp', 'kvi'))
+                 for r in unsafe} - allowed
+        assert ran <= allowed and not ran & never
+        only_unsafe += len(never)
+    assert only_unsafe > 0
+    published = [(m.evaluation, m.status, m.window_id) for _, m in messages['/evaluation_record']]
+    assert [(e, s) for e, s, _ in published if s == 3] == \
+        [(r['evaluation'], 3) for r in unsafe]
+    assert all(w == 0 for _, s, w in published if s == 3)
+    result = json.loads((out / 'result.json').read_text())
+    assert result['margin_limits'] == {'min_gain_margin_db': 6.0, 'min_phase_margin_deg': 30.0}
+    assert _meets(result['best']['predicted_margins'])
+    # The machine time counts both axes' measurements (64 periods of 0.512 s each).
+    assert result['simulated_time_s'] > 2 * TUNING_MEASUREMENT.samples(8) * 1e-3

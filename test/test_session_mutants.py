@@ -205,7 +205,7 @@ def test_a_run_directory_gets_every_line_and_the_result(tmp_path):
     assert json.loads((out / 'evaluations.jsonl').read_text()) == _evaluation(1, 0,
                                                                               0.5).to_dict()
     log.add(_evaluation(2, 1, math.nan, status='failed'))
-    path = log.write_result(wall_time_s=1.0, simulated_time_s=2.0)
+    path = log.write_result(log.result(wall_time_s=1.0, simulated_time_s=2.0))
     assert path == out / 'result.json'
     text = path.read_text()
     assert text.endswith('}\n') and text.startswith('{\n  "mode": "offline"')
@@ -215,7 +215,7 @@ def test_a_run_directory_gets_every_line_and_the_result(tmp_path):
     lines = (out / 'evaluations.jsonl').read_text().splitlines()
     assert [json.loads(line)['status'] for line in lines] == ['ok', 'failed']
     assert 'NaN' not in ''.join(lines)
-    assert _log().write_result(wall_time_s=1.0, simulated_time_s=2.0) is None
+    assert _log().write_result({'mode': 'offline'}) is None
     with pytest.raises(FileExistsError, match=f'^{out} holds a run already '
                                               r'\(evaluations.jsonl, result.json\); a new run'):
         _log(output_dir=out)

@@ -19,7 +19,7 @@ import uuid
 from collections.abc import Callable
 from typing import Any
 
-from interfaces_msgs.action import EvaluateWindow
+from interfaces_msgs.action import EvaluateWindow, MeasureFrequencyResponse
 from interfaces_msgs.msg import AxisGains, ContourResult
 from rclpy.action import ActionClient
 from rclpy.action.client import ClientGoalHandle
@@ -33,6 +33,8 @@ from std_srvs.srv import Trigger
 from unique_identifier_msgs.msg import UUID
 
 from ipso_tuner.tuner_config import TunerSettings
+from servo_axis_sim.frequency_response import MeasurementSettings
+from servo_axis_sim.node_settings import MOVING_PATH_REFUSAL
 from xy_tune_common.gains import Gains
 from xy_tune_common.names import GAIN_NAMES
 from xy_tune_common.params_file import join_name
@@ -109,12 +111,21 @@ class GraphObjective:
                                            callback_group=group)
         node.create_subscription(ContourResult, 'contour_result', self._on_periodic_result,
                                  DATA_QOS, callback_group=group)
+        self._measure_clients = {
+            axis: ActionClient(node, MeasureFrequencyResponse,
+                               f'{name}/measure_frequency_response', callback_group=group)
+            for axis, name in self.axis_nodes.items()}
+        self.trajectory_node = join_name(node.get_namespace(), settings.trajectory_node)
+        self._trajectory_client = AsyncParameterClient(node, self.trajectory_node,
+                                                       callback_group=group)
         self.circle_running = False
         self.axis_limits: dict[str, dict[str, tuple[float, float]]] = {}
 
     def destroy(self) -> None:
-        """Destroy the action client (``Node.destroy_node`` does not)."""
+        """Destroy the action clients (``Node.destroy_node`` does not)."""
         self._window_client.destroy()
+        for client in self._measure_clients.values():
+            client.destroy()
 
     async def wait(self, future: Future, timeout_s: float,
                    stop: Callable[[], bool] | None = None) -> Any:
@@ -261,6 +272,89 @@ class GraphObjective:
                 self._node.get_logger().warning(
                     f'{self.axis_nodes[axis]}/reset_trip failed: '
                     f'{"no answer" if response is None else response.message}')
+
+    # Measurement -------------------------------------------------------------------------------
+
+    async def hold_path(self, hold: bool, timeout_s: float,
+                        stop: Callable[[], bool] | None = None) -> None:
+        """
+        Set the trajectory's ``hold``: True stops the setpoint stream, False continues it.
+
+        Raises
+        ------
+        TuningAborted
+            When the trajectory does not answer within ``timeout_s`` or refuses.
+
+        """
+        if not await self.wait_until(self._trajectory_client.services_are_ready, timeout_s,
+                                     stop):
+            raise TuningAborted(f'the trajectory node {self.trajectory_node} is not available '
+                                f'after {timeout_s} s (the axes are measured at its hold)')
+        response = await self.wait(self._trajectory_client.set_parameters(
+            [Parameter('hold', Parameter.Type.BOOL, hold)]), timeout_s, stop)
+        if response is None or not response.results[0].successful:
+            why = 'no answer' if response is None else response.results[0].reason
+            raise TuningAborted(f'{self.trajectory_node} did not set hold {hold}: {why}')
+
+    async def read_computation_delay(self, axis: str, timeout_s: float,
+                                     stop: Callable[[], bool] | None = None) -> bool:
+        """Return the axis node's ``computation_delay`` (a one-cycle late drive output)."""
+        response = await self.wait(
+            self._parameter_clients[axis].get_parameters(['computation_delay']), timeout_s,
+            stop)
+        if response is None:
+            raise TuningAborted(f'no answer from {self.axis_nodes[axis]} get_parameters '
+                                f'within {timeout_s} s')
+        return bool(response.values[0].bool_value)
+
+    async def measure_axis(self, axis: str, measurement: MeasurementSettings, seed: int,
+                           timeout_s: float, stop: Callable[[], bool] | None = None
+                           ) -> MeasureFrequencyResponse.Result:
+        """
+        Run the axis node's frequency-response measurement and return its result.
+
+        A refusal is asked again every GRAPH_POLL_PERIOD (the axis counts as at standstill
+        only a while after the last setpoint block) until ``timeout_s``.
+
+        Raises
+        ------
+        TuningAborted
+            When the axis refuses until ``timeout_s``, aborts, or does not answer.
+
+        """
+        client, name = self._measure_clients[axis], self.axis_nodes[axis]
+        goal = MeasureFrequencyResponse.Goal(
+            amplitude=measurement.amplitude, periods=measurement.periods, seed=seed,
+            velocity_offset=measurement.velocity_offset,
+            pass_periods=measurement.pass_periods)
+        deadline = time.monotonic() + timeout_s
+        why = f'{name}/measure_frequency_response is not available'
+        while time.monotonic() < deadline:
+            if not client.server_is_ready():
+                await self.wait(Future(), GRAPH_POLL_PERIOD, stop)
+                continue
+            handle = await self.wait(client.send_goal_async(goal),
+                                     max(deadline - time.monotonic(), GRAPH_POLL_PERIOD), stop)
+            if handle is None or not handle.accepted:
+                why = f'{name} did not accept the measurement goal'
+                break
+            try:
+                response = await self.wait(handle.get_result_async(),
+                                           max(deadline - time.monotonic(), GRAPH_POLL_PERIOD),
+                                           stop)
+            finally:
+                if not handle.get_result_async().done():
+                    handle.cancel_goal_async()
+            if response is None:
+                why = f'no measurement result from {name} within {timeout_s} s'
+                break
+            if response.result.success:
+                return response.result
+            why = f'{name} refused or aborted the measurement: {response.result.message}'
+            if not response.result.message.startswith(MOVING_PATH_REFUSAL):
+                break
+            await self.wait(Future(), GRAPH_POLL_PERIOD, stop)
+        raise TuningAborted(why)
 
     # Evaluator ---------------------------------------------------------------------------------
 

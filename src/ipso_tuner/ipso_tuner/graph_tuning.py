@@ -6,9 +6,16 @@ tell loop with run log, checkpoint and resume) over a
 :class:`ipso_tuner.graph_objective.GraphObjective`:
 
 1. Wait for the graph, read the axes' gain ranges and check the run's bounds against them;
-   read the axes' gains (a resumed run sets its last safe gains instead); wait for the first
-   periodic result (the table is on the circle); evaluate the initial gains (generation 0).
-2. Every generation: each candidate is set and measured (``measure_reliably``), recorded,
+   read the axes' gains (a resumed run sets its last safe gains instead). With margin limits
+   (``min_gain_margin_db``, ``min_phase_margin_deg``; a resumed run's are its checkpoint's)
+   hold the trajectory, measure both axes' frequency responses through their
+   ``~/measure_frequency_response`` actions (the twin's measurement,
+   :data:`servo_axis_sim.frequency_response.TUNING_MEASUREMENT`), continue the path and
+   build the :class:`ipso_tuner.margin_screen.MarginScreen`; gains below the limits are
+   refused. Wait for the first periodic result (the table is on the circle); evaluate the
+   initial gains (generation 0).
+2. Every generation: each candidate is screened by its predicted margins (an unsafe one is
+   recorded and never set), then set and measured (``measure_reliably``), recorded,
    checkpointed and reported (``on_evaluation``); after an evaluation that is not ok the last
    safe gains are restored and the axes' trips reset. Then the generation is told.
 3. At the end the best gains (success) or those of ``restore_on_cancel`` (cancel, abort) are
@@ -32,12 +39,17 @@ from interfaces_msgs.msg import ContourResult
 from rclpy.impl.rcutils_logger import RcutilsLogger
 
 from ipso_tuner.graph_objective import GraphObjective, TuningAborted, TuningCanceled
+from ipso_tuner.margin_screen import MarginLimits, MarginScreen, margins_to_dict
+from ipso_tuner.measurement_result import plant_from_result
 from ipso_tuner.outputs import default_run_dir
 from ipso_tuner.run_log import Evaluation, RunLog, read_checkpoint
 from ipso_tuner.session import TuningSession
 from ipso_tuner.swarm import GenerationRecord, SwarmOptimizer, SwarmOptions
 from ipso_tuner.tuner_config import TunerSettings
-from xy_tune_common.gains import GainBounds, Gains, bounds_reason, gains_to_dict
+from servo_axis_sim.frequency_response import TUNING_MEASUREMENT, coherent_band
+from xy_tune_common.gains import GainBounds, Gains, bounds_reason, gains_to_dict, \
+    gains_to_vector
+from xy_tune_common.names import AXES
 
 
 def _stamp_seconds(message: ContourResult) -> float:
@@ -81,7 +93,9 @@ def start_tuning(settings: TunerSettings, bounds: dict[str, GainBounds], options
             mode='online', algorithm=settings.algorithm, seed=settings.seed,
             generations=settings.generations, particles=settings.particles, bounds=bounds,
             options=options, output_dir=output_dir,
-            state={'initial_gains': None, 'safe_gains': None})
+            state={'initial_gains': None, 'safe_gains': None,
+                   'margin_limits': MarginLimits(settings.min_gain_margin_db,
+                                                 settings.min_phase_margin_deg).to_dict()})
         return GraphTuning(settings, session, objective, logger, stop, on_evaluation)
     session = TuningSession.resume(checkpoint, output_dir)
     header = session.log.header
@@ -120,6 +134,9 @@ class GraphTuning:
         # preparation): the axes may hold an untested candidate or a trip, so the trips are
         # reset after the final gains are set.
         self._interrupted = False
+        # A run of an older version has no limits in its checkpoint: unconstrained.
+        self.limits = MarginLimits(**session.state.get('margin_limits', {}))
+        self.screen: MarginScreen | None = None
 
     @property
     def solver(self) -> SwarmOptimizer:
@@ -223,6 +240,8 @@ class GraphTuning:
         else:
             initial = await objective.read_gains(timeout, stop)
             self.session.state.update(initial_gains=initial, safe_gains=initial)
+        if self.limits.active:
+            await self._measure_axes()
         # A window requested during the lead-in is invalid whatever the gains: wait until the
         # evaluator has reported a full circle period (it reports none with publish_periodic
         # false; then the wait ends after result_timeout).
@@ -235,6 +254,35 @@ class GraphTuning:
             f'{self.log.output_dir}')
         if self.log.initial is None:
             await self._evaluate(self.initial_gains, generation=0, particle=0)
+
+    async def _measure_axes(self) -> None:
+        """Measure both axes at the trajectory's hold and build the margin screen."""
+        objective, stop = self._objective, self._stop
+        plants, delays, samples = {}, {}, 0
+        await objective.hold_path(True, self.settings.service_timeout, stop)
+        try:
+            for index, axis in enumerate(AXES):
+                self._logger.info(f'measuring the {axis} axis\'s frequency response for '
+                                  f'the margin limits {self.limits.to_dict()}')
+                result = await objective.measure_axis(
+                    axis, TUNING_MEASUREMENT, self.settings.seed * len(AXES) + index,
+                    self.settings.measurement_timeout, stop)
+                plants[axis] = coherent_band(*plant_from_result(result))
+                delays[axis] = await objective.read_computation_delay(
+                    axis, self.settings.service_timeout, stop)
+                samples += result.command_samples
+        finally:
+            # Not stoppable by the cancel: the path must go on in every case.
+            await objective.hold_path(False, self.settings.service_timeout)
+        # The machine time of the measurements (the windows count from the first one on).
+        self._simulated_before += samples
+        self.session.simulated_samples = self._simulated_before
+        self.screen = MarginScreen(plants, delays, self.limits)
+        start = self.safe_gains
+        reason = self.screen.screen(gains_to_vector(start)[None]).reasons[0]
+        if reason:
+            raise TuningAborted(f'the axes\' gains are below the margin limits on the measured '
+                                f'plants ({reason}): start from safer gains or lower the limits')
 
     async def _run_generation(self) -> bool:
         """Evaluate one generation and tell it; False when the goal was canceled."""
@@ -258,6 +306,13 @@ class GraphTuning:
             f'c1={record.c1:.4f} c2={record.c2:.4f} vmax_scale={record.vmax_scale:.4f}')
 
     async def _evaluate(self, gains: Gains, generation: int, particle: int) -> Evaluation:
+        predicted = None
+        if self.screen is not None:
+            screened = self.screen.screen(gains_to_vector(gains)[None])
+            predicted = margins_to_dict(screened.margins[0])
+            if not screened.safe[0]:
+                return self._record_unsafe(gains, generation, particle, predicted,
+                                           screened.reasons[0])
         status, reason, window_id, result = await self._objective.measure_reliably(
             gains, self.settings, self._stop)
         if result is not None:
@@ -273,7 +328,8 @@ class GraphTuning:
             evaluation=self.log.evaluations + 1, generation=generation, particle=particle,
             gains=gains, status=status, fitness_mm=fitness,
             contour_error_max_mm=result.contour_error_max if status == 'ok' else math.nan,
-            reason=reason, window_id=window_id, wall_time_s=self.session.wall_time_s)
+            reason=reason, window_id=window_id, wall_time_s=self.session.wall_time_s,
+            predicted_margins=predicted)
         self.log.add(evaluation)
         if evaluation.ok:
             self.session.state['safe_gains'] = gains
@@ -284,6 +340,19 @@ class GraphTuning:
                 f'evaluation {evaluation.evaluation} (generation {generation}, particle '
                 f'{particle}) {status}: {reason}; restoring the last safe gains')
             await self._recover()
+        return evaluation
+
+    def _record_unsafe(self, gains: Gains, generation: int, particle: int,
+                       predicted: dict[str, Any], reason: str) -> Evaluation:
+        """Record a candidate the screen refused: it was never set, the axes are unchanged."""
+        evaluation = Evaluation(
+            evaluation=self.log.evaluations + 1, generation=generation, particle=particle,
+            gains=gains, status='unsafe',
+            reason=f'predicted margins below the limits: {reason}',
+            wall_time_s=self.session.wall_time_s, predicted_margins=predicted)
+        self.log.add(evaluation)
+        self.session.checkpoint()
+        self._on_evaluation(self, evaluation)
         return evaluation
 
     async def _recover(self) -> None:

@@ -76,7 +76,8 @@ from xy_tune_common.qos import DATA_QOS
 
 STATUS_CODES = {'ok': EvaluationRecord.STATUS_OK,
                 'infeasible': EvaluationRecord.STATUS_INFEASIBLE,
-                'failed': EvaluationRecord.STATUS_FAILED}
+                'failed': EvaluationRecord.STATUS_FAILED,
+                'unsafe': EvaluationRecord.STATUS_UNSAFE}
 OUTCOME_CODES = {'succeeded': Tune.Result.OUTCOME_SUCCEEDED,
                  'canceled': Tune.Result.OUTCOME_CANCELED,
                  'aborted': Tune.Result.OUTCOME_ABORTED}

@@ -59,6 +59,25 @@ class MarginLimits:
             raise ValueError(f'the least phase margin must be 0 deg (off) to below 90 deg, '
                              f'got {self.min_phase_margin_deg}')
 
+    @classmethod
+    def chosen(cls, settings: Any, min_gain_margin_db: float | None,
+               min_phase_margin_deg: float | None) -> MarginLimits:
+        """
+        Return the limits of ``xy_tune``'s options, or where None the tuner's parameters.
+
+        ``settings`` is the tuner's :class:`~ipso_tuner.tuner_config.TunerSettings`.
+
+        Raises
+        ------
+        ValueError
+            For limits out of range, before anything starts.
+
+        """
+        return cls(settings.min_gain_margin_db if min_gain_margin_db is None
+                   else min_gain_margin_db,
+                   settings.min_phase_margin_deg if min_phase_margin_deg is None
+                   else min_phase_margin_deg)
+
     @property
     def active(self) -> bool:
         """Whether any limit is set."""

@@ -291,10 +291,7 @@ def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int
                 f'{session.log.evaluations} evaluations; continue it with --resume {out}')
             result['objective'] = config.settings.objective
             result['namespace'] = namespace
-            result['margin_limits'] = limits.to_dict()
-            best = session.log.best
-            if result.get('best') and best is not None and best.predicted_margins is not None:
-                result['best']['predicted_margins'] = best.to_dict()['predicted_margins']
+
             outputs.add_margins(result, table)
             if out is not None:
                 outputs.write_json(out / 'result.json', result)
@@ -314,8 +311,7 @@ def run(args: argparse.Namespace) -> int:
     if args.resume is None:
         outputs.check_new_run_dir(out)
     # Checked before anything starts (MarginLimits refuses a phase margin of 90 deg or more).
-    limits = MarginLimits(min_gain_margin_db=args.min_gain_margin or 0.0,
-                          min_phase_margin_deg=args.min_phase_margin or 0.0)
+    limits = MarginLimits.chosen(settings, args.min_gain_margin, args.min_phase_margin)
     seed = settings.seed if args.seed is None else args.seed
     generations = args.generations or settings.generations
     particles = args.particles or settings.particles

@@ -30,6 +30,7 @@ from rclpy.node import Node
 
 from interfaces_msgs.action import Tune
 from ipso_tuner import outputs
+from ipso_tuner.margin_screen import MarginLimits
 from ipso_tuner.graph import InProcessGraph, ProcessGraph, release_context
 from ipso_tuner.graph_description import graph_nodes
 from xy_tune_common.names import AXIS_NODES, TRAJECTORY_NODE, TUNER_NODE
@@ -177,6 +178,10 @@ def _overrides(args: argparse.Namespace, out: Path) -> dict[str, dict[str, Any]]
         value = getattr(args, name)
         if value is not None:
             tuner[name] = value
+    for name, parameter in (('min_gain_margin', 'min_gain_margin_db'),
+                            ('min_phase_margin', 'min_phase_margin_deg')):
+        if getattr(args, name) is not None:
+            tuner[parameter] = getattr(args, name)
     return {join_name(args.namespace, TRAJECTORY_NODE): trajectory,
             join_name(args.namespace, TUNER_NODE): tuner}
 
@@ -307,8 +312,9 @@ def run(args: argparse.Namespace) -> int:
     """Run ``xy_tune online``; return the exit code."""
     params_file = args.params_file or default_config_path()
     table = outputs.check_params_file(params_file, args.namespace)
-    check_bounds_against_axes(load_tuner_config(params_file, args.namespace),
-                              {'x': table.x, 'y': table.y})
+    config = load_tuner_config(params_file, args.namespace)
+    check_bounds_against_axes(config, {'x': table.x, 'y': table.y})
+    MarginLimits.chosen(config.settings, args.min_gain_margin, args.min_phase_margin)
     out = args.resume or args.out or outputs.default_run_dir()
     if args.resume is not None:
         resume_header(args.resume)

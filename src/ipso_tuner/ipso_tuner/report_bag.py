@@ -22,7 +22,7 @@ from xy_tune_common.names import AXES, GAIN_NAMES
 BagMessages = Mapping[str, Sequence[tuple[int, Any]]]
 
 _STATUS_OK = 0  # EvaluationRecord.STATUS_OK
-_STATUS_NAMES = {0: 'ok', 1: 'infeasible', 2: 'failed'}  # EvaluationRecord.STATUS_*
+_STATUS_NAMES = {0: 'ok', 1: 'infeasible', 2: 'failed', 3: 'unsafe'}  # EvaluationRecord.STATUS_*
 
 
 def _gains_of(record: Any) -> dict[str, dict[str, float]]:
@@ -73,7 +73,7 @@ def evaluations_from_bag(messages: BagMessages) -> list[dict[str, Any]]:
     -------
     list of dict
         In evaluation order: ``evaluation``, ``generation``, ``particle``, ``gains``,
-        ``status`` (``'ok'``, ``'infeasible'``, ``'failed'``), ``fitness_mm`` and
+        ``status`` (``'ok'``, ``'infeasible'``, ``'failed'``, ``'unsafe'``), ``fitness_mm`` and
         ``contour_error_max_mm`` [mm] (None unless finite), ``reason``, ``window_id``.
 
     """

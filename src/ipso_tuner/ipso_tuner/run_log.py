@@ -383,7 +383,9 @@ class RunLog:
             if evaluation is None:
                 return None
             return {'gains': evaluation.gains, 'fitness_mm': _json_number(evaluation.fitness_mm),
-                    'evaluation': evaluation.evaluation}
+                    'evaluation': evaluation.evaluation,
+                    **({'predicted_margins': evaluation.to_dict()['predicted_margins']}
+                       if evaluation.predicted_margins is not None else {})}
         return {**self._header, 'evaluations': self.evaluations,
                 'initial': summary(self._initial), 'best': summary(self._best),
                 'history': list(self._history), 'wall_time_s': float(wall_time_s),
@@ -391,13 +393,16 @@ class RunLog:
                 'message': message, 'resumed': int(resumed),
                 **({'final': dict(final)} if final is not None else {})}
 
-    def write_result(self, **kwargs: Any) -> Path | None:
-        """Write ``result.json`` (arguments as :meth:`result`); return its path, or None."""
+    def write_result(self, document: Mapping[str, Any]) -> Path | None:
+        """
+        Write ``document`` (:meth:`result`'s, perhaps extended) as ``result.json`` atomically.
+
+        Returns the path, or None without an output directory.
+        """
         if self._output_dir is None:
             return None
         path = self._output_dir / 'result.json'
-        _write_atomically(path, json.dumps(self.result(**kwargs), indent=2, allow_nan=False)
-                          + '\n')
+        _write_atomically(path, json.dumps(document, indent=2, allow_nan=False) + '\n')
         return path
 
     def close(self) -> None:

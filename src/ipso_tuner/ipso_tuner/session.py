@@ -184,18 +184,20 @@ class TuningSession:
             As for :meth:`ipso_tuner.run_log.RunLog.result`.
 
         """
-        return self.log.result(wall_time_s=self.wall_time_s,
-                               simulated_time_s=self.simulated_samples * sample_period,
-                               outcome=outcome, message=message, final=final,
-                               resumed=self.resumed)
+        document = self.log.result(wall_time_s=self.wall_time_s,
+                                   simulated_time_s=self.simulated_samples * sample_period,
+                                   outcome=outcome, message=message, final=final,
+                                   resumed=self.resumed)
+        if 'margin_limits' in self.state:
+            document['margin_limits'] = dict(self.state['margin_limits'])
+        return document
 
     def write_result(self, *, sample_period: float, outcome: str = 'succeeded',
                      message: str = '', final: Mapping[str, Any] | None = None) -> Path | None:
         """Write :meth:`result` as ``result.json`` atomically; return its path, or None."""
-        return self.log.write_result(
-            wall_time_s=self.wall_time_s,
-            simulated_time_s=self.simulated_samples * sample_period, outcome=outcome,
-            message=message, final=final, resumed=self.resumed)
+        return self.log.write_result(self.result(sample_period=sample_period,
+                                                 outcome=outcome, message=message,
+                                                 final=final))
 
     def close(self) -> None:
         """Close the run log's file."""

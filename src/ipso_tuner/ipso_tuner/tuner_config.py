@@ -79,6 +79,20 @@ class TunerSettings:
         'What the fitness measures: feedback = the loop\'s position feedback (the paper\'s '
         'eq. 11, what the drive sees), table = the table position of a linear scale or other '
         'table-side measurement', '', choices=OBJECTIVES))
+    trajectory_node: str = dataclasses.field(default='trajectory', metadata=spec(
+        'Name of the trajectory node whose hold parameter stops the path while the axes are '
+        'measured (relative to this node\'s namespace, or absolute)', '', read_only=True))
+    min_gain_margin_db: float = dataclasses.field(default=0.0, metadata=spec(
+        'Least gain margin of every loop of both axes, predicted from their measured '
+        'frequency responses before a candidate is set; below it the candidate is unsafe and '
+        'never set (0 = off; the axes are measured at the start of the tuning when a limit '
+        'is set)', 'dB', 0.0, 60.0))
+    min_phase_margin_deg: float = dataclasses.field(default=0.0, metadata=spec(
+        'Least phase margin of every loop of both axes, as min_gain_margin_db (0 = off)',
+        'deg', 0.0, 89.0))
+    measurement_timeout: float = dataclasses.field(default=300.0, metadata=spec(
+        'Wall-clock time one axis measurement may take, start-up refusals while the axis '
+        'comes to a standstill included', 's', 1.0, 86400.0))
     reconnect_timeout: float = dataclasses.field(default=60.0, metadata=spec(
         'Wall-clock time to keep waiting for a vanished axis node or evaluator (and trying '
         'the evaluation again) before the evaluation is recorded as failed', 's',

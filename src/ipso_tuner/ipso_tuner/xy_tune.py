@@ -96,6 +96,16 @@ def _add_tuning_options(parser: argparse.ArgumentParser) -> None:
                         help='run directory (default: runs/<timestamp>)')
     parser.add_argument('--no-figures', action='store_true',
                         help='skip the before/after evaluation circles and the figures')
+    parser.add_argument('--min-gain-margin', type=_nonnegative_float, default=None,
+                        metavar='DB',
+                        help='least gain margin of every loop [dB], predicted from both axes\' '
+                             'frequency responses (measured first) before a candidate runs; a '
+                             'candidate below is unsafe and never set (default: the tuner\'s '
+                             'min_gain_margin_db, 0 = off)')
+    parser.add_argument('--min-phase-margin', type=_nonnegative_float, default=None,
+                        metavar='DEG',
+                        help='least phase margin of every loop [deg], as --min-gain-margin '
+                             '(default: the tuner\'s min_phase_margin_deg, 0 = off)')
     parser.add_argument('--resume', type=Path, default=None, metavar='RUN_DIR',
                         help='continue the killed or interrupted run in RUN_DIR from its '
                              'checkpoint.json (algorithm, seed, N and L are the run\'s own)')
@@ -129,15 +139,6 @@ def build_parser() -> argparse.ArgumentParser:
 
     offline = sub.add_parser('offline', help='tune on the digital twin (no ROS)')
     _add_tuning_options(offline)
-    offline.add_argument('--min-gain-margin', type=_nonnegative_float, default=None,
-                         metavar='DB',
-                         help='least gain margin of every loop [dB] predicted from both axes\' '
-                              'measured frequency responses before a candidate runs '
-                              '(0 = off, the default); a candidate below is unsafe and '
-                              'never runs')
-    offline.add_argument('--min-phase-margin', type=_nonnegative_float, default=None,
-                         metavar='DEG',
-                         help='least phase margin of every loop [deg], as --min-gain-margin')
 
     evaluate = sub.add_parser('evaluate', help='run one circle with fixed gains')
     evaluate.add_argument('--gains', type=_finite_float, nargs=6, required=True,

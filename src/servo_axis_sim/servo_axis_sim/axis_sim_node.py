@@ -60,7 +60,7 @@ from rclpy.task import Future
 from xy_tune_common.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, NodeStatus
 from xy_tune_common.names import GAIN_NAMES
 from xy_tune_common.node_runner import spin_node
-from servo_axis_sim.node_settings import AxisNodeSettings
+from servo_axis_sim.node_settings import MOVING_PATH_REFUSAL, AxisNodeSettings
 from xy_tune_common.names import SETPOINT_TOPIC
 from xy_tune_common.param_spec import field_specs, from_mapping
 from xy_tune_common.ros_parameters import (check_parameters, declare_dataclass_parameters,
@@ -301,7 +301,7 @@ class AxisSimNode(Node):
         if self._simulator is not None and self._simulator.tripped[0]:
             return f'the axis is tripped ({self._simulator.trip_reasons[0]}); reset it first'
         if time.monotonic() - self._last_setpoint_at < STANDSTILL_AFTER_S:
-            return ('the axis follows a moving path (a setpoint block arrived less than '
+            return (f'{MOVING_PATH_REFUSAL} (a setpoint block arrived less than '
                     f'{STANDSTILL_AFTER_S} s ago)')
         return ''
 
@@ -391,7 +391,7 @@ class AxisSimNode(Node):
             phase_deg=float64_array(np.degrees(np.angle(response))),
             coherence=float64_array(estimate.coherence['motor_velocity']),
             peak_motion=estimate.peak_motion, kept_periods=measurement.kept_periods,
-            travel=measurement.travel)
+            travel=measurement.travel, command_samples=measurement.command_samples)
 
     def _on_reset_trip(self, request: Trigger.Request,
                        response: Trigger.Response) -> Trigger.Response:

@@ -379,6 +379,11 @@ class DriveMeasurement:
         return len(self._records)
 
     @property
+    def command_samples(self) -> int:
+        """Command samples run so far (the machine time of the measurement)."""
+        return self.periods_done * self._ramp.size
+
+    @property
     def done(self) -> bool:
         """Whether every period has run, or the drive tripped."""
         return self.tripped or self.periods_done == self.periods_total

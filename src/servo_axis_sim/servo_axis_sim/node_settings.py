@@ -14,6 +14,10 @@ from dataclasses import dataclass, field
 
 from xy_tune_common.param_spec import spec
 
+MOVING_PATH_REFUSAL = 'the axis follows a moving path'
+"""How an axis node's measurement refusal while setpoints still arrive begins: a client asks
+again once the path stands (the axis counts as at standstill a while after the last block)."""
+
 TRAJECTORY_LIST_PARAMETERS = ('axis_nodes', 'axis_feedback_topics')
 """The trajectory node's string-array parameters (the nodes and topics it waits for)."""
 
