@@ -111,13 +111,17 @@ def test_with_a_velocity_offset_the_friction_leaves_the_measured_margins_the_mod
     # The tuning's measurement (TUNING_MEASUREMENT): with the friction of the table file, in
     # passes at 20 mm/s the friction slides one way and the plant is the linear model's.
     params = getattr(load_table_config(ROOT / 'config' / table_file), axis)
-    measured = simulate_measurement(params, **TUNING_MEASUREMENT.as_kwargs(),
+    measured = simulate_measurement(params, **TUNING_MEASUREMENT.as_kwargs(params),
                                     rng=np.random.default_rng(3))
     errors = _velocity_loop_margin_errors(measured, params)
     np.testing.assert_array_less(np.abs(errors[:, 0]), 0.5)   # dB
     np.testing.assert_array_less(np.abs(errors[:, 1]), 2.5)   # deg
-    # The margins' band starts where the test signal's motion leaves the feedback resolution.
-    assert 20.0 < measured.coherent_plant().frequency_hz[0] < 60.0
+    # The margins' band starts where the test signal's motion leaves the feedback resolution,
+    # below every velocity-loop crossover of the gain sets (where the margins are read).
+    band_start = measured.coherent_plant().frequency_hz[0]
+    crossovers = [m.velocity_loop.crossover_hz for m in loop_margins_batch(
+        model_plant_response(params), MARGIN_GAINS, computation_delay=params.computation_delay)]
+    assert 20.0 < band_start < min(crossovers)
 
 
 def test_at_standstill_the_friction_makes_the_phase_margins_optimistic():
@@ -134,7 +138,7 @@ def test_the_measurement_s_duration_counts_every_period_run():
     params = load_table_config(ROOT / 'config' / 'table.yaml').x
     simulator = AxisSimulator(params, 1)
     simulator.reset(0.0)
-    measurement = DriveMeasurement(simulator, 0.0, **TUNING_MEASUREMENT.as_kwargs(),
+    measurement = DriveMeasurement(simulator, 0.0, **TUNING_MEASUREMENT.as_kwargs(params),
                                    rng=np.random.default_rng(0))
     # 32 kept periods, each after the reversal period of its 2-period pass: 64 periods.
     assert measurement.periods_total == 64

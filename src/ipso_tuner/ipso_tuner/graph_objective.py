@@ -26,7 +26,7 @@ from rclpy.action.client import ClientGoalHandle
 from rclpy.callback_groups import CallbackGroup
 from rclpy.clock import Clock
 from rclpy.node import Node
-from rclpy.parameter import Parameter
+from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.task import Future
 from std_srvs.srv import Trigger
@@ -296,22 +296,25 @@ class GraphObjective:
             why = 'no answer' if response is None else response.results[0].reason
             raise TuningAborted(f'{self.trajectory_node} did not set hold {hold}: {why}')
 
-    async def read_computation_delay(self, axis: str, timeout_s: float,
-                                     stop: Callable[[], bool] | None = None) -> bool:
-        """Return the axis node's ``computation_delay`` (a one-cycle late drive output)."""
-        response = await self.wait(
-            self._parameter_clients[axis].get_parameters(['computation_delay']), timeout_s,
-            stop)
+    async def read_axis_parameters(self, axis: str, names: list[str], timeout_s: float,
+                                   stop: Callable[[], bool] | None = None) -> dict[str, Any]:
+        """Return the axis node's parameters ``names`` as Python values."""
+        response = await self.wait(self._parameter_clients[axis].get_parameters(names),
+                                   timeout_s, stop)
         if response is None:
             raise TuningAborted(f'no answer from {self.axis_nodes[axis]} get_parameters '
                                 f'within {timeout_s} s')
-        return bool(response.values[0].bool_value)
+        return {name: parameter_value_to_python(value)
+                for name, value in zip(names, response.values)}
 
-    async def measure_axis(self, axis: str, measurement: MeasurementSettings, seed: int,
-                           timeout_s: float, stop: Callable[[], bool] | None = None
+    async def measure_axis(self, axis: str, measurement: MeasurementSettings,
+                           amplitude: float, seed: int, timeout_s: float,
+                           stop: Callable[[], bool] | None = None
                            ) -> MeasureFrequencyResponse.Result:
         """
         Run the axis node's frequency-response measurement and return its result.
+
+        ``amplitude`` is the axis's peak test signal [V] (``measurement.amplitude``).
 
         A refusal is asked again every GRAPH_POLL_PERIOD (the axis counts as at standstill
         only a while after the last setpoint block) until ``timeout_s``.
@@ -324,7 +327,7 @@ class GraphObjective:
         """
         client, name = self._measure_clients[axis], self.axis_nodes[axis]
         goal = MeasureFrequencyResponse.Goal(
-            amplitude=measurement.amplitude, periods=measurement.periods, seed=seed,
+            amplitude=amplitude, periods=measurement.periods, seed=seed,
             velocity_offset=measurement.velocity_offset,
             pass_periods=measurement.pass_periods)
         deadline = time.monotonic() + timeout_s

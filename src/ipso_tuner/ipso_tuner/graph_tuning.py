@@ -264,12 +264,16 @@ class GraphTuning:
             for index, axis in enumerate(AXES):
                 self._logger.info(f'measuring the {axis} axis\'s frequency response for '
                                   f'the margin limits {self.limits.to_dict()}')
+                drive = await objective.read_axis_parameters(
+                    axis, ['computation_delay', 'torque_limit', 'torque_constant'],
+                    self.settings.service_timeout, stop)
                 result = await objective.measure_axis(
-                    axis, TUNING_MEASUREMENT, self.settings.seed * len(AXES) + index,
-                    self.settings.measurement_timeout, stop)
+                    axis, TUNING_MEASUREMENT,
+                    TUNING_MEASUREMENT.amplitude(drive['torque_limit'], drive['torque_constant']),
+                    self.settings.seed * len(AXES) + index, self.settings.measurement_timeout,
+                    stop)
                 plants[axis] = coherent_band(*plant_from_result(result))
-                delays[axis] = await objective.read_computation_delay(
-                    axis, self.settings.service_timeout, stop)
+                delays[axis] = bool(drive['computation_delay'])
                 samples += result.command_samples
         finally:
             # Not stoppable by the cancel: the path must go on in every case.

@@ -160,7 +160,7 @@ def measure_for_screen(table: TableConfig, limits: MarginLimits, seed: int) -> M
     plants, delays = {}, {}
     for index, axis in enumerate(AXES):
         params = getattr(table, axis)
-        measured = simulate_measurement(params, **TUNING_MEASUREMENT.as_kwargs(),
+        measured = simulate_measurement(params, **TUNING_MEASUREMENT.as_kwargs(params),
                                         sample_period=table.trajectory.sample_period,
                                         rng=np.random.default_rng([seed, 1, index]))
         plants[axis] = measured.coherent_plant()

@@ -83,8 +83,10 @@ class MeasurementSettings:
 
     Attributes
     ----------
-    amplitude : float
-        Peak test signal [V]: 1 V = 5 N*m on the default table, below its 1.44 V limit.
+    output_fraction : float
+        Peak test signal as a fraction of the drive's output limit ``torque_limit /
+        torque_constant`` [-]: 0.7 = 1.0 V = 5 N*m on the default table (limit 1.44 V), so
+        the drive is not driven into its limit by the test signal itself.
     periods : int
         Periods averaged (0.512 s each).
     velocity_offset : float
@@ -95,7 +97,7 @@ class MeasurementSettings:
 
     """
 
-    amplitude: float = 1.0
+    output_fraction: float = 0.7
     periods: int = 32
     velocity_offset: float = 20.0
     pass_periods: int = 2
@@ -108,9 +110,14 @@ class MeasurementSettings:
         return measured_periods(self.periods, passes, moving)[0] * period_samples \
             // loop_rate_multiple
 
-    def as_kwargs(self) -> dict[str, float | int]:
-        """Return the fields as keyword arguments of :func:`simulate_measurement`."""
-        return {'amplitude': self.amplitude, 'periods': self.periods,
+    def amplitude(self, torque_limit: float, torque_constant: float) -> float:
+        """Return the peak test signal of a drive [V] from its limit [N*m] and scale [N*m/V]."""
+        return self.output_fraction * torque_limit / torque_constant
+
+    def as_kwargs(self, params: AxisParameters) -> dict[str, float | int]:
+        """Return the settings for ``params`` as :func:`simulate_measurement`'s arguments."""
+        return {'amplitude': self.amplitude(params.torque_limit, params.torque_constant),
+                'periods': self.periods,
                 'velocity_offset': self.velocity_offset, 'pass_periods': self.pass_periods}
 
 
