@@ -185,3 +185,28 @@ def test_cancel_with_restore_best_leaves_the_best_gains_so_far_and_says_so(
     # Never an untested candidate: the gains left were evaluated ok (the assertion above, the
     # best is an ok evaluation) and, unless the best is the initial evaluation, changed.
     assert (g.axis_gains() == initial) == (best['generation'] == 0)
+
+
+@pytest.mark.graph
+def test_a_cancel_during_the_axes_measurement_lets_the_path_go_on(
+        make_graph, small_circle, tmp_path):  # noqa: F811
+    g = make_graph(small_circle, **{'/ipso_tuner': {
+        'output_dir': str(tmp_path), 'min_phase_margin_deg': 30.0}})
+    trajectory = AsyncParameterClient(g.node, '/trajectory')
+    g.spin_until(trajectory.services_are_ready)
+
+    def hold():
+        return g.call(trajectory.get_parameters(['hold'])).values[0].bool_value
+    initial = g.axis_gains()
+    handle = g.tune(generations=5, particles=3, seed=1)
+    g.spin_until(hold)  # the tuner stopped the path to measure the axes
+    g.call(handle.cancel_goal_async())
+    result = g.call(handle.get_result_async()).result
+    assert result.outcome == Tune.Result.OUTCOME_CANCELED
+    assert not hold() and g.axis_gains() == initial
+    document = json.loads((tmp_path / 'result.json').read_text())
+    assert document['outcome'] == 'canceled' and document['evaluations'] == 0
+    assert document['margin_limits'] == {'min_gain_margin_db': 0.0, 'min_phase_margin_deg': 30.0}
+    # The path goes on: new contour results arrive after the cancel.
+    seen = sum(len(results) for results in g.results.values())
+    g.spin_until(lambda: sum(len(results) for results in g.results.values()) > seen + 2)
