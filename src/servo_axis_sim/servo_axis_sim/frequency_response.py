@@ -33,7 +33,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import signal
 
 from servo_axis_sim.axis_model import AxisParameters, AxisSimulator, DriveRateRecord
 from servo_axis_sim.loop_margins import PlantResponse
@@ -264,6 +263,10 @@ def estimate_plant_response(record: DriveRateRecord, excitation: FloatArray,
         The estimate on the excited bins and the coherence of each output with the input.
 
     """
+    # Imported here: scipy.signal costs a node process about 1 s of CPU at start-up, and
+    # only a finished measurement needs it.
+    from scipy import signal
+
     fs = 1.0 / record.drive_period
     r = np.asarray(excitation, dtype=np.float64)
     if r.size < period_samples or r.size % period_samples \

@@ -41,7 +41,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import linalg, optimize
 
 from servo_axis_sim.axis_model import AxisParameters, MECHANICS_SUBSTEPS
 
@@ -335,6 +334,9 @@ def plant_state_space(params: AxisParameters, sample_period: float = 1e-3,
         block = np.zeros((n + 1, n + 1))
         block[:n, :n] = ac * dt
         block[:n, n] = bc * dt
+        # Imported here, as scipy.optimize below: scipy costs a node process that never
+        # discretizes a plant ~0.4 s of CPU at start-up.
+        from scipy import linalg
         phi = linalg.expm(block)
         return phi[:n, :n], phi[:n, n].copy(), c
     # The kernel: current lag first, torque from the new current, then symplectic Euler with
@@ -735,6 +737,7 @@ def velocity_loop_cliff(plant: PlantResponse, kpp: float, kvi: float, *,
     if not negative.size:
         return math.inf
     high = int(negative[0])
+    from scipy import optimize
     return float(optimize.brentq(lambda k: float(margins(k)[0, 0]), float(scan[high - 1]),
                                  float(scan[high]), rtol=rtol, xtol=1e-12))
 
