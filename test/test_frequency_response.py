@@ -116,12 +116,48 @@ def test_with_a_velocity_offset_the_friction_leaves_the_measured_margins_the_mod
     errors = _velocity_loop_margin_errors(measured, params)
     np.testing.assert_array_less(np.abs(errors[:, 0]), 0.5)   # dB
     np.testing.assert_array_less(np.abs(errors[:, 1]), 2.5)   # deg
-    # The margins' band starts where the test signal's motion leaves the feedback resolution,
-    # below every velocity-loop crossover of the gain sets (where the margins are read).
-    band_start = measured.coherent_plant().frequency_hz[0]
-    crossovers = [m.velocity_loop.crossover_hz for m in loop_margins_batch(
-        model_plant_response(params), MARGIN_GAINS, computation_delay=params.computation_delay)]
-    assert 20.0 < band_start < min(crossovers)
+
+
+@pytest.mark.parametrize('axis', ['x', 'y'])
+def test_below_the_coherent_band_the_plant_is_the_rigid_body_fitted_to_its_lowest_bins(axis):
+    # On the default table (first mode 139-205 Hz, band from 39-47 Hz) the inertia read from
+    # the lowest coherent bins is the model's within 1 dB from 15 Hz up; the viscous damping
+    # left out adds phase lag only, below a few Hz (docs/plant.md 7a).
+    params = getattr(load_table_config(ROOT / 'config' / 'table.yaml'), axis)
+    measured = simulate_measurement(params, **TUNING_MEASUREMENT.as_kwargs(params),
+                                    rng=np.random.default_rng(3))
+    plant = measured.coherent_plant()
+    band_start = measured.plant.frequency_hz[measured.coherence['motor_velocity'] >= 0.9][0]
+    below = plant.frequency_hz < band_start
+    assert np.count_nonzero(below) == 60 and plant.frequency_hz[0] == 1.0
+    assert plant.table_position is None
+    checked = below & (plant.frequency_hz >= 15.0)
+    model = model_plant_response(params, plant.frequency_hz[checked])
+    for name in ('motor_velocity', 'position_feedback'):
+        ratio = getattr(plant, name)[checked] / getattr(model, name)
+        np.testing.assert_array_less(np.abs(20.0 * np.log10(np.abs(ratio))), 1.0)
+        np.testing.assert_array_less(np.abs(np.degrees(np.angle(ratio))), 3.0)
+    lag = np.degrees(np.angle(plant.motor_velocity[below] / model_plant_response(
+        params, plant.frequency_hz[below]).motor_velocity))
+    assert np.all(lag < 1.0)
+
+
+@pytest.mark.parametrize('table_file', TABLES)
+def test_a_velocity_loop_crossing_over_below_the_measured_band_is_found_unstable(table_file):
+    # kvp 0.001 V*s/mm (the axis node's lowest) with kpp 460 and kvi 0.6: the velocity loop
+    # crosses over below the coherent band, unstable on the model; a screen that read only
+    # the band would find no crossover and call it safe.
+    params = load_table_config(ROOT / 'config' / table_file).x
+    measured = simulate_measurement(params, **TUNING_MEASUREMENT.as_kwargs(params),
+                                    rng=np.random.default_rng(2))
+    soft = [460.0, 0.001, 0.6]
+    on_model = loop_margins_batch(model_plant_response(params), [soft],
+                                  computation_delay=params.computation_delay)[0]
+    on_measured = loop_margins_batch(measured.coherent_plant(), [soft],
+                                     computation_delay=params.computation_delay)[0]
+    assert on_model.velocity_loop.phase_margin_deg < 0.0
+    assert on_measured.velocity_loop.phase_margin_deg == pytest.approx(
+        on_model.velocity_loop.phase_margin_deg, abs=5.0)
 
 
 def test_at_standstill_the_friction_makes_the_phase_margins_optimistic():

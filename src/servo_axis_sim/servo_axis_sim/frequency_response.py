@@ -35,7 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from servo_axis_sim.axis_model import AxisParameters, AxisSimulator, DriveRateRecord
-from servo_axis_sim.loop_margins import PlantResponse
+from servo_axis_sim.loop_margins import LOWEST_FREQUENCY_HZ, PlantResponse
 
 FloatArray = NDArray[np.float64]
 
@@ -160,30 +160,60 @@ class FrequencyResponseMeasurement:
         return coherent_band(self.plant, self.coherence, threshold)
 
 
+RIGID_FIT_BINS = 12
+"""Lowest coherent bins the rigid-body asymptote below the band is fitted to."""
+EXTENSION_POINTS = 60
+"""Log-spaced frequencies of the rigid-body asymptote from LOWEST_FREQUENCY_HZ to the band."""
+
+
 def coherent_band(plant: PlantResponse, coherence: dict[str, FloatArray],
                   threshold: float = MARGIN_COHERENCE) -> PlantResponse:
     """
-    Return the plant on the bins where the motor velocity's coherence is ``threshold``+.
+    Return the plant where it was measured coherently, and its rigid body below that.
 
     Where the motion the test signal leaves is close to the feedback resolution (at low
-    frequencies, under the loops' high gain) the estimate is quantization noise; margins read
-    there would find phase crossovers that are not the plant's.
+    frequencies, under the loops' high gain) the estimate is quantization noise, whose
+    scatter around the loop's -180 deg would read as phase crossovers: only the bins whose
+    motor-velocity coherence is ``threshold`` or more are kept. Below the lowest of them the
+    mechanics is a rigid body, ``G_v = exp(-j w dt) / (E j w)`` (inertia ``E``
+    [V*s^2/mm], fitted by least squares to ``1 / G_v`` on the :data:`RIGID_FIT_BINS` lowest
+    coherent bins, and the sampling's one sub-step ``dt`` of delay). The viscous damping is
+    left out: a band where ``E w`` is far above it cannot read it, and without it the
+    asymptote has more phase lag than the plant, the side a margin may err on. The position
+    feedback is the velocity's backward-difference integral
+    ``P_x = G_v dt / (1 - exp(-j w dt))``. So a loop whose crossover lies below the measured
+    band (a very low ``kvp``, a low ``kpp``) is still found, on the measured inertia.
+    ``table_position`` is None there.
 
     Raises
     ------
     ValueError
-        When fewer than two bins are that coherent.
+        When fewer than :data:`RIGID_FIT_BINS` bins are that coherent, or the fit gives no
+        positive inertia.
 
     """
     keep = coherence['motor_velocity'] >= threshold
-    if np.count_nonzero(keep) < 2:
-        raise ValueError(f'fewer than two frequencies with a coherence of {threshold} or '
-                         'more: raise the amplitude or the periods')
+    if np.count_nonzero(keep) < RIGID_FIT_BINS:
+        raise ValueError(f'fewer than {RIGID_FIT_BINS} frequencies with a coherence of '
+                         f'{threshold} or more: raise the amplitude or the periods')
+    frequency, velocity = plant.frequency_hz[keep], plant.motor_velocity[keep]
+    dt = plant.drive_period
+    omega = 2.0 * math.pi * frequency[:RIGID_FIT_BINS]
+    # The held drive output and the backward-difference velocity delay the sampled response
+    # by one sub-step on average: taken out before the fit, put back in the asymptote.
+    inverse = np.exp(-1j * omega * dt) / velocity[:RIGID_FIT_BINS]
+    inertia = float(np.sum(omega * inverse.imag) / np.sum(omega ** 2))
+    if not inertia > 0.0:
+        raise ValueError(f'the lowest coherent bins give no positive inertia ({inertia:g})')
+    below = np.geomspace(LOWEST_FREQUENCY_HZ, frequency[0], EXTENSION_POINTS + 1)[:-1]
+    w = 2.0 * math.pi * below
+    rigid = np.exp(-1j * w * dt) / (1j * w * inertia)
     return PlantResponse(
-        frequency_hz=plant.frequency_hz[keep], motor_velocity=plant.motor_velocity[keep],
-        position_feedback=plant.position_feedback[keep],
-        table_position=None if plant.table_position is None else plant.table_position[keep],
-        drive_period=plant.drive_period)
+        frequency_hz=np.concatenate([below, frequency]),
+        motor_velocity=np.concatenate([rigid, velocity]),
+        position_feedback=np.concatenate([rigid * dt / (1.0 - np.exp(-1j * w * dt)),
+                                          plant.position_feedback[keep]]),
+        table_position=None, drive_period=dt)
 
 
 def excited_bins(period_samples: int, drive_period: float, f_min: float,
