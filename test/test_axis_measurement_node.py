@@ -122,3 +122,32 @@ def test_bad_goals_are_refused_with_a_reason(setup):
     assert not refused.success and 'amplitude must be positive' in refused.message
     empty = result_of(executor, operator.send(executor, amplitude=1.0, f_min=5000.0)).result
     assert not empty.success and 'no DFT bin' in empty.message
+
+
+def test_a_canceled_measurement_in_motion_brings_the_axis_back_to_the_path(setup):
+    executor, operator, recorder = setup
+    operator.setpoints.publish(setpoint_block(0, np.zeros(10)))
+    spin_until(executor, lambda: recorder.feedback['x'])
+    # Asked again until the axis counts as at standstill (a while after the last block).
+    while True:
+        handle_future = operator.client.send_goal_async(
+            MeasureFrequencyResponse.Goal(amplitude=1.0, periods=8, velocity_offset=20.0),
+            feedback_callback=operator.feedback.append)
+        spin_until(executor, handle_future.done)
+        handle = handle_future.result()
+        result_future = handle.get_result_async()
+        spin_until(executor, lambda: result_future.done() or operator.feedback)
+        if operator.feedback:
+            break
+        assert result_future.result().result.message.startswith('the axis follows a moving')
+    # One period into the first pass: the axis is 10 mm from where the path left it.
+    cancel = handle.cancel_goal_async()
+    spin_until(executor, cancel.done)
+    ended = result_of(executor, result_future)
+    assert ended.status == GoalStatus.STATUS_CANCELED
+    # The path continues where it was: the axis is on it, not 10 mm off (1 mm trips).
+    operator.setpoints.publish(setpoint_block(10, np.zeros(10)))
+    spin_until(executor, lambda: len(recorder.feedback['x']) >= 2)
+    answer = recorder.feedback['x'][-1]
+    assert answer.first_seq == 10 and answer.status == AxisFeedback.STATUS_OK
+    np.testing.assert_allclose(answer.feedback_position, 0.0, atol=1e-3)

@@ -47,6 +47,9 @@ MEASURED_AGAIN = (EvaluateWindow.Result.STATUS_SAMPLES_MISSING,
                   EvaluateWindow.Result.STATUS_GAINS_MISMATCH)
 """Window statuses that are the data's fault, not the candidate's: the candidate is measured
 again (up to ``retries`` times)."""
+MEASUREMENT_CANCEL_WAIT_S = 5.0
+"""How long an interrupted measurement's cancel and its end (the axis back at its start)
+are awaited before the path may continue [s]."""
 NO_WINDOW = (EvaluateWindow.Result.STATUS_TIMEOUT, EvaluateWindow.Result.STATUS_REFUSED,
              EvaluateWindow.Result.STATUS_CANCELED)
 """Goal endings without an evaluated window: the graph is slow or the evaluator restarted."""
@@ -336,28 +339,48 @@ class GraphObjective:
             if not client.server_is_ready():
                 await self.wait(Future(), GRAPH_POLL_PERIOD, stop)
                 continue
-            handle = await self.wait(client.send_goal_async(goal),
-                                     max(deadline - time.monotonic(), GRAPH_POLL_PERIOD), stop)
-            if handle is None or not handle.accepted:
-                why = f'{name} did not accept the measurement goal'
-                break
-            try:
-                response = await self.wait(handle.get_result_async(),
-                                           max(deadline - time.monotonic(), GRAPH_POLL_PERIOD),
-                                           stop)
-            finally:
-                if not handle.get_result_async().done():
-                    handle.cancel_goal_async()
-            if response is None:
+            result = await self._measurement_goal(client, goal, deadline, stop)
+            if result is None:
                 why = f'no measurement result from {name} within {timeout_s} s'
                 break
-            if response.result.success:
-                return response.result
-            why = f'{name} refused or aborted the measurement: {response.result.message}'
-            if not response.result.message.startswith(MOVING_PATH_REFUSAL):
+            if result.success:
+                return result
+            why = f'{name} refused or aborted the measurement: {result.message}'
+            if not result.message.startswith(MOVING_PATH_REFUSAL):
                 break
             await self.wait(Future(), GRAPH_POLL_PERIOD, stop)
         raise TuningAborted(why)
+
+    async def _measurement_goal(self, client: ActionClient, goal: Any, deadline: float,
+                                stop: Callable[[], bool] | None
+                                ) -> MeasureFrequencyResponse.Result | None:
+        """
+        Send one measurement goal and await its result until ``deadline``; None without one.
+
+        Interrupted (deadline, ``stop()``), the goal is canceled and its end awaited for up
+        to MEASUREMENT_CANCEL_WAIT_S each: the axis node brings the axis back to where the
+        measurement began before it reports canceled, and only then may the path continue.
+        """
+        # Our own goal id: a goal interrupted before its acceptance is known is canceled too.
+        goal_id = UUID(uuid=list(uuid.uuid4().bytes))
+        result_future = None
+        try:
+            handle = await self.wait(client.send_goal_async(goal, goal_uuid=goal_id),
+                                     max(deadline - time.monotonic(), GRAPH_POLL_PERIOD), stop)
+            if handle is None or not handle.accepted:
+                return None
+            result_future = handle.get_result_async()
+            response = await self.wait(result_future,
+                                       max(deadline - time.monotonic(), GRAPH_POLL_PERIOD),
+                                       stop)
+            return None if response is None else response.result
+        finally:
+            if result_future is None or not result_future.done():
+                cancel = ClientGoalHandle(client, goal_id, None).cancel_goal_async()
+                # Not stoppable: the cancel is what a stop must end with.
+                await self.wait(cancel, MEASUREMENT_CANCEL_WAIT_S)
+                if result_future is not None:
+                    await self.wait(result_future, MEASUREMENT_CANCEL_WAIT_S)
 
     # Evaluator ---------------------------------------------------------------------------------
 

@@ -259,8 +259,9 @@ class GraphTuning:
         """Measure both axes at the trajectory's hold and build the margin screen."""
         objective, stop = self._objective, self._stop
         plants, delays, samples = {}, {}, 0
-        await objective.hold_path(True, self.settings.service_timeout, stop)
+        released = False
         try:
+            await objective.hold_path(True, self.settings.service_timeout, stop)
             for index, axis in enumerate(AXES):
                 self._logger.info(f'measuring the {axis} axis\'s frequency response for '
                                   f'the margin limits {self.limits.to_dict()}')
@@ -276,8 +277,17 @@ class GraphTuning:
                 delays[axis] = bool(drive['computation_delay'])
                 samples += result.command_samples
         finally:
-            # Not stoppable by the cancel: the path must go on in every case.
-            await objective.hold_path(False, self.settings.service_timeout)
+            # Not stoppable by the cancel: the path must go on in every case (also after a
+            # hold request that timed out but reached the trajectory). A failure here must
+            # not hide why the measurement ended, so it is logged, not raised.
+            try:
+                await objective.hold_path(False, self.settings.service_timeout)
+                released = True
+            except TuningAborted as failure:
+                self._logger.error(f'continuing the path failed: {failure}')
+        if not released:
+            raise TuningAborted(f'the path could not be continued after the measurement '
+                                f'({objective.trajectory_node} hold)')
         # The machine time of the measurements (the windows count from the first one on).
         self._simulated_before += samples
         self.session.simulated_samples = self._simulated_before

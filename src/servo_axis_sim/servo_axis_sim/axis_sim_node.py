@@ -348,6 +348,9 @@ class AxisSimNode(Node):
         finally:
             self._measurement = None
         if handle.is_cancel_requested:
+            if not measurement.tripped:
+                # Mid-pass the axis may be a pass length from where the path left it.
+                measurement.return_to_start()
             handle.canceled()
             return MeasureFrequencyResponse.Result(success=False, message='canceled')
         why = self._measurement_aborted or (

@@ -406,7 +406,7 @@ class DriveMeasurement:
         self._pass_periods = pass_periods
         self._ramp = np.arange(1, samples + 1) * (self.velocity_offset
                                                   * simulator.sample_period)
-        self._position = float(hold_position)
+        self._start = self._position = float(hold_position)
         self._still = np.zeros(samples)
         self._simulator = simulator
         self._records: list[DriveRateRecord] = []
@@ -445,6 +445,27 @@ class DriveMeasurement:
         self._records.append(trace.drive_rate)
         self._commanded.append(positions)
         self.tripped = bool(trace.tripped[0])
+
+    def return_to_start(self, settle_samples: int = 100) -> None:
+        """
+        Bring an interrupted measurement's axis back where it began, without test signal.
+
+        A ramp at the velocity offset back to the start position, then ``settle_samples``
+        at rest there: a path that continues from the start position then finds the axis on
+        it. Nothing is recorded.
+        """
+        distance = self._start - self._position
+        if distance == 0.0:
+            return
+        step = self.velocity_offset * self._simulator.sample_period
+        count = max(math.ceil(abs(distance) / step), 1)
+        ramp = self._position + distance * np.arange(1, count + 1) / count
+        speed = np.full(count, math.copysign(abs(distance) / (count * self._simulator
+                                                              .sample_period), distance))
+        positions = np.concatenate([ramp, np.full(settle_samples, self._start)])
+        velocities = np.concatenate([speed, np.zeros(settle_samples)])
+        self._simulator.run(positions, velocities, np.zeros(positions.size))
+        self._position = self._start
 
     def record(self) -> DriveRateRecord:
         """Return the records of the periods run so far, one array each."""
