@@ -11,6 +11,8 @@ import json
 import pytest
 
 from ipso_tuner import outputs, xy_tune
+from ipso_tuner.twin import table_margins
+from servo_axis_sim.table_config import load_table_config
 from servo_axis_sim.frequency_response import TUNING_MEASUREMENT
 from test_reliability_resume import StopAfter, _comparable, _records
 from test_xy_tune import small_circle  # noqa: F401 - the module-scoped fixture
@@ -40,11 +42,14 @@ def _run(params_file, out, *extra, generations=4, particles=5):
                          str(params_file), '--out', str(out), *extra])
 
 
+def _margin(value):
+    # "inf": no crossover (meets any limit); null: not read (below any limit).
+    return float('nan') if value is None else float(value)
+
+
 def _meets(margins, gain_db=6.0, phase_deg=30.0):
-    # JSON null is a margin without a crossover on the measured band: met.
-    return all((m[loop]['gain_margin_db'] is None or m[loop]['gain_margin_db'] >= gain_db)
-               and (m[loop]['phase_margin_deg'] is None
-                    or m[loop]['phase_margin_deg'] >= phase_deg)
+    return all(_margin(m[loop]['gain_margin_db']) >= gain_db
+               and _margin(m[loop]['phase_margin_deg']) >= phase_deg
                for m in margins.values() for loop in LOOPS)
 
 
@@ -61,6 +66,13 @@ def test_unsafe_candidates_never_run_and_every_run_one_and_the_best_meet_the_lim
         assert record['reason'].startswith('predicted margins below the limits: ')
         assert not _meets(record['predicted_margins'])
     assert all(_meets(r['predicted_margins']) for r in ran)
+    # Against the model, independent of the measurement: nothing that ran tripped, and its
+    # model margins are the limits' within the measurement's error (0.3 dB, 2.5 deg).
+    assert all(r['status'] == 'ok' for r in ran), [r['reason'] for r in ran]
+    for record in ran:
+        gains = [record['gains'][axis][g] for axis in 'xy' for g in ('kpp', 'kvp', 'kvi')]
+        modelled = table_margins(load_table_config(hard_box), gains)
+        assert _meets(modelled, 6.0 - 0.3, 30.0 - 2.5), (gains, modelled)
     result = json.loads((tmp_path / 'safe' / 'result.json').read_text())
     assert result['margin_limits'] == {'min_gain_margin_db': 6.0, 'min_phase_margin_deg': 30.0}
     assert _meets(result['best']['predicted_margins'])
@@ -114,18 +126,22 @@ def test_axes_whose_own_gains_are_below_the_limits_are_refused_before_anything_i
     assert not (tmp_path / 'run').exists()
 
 
+@pytest.mark.parametrize('mode', ['offline', 'online'])
 @pytest.mark.parametrize('arguments, message', [
-    (['--min-phase-margin', '90'], 'least phase margin'),
+    (['--min-phase-margin', '89.5'], 'min_phase_margin_deg = 89.5 is above its maximum 89.0'),
+    (['--min-gain-margin', '70'], 'min_gain_margin_db = 70.0 is above its maximum 60.0'),
     (['--min-gain-margin', '-3'], 'must be'),
 ])
-def test_limits_out_of_range_are_refused_in_one_line(small_circle, tmp_path, capsys,  # noqa: F811
-                                                     arguments, message):
+def test_limits_out_of_the_tuner_s_range_are_refused_in_one_line_before_anything_starts(
+        small_circle, tmp_path, capsys, mode, arguments, message):  # noqa: F811
     try:
-        code = _run(small_circle, tmp_path / 'run', *arguments)
+        code = xy_tune.main([mode, '--params-file', str(small_circle), '--out',
+                             str(tmp_path / 'run'), *arguments])
     except SystemExit as exit_:  # argparse's refusal of the value
         code = exit_.code
     assert code == 2
-    assert message in capsys.readouterr().err
+    # One line saying why (argparse puts its usage above it).
+    assert message in capsys.readouterr().err.strip().splitlines()[-1]
     assert not (tmp_path / 'run').exists()
 
 
@@ -176,3 +192,20 @@ def test_online_no_unsafe_candidate_s_gains_ever_reach_an_axis(hard_box, tmp_pat
     assert _meets(result['best']['predicted_margins'])
     # The machine time counts both axes' measurements (64 periods of 0.512 s each).
     assert result['simulated_time_s'] > 2 * TUNING_MEASUREMENT.samples(8) * 1e-3
+
+
+@pytest.mark.graph
+def test_online_axes_whose_gains_are_below_the_limits_end_the_run_with_the_reason(
+        small_circle, tmp_path, capfd):  # noqa: F811
+    out = tmp_path / 'run'
+    assert xy_tune.main(['online', '--fast', '--generations', '2', '--particles', '2',
+                         '--no-figures', '--params-file', str(small_circle), '--out', str(out),
+                         '--min-phase-margin', '60']) == 1
+    error = capfd.readouterr().err.strip().splitlines()[-1]
+    assert "the axes' gains are below the margin limits on the measured plants (x velocity " \
+           'loop' in error
+    assert '--resume' not in error  # nothing was evaluated: nothing to continue
+    result = json.loads((out / 'result.json').read_text())
+    assert result['outcome'] == 'aborted' and result['evaluations'] == 0
+    # The axes were measured (their machine time counted) and keep their own gains.
+    assert result['final']['source'] == 'initial'

@@ -95,16 +95,19 @@ def test_an_evaluation_is_strict_json_and_round_trips():
         'wall_time_s': 1.5, 'predicted_margins': None}
     assert Evaluation.from_dict(json.loads(json.dumps(evaluation.to_dict()))) == evaluation
     loop = {'gain_margin_db': 4.5, 'phase_margin_deg': math.inf, 'crossover_hz': math.nan,
-            'bandwidth_hz': 80.0}
+            'bandwidth_hz': -math.inf}
     unsafe = Evaluation(evaluation=2, generation=1, particle=1, gains=GAINS, status='unsafe',
                         reason='predicted margins below the limits: x velocity loop 4.5 dB < 6 dB',
                         predicted_margins={'x': {'velocity_loop': loop}})
     data = json.loads(json.dumps(unsafe.to_dict(), allow_nan=False))
     assert data['predicted_margins'] == {'x': {'velocity_loop': {
-        'gain_margin_db': 4.5, 'phase_margin_deg': None, 'crossover_hz': None,
-        'bandwidth_hz': 80.0}}}
+        'gain_margin_db': 4.5, 'phase_margin_deg': 'inf', 'crossover_hz': None,
+        'bandwidth_hz': '-inf'}}}
     again = Evaluation.from_dict(data)
     assert not again.ok and again.status == 'unsafe'
+    margins = again.predicted_margins['x']['velocity_loop']
+    assert margins['phase_margin_deg'] == math.inf and margins['bandwidth_hz'] == -math.inf
+    assert math.isnan(margins['crossover_hz'])
     assert again.to_dict() == unsafe.to_dict()
     failed = Evaluation(evaluation=1, generation=0, particle=2, gains=GAINS, status='failed')
     data = failed.to_dict()

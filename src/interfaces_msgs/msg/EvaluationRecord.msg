@@ -8,8 +8,8 @@ std_msgs/Header header          # stamp: when the evaluation ended (node clock)
 uint32 generation               # generation, 1-based
 uint32 particle                 # particle within the generation, 0-based
 uint32 evaluation               # running count of evaluations in this tuning, 1-based
-AxisGains gains_x               # candidate gains applied to the X axis
-AxisGains gains_y               # candidate gains applied to the Y axis
+AxisGains gains_x               # candidate gains for the X axis (applied unless STATUS_UNSAFE)
+AxisGains gains_y               # candidate gains for the Y axis (applied unless STATUS_UNSAFE)
 float64 fitness                 # RMS tracking error of eq. 11 [mm]; NaN unless STATUS_OK
 float64 contour_error_max       # max |contour error| of the window [mm]; NaN unless STATUS_OK
 uint8 status                    # STATUS_OK, STATUS_INFEASIBLE, STATUS_FAILED or STATUS_UNSAFE

@@ -26,8 +26,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ipso_tuner.tuner_config import TunerSettings
 from servo_axis_sim.loop_margins import LoopMargins, PlantResponse, loop_margins_batch
 from xy_tune_common.names import AXES
+from xy_tune_common.param_spec import check_value, field_specs
 
 LOOPS = ('velocity_loop', 'position_loop')
 
@@ -60,12 +62,10 @@ class MarginLimits:
                              f'got {self.min_phase_margin_deg}')
 
     @classmethod
-    def chosen(cls, settings: Any, min_gain_margin_db: float | None,
+    def chosen(cls, settings: TunerSettings, min_gain_margin_db: float | None,
                min_phase_margin_deg: float | None) -> MarginLimits:
         """
         Return the limits of ``xy_tune``'s options, or where None the tuner's parameters.
-
-        ``settings`` is the tuner's :class:`~ipso_tuner.tuner_config.TunerSettings`.
 
         Raises
         ------
@@ -73,10 +73,17 @@ class MarginLimits:
             For limits out of range, before anything starts.
 
         """
-        return cls(settings.min_gain_margin_db if min_gain_margin_db is None
-                   else min_gain_margin_db,
-                   settings.min_phase_margin_deg if min_phase_margin_deg is None
-                   else min_phase_margin_deg)
+        values = {'min_gain_margin_db': settings.min_gain_margin_db
+                  if min_gain_margin_db is None else float(min_gain_margin_db),
+                  'min_phase_margin_deg': settings.min_phase_margin_deg
+                  if min_phase_margin_deg is None else float(min_phase_margin_deg)}
+        specs = field_specs(TunerSettings)
+        for name, value in values.items():
+            # The tuner node's own range: what the node would refuse is refused here first.
+            reason = check_value(name, specs[name][1], value, 0.0)
+            if reason:
+                raise ValueError(reason)
+        return cls(**values)
 
     @property
     def active(self) -> bool:

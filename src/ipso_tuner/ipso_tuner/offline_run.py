@@ -107,39 +107,48 @@ def _check_resumable(checkpoint: Mapping[str, Any], fingerprint: Mapping[str, An
                      f'own params file')
 
 
+def _evaluation(session: TuningSession, evaluation: GainEvaluation, row: int, generation: int,
+                particle: int, predicted: dict[str, LoopMargins] | None = None) -> Evaluation:
+    """Return row ``row`` of a batch as the run's next evaluation."""
+    feasible = bool(evaluation.feasible[row])
+    return Evaluation(
+        evaluation=session.log.evaluations + 1, generation=generation, particle=particle,
+        gains=gains_to_dict(evaluation.gains[row]), status='ok' if feasible else 'infeasible',
+        fitness_mm=float(evaluation.fitness[row]),
+        contour_error_max_mm=float(evaluation.metrics.contour_error_max[row]),
+        reason=evaluation.reasons[row], wall_time_s=session.wall_time_s,
+        predicted_margins=None if predicted is None else margins_to_dict(predicted))
+
+
 def _record(session: TuningSession, evaluation: GainEvaluation, generation: int,
-            particles: list[int],
-            predicted: list[dict[str, LoopMargins]] | None = None) -> None:
+            particles: list[int]) -> None:
     """Record a batch's evaluations, row ``i`` as particle ``particles[i]``."""
-    wall = session.wall_time_s
     for row, particle in enumerate(particles):
-        feasible = bool(evaluation.feasible[row])
-        session.record(Evaluation(
-            evaluation=session.log.evaluations + 1, generation=generation, particle=particle,
-            gains=gains_to_dict(evaluation.gains[row]),
-            status='ok' if feasible else 'infeasible',
-            fitness_mm=float(evaluation.fitness[row]),
-            contour_error_max_mm=float(evaluation.metrics.contour_error_max[row]),
-            reason=evaluation.reasons[row], wall_time_s=wall,
-            predicted_margins=None if predicted is None else margins_to_dict(predicted[row])))
+        session.record(_evaluation(session, evaluation, row, generation, particle))
 
 
 def _record_screened(session: TuningSession, objective: TwinObjective, screen: MarginScreen,
                      generation: int, particles: list[int], gains: NDArray[np.float64]) -> None:
-    """Screen a batch by its predicted margins; run the safe rows, record all in order."""
+    """
+    Screen a batch by its predicted margins, run the safe rows, record every row in order.
+
+    The safe rows run as one batch; the evaluations are numbered in particle order, as a
+    tuning through the graph numbers them.
+    """
     screened = screen.screen(gains)
     safe = [row for row in range(len(particles)) if screened.safe[row]]
-    if safe:
-        _record(session, objective.evaluate(gains[safe]), generation,
-                [particles[row] for row in safe], [screened.margins[row] for row in safe])
-    wall = session.wall_time_s
+    ran = objective.evaluate(gains[safe]) if safe else None
     for row, particle in enumerate(particles):
-        if not screened.safe[row]:
+        if screened.safe[row]:
+            session.record(_evaluation(session, ran, safe.index(row), generation, particle,
+                                       screened.margins[row]))
+        else:
             session.record(Evaluation(
                 evaluation=session.log.evaluations + 1, generation=generation,
                 particle=particle, gains=gains_to_dict(gains[row]), status='unsafe',
                 reason=f'predicted margins below the limits: {screened.reasons[row]}',
-                wall_time_s=wall, predicted_margins=margins_to_dict(screened.margins[row])))
+                wall_time_s=session.wall_time_s,
+                predicted_margins=margins_to_dict(screened.margins[row])))
 
 
 def measure_for_screen(table: TableConfig, limits: MarginLimits, seed: int) -> MarginScreen:

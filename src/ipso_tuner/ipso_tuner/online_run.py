@@ -34,7 +34,7 @@ from ipso_tuner.margin_screen import MarginLimits
 from ipso_tuner.graph import InProcessGraph, ProcessGraph, release_context
 from ipso_tuner.graph_description import graph_nodes
 from xy_tune_common.names import AXIS_NODES, TRAJECTORY_NODE, TUNER_NODE
-from ipso_tuner.run_log import resume_header
+from ipso_tuner.run_log import read_checkpoint, resume_header
 from ipso_tuner.tuner_config import check_bounds_against_axes, load_tuner_config
 from xy_tune_common.diagnostics import DIAGNOSTICS_TOPIC
 from xy_tune_common.params_file import join_name
@@ -356,8 +356,16 @@ def _run_claimed(args: argparse.Namespace, out: Path, params_file: Path) -> int:
         try:
             results.append(_tune_once(run_args, run_out, params_file))
         except (RuntimeError, TimeoutError) as error:
-            print(f'xy_tune online: error: {error} (run directory {run_out}; '
-                  f'continue it with --resume {run_out})', file=sys.stderr)
+            try:
+                checkpoint = read_checkpoint(run_out)
+            except ValueError:  # half written by a killed node: nothing sure to continue
+                checkpoint = None
+            # A run that ended before any evaluation (e.g. refused by the margin limits)
+            # has nothing to continue.
+            hint = f'; continue it with --resume {run_out}' \
+                if checkpoint is not None and checkpoint['log']['evaluations'] else ''
+            print(f'xy_tune online: error: {error} (run directory {run_out}{hint})',
+                  file=sys.stderr)
             return 1
         outputs.print_run_line(variant, results[-1])
     return outputs.conclude(out, results, params_file, figures=not args.no_figures)

@@ -45,6 +45,18 @@ def _json_number(value: float) -> float | None:
     return float(value) if math.isfinite(value) else None
 
 
+def _json_margin(value: float) -> float | str | None:
+    """A margin in strict JSON: finite as is, infinite as ``"inf"``/``"-inf"``, NaN as null."""
+    if math.isinf(value):
+        return 'inf' if value > 0 else '-inf'
+    return _json_number(value)
+
+
+def _margin_from_json(value: float | str | None) -> float:
+    """Inverse of :func:`_json_margin`."""
+    return math.nan if value is None else float(value)
+
+
 @dataclasses.dataclass(frozen=True)
 class Evaluation:
     """
@@ -77,8 +89,9 @@ class Evaluation:
     predicted_margins : dict, optional
         ``{axis: {loop: {gain_margin_db, phase_margin_deg, crossover_hz, bandwidth_hz}}}``
         predicted from the measured plants when the run screens by margins; None otherwise.
-        A non-finite value is None in the JSON (a margin: no crossover on the measured band,
-        which meets any limit; a frequency: no such crossover) and NaN when read back.
+        In the JSON an infinite value is the string ``"inf"`` (a margin without a crossover:
+        it meets any limit) and NaN is null (a margin that could not be read: below any
+        limit; a frequency of a crossover that does not exist).
 
     """
 
@@ -108,7 +121,7 @@ class Evaluation:
                 'reason': self.reason, 'window_id': self.window_id,
                 'wall_time_s': _json_number(self.wall_time_s),
                 'predicted_margins': None if self.predicted_margins is None else {
-                    axis: {loop: {name: _json_number(value) for name, value in values.items()}
+                    axis: {loop: {name: _json_margin(value) for name, value in values.items()}
                            for loop, values in loops.items()}
                     for axis, loops in self.predicted_margins.items()}}
 
@@ -126,7 +139,8 @@ class Evaluation:
                    reason=str(data['reason']), window_id=int(data['window_id']),
                    wall_time_s=number(data['wall_time_s']),
                    predicted_margins=None if data.get('predicted_margins') is None else {
-                       axis: {loop: {name: number(value) for name, value in values.items()}
+                       axis: {loop: {name: _margin_from_json(value)
+                                     for name, value in values.items()}
                               for loop, values in loops.items()}
                        for axis, loops in data['predicted_margins'].items()})
 
