@@ -7,17 +7,19 @@ the measurement, and the largest magnitude and phase difference of the drive out
 velocity response from 60 Hz to 0.8 times the mode, and from 300 Hz to 1 kHz. Standstill,
 loops closed, multisine of 1 V peak, 64 periods of 0.512 s. Then, with the friction on, the
 largest difference of the velocity-loop margins of six gain sets between the measured plant
-(on its coherent band) and the model, measured as margin-constrained tuning does
-(``TUNING_MEASUREMENT``: 0.7 of the drive's output limit, 20 mm/s velocity offset) and the
-same at standstill. Run: ``source env.sh && python
-scripts/frequency_response_check.py``.
+(on its coherent band, with the rigid body below it) and the model, measured as
+margin-constrained tuning does (``TUNING_MEASUREMENT``: 0.7 of the drive's output limit,
+20 mm/s velocity offset) and the same at standstill. Last, how a 6 dB / 30 deg screen on the
+measured plants agrees with one on the model over 400 random gain sets. Run:
+``source env.sh && python scripts/frequency_response_check.py`` (about 10 s).
 """
 
 from pathlib import Path
 
 import numpy as np
 
-from servo_axis_sim.frequency_response import TUNING_MEASUREMENT, simulate_measurement
+from servo_axis_sim.frequency_response import (MARGIN_COHERENCE, TUNING_MEASUREMENT,
+                                               simulate_measurement)
 from servo_axis_sim.loop_margins import (loop_margins_batch, model_plant_response,
                                          without_nonlinear_friction)
 from servo_axis_sim.table_config import load_table_config
@@ -44,7 +46,9 @@ def _margin_errors(params, measured):
     errors = np.array([(a.velocity_loop.gain_margin_db - b.velocity_loop.gain_margin_db,
                         a.velocity_loop.phase_margin_deg - b.velocity_loop.phase_margin_deg)
                        for a, b in pairs])
-    return np.max(np.abs(errors), axis=0), plant.frequency_hz[0]
+    coherent = measured.coherence['motor_velocity'] >= MARGIN_COHERENCE
+    coherent = measured.plant.frequency_hz[coherent]
+    return np.max(np.abs(errors), axis=0), coherent[0]
 
 
 def _print_margins() -> None:
@@ -62,6 +66,39 @@ def _print_margins() -> None:
                 (gain, phase), band = _margin_errors(params, measured)
                 print(f'{table_file:16s} {axis}  {where:10s}      {band:5.1f}          '
                       f'{gain:5.2f}, {phase:5.1f}')
+
+
+def _print_screen_agreement() -> None:
+    from ipso_tuner.margin_screen import MarginLimits
+
+    limits = MarginLimits(6.0, 30.0)
+    rng = np.random.default_rng(0)
+    # Log-uniform kvp: the box's low corner, where crossovers fall below the measured band.
+    box = np.column_stack([rng.uniform(1.0, 1000.0, 400),
+                           np.exp(rng.uniform(np.log(0.001), np.log(0.1), 400)),
+                           rng.uniform(0.0, 5.0, 400)])
+    print('\n6 dB / 30 deg on 400 random gain sets of the axis nodes\' whole ranges: safe on '
+          'the measured plant (20 mm/s) / on the model, and where they disagree the model\'s '
+          'worst margin')
+    for table_file in ('table.yaml', 'table_heavy.yaml'):
+        table = load_table_config(ROOT / 'config' / table_file)
+        for axis in 'xy':
+            params = getattr(table, axis)
+            measured = simulate_measurement(params, **TUNING_MEASUREMENT.as_kwargs(params),
+                                            rng=np.random.default_rng(2))
+            on_measured, on_model = (
+                [not limits.violations({axis: m}) for m in loop_margins_batch(
+                    plant, box, computation_delay=params.computation_delay)]
+                for plant in (measured.coherent_plant(), model_plant_response(params)))
+            wrong = [i for i, (a, b) in enumerate(zip(on_measured, on_model)) if a and not b]
+            model_margins = loop_margins_batch(model_plant_response(params), box[wrong],
+                                               computation_delay=params.computation_delay)
+            worst = min((min(m.velocity_loop.phase_margin_deg, m.position_loop.phase_margin_deg)
+                         for m in model_margins), default=float('nan'))
+            print(f'{table_file:16s} {axis}  safe {sum(on_measured):3d} / {sum(on_model):3d}, '
+                  f'safe only on the measured plant: {len(wrong)} (model phase margin '
+                  f'down to {worst:.1f} deg), unsafe only on it: '
+                  f'{sum(b and not a for a, b in zip(on_measured, on_model))}')
 
 
 def main() -> None:
@@ -91,6 +128,7 @@ def main() -> None:
                       f'{high[0]:5.2f}, {high[1]:5.1f}           '
                       f'{measured.peak_motion * 1e3:5.1f}')
     _print_margins()
+    _print_screen_agreement()
 
 
 if __name__ == '__main__':

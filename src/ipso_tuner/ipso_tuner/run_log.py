@@ -46,7 +46,7 @@ def _json_number(value: float) -> float | None:
 
 
 def _json_margin(value: float) -> float | str | None:
-    """A margin in strict JSON: finite as is, infinite as ``"inf"``/``"-inf"``, NaN as null."""
+    """Return a margin as strict JSON: finite as is, infinite as ``"inf"``/``"-inf"``, NaN null."""
     if math.isinf(value):
         return 'inf' if value > 0 else '-inf'
     return _json_number(value)
