@@ -340,8 +340,8 @@ def test_autostart_tunes_without_a_client_with_the_nodes_seed(graph, tmp_path):
 @pytest.mark.graph
 def test_a_goal_sent_while_another_is_accepted_is_refused(graph, tmp_path):
     # A multi-threaded executor runs the reentrant group's goal callbacks side by side. The
-    # tuner is alone: each accepted goal aborts after service_timeout, without the graph.
-    g = graph(parts=(), executor_class=MultiThreadedExecutor, service_timeout=0.2)
+    # tuner is alone: each accepted goal aborts after startup_timeout, without the graph.
+    g = graph(parts=(), executor_class=MultiThreadedExecutor, startup_timeout=0.2)
     g.spin_until(g.action.server_is_ready)
     futures = [g.action.send_goal_async(Tune.Goal()) for _ in range(2)]
     handles = [g.call(future) for future in futures]

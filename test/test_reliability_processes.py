@@ -27,6 +27,7 @@ TUNER_SECTION = """
   ros__parameters:
     settle_samples: 50
     result_timeout: 3.0
+    service_timeout: 2.0
 """
 
 

@@ -218,10 +218,11 @@ class GraphTuning:
 
     async def _prepare(self) -> None:
         timeout, stop, objective = self.settings.service_timeout, self._stop, self._objective
-        if not await objective.wait_until(objective.graph_ready, timeout, stop):
+        startup = self.settings.startup_timeout
+        if not await objective.wait_until(objective.graph_ready, startup, stop):
             nodes = ', '.join(objective.axis_nodes.values())
             raise TuningAborted(f'the axis nodes {nodes} and {objective.evaluator_action} are '
-                                f'not all available after {timeout} s')
+                                f'not all available after {startup} s')
         await objective.read_axis_limits(timeout, stop)
         # The run's own bounds (a resumed run's are its checkpoint's), not the live parameters.
         reasons = [bounds_reason(f'bounds.{axis}.{gain}', pair,

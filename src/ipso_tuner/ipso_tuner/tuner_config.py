@@ -58,8 +58,11 @@ class TunerSettings:
     result_timeout: float = dataclasses.field(default=60.0, metadata=spec(
         'Wall-clock time to wait for the result of one requested window', 's', 0.01, 86400.0))
     service_timeout: float = dataclasses.field(default=10.0, metadata=spec(
-        'Wall-clock time to wait for a parameter or service answer, and for the graph at '
-        'the start of a tuning', 's', 0.01, 3600.0))
+        'Wall-clock time to wait for a parameter or service answer of a running node (how '
+        'soon a dead node is noticed)', 's', 0.01, 3600.0))
+    startup_timeout: float = dataclasses.field(default=30.0, metadata=spec(
+        'Wall-clock time to wait at the start of a tuning for the axis nodes and the '
+        'evaluator to be available (nodes that are still starting)', 's', 0.01, 3600.0))
     retries: int = dataclasses.field(default=2, metadata=spec(
         'Further attempts after a missing or refused window before an evaluation is failed',
         'attempts', 0, 100))
