@@ -338,10 +338,13 @@ def test_starts_with_the_table_parameters_file(ros_context, graph):
     assert node.trajectory.radius == expected.get('radius', CircleTrajectory().radius)
 
 
-def test_hold_stops_the_stream_and_the_path_continues_after_it(ros_context, graph):
+@pytest.mark.parametrize('real_time_factor', [0.0, 100.0])
+def test_hold_stops_the_stream_and_the_path_continues_after_it(
+        ros_context, graph, real_time_factor):
     executor, add = graph
     echo = EchoAxes(ros_context, add)
-    node = add(make_trajectory(ros_context, real_time_factor=0.0, samples_per_message=10))
+    node = add(make_trajectory(ros_context, real_time_factor=real_time_factor,
+                               samples_per_message=10))
     client = AsyncParameterClient(add(Node('param_client', context=ros_context)), 'trajectory')
     spin_until(executor, lambda: client.services_are_ready() and len(echo.blocks) >= 4)
 
@@ -353,7 +356,8 @@ def test_hold_stops_the_stream_and_the_path_continues_after_it(ros_context, grap
     set_hold(True)
     spin_until_delivered(executor, node, echo)
     held_at = node.next_seq
-    # Every block is answered at once: without the hold each callback would publish more.
+    # Every block is answered at once (flow control), or 1000 samples are due every 10 ms
+    # (real time): without the hold the callbacks would publish more.
     for _ in range(200):
         executor.spin_once(timeout_sec=0.001)
     assert node.next_seq == held_at and echo.samples == held_at
