@@ -459,8 +459,17 @@ def write_document(path: Path, command: str, started: str, wall_s: float,
         + ', '.join(f'{v:.2f}' for v in machine['load_average'])
         + ' (other work on the machine competes for the cores; CPU times do not depend on it, '
           'wall times do)',
-        f'- git revision: {machine["git_revision"]}', '']
+        f'- git revision: {machine["git_revision"]}', '',
+        'Where the time goes (a profile per part of the code): section 5, written by '
+        '`scripts/profile_tuning.py`, which this bench keeps.', '']
+    from profile_tuning import SECTION_END, SECTION_START, write_section
+
+    old = path.read_text() if path.exists() else ''
+    kept = old[old.index(SECTION_START):old.index(SECTION_END) + len(SECTION_END)] + '\n' \
+        if SECTION_START in old and SECTION_END in old else ''
     path.write_text('\n'.join(header + sections))
+    if kept:
+        write_section(path, kept)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
