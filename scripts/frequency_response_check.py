@@ -33,6 +33,14 @@ def _worst(measured, model, band):
             float(np.max(np.abs(np.degrees(np.angle(ratio))))))
 
 
+def _axes():
+    """Yield (table file, axis, AxisParameters) of both axes of both tables."""
+    for table_file in ('table.yaml', 'table_heavy.yaml'):
+        table = load_table_config(ROOT / 'config' / table_file)
+        for axis in 'xy':
+            yield table_file, axis, getattr(table, axis)
+
+
 GAIN_SETS = np.array([[460.0, 0.03, 0.6], [460.0, 0.06, 0.6], [50.0, 0.02, 0.0],
                       [500.0, 0.1, 1.0], [300.0, 0.045, 0.3], [500.0, 0.02, 1.0]])
 """kpp 1/s, kvp V*s/mm, kvi V/mm: the default gains, stiff and soft velocity loops."""
@@ -54,18 +62,15 @@ def _margin_errors(params, measured):
 def _print_margins() -> None:
     print('\ntable        axis  measured at     band from [Hz]  velocity-loop margins, largest '
           '|measured - model| [dB, deg]')
-    for table_file in ('table.yaml', 'table_heavy.yaml'):
-        table = load_table_config(ROOT / 'config' / table_file)
-        for axis in 'xy':
-            params = getattr(table, axis)
-            tuning = TUNING_MEASUREMENT.as_kwargs(params)
-            for where, settings in (('standstill', {**tuning, 'velocity_offset': 0.0}),
-                                    ('20 mm/s', tuning)):
-                measured = simulate_measurement(params, **settings,
-                                                rng=np.random.default_rng(3))
-                (gain, phase), band = _margin_errors(params, measured)
-                print(f'{table_file:16s} {axis}  {where:10s}      {band:5.1f}          '
-                      f'{gain:5.2f}, {phase:5.1f}')
+    for table_file, axis, params in _axes():
+        tuning = TUNING_MEASUREMENT.as_kwargs(params)
+        for where, settings in (('standstill', {**tuning, 'velocity_offset': 0.0}),
+                                ('20 mm/s', tuning)):
+            measured = simulate_measurement(params, **settings,
+                                            rng=np.random.default_rng(3))
+            (gain, phase), band = _margin_errors(params, measured)
+            print(f'{table_file:16s} {axis}  {where:10s}      {band:5.1f}          '
+                  f'{gain:5.2f}, {phase:5.1f}')
 
 
 def _print_screen_agreement() -> None:
@@ -80,53 +85,47 @@ def _print_screen_agreement() -> None:
     print('\n6 dB / 30 deg on 400 random gain sets of the axis nodes\' whole ranges: safe on '
           'the measured plant (20 mm/s) / on the model, and where they disagree the model\'s '
           'worst margin')
-    for table_file in ('table.yaml', 'table_heavy.yaml'):
-        table = load_table_config(ROOT / 'config' / table_file)
-        for axis in 'xy':
-            params = getattr(table, axis)
-            measured = simulate_measurement(params, **TUNING_MEASUREMENT.as_kwargs(params),
-                                            rng=np.random.default_rng(2))
-            on_measured, on_model = (
-                [not limits.violations({axis: m}) for m in loop_margins_batch(
-                    plant, box, computation_delay=params.computation_delay)]
-                for plant in (measured.coherent_plant(), model_plant_response(params)))
-            wrong = [i for i, (a, b) in enumerate(zip(on_measured, on_model)) if a and not b]
-            model_margins = loop_margins_batch(model_plant_response(params), box[wrong],
-                                               computation_delay=params.computation_delay)
-            worst = min((min(m.velocity_loop.phase_margin_deg, m.position_loop.phase_margin_deg)
-                         for m in model_margins), default=float('nan'))
-            print(f'{table_file:16s} {axis}  safe {sum(on_measured):3d} / {sum(on_model):3d}, '
-                  f'safe only on the measured plant: {len(wrong)} (model phase margin '
-                  f'down to {worst:.1f} deg), unsafe only on it: '
-                  f'{sum(b and not a for a, b in zip(on_measured, on_model))}')
+    for table_file, axis, params in _axes():
+        measured = simulate_measurement(params, **TUNING_MEASUREMENT.as_kwargs(params),
+                                        rng=np.random.default_rng(2))
+        on_measured, on_model = (
+            [not limits.violations({axis: m}) for m in loop_margins_batch(
+                plant, box, computation_delay=params.computation_delay)]
+            for plant in (measured.coherent_plant(), model_plant_response(params)))
+        wrong = [i for i, (a, b) in enumerate(zip(on_measured, on_model)) if a and not b]
+        model_margins = loop_margins_batch(model_plant_response(params), box[wrong],
+                                           computation_delay=params.computation_delay)
+        worst = min((min(m.velocity_loop.phase_margin_deg, m.position_loop.phase_margin_deg)
+                     for m in model_margins), default=float('nan'))
+        print(f'{table_file:16s} {axis}  safe {sum(on_measured):3d} / {sum(on_model):3d}, '
+              f'safe only on the measured plant: {len(wrong)} (model phase margin '
+              f'down to {worst:.1f} deg), unsafe only on it: '
+              f'{sum(b and not a for a, b in zip(on_measured, on_model))}')
 
 
 def main() -> None:
     """Print one line per table, axis and friction setting."""
     print('table        axis friction  mode model/meas [Hz]  60 Hz..0.8 mode [dB, deg]  '
           '300 Hz..1 kHz [dB, deg]  peak motion [um]')
-    for table_file in ('table.yaml', 'table_heavy.yaml'):
-        table = load_table_config(ROOT / 'config' / table_file)
-        for axis in 'xy':
-            params = getattr(table, axis)
-            for friction in ('on', 'off'):
-                axis_params = params if friction == 'on' \
-                    else without_nonlinear_friction(params)
-                measured = simulate_measurement(axis_params, amplitude=1.0, periods=64,
-                                                rng=np.random.default_rng(3))
-                frequency = measured.plant.frequency_hz
-                model = model_plant_response(axis_params, frequency)
-                below = frequency <= 1000.0
-                modes = [frequency[below][np.argmax(np.abs(
-                    p.table_position / p.position_feedback)[below])]
-                    for p in (model, measured.plant)]
-                low = _worst(measured.plant, model,
-                             (frequency >= 60.0) & (frequency <= 0.8 * modes[0]))
-                high = _worst(measured.plant, model, (frequency >= 300.0) & below)
-                print(f'{table_file:16s} {axis}  {friction:3s}      {modes[0]:6.1f} / '
-                      f'{modes[1]:6.1f}        {low[0]:5.2f}, {low[1]:5.1f}              '
-                      f'{high[0]:5.2f}, {high[1]:5.1f}           '
-                      f'{measured.peak_motion * 1e3:5.1f}')
+    for table_file, axis, params in _axes():
+        for friction in ('on', 'off'):
+            axis_params = params if friction == 'on' \
+                else without_nonlinear_friction(params)
+            measured = simulate_measurement(axis_params, amplitude=1.0, periods=64,
+                                            rng=np.random.default_rng(3))
+            frequency = measured.plant.frequency_hz
+            model = model_plant_response(axis_params, frequency)
+            below = frequency <= 1000.0
+            modes = [frequency[below][np.argmax(np.abs(
+                p.table_position / p.position_feedback)[below])]
+                for p in (model, measured.plant)]
+            low = _worst(measured.plant, model,
+                         (frequency >= 60.0) & (frequency <= 0.8 * modes[0]))
+            high = _worst(measured.plant, model, (frequency >= 300.0) & below)
+            print(f'{table_file:16s} {axis}  {friction:3s}      {modes[0]:6.1f} / '
+                  f'{modes[1]:6.1f}        {low[0]:5.2f}, {low[1]:5.1f}              '
+                  f'{high[0]:5.2f}, {high[1]:5.1f}           '
+                  f'{measured.peak_motion * 1e3:5.1f}')
     _print_margins()
     _print_screen_agreement()
 
