@@ -207,5 +207,7 @@ def test_online_axes_whose_gains_are_below_the_limits_end_the_run_with_the_reaso
     assert '--resume' not in error  # nothing was evaluated: nothing to continue
     result = json.loads((out / 'result.json').read_text())
     assert result['outcome'] == 'aborted' and result['evaluations'] == 0
-    # The axes were measured (their machine time counted) and keep their own gains.
+    # The axes were measured (their machine time counted: 2 x 64 periods of 0.512 s) and
+    # keep their own gains.
+    assert result['simulated_time_s'] == pytest.approx(2 * TUNING_MEASUREMENT.samples(8) * 1e-3)
     assert result['final']['source'] == 'initial'

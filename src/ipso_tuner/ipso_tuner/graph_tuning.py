@@ -137,6 +137,7 @@ class GraphTuning:
         # A run of an older version has no limits in its checkpoint: unconstrained.
         self.limits = MarginLimits(**session.state.get('margin_limits', {}))
         self.screen: MarginScreen | None = None
+        self._measured_sample_period = math.nan
 
     @property
     def solver(self) -> SwarmOptimizer:
@@ -178,7 +179,8 @@ class GraphTuning:
         """Return the command sample period from a result's stamp [s] (NaN before any)."""
         first = self._first_result
         if first is None or first.last_seq == 0:
-            return math.nan
+            # Before any window, a measurement's duration gives it (a run refused after it).
+            return self._measured_sample_period
         # A result's stamp is the simulated time of its last sample, last_seq * Ts.
         return _stamp_seconds(first) / first.last_seq
 
@@ -277,6 +279,8 @@ class GraphTuning:
                 plants[axis] = coherent_band(*plant_from_result(result))
                 delays[axis] = bool(drive['computation_delay'])
                 samples += result.command_samples
+                self._measured_sample_period = (len(result.drive_output) * result.drive_period
+                                                / result.command_samples)
         finally:
             # Not stoppable by the cancel: the path must go on in every case (also after a
             # hold request that timed out but reached the trajectory). A failure here must
