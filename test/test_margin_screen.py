@@ -58,3 +58,12 @@ def test_limits_out_of_range_are_refused(gain, phase):
 def test_candidates_of_another_shape_are_refused():
     with pytest.raises(ValueError, match=r'shape \(G, 6\)'):
         _screen(MarginLimits(6.0, 0.0)).predict([[1.0, 2.0, 3.0]])
+
+
+def test_a_start_from_gains_below_the_limits_is_refused_with_the_violations():
+    screen = _screen(MarginLimits(6.0, 30.0))
+    assert screen.start_refusal(DEFAULT) == ''
+    assert screen.start_refusal(STIFF_X) == (
+        "the axes' gains are below the margin limits on the measured plants ("
+        + screen.screen([STIFF_X]).reasons[0]
+        + '): start from safer gains or lower the limits')

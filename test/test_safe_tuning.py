@@ -120,7 +120,7 @@ def test_axes_whose_own_gains_are_below_the_limits_are_refused_before_anything_i
     # The default gains have 45-47 deg of velocity-loop phase margin.
     assert _run(small_circle, tmp_path / 'run', '--min-phase-margin', '60') == 2
     error = capsys.readouterr().err.strip()
-    assert error.startswith("xy_tune offline: error: the axes' own gains are below the margin "
+    assert error.startswith("xy_tune offline: error: the axes' gains are below the margin "
                             'limits on the measured plants (x velocity loop ')
     assert '\n' not in error
     assert not (tmp_path / 'run').exists()

@@ -211,14 +211,9 @@ class GraphObjective:
     async def read_gains(self, timeout_s: float,
                          stop: Callable[[], bool] | None = None) -> Gains:
         gains = {}
-        for axis, client in self._parameter_clients.items():
-            response = await self.wait(client.get_parameters(list(GAIN_NAMES)), timeout_s,
-                                       stop)
-            if response is None:
-                raise TuningAborted(f'no answer from {self.axis_nodes[axis]} get_parameters '
-                                    f'within {timeout_s} s')
-            gains[axis] = {gain: float(value.double_value)
-                           for gain, value in zip(GAIN_NAMES, response.values)}
+        for axis in self._parameter_clients:
+            values = await self.read_axis_parameters(axis, list(GAIN_NAMES), timeout_s, stop)
+            gains[axis] = {gain: float(value) for gain, value in values.items()}
         return gains
 
     async def set_gains(self, gains: Gains, timeout_s: float,

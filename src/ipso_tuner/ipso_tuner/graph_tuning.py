@@ -297,11 +297,9 @@ class GraphTuning:
         self._simulated_before += samples
         self.session.simulated_samples = self._simulated_before
         self.screen = MarginScreen(plants, delays, self.limits)
-        start = self.safe_gains
-        reason = self.screen.screen(gains_to_vector(start)[None]).reasons[0]
-        if reason:
-            raise TuningAborted(f'the axes\' gains are below the margin limits on the measured '
-                                f'plants ({reason}): start from safer gains or lower the limits')
+        refusal = self.screen.start_refusal(gains_to_vector(self.safe_gains))
+        if refusal:
+            raise TuningAborted(refusal)
 
     async def _run_generation(self) -> bool:
         """Evaluate one generation and tell it; False when the goal was canceled."""

@@ -189,6 +189,19 @@ class MarginScreen:
                     for i, axis in enumerate(AXES)}
         return [{axis: per_axis[axis][g] for axis in AXES} for g in range(rows.shape[0])]
 
+    def start_refusal(self, gains: ArrayLike) -> str:
+        """
+        Say why a run may not start from the axes' gains (shape (6,)), or return ''.
+
+        A run that starts from gains below the limits could not keep them: its initial
+        evaluation, and the gains it restores, would be unsafe.
+        """
+        reason = self.screen(np.asarray(gains, dtype=np.float64)[None]).reasons[0]
+        if not reason:
+            return ''
+        return (f"the axes' gains are below the margin limits on the measured plants "
+                f'({reason}): start from safer gains or lower the limits')
+
     def screen(self, candidates: ArrayLike) -> ScreenResult:
         """Predict the margins of ``candidates`` (G, 6) and say which are safe."""
         margins = self.predict(candidates)

@@ -175,12 +175,10 @@ def measure_for_screen(table: TableConfig, limits: MarginLimits, seed: int) -> M
         plants[axis] = measured.coherent_plant()
         delays[axis] = params.computation_delay
     screen = MarginScreen(plants, delays, limits)
-    initial = np.array([[getattr(getattr(table, axis), gain) for axis in AXES
-                         for gain in GAIN_NAMES]])
-    reason = screen.screen(initial).reasons[0]
-    if reason:
-        raise ValueError(f'the axes\' own gains are below the margin limits on the measured '
-                         f'plants ({reason}): start from safer gains or lower the limits')
+    refusal = screen.start_refusal([getattr(getattr(table, axis), gain) for axis in AXES
+                                    for gain in GAIN_NAMES])
+    if refusal:
+        raise ValueError(refusal)
     return screen
 
 
