@@ -44,35 +44,35 @@ DEFAULT_PERIOD_SAMPLES = 4096
 
 
 def measured_periods(periods: int, pass_periods: int,
-                     back_to_start: bool = False) -> tuple[int, list[int]]:
+                     moving: bool) -> tuple[int, list[int], int]:
     """
-    Return how many periods a measurement runs and which of them it averages.
+    Return how a measurement's periods run: how many, which are averaged, periods per pass.
 
-    The periods run in passes of ``pass_periods``; the first period of every pass (the
-    transient from rest, or the reversal of a velocity offset) is left out, until
-    ``periods`` are kept.
+    The periods run in passes; the first period of every pass (the transient from rest, or
+    the reversal of a velocity offset) is left out, until ``periods`` are kept. At standstill
+    the whole measurement is one pass; in motion the passes have ``pass_periods`` periods and
+    their number is even (forth and back end where they began), with one more pass, not
+    averaged, when needed.
 
     Parameters
     ----------
     periods, pass_periods : int
-        Periods to keep, and periods per pass.
-    back_to_start : bool
-        Run an even number of passes (forth and back end where they began), with one more
-        pass, not averaged, when needed.
+        Periods to keep, and periods per pass in motion.
+    moving : bool
+        Whether the measurement has a velocity offset.
 
     Returns
     -------
-    (int, list of int)
-        Periods run, and the indices of the kept ones.
+    (int, list of int, int)
+        Periods run, the indices of the kept ones, and periods per pass.
 
     """
+    if not moving:
+        return periods + 1, list(range(1, periods + 1)), periods + 1
     passes = math.ceil(periods / (pass_periods - 1))
-    if back_to_start:
-        passes += passes % 2
-        total = passes * pass_periods
-    else:
-        total = periods + passes
-    return total, [k for k in range(total) if k % pass_periods][:periods]
+    passes += passes % 2
+    total = passes * pass_periods
+    return total, [k for k in range(total) if k % pass_periods][:periods], pass_periods
 
 
 @dataclass(frozen=True)
@@ -104,10 +104,8 @@ class MeasurementSettings:
     def samples(self, loop_rate_multiple: int,
                 period_samples: int = DEFAULT_PERIOD_SAMPLES) -> int:
         """Return how long the measurement runs [command samples], left-out periods included."""
-        moving = self.velocity_offset > 0.0
-        passes = self.pass_periods if moving else self.periods + 1
-        return measured_periods(self.periods, passes, moving)[0] * period_samples \
-            // loop_rate_multiple
+        total = measured_periods(self.periods, self.pass_periods, self.velocity_offset > 0.0)[0]
+        return total * period_samples // loop_rate_multiple
 
     def amplitude(self, torque_limit: float, torque_constant: float) -> float:
         """Return the peak test signal of a drive [V] from its limit [N*m] and scale [N*m/V]."""
@@ -394,10 +392,8 @@ class DriveMeasurement:
         self.f_min = f_min
         self.f_max = 0.45 / self.drive_period if f_max is None else f_max
         self.period_samples = period_samples
-        if velocity_offset == 0.0:
-            pass_periods = periods + 1  # one pass: the whole measurement
-        self.periods_total, self.kept_periods = measured_periods(
-            periods, pass_periods, back_to_start=velocity_offset > 0.0)
+        self.periods_total, self.kept_periods, pass_periods = measured_periods(
+            periods, pass_periods, velocity_offset > 0.0)
         self.excitation = multisine(self.periods_total, period_samples, self.drive_period,
                                     self.f_min, self.f_max, amplitude, rng)
         samples = period_samples // substeps
