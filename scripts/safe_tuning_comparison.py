@@ -22,16 +22,11 @@ import tempfile
 from pathlib import Path
 
 from ipso_tuner import xy_tune
+from ipso_tuner.tuner_config import hard_limit_bounds_section
+from servo_axis_sim.table_config import load_table_config
 
 ROOT = Path(__file__).resolve().parents[1]
 LIMITS = ['--min-gain-margin', '6', '--min-phase-margin', '30']
-HARD_LIMITS = """
-/ipso_tuner:
-  ros__parameters:
-    bounds:
-      x: {kpp: [1.0, 1000.0], kvp: [0.001, 0.1], kvi: [0.0, 5.0]}
-      y: {kpp: [1.0, 1000.0], kvp: [0.001, 0.1], kvi: [0.0, 5.0]}
-"""
 LOOPS = ('velocity_loop', 'position_loop')
 
 
@@ -41,8 +36,10 @@ def _params_files(directory: Path) -> dict[str, Path]:
     small = text[:section] + re.sub(r'radius: [0-9.]+', 'radius: 2.0', re.sub(
         r'feed: [0-9.]+', 'feed: 2400.0', text[section:]))
     files = {'offline': directory / 'hard_box.yaml', 'online': directory / 'small_hard.yaml'}
-    files['offline'].write_text(text + HARD_LIMITS)
-    files['online'].write_text(small + HARD_LIMITS)
+    table = load_table_config(ROOT / 'config' / 'table.yaml')
+    hard_limits = hard_limit_bounds_section({'x': table.x, 'y': table.y})
+    files['offline'].write_text(text + hard_limits)
+    files['online'].write_text(small + hard_limits)
     return files
 
 

@@ -11,19 +11,13 @@ import json
 import pytest
 
 from ipso_tuner import outputs, xy_tune
+from ipso_tuner.tuner_config import hard_limit_bounds_section, load_tuner_config
 from ipso_tuner.twin import table_margins
 from servo_axis_sim.table_config import load_table_config
 from servo_axis_sim.frequency_response import TUNING_MEASUREMENT
 from test_reliability_resume import StopAfter, _comparable, _records
 from test_xy_tune import small_circle  # noqa: F401 - the module-scoped fixture
 
-HARD_LIMITS = """
-/ipso_tuner:
-  ros__parameters:
-    bounds:
-      x: {kpp: [1.0, 1000.0], kvp: [0.001, 0.1], kvi: [0.0, 5.0]}
-      y: {kpp: [1.0, 1000.0], kvp: [0.001, 0.1], kvi: [0.0, 5.0]}
-"""
 LIMITS = ['--min-gain-margin', '6', '--min-phase-margin', '30']
 LOOPS = ('velocity_loop', 'position_loop')
 
@@ -32,8 +26,17 @@ LOOPS = ('velocity_loop', 'position_loop')
 def hard_box(small_circle, tmp_path_factory):  # noqa: F811 - the imported fixture
     """The small circle, searched over the axis nodes' whole gain ranges."""
     path = tmp_path_factory.mktemp('params') / 'hard_box.yaml'
-    path.write_text(small_circle.read_text() + HARD_LIMITS)
+    table = load_table_config(small_circle)
+    path.write_text(small_circle.read_text()
+                    + hard_limit_bounds_section({'x': table.x, 'y': table.y}))
     return path
+
+
+def test_the_hard_box_is_every_gain_the_axis_nodes_admit(hard_box):
+    # AxisParameters: kpp 1-1000 1/s, kvp 0.001-0.1 V*s/mm, kvi 0-5 V/mm.
+    for bounds in load_tuner_config(hard_box).bounds.values():
+        assert (bounds.kpp, bounds.kvp, bounds.kvi) == ((1.0, 1000.0), (0.001, 0.1),
+                                                        (0.0, 5.0))
 
 
 def _run(params_file, out, *extra, generations=4, particles=5):

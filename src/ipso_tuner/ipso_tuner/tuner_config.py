@@ -148,6 +148,23 @@ def check_bounds_against_axes(config: TunerConfig, axes: Mapping[str, AxisParame
                 raise ValueError(reason)
 
 
+def hard_limit_bounds_section(axes: Mapping[str, AxisParameters]) -> str:
+    """
+    Return a tuner params-file section whose search box is every axis node's hard limits.
+
+    Appended to a table's params file, it widens the tuning to all the gains the axis nodes
+    admit (:attr:`~servo_axis_sim.axis_model.AxisParameters.gain_limits`): the box in which
+    margin-constrained tuning is shown (``scripts/safe_tuning_comparison.py``).
+    """
+    lines = ['', f'/{NODE_NAME}:', '  ros__parameters:', '    bounds:']
+    for axis in AXES:
+        limits = axes[axis].gain_limits
+        ranges = ', '.join(f'{gain}: [{float(limits[i, 0])!r}, {float(limits[i, 1])!r}]'
+                           for i, gain in enumerate(GAIN_NAMES))
+        lines.append(f'      {axis}: {{{ranges}}}')
+    return '\n'.join(lines) + '\n'
+
+
 def load_tuner_config(path: str | Path | None, namespace: str = '/') -> TunerConfig:
     """
     Read the parameters a params file gives the tuner node in ``namespace``.
