@@ -148,7 +148,8 @@ def run(args: argparse.Namespace) -> int:
         'model_magnitude_db': 20.0 * np.log10(np.abs(model.motor_velocity)),
         'model_phase_deg': np.degrees(np.angle(model.motor_velocity)),
         'margins': margins,
-        'margins_note': f'measured: over the bins of coherence >= {MARGIN_COHERENCE} only'})
+        'margins_note': f'measured: over the bins of coherence >= {MARGIN_COHERENCE}, and '
+                        'below them the rigid body fitted to the lowest of them'})
     _bode(out / BODE_FILE, args.axis, measured, coherence['motor_velocity'], model, margins)
     for where in ('measured', 'model'):
         loop = margins[where]['velocity_loop']
