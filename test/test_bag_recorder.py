@@ -68,6 +68,8 @@ def _make_message(topic: str, index: int):
         msg = DiagnosticArray(status=[DiagnosticStatus(
             level=DiagnosticStatus.WARN, name='/x/axis_sim', message=f'report {index}',
             hardware_id='x axis', values=[KeyValue(key='tripped', value='False')])])
+    elif topic == '/sample_demand':
+        msg = interfaces.SampleDemand(last_seq=[-1, 813, 1327][index])
     else:
         msg = interfaces.EvaluationRecord(generation=1, particle=index, evaluation=index + 1,
                                           gains_x=_gains(index), gains_y=_gains(index),
@@ -191,7 +193,8 @@ def test_recorder_writes_every_message_of_every_topic(ros_context, tmp_path: Pat
                 assert 'MSG: std_msgs/Header' in definition
                 if connection.msgtype == 'diagnostic_msgs/msg/DiagnosticArray':
                     assert 'MSG: diagnostic_msgs/KeyValue' in definition
-                elif connection.msgtype != 'interfaces_msgs/msg/PathSetpoint':
+                elif connection.msgtype not in ('interfaces_msgs/msg/PathSetpoint',
+                                                'interfaces_msgs/msg/SampleDemand'):
                     assert 'MSG: interfaces_msgs/AxisGains' in definition
     finally:
         if recorder is not None:

@@ -130,7 +130,8 @@ def test_ctrl_c_of_xy_tune_cancels_and_leaves_the_initial_gains(quick_timeouts, 
     assert result['evaluations'] == len(records) < 1 + 40 * 3
     assert result['final'] == {'source': 'initial', 'gains': result['initial']['gains']}
     assert 'the initial gains restored' in result['message']
-    # The last gains each axis ran with are the initial ones.
+    # The last gains each axis was set to (and ran with, unless the stream stood still after
+    # the restore) are the initial ones.
     for axis in ('x', 'y'):
         log = (out / 'node_logs' / f'{axis}_axis_sim.log').read_text()
         kpp, kvp, kvi = (float(v) for v in re.findall(

@@ -8,7 +8,7 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 import yaml
-from interfaces_msgs.msg import AxisFeedback, PathSetpoint
+from interfaces_msgs.msg import AxisFeedback, PathSetpoint, SampleDemand
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -17,7 +17,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 
 from servo_axis_sim.trajectory import CircleTrajectory
 from servo_axis_sim.trajectory_node import TrajectoryNode
-from xy_tune_common.qos import DATA_QOS
+from xy_tune_common.qos import DATA_QOS, DEMAND_QOS
 
 TABLE_YAML = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
                           'config', 'table.yaml')
@@ -338,7 +338,8 @@ def test_starts_with_the_table_parameters_file(ros_context, graph):
     assert node.trajectory.radius == expected.get('radius', CircleTrajectory().radius)
 
 
-@pytest.mark.parametrize('real_time_factor', [0.0, 100.0])
+# 10 x real time, not more: a faster stream overflows the echo's queue on a loaded machine.
+@pytest.mark.parametrize('real_time_factor', [0.0, 10.0])
 def test_hold_stops_the_stream_and_the_path_continues_after_it(
         ros_context, graph, real_time_factor):
     executor, add = graph
@@ -356,11 +357,64 @@ def test_hold_stops_the_stream_and_the_path_continues_after_it(
     set_hold(True)
     spin_until_delivered(executor, node, echo)
     held_at = node.next_seq
-    # Every block is answered at once (flow control), or 1000 samples are due every 10 ms
-    # (real time): without the hold the callbacks would publish more.
+    # Every block is answered at once (flow control), or 100 samples are due every 10 ms
+    # (10 x real time): without the hold the callbacks would publish more.
     for _ in range(200):
         executor.spin_once(timeout_sec=0.001)
     assert node.next_seq == held_at and echo.samples == held_at
     set_hold(False)
     spin_until(executor, lambda: echo.samples >= held_at + 100)
     assert_contiguous_and_exact(echo.blocks, node.trajectory)
+
+
+class Demander(Node):
+    """Stand-in for the evaluator: subscribes to the setpoints, publishes a sample demand."""
+
+    def __init__(self, context):
+        super().__init__('contour_evaluator', context=context)
+        self.create_subscription(PathSetpoint, '/path_setpoint', lambda message: None, DATA_QOS)
+        self.publisher = self.create_publisher(SampleDemand, 'sample_demand', DEMAND_QOS)
+
+    def demand(self, last_seq: int) -> None:
+        self.publisher.publish(SampleDemand(last_seq=last_seq))
+
+
+def test_a_stream_paced_by_demand_waits_for_the_evaluator_and_stops_on_each_demand(
+        ros_context, graph):
+    executor, add = graph
+    echo = EchoAxes(ros_context, add)
+    node = add(make_trajectory(ros_context, real_time_factor=0.0, samples_per_message=100,
+                               pace_by_demand=True))
+    demander = add(Demander(ros_context))
+    trajectory = node.trajectory
+    period_0_end = trajectory.circle_start_seq + trajectory.samples_per_period - 1
+
+    def spin_idle():
+        # Every block is answered at once: without the demand the stream would go on.
+        for _ in range(200):
+            executor.spin_once(timeout_sec=0.001)
+
+    # Axes and evaluator connected, but no demand yet: the evaluator is not known to be ready.
+    spin_until(executor, lambda: node.count_subscribers('/path_setpoint') == 3
+               and node.count_publishers('/sample_demand') == 1)
+    spin_idle()
+    assert not node.consumers_ready() and node.next_seq == 0
+    # The first demand (none) starts the run: the lead-in and period 0 go out, then it stops.
+    demander.demand(-1)
+    spin_until(executor, lambda: node.next_seq > period_0_end)
+    spin_until_delivered(executor, node, echo)
+    spin_idle()
+    assert node.next_seq == period_0_end + 1 and echo.samples == node.next_seq
+    # A demand ends the stream on its sample: the last block is cut short there.
+    demander.demand(period_0_end + 150)
+    spin_until(executor, lambda: echo.samples == period_0_end + 151)
+    spin_idle()
+    assert node.next_seq == period_0_end + 151
+    assert len(echo.blocks[-1].x) == 50
+    # A lower demand publishes nothing; a higher one continues at the next sample.
+    demander.demand(period_0_end)
+    spin_idle()
+    assert node.next_seq == period_0_end + 151
+    demander.demand(period_0_end + 400)
+    spin_until(executor, lambda: echo.samples == period_0_end + 401)
+    assert_contiguous_and_exact(echo.blocks, trajectory)

@@ -172,14 +172,12 @@ def test_requested_window_never_starts_at_or_before_the_newest_index_seen():
     assert result.valid and result.first_seq == 60
 
 
-def test_requested_window_in_the_lead_in_is_invalid():
+def test_a_window_requested_in_the_lead_in_starts_after_period_0_and_its_settle_time():
     assembler = WindowAssembler(CONFIG)
     window_id = assembler.request_window(GAINS, GAINS, settle_samples=3)
-    result, = [r for r in deliver(assembler, blocks(2)) if r.window_id == window_id]
-    assert result.first_seq == 3 and result.period_index == -1
-    assert not result.valid
-    assert result.reason == 'the window starts in the lead-in (first_seq 3 < circle_start_seq 20)'
-    assert result.status == 'samples_missing'
+    result, = [r for r in deliver(assembler, blocks(3)) if r.window_id == window_id]
+    assert (result.first_seq, result.period_index) == (CIRCLE_START + SAMPLES_PER_PERIOD + 3, 1)
+    assert result.valid and result.status == 'ok'
 
 
 def test_request_whose_gains_never_appear_is_reported_invalid():
@@ -350,3 +348,78 @@ def test_table_positions_give_the_table_side_metrics_and_their_absence_nan():
     with pytest.raises(ValueError):
         assembler.add_feedback('x', 1000, np.zeros(BLOCK), GAINS, 1, False,
                                table_position=np.zeros(BLOCK - 1))
+
+
+# Sample demand (what a demand-paced trajectory publishes up to) -------------------------------
+
+def _events(first, end, streams=('setpoint', 'x', 'y')):
+    """Return the blocks of ``first`` up to (not including) ``end``, in order."""
+    return [(stream, seq) for seq in range(first, end, BLOCK) for stream in streams]
+
+
+def _at_end_of_period_0():
+    """An assembler that has seen the lead-in and period 0 (samples 0..59), as paused there."""
+    assembler = WindowAssembler(dataclasses.replace(CONFIG, max_gain_search_samples=100))
+    assert assembler.sample_demand() == -1
+    deliver(assembler, _events(0, CIRCLE_START))
+    # No request yet, but period 0 is the first periodic window: it is demanded until reported.
+    assert assembler.sample_demand() == CIRCLE_START + SAMPLES_PER_PERIOD - 1 == 59
+    assert [r.period_index for r in deliver(assembler, _events(CIRCLE_START, 60))] == [0]
+    assert assembler.sample_demand() == -1
+    return assembler
+
+
+def test_a_request_before_any_sample_demands_every_sample_until_the_stream_is_seen():
+    from contour_eval.window_assembler import UNBOUNDED_DEMAND
+    assembler = WindowAssembler(CONFIG)
+    assembler.request_window(GAINS, GAINS, settle_samples=0)
+    assert assembler.sample_demand() == UNBOUNDED_DEMAND
+
+
+def test_gains_set_while_the_stream_stands_still_give_the_exact_window_end():
+    assembler = _at_end_of_period_0()
+    window_id = assembler.request_window(NEW_GAINS, NEW_GAINS, settle_samples=5)
+    # Gains from sample 60, settled from 65, one period: the last sample is 104.
+    assert assembler.sample_demand() == 104
+    new = lambda axis, first: NEW_GAINS  # noqa: E731
+    assert [r for r in deliver(assembler, _events(60, 100), gains=new) if r.window_id] == []
+    assert assembler.sample_demand() == 104
+    result, = [r for r in deliver(assembler, _events(100, 110), gains=new) if r.window_id]
+    assert (result.window_id, result.first_seq, result.last_seq, result.valid) == \
+        (window_id, 65, 104, True)
+    assert assembler.sample_demand() == -1
+
+
+def test_gains_that_appear_late_move_the_demand_and_missing_ones_extend_it_to_the_search():
+    assembler = _at_end_of_period_0()
+    assembler.request_window(NEW_GAINS, NEW_GAINS, settle_samples=5)
+    deliver(assembler, _events(60, 110))  # the old gains all the way
+    assert assembler.sample_demand() == 59 + 100 + 1
+    late = WindowAssembler(dataclasses.replace(CONFIG, max_gain_search_samples=100))
+    deliver(late, _events(0, 60))
+    late.request_window(NEW_GAINS, NEW_GAINS, settle_samples=5)
+    deliver(late, _events(60, 90), gains=lambda axis, first: NEW_GAINS if first >= 80 else GAINS)
+    assert late.sample_demand() == 80 + 5 + SAMPLES_PER_PERIOD - 1
+
+
+def test_a_window_with_a_lost_sample_demands_the_lateness_once_every_stream_reached_it():
+    assembler = _at_end_of_period_0()
+    window_id = assembler.request_window(NEW_GAINS, NEW_GAINS, settle_samples=5)
+    new = lambda axis, first: NEW_GAINS  # noqa: E731
+    deliver(assembler, [e for e in _events(60, 110) if e != ('x', 70)], gains=new)
+    assert assembler.sample_demand() == 104 + CONFIG.lateness_samples + 1
+    results = deliver(assembler, _events(110, 130), gains=new)
+    assert [(r.window_id, r.status) for r in results if r.window_id] == \
+        [(window_id, 'samples_missing')]
+    assert assembler.sample_demand() == -1
+
+
+def test_a_stalled_stream_demands_what_a_stream_that_reached_the_window_would():
+    assembler = _at_end_of_period_0()
+    assembler.request_window(NEW_GAINS, NEW_GAINS, settle_samples=5)
+    assert assembler.sample_demand(stalled=True) == 59 + 100 + 1
+    deliver(assembler, [e for e in _events(60, 110) if e != ('x', 100)],
+            gains=lambda axis, first: NEW_GAINS)
+    # X's last block is lost: the streams do not all reach sample 104 and nothing comes.
+    assert assembler.sample_demand() == 104
+    assert assembler.sample_demand(stalled=True) == 104 + CONFIG.lateness_samples + 1

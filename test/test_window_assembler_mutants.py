@@ -120,12 +120,12 @@ def test_a_window_whose_gains_change_reports_the_gains_of_its_first_sample():
 
 def test_a_requested_window_that_holds_other_constant_gains_says_so():
     assembler = WindowAssembler(CONFIG)
-    feed(assembler, 0, 30)
+    feed(assembler, 0, 70)
     window_id = assembler.request_window(NEW, NEW, settle_samples=10)
-    feed(assembler, 30, 5, gains=NEW)
-    results = feed(assembler, 35, 100, gains=OTHER)
+    feed(assembler, 70, 5, gains=NEW)
+    results = feed(assembler, 75, 100, gains=OTHER)
     result, = [r for r in results if r.window_id == window_id]
-    assert result.first_seq == 40 and result.gains_constant is True
+    assert result.first_seq == 80 and result.gains_constant is True
     assert result.reason == 'the gains in the window are not the requested ones'
     assert result.gains_x == OTHER
 
@@ -142,12 +142,12 @@ def test_gains_requested_for_both_axes_that_appear_on_one_axis_only_are_not_foun
 
 def test_a_requested_window_starts_at_the_first_sample_with_the_gains_plus_settle():
     assembler = WindowAssembler(CONFIG)
-    feed(assembler, 0, 30)
+    feed(assembler, 0, 70)
     window_id = assembler.request_window(NEW, NEW, settle_samples=3)
-    feed(assembler, 30, 7)
-    results = feed(assembler, 37, 100, gains=NEW)
+    feed(assembler, 70, 7)
+    results = feed(assembler, 77, 100, gains=NEW)
     result, = [r for r in results if r.window_id == window_id]
-    assert result.valid and result.first_seq == 40
+    assert result.valid and result.first_seq == 80
 
 
 def test_the_gain_search_counts_from_the_request_not_from_sample_0():
@@ -165,27 +165,27 @@ def test_the_gain_search_counts_from_the_request_not_from_sample_0():
 def test_gains_found_in_the_block_that_crosses_the_search_limit_are_used():
     config = dataclasses.replace(CONFIG, max_gain_search_samples=30)
     assembler = WindowAssembler(config)
-    feed(assembler, 0, 20)
+    feed(assembler, 0, 60)
     window_id = assembler.request_window(NEW, NEW, settle_samples=0)
-    feed(assembler, 20, 20)
-    feed(assembler, 40, 10, gains=NEW, streams=('setpoint', 'x'))
-    # Y's block reaches 20 samples further: 59 - 19 > 30, but its gains appeared at 40.
-    feed(assembler, 40, 20, gains=NEW, streams=('y',), block=20)
-    results = feed(assembler, 50, 10, gains=NEW, streams=('setpoint', 'x'))
-    results += feed(assembler, 60, 100, gains=NEW)
+    feed(assembler, 60, 20)
+    feed(assembler, 80, 10, gains=NEW, streams=('setpoint', 'x'))
+    # Y's block reaches 20 samples further: 99 - 59 > 30, but its gains appeared at 80.
+    feed(assembler, 80, 20, gains=NEW, streams=('y',), block=20)
+    results = feed(assembler, 90, 10, gains=NEW, streams=('setpoint', 'x'))
+    results += feed(assembler, 100, 100, gains=NEW)
     result, = [r for r in results if r.window_id == window_id]
-    assert result.valid and result.first_seq == 40
+    assert result.valid and result.first_seq == 80
 
 
 def test_a_requested_window_is_reported_with_the_block_that_completes_it():
     assembler = WindowAssembler(AssemblerConfig(lateness_samples=100))
-    feed(assembler, 0, 30)
+    feed(assembler, 0, 70)
     window_id = assembler.request_window(NEW, NEW, settle_samples=0)
-    results = feed(assembler, 30, PERIOD - 1, gains=NEW)
+    results = feed(assembler, 70, PERIOD - 1, gains=NEW)
     assert all(r.window_id != window_id for r in results)
-    results = feed(assembler, 30 + PERIOD - 1, 1, gains=NEW)
+    results = feed(assembler, 70 + PERIOD - 1, 1, gains=NEW)
     result, = [r for r in results if r.window_id == window_id]
-    assert result.valid and (result.first_seq, result.last_seq) == (30, 30 + PERIOD - 1)
+    assert result.valid and (result.first_seq, result.last_seq) == (70, 70 + PERIOD - 1)
 
 
 def test_table_metrics_need_the_table_position_of_both_axes():
@@ -335,11 +335,12 @@ def test_a_request_after_a_one_sample_restart_searches_from_the_next_sample():
     restarted = _one(assembler, 'setpoint', 0)
     assert {r.reason for r in restarted} == {RESTARTED}
     window_id = assembler.request_window(NEW, NEW, settle_samples=0)
+    # The gains appear on sample 1, in the lead-in: the search starts with period 1.
+    assert assembler.sample_demand() == START + 2 * PERIOD - 1
     results = feed(assembler, 0, 1, gains=NEW, streams=('x', 'y'))
-    results += feed(assembler, 1, 100, gains=NEW)
+    results += feed(assembler, 1, START + 2 * PERIOD, gains=NEW)
     result, = [r for r in results if r.window_id == window_id]
-    assert result.first_seq == 1
-    assert result.reason.startswith('the window starts in the lead-in (first_seq 1 < ')
+    assert (result.first_seq, result.valid) == (START + PERIOD, True)
 
 
 def test_the_gain_search_of_a_request_before_any_sample_counts_from_sample_0():
@@ -353,41 +354,41 @@ def test_the_gain_search_of_a_request_before_any_sample_counts_from_sample_0():
     assert seq == 30 and 'did not appear on both axes within 30 samples' in result.reason
 
 
-def test_without_lateness_a_request_before_any_sample_finds_gains_from_sample_0():
+def test_without_lateness_a_request_before_any_sample_finds_gains_on_the_first_sample_searched():
     assembler = WindowAssembler(dataclasses.replace(CONFIG, lateness_samples=0))
     window_id = assembler.request_window(NEW, NEW, settle_samples=0)
     results = _one(assembler, 'setpoint', 0, count=10)
     results += feed(assembler, 0, 10, gains=NEW, streams=('x', 'y'))
-    results += feed(assembler, 10, 100, gains=NEW)
+    results += feed(assembler, 10, 150, gains=NEW)
     result, = [r for r in results if r.window_id == window_id]
-    assert result.first_seq == 0
+    assert result.first_seq == START + PERIOD  # the search starts with period 1
 
 
 def test_a_search_held_at_an_undecided_sample_places_the_window_at_the_first_match():
-    """X lacks sample 25 (old gains); once it is lost the search from 25 finds 30."""
+    """X lacks sample 65 (old gains); once it is lost the search from 65 finds 70."""
     assembler = WindowAssembler(CONFIG)
     window_id = assembler.request_window(NEW, NEW, settle_samples=0)
-    feed(assembler, 0, 20)
-    feed(assembler, 20, 10, streams=('setpoint', 'y'))
-    _one(assembler, 'x', 20, count=5)
-    _one(assembler, 'x', 26, count=4)
-    results = feed(assembler, 30, 100, gains=NEW)
+    feed(assembler, 0, 60)
+    feed(assembler, 60, 10, streams=('setpoint', 'y'))
+    _one(assembler, 'x', 60, count=5)
+    _one(assembler, 'x', 66, count=4)
+    results = feed(assembler, 70, 100, gains=NEW)
     result, = [r for r in results if r.window_id == window_id]
-    assert result.valid and result.first_seq == 30
+    assert result.valid and result.first_seq == 70
 
 
 def test_a_match_before_an_undecided_sample_is_placed_at_once():
-    """X lacks sample 35, after the gains appear at 30: the window is placed regardless."""
+    """X lacks sample 75, after the gains appear at 70: the window is placed regardless."""
     config = dataclasses.replace(CONFIG, lateness_samples=100, max_gain_search_samples=60)
     assembler = WindowAssembler(config)
-    feed(assembler, 0, 30)
+    feed(assembler, 0, 70)
     window_id = assembler.request_window(NEW, NEW, settle_samples=0)
-    feed(assembler, 30, 10, gains=NEW, streams=('setpoint', 'y'))
-    _one(assembler, 'x', 36, gains=NEW, count=4)
-    _one(assembler, 'x', 30, gains=NEW, count=5)
-    results = feed(assembler, 40, 200, gains=NEW)
+    feed(assembler, 70, 10, gains=NEW, streams=('setpoint', 'y'))
+    _one(assembler, 'x', 76, gains=NEW, count=4)
+    _one(assembler, 'x', 70, gains=NEW, count=5)
+    results = feed(assembler, 80, 200, gains=NEW)
     result, = [r for r in results if r.window_id == window_id]
-    assert result.first_seq == 30 and result.reason == 'samples missing: 1 x'
+    assert result.first_seq == 70 and result.reason == 'samples missing: 1 x'
 
 
 def test_the_search_never_goes_back_before_the_request():
@@ -426,23 +427,23 @@ def test_samples_already_held_are_not_replaced_by_late_or_repeated_blocks():
 
 def test_a_sample_absent_before_the_gains_is_lost_exactly_lateness_samples_later():
     """
-    X lacks sample 30 (just before the gains appear at 31): it is undecided until both axes
-    reach 30 + lateness, and the window, complete by then, is placed and reported at once.
+    X lacks sample 70 (just before the gains appear at 71): it is undecided until both axes
+    reach 70 + lateness, and the window, complete by then, is placed and reported at once.
     """
     lateness = 50
     assembler = WindowAssembler(dataclasses.replace(CONFIG, lateness_samples=lateness))
-    feed(assembler, 0, 30)
+    feed(assembler, 0, 70)
     window_id = assembler.request_window(NEW, NEW, settle_samples=0)
     reported = []
-    for seq in range(30, 150):
-        gains = OLD if seq == 30 else NEW
+    for seq in range(70, 190):
+        gains = OLD if seq == 70 else NEW
         for stream in STREAMS:
-            if (stream, seq) != ('x', 30):
+            if (stream, seq) != ('x', 70):
                 reported += [(seq, stream, r) for r in _one(assembler, stream, seq, gains)
                              if r.window_id == window_id]
     (seq, stream, result), = reported
-    assert (seq, stream) == (30 + lateness, 'y')
-    assert result.valid and result.first_seq == 31
+    assert (seq, stream) == (70 + lateness, 'y')
+    assert result.valid and result.first_seq == 71
 
 
 @pytest.mark.parametrize('oldest_held, first_period', [(140, 3), (139, 2)])

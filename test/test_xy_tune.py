@@ -16,6 +16,7 @@ import yaml
 from interfaces_msgs.msg import AxisFeedback, EvaluationRecord
 from ipso_tuner import xy_tune
 from ipso_tuner.outputs import FAST_SAMPLES_PER_MESSAGE
+from ipso_tuner.tuner_config import TunerSettings
 from xy_tune_common.names import GAIN_NAMES
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -92,10 +93,18 @@ def test_real_time_in_one_process_holds_the_stream(small_circle, tmp_path):
     assert [r['status'] for r in records] == ['ok'] * 3, [r['reason'] for r in records]
 
 
-def test_online_tuning_in_process_matches_the_offline_schedule(small_circle, tmp_path):
-    online, offline = tmp_path / 'online', tmp_path / 'offline'
+@pytest.fixture(scope='module')
+def online_in_process(small_circle, tmp_path_factory) -> Path:
+    """The run directory of a short online tuning in one process, in fast mode."""
+    out = tmp_path_factory.mktemp('online') / 'run'
     assert xy_tune.main(['online', *SHORT, '--params-file', str(small_circle),
-                         '--out', str(online)]) == 0
+                         '--out', str(out)]) == 0
+    return out
+
+
+def test_online_tuning_in_process_matches_the_offline_schedule(
+        small_circle, online_in_process, tmp_path):
+    online, offline = online_in_process, tmp_path / 'offline'
     assert xy_tune.main(['offline', *SHORT, '--params-file', str(small_circle),
                          '--out', str(offline)]) == 0
     online_result = _check_run_directory(online)
@@ -152,7 +161,7 @@ def _replay(out, params_file):
 
 
 @pytest.mark.graph
-def test_online_tuning_with_one_process_per_node(small_circle, tmp_path):
+def test_online_tuning_with_one_process_per_node(small_circle, online_in_process, tmp_path):
     out = tmp_path / 'processes'
     command = [str(ROOT / 'install' / 'ipso_tuner' / 'lib' / 'ipso_tuner' / 'xy_tune'),
                'online', '--processes', *SHORT, '--params-file', str(small_circle),
@@ -165,6 +174,21 @@ def test_online_tuning_with_one_process_per_node(small_circle, tmp_path):
     assert sorted(p.name for p in (out / 'node_logs').iterdir()) == [
         'contour_evaluator.log', 'ipso_tuner.log', 'trajectory.log', 'x_axis_sim.log',
         'y_axis_sim.log']
+    # Fast mode paces the stream by the evaluator's demand, so the simulated table stands still
+    # whenever the tuner works: the same run in one process has the very same samples, so the
+    # same windows, fitness values and simulated time, whatever the processes' latencies.
+    in_process = json.loads((online_in_process / 'result.json').read_text())
+    keys = ('gains', 'status', 'fitness_mm', 'contour_error_max_mm', 'window_id')
+    assert [{key: json.loads(line)[key] for key in keys}
+            for line in (out / 'evaluations.jsonl').read_text().splitlines()] == \
+        [{key: json.loads(line)[key] for key in keys}
+         for line in (online_in_process / 'evaluations.jsonl').read_text().splitlines()]
+    assert result['simulated_time_s'] == in_process['simulated_time_s']
+    # The count from the first window's first sample to the last one's last: each window
+    # after the first adds its settle time and one period (the small circle's 314 samples).
+    settle, period = TunerSettings().settle_samples, 314
+    assert result['simulated_time_s'] == pytest.approx(
+        (result['evaluations'] * (settle + period) - settle) * 1e-3, rel=1e-12)
 
 
 def test_evaluate_writes_metrics_and_samples(tmp_path):
@@ -249,7 +273,7 @@ def _nan_or(value):
 
 
 CHECKED_STREAMS = ('/path_setpoint', '/x/axis_feedback', '/y/axis_feedback', '/contour_result',
-                   '/evaluation_record', '/diagnostics')
+                   '/evaluation_record', '/sample_demand', '/diagnostics')
 """The recorded topics :func:`_check_streams` compares with each other and the run directory."""
 
 
@@ -259,7 +283,14 @@ def _check_streams(messages: dict, records: list, sample_period: float = 0.001) 
     sizes = [len(m.x) for m in setpoints]
     # The stream is contiguous from sample 0, in order, each sample once.
     assert [m.first_seq for m in setpoints] == [0, *np.cumsum(sizes)[:-1]]
-    assert set(sizes) == {FAST_SAMPLES_PER_MESSAGE}
+    # Full blocks, except the ones the stream paused after: they end on a demanded sample or
+    # at the end of period 0, which is always published.
+    demands = [m.last_seq for _, m in messages['/sample_demand']]
+    shortened = [m.first_seq + len(m.x) - 1 for m in setpoints
+                 if len(m.x) != FAST_SAMPLES_PER_MESSAGE]
+    period_0_end = setpoints[0].circle_start_seq + setpoints[0].samples_per_period - 1
+    assert shortened and set(shortened) <= {*demands, period_0_end}
+    assert all(0 < size <= FAST_SAMPLES_PER_MESSAGE for size in sizes)
     for m in setpoints:
         assert _stamp_ns(m) == m.first_seq * 1_000_000
         assert (m.radius, m.sample_period) == (2.0, sample_period)
@@ -311,6 +342,9 @@ def _check_streams(messages: dict, records: list, sample_period: float = 0.001) 
         assert _stamp_ns(m) == m.last_seq * 1_000_000
     for record in records:
         result = requested[record['window_id']]
+        # The demand named the window's last sample before the window began: nothing was
+        # simulated past it before the tuner's next gains.
+        assert result.last_seq in demands
         assert (_triple(result.gains_x), _triple(result.gains_y)) == tuple(
             tuple(record['gains'][axis][g] for g in GAIN_NAMES) for axis in 'xy')
         assert result.valid == (record['status'] == 'ok'), (record, result.reason)

@@ -11,6 +11,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/AxisFeedback.msg"
   "msg/ContourResult.msg"
   "msg/EvaluationRecord.msg"
+  "msg/SampleDemand.msg"
   "action/Tune.action"
   "action/EvaluateWindow.action"
   "action/MeasureFrequencyResponse.action"

@@ -7,14 +7,17 @@ Node ``contour_evaluator`` (class :class:`ContourEvaluatorNode`). It feeds every
 publishes a ``ContourResult`` for every window the assembler completes: one per circle period
 (``window_id`` 0, unless ``publish_periodic`` is false) and one per window requested by a goal
 of the ``~/evaluate_window`` action (``EvaluateWindow``), which ends with that window's
-evaluation and a status (ok, tripped, samples missing, gains mismatch, timeout, refused). The
-circle geometry comes from the setpoint messages
-themselves, so the node has no geometry parameter that could disagree with the trajectory.
+evaluation and a status (ok, tripped, samples missing, gains mismatch, timeout, refused). It
+publishes, latched on ``sample_demand``, the highest sample index its requested windows still
+need (``WindowAssembler.sample_demand``): a trajectory with ``pace_by_demand`` stops there, so
+in fast mode simulated time stands still between the windows. The circle geometry comes from
+the setpoint messages themselves, so the node has no geometry parameter that could disagree
+with the trajectory.
 Its parameters (all read-only) are the fields of
 :class:`contour_eval.window_assembler.AssemblerConfig` and of :class:`EvaluatorSettings`. Its
 names are relative (``path_setpoint``, ``x/axis_feedback``, ``y/axis_feedback``,
-``contour_result``, ``~/evaluate_window``): it runs in the table's namespace, and a remap moves
-any of them.
+``contour_result``, ``sample_demand``, ``~/evaluate_window``): it runs in the table's
+namespace, and a remap moves any of them.
 See ``docs/contour_eval.md``.
 """
 
@@ -27,7 +30,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from builtin_interfaces.msg import Time
 from interfaces_msgs.action import EvaluateWindow
-from interfaces_msgs.msg import AxisFeedback, AxisGains, ContourResult, PathSetpoint
+from interfaces_msgs.msg import (AxisFeedback, AxisGains, ContourResult, PathSetpoint,
+                                 SampleDemand)
 from rclpy.action import ActionServer, CancelResponse
 from rclpy.action.server import ServerGoalHandle
 from rclpy.clock import Clock, ClockType
@@ -39,10 +43,10 @@ from contour_eval.window_assembler import (AssemblerConfig, CircleGeometry, Gain
                                            RequestRefused, WindowAssembler, WindowResult)
 from xy_tune_common.diagnostics import OK, WARN, DiagnosticsPublisher, NodeStatus
 from xy_tune_common.node_runner import spin_node
-from xy_tune_common.names import AXIS_NODES, SETPOINT_TOPIC
+from xy_tune_common.names import AXIS_NODES, DEMAND_TOPIC, SETPOINT_TOPIC
 from xy_tune_common.param_spec import from_mapping, spec
 from xy_tune_common.ros_parameters import (declare_dataclass_parameters, read_dataclass_parameters)
-from xy_tune_common.qos import DATA_QOS
+from xy_tune_common.qos import DATA_QOS, DEMAND_QOS
 
 
 @dataclass(frozen=True)
@@ -74,6 +78,10 @@ STATUS_CODES = {'ok': EvaluateWindow.Result.STATUS_OK,
                 'samples_missing': EvaluateWindow.Result.STATUS_SAMPLES_MISSING,
                 'gains_mismatch': EvaluateWindow.Result.STATUS_GAINS_MISMATCH}
 """A window's status (``WindowResult.status``) as the action result's status code."""
+
+DEMAND_STALL_S = 0.5
+"""Wall-clock time without any block while samples are demanded, after which the demand grows
+so that samples lost at the end of a window can be declared lost [s]."""
 
 
 @dataclass
@@ -119,6 +127,11 @@ class ContourEvaluatorNode(Node):
                                 read_dataclass_parameters(self, EvaluatorSettings))
         self._assembler = WindowAssembler(config)
         self._publisher = self.create_publisher(ContourResult, 'contour_result', DATA_QOS)
+        self._demand_publisher = self.create_publisher(SampleDemand, DEMAND_TOPIC, DEMAND_QOS)
+        self._demand: int | None = None
+        self._inputs_connected = False
+        self._blocks_received = 0
+        self._stall_watch = (0, time.monotonic())  # (blocks received, since when)
         feedback_qos = QoSProfile(
             history=DATA_QOS.history, depth=DATA_QOS.depth,
             reliability=(ReliabilityPolicy.RELIABLE
@@ -175,6 +188,7 @@ class ContourEvaluatorNode(Node):
                     f'the circle geometry changed to {geometry}: every pending window is '
                     'reported invalid')
             first = self._assembler.geometry is None
+            self._blocks_received += 1
             results = self._assembler.add_setpoint(
                 message.first_seq, np.asarray(message.x), np.asarray(message.y), geometry)
             if first:
@@ -190,6 +204,7 @@ class ContourEvaluatorNode(Node):
             self.get_logger().warning(
                 f'feedback of axis {message.axis!r} arrived on the {axis} feedback topic; it '
                 f'is taken as the {axis} axis', throttle_duration_sec=5.0)
+        self._blocks_received += 1
         try:
             results = self._assembler.add_feedback(
                 axis, message.first_seq, np.asarray(message.feedback_position),
@@ -224,10 +239,12 @@ class ContourEvaluatorNode(Node):
         pending = _WindowGoal(handle, window_id, time.monotonic() + goal.timeout
                               if goal.timeout > 0.0 else math.inf)
         self._goals[window_id] = pending
+        self._publish_demand()
         try:
             outcome = await pending.done
         finally:
             del self._goals[window_id]
+            self._publish_demand()
         if isinstance(outcome, WindowResult):
             handle.succeed()
             return EvaluateWindow.Result(status=STATUS_CODES[outcome.status],
@@ -243,11 +260,13 @@ class ContourEvaluatorNode(Node):
     def _on_goal_timer(self) -> None:
         """End canceled and timed-out goals (their windows are dropped); send feedback."""
         now = time.monotonic()
+        self._watch_demand(now)
         for pending in list(self._goals.values()):
             if pending.done.done():
                 continue
             if pending.handle.is_cancel_requested or now >= pending.deadline:
                 self._assembler.cancel_request(pending.window_id)
+                self._publish_demand()
                 pending.done.set_result('canceled' if pending.handle.is_cancel_requested
                                         else 'timeout')
                 continue
@@ -261,7 +280,38 @@ class ContourEvaluatorNode(Node):
                     samples_received=received,
                     samples_per_period=geometry.samples_per_period if geometry else 0))
 
+    def _watch_demand(self, now: float) -> None:
+        """Publish the first demand once connected; grow it when the streams stopped short."""
+        if not self._inputs_connected:
+            # The first demand says the evaluator is there: the stream, paced by demand,
+            # starts only then (nothing of period 0 is missed for a late subscription).
+            self._inputs_connected = all(subscription.get_publisher_count() > 0
+                                         for subscription in self._subscriptions)
+            self._publish_demand()
+            return
+        blocks, since = self._stall_watch
+        if blocks != self._blocks_received or self._demand is None or self._demand < 0:
+            self._stall_watch = (self._blocks_received, now)
+        elif now - since >= DEMAND_STALL_S:
+            self._publish_demand(stalled=True)
+
+    def _publish_demand(self, stalled: bool = False) -> None:
+        """Publish the assembler's sample demand when it changed (once the inputs connect)."""
+        demand = self._assembler.sample_demand(stalled)
+        if demand == self._demand or not self._inputs_connected:
+            return
+        if stalled:
+            self.get_logger().info(f'the streams stopped at sample {self._demand} without '
+                                   f'completing the requested window: demand {demand}')
+        self._demand = demand
+        message = SampleDemand(last_seq=demand)
+        message.header.stamp = self.get_clock().now().to_msg()
+        message.header.frame_id = 'table'
+        self._demand_publisher.publish(message)
+
     def _publish(self, results: list[WindowResult]) -> None:
+        # A block can place a window (its end is known then), complete one or start a new run.
+        self._publish_demand()
         for result in results:
             self._windows['valid' if result.valid else 'invalid'] += 1
             # A periodic window across a gain switch is invalid by design while a tuning

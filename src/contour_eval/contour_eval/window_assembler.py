@@ -16,8 +16,10 @@ Windows
   periods that left the buffer before they could be evaluated are not reported.
 - Requested windows (``window_id`` 1, 2, ...): :meth:`WindowAssembler.request_window` records
   the newest sample index seen by then (over all three streams). The window starts at the first
-  later index on which both axes report exactly the requested gains, plus ``settle_samples``,
-  and is one period long.
+  later index on which both axes report exactly the requested gains, searched from period 1
+  on, plus ``settle_samples``, and is one period long. Period 0 always runs with the gains the
+  axes start with (after the lead-in from rest), so a window does not depend on when during
+  the lead-in or period 0 its request came.
 
 When a window is final
 ----------------------
@@ -34,9 +36,9 @@ Samples that arrive after their window was evaluated, or whose ring slot already
 index, are dropped; a duplicate of a sample already held is ignored (the first copy is kept).
 
 A window is invalid, with every reason listed in ``reason``, when any sample of any stream is
-missing, an axis reported ``tripped`` on any sample, the window starts in the lead-in, the
-gains (values or ``gain_revision``) of an axis changed inside it, or (requested windows) the
-gains in effect are not the requested ones. An invalid window carries NaN metrics and a
+missing, an axis reported ``tripped`` on any sample, the gains (values or ``gain_revision``) of
+an axis changed inside it, or (requested windows) the gains in effect are not the requested
+ones. An invalid window carries NaN metrics and a
 ``status`` naming its worst fault (:data:`WINDOW_STATUSES`).
 
 Memory
@@ -81,6 +83,8 @@ GainTriple = tuple[float, float, float]
 NO_GAINS: GainTriple = (math.nan, math.nan, math.nan)
 STREAMS = ('setpoint',) + AXES
 PERIODIC_WINDOW_ID = 0
+UNBOUNDED_DEMAND = int(np.iinfo(np.int64).max)
+"""The sample demand of a requested window while the stream's position is not known."""
 GEOMETRY_CHANGED = 'the circle geometry changed (a new trajectory run)'
 RESTARTED = 'the trajectory restarted from sample 0 (a new run)'
 WINDOW_STATUSES = ('ok', 'tripped', 'samples_missing', 'gains_mismatch')
@@ -276,6 +280,7 @@ class WindowAssembler:
         self._newest_seen = -1
         self._next_period = 0
         self._next_window_id = PERIODIC_WINDOW_ID + 1
+        self._periodic_reported = False  # in this run
 
     @property
     def geometry(self) -> CircleGeometry | None:
@@ -463,6 +468,59 @@ class WindowAssembler:
             held &= ring.present(seqs)
         return window.first_seq, int(np.sum(held))
 
+    def sample_demand(self, stalled: bool = False) -> int:
+        """
+        Return the highest sample index the assembler needs to finish its windows; -1: none.
+
+        The windows that count are the requested ones and, until one is reported in this run,
+        the first periodic window (whoever waits for "the circle runs" gets its answer). A
+        placed window needs its last sample. A requested window whose gains have not appeared
+        yet needs the samples up to where it ends if they appear on the first sample after
+        the request, which is where they do when the gains were set while the stream stood
+        still (a demand-paced trajectory): the demand is then exact, and the stream stops on
+        the window's last sample whatever the latencies. Each stream arrives in order, so
+        once all three reached a window's last sample its absent samples are lost: it needs
+        ``lateness_samples`` more to be declared so; a requested window whose gains are not
+        there by then needs the samples up to ``max_gain_search_samples`` after its request,
+        where it is given up.
+
+        Parameters
+        ----------
+        stalled : bool
+            No block arrives although the demand was not met (a stream lost its last
+            blocks): every window needs what it would need once all streams reached it.
+
+        Returns
+        -------
+        int
+            A sample index; -1 when no window needs samples; :data:`UNBOUNDED_DEMAND` when a
+            requested window is pending but no setpoint block has arrived yet (this run).
+
+        """
+        if self._geometry is None:
+            # Where the stream stands is not known yet: every sample up to the first block.
+            return UNBOUNDED_DEMAND if self.pending_requests else -1
+        period = self._geometry.samples_per_period
+        reached = min(ring.newest for ring in self._rings.values())
+        windows = [w for w in self._pending if w.window_id != PERIODIC_WINDOW_ID]
+        if self.config.publish_periodic and not self._periodic_reported:
+            periodic = [w for w in self._pending if w.window_id == PERIODIC_WINDOW_ID]
+            windows.append(periodic[0] if periodic else _Window(
+                PERIODIC_WINDOW_ID, self._geometry.period_start(self._next_period)))
+        demand = -1
+        for window in windows:
+            if window.first_seq is None:
+                end = max(window.requested_after + 1, self._geometry.period_start(1)) \
+                    + window.settle_samples + period - 1
+                if stalled or reached >= end:
+                    end = window.requested_after + self.config.max_gain_search_samples + 1
+            else:
+                end = window.first_seq + period - 1
+                if stalled or reached >= end:
+                    end += self.config.lateness_samples + 1
+            demand = max(demand, end)
+        return demand
+
     def _note_seen(self, first_seq: int, count: int) -> None:
         if first_seq < 0:
             raise ValueError(f'first_seq must be >= 0, not {first_seq}')
@@ -481,6 +539,7 @@ class WindowAssembler:
             results = [self._abandoned(w, 'samples_missing', reason) for w in self._pending]
             self._pending = []
             self._newest_seen = -1  # a new run may count its samples from 0 again
+        self._periodic_reported = False
         self._geometry = geometry
         capacity = 2 * geometry.samples_per_period + self.config.lateness_samples
         self._rings = {'setpoint': _SampleRing(capacity, {'x': float, 'y': float})}
@@ -529,6 +588,7 @@ class WindowAssembler:
                 still_pending.append(window)
             else:
                 results.append(result)
+                self._periodic_reported |= result.window_id == PERIODIC_WINDOW_ID
         self._pending = still_pending
         return results
 
@@ -552,10 +612,10 @@ class WindowAssembler:
 
     def _place(self, window: _Window, oldest_held: int) -> bool:
         """Find the first sample with the requested gains on both axes; True once placed."""
-        assert window.requested_gains is not None
+        assert window.requested_gains is not None and self._geometry is not None
         ring_x, ring_y = self._rings['x'], self._rings['y']
         limit = min(ring_x.newest, ring_y.newest)
-        start = max(window.search_from, oldest_held)
+        start = max(window.search_from, oldest_held, self._geometry.period_start(1))
         if limit < start:
             return False
         seqs = np.arange(start, limit + 1, dtype=np.int64)
@@ -581,9 +641,6 @@ class WindowAssembler:
         seqs = np.arange(window.first_seq, window.first_seq + geometry.samples_per_period,
                          dtype=np.int64)
         reasons: list[tuple[str, str]] = []  # (status, text)
-        if window.first_seq < geometry.circle_start_seq:
-            reasons.append(('samples_missing', f'the window starts in the lead-in (first_seq '
-                            f'{window.first_seq} < circle_start_seq {geometry.circle_start_seq})'))
         present = {name: ring.present(seqs) for name, ring in self._rings.items()}
         missing = {name: int(np.sum(~p)) for name, p in present.items()}
         if any(missing.values()):

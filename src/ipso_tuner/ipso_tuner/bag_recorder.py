@@ -46,6 +46,7 @@ RECORDED_TOPICS: dict[str, str] = {
     'y/axis_feedback': 'interfaces_msgs/msg/AxisFeedback',
     'contour_result': 'interfaces_msgs/msg/ContourResult',
     'evaluation_record': 'interfaces_msgs/msg/EvaluationRecord',
+    'sample_demand': 'interfaces_msgs/msg/SampleDemand',
     'diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
 }
 

@@ -38,7 +38,6 @@ from servo_axis_sim.node_settings import MOVING_PATH_REFUSAL
 from xy_tune_common.gains import Gains
 from xy_tune_common.names import GAIN_NAMES
 from xy_tune_common.params_file import join_name
-from xy_tune_common.qos import DATA_QOS
 
 GRAPH_POLL_PERIOD = 0.1
 """How often the waits look at the graph, the deadline and the goal's cancel [s]."""
@@ -90,8 +89,6 @@ class GraphObjective:
         Axis -> the axis node's fully qualified name.
     axis_limits : dict
         Axis -> gain -> (low, high) the axis node admits (from its descriptors, once read).
-    circle_running : bool
-        Set by the first periodic result: the table is on the circle, past the lead-in.
 
     """
 
@@ -112,8 +109,6 @@ class GraphObjective:
         self.evaluator_action = join_name(node.get_namespace(), settings.evaluator_action)
         self._window_client = ActionClient(node, EvaluateWindow, self.evaluator_action,
                                            callback_group=group)
-        node.create_subscription(ContourResult, 'contour_result', self._on_periodic_result,
-                                 DATA_QOS, callback_group=group)
         self._measure_clients = {
             axis: ActionClient(node, MeasureFrequencyResponse,
                                f'{name}/measure_frequency_response', callback_group=group)
@@ -121,7 +116,6 @@ class GraphObjective:
         self.trajectory_node = join_name(node.get_namespace(), settings.trajectory_node)
         self._trajectory_client = AsyncParameterClient(node, self.trajectory_node,
                                                        callback_group=group)
-        self.circle_running = False
         self.axis_limits: dict[str, dict[str, tuple[float, float]]] = {}
 
     def destroy(self) -> None:
@@ -378,10 +372,6 @@ class GraphObjective:
                     await self.wait(result_future, MEASUREMENT_CANCEL_WAIT_S)
 
     # Evaluator ---------------------------------------------------------------------------------
-
-    def _on_periodic_result(self, message: ContourResult) -> None:
-        if message.window_id == 0:
-            self.circle_running = self.circle_running or message.period_index >= 0
 
     async def measure(self, gains: Gains, settings: TunerSettings,
                       stop: Callable[[], bool] | None = None

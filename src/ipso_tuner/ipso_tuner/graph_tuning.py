@@ -245,12 +245,6 @@ class GraphTuning:
             self.session.state.update(initial_gains=initial, safe_gains=initial)
         if self.limits.active:
             await self._measure_axes()
-        # A window requested during the lead-in is invalid whatever the gains: wait until the
-        # evaluator has reported a full circle period (it reports none with publish_periodic
-        # false; then the wait ends after result_timeout).
-        if not await objective.wait_until(lambda: objective.circle_running,
-                                          self.settings.result_timeout, stop):
-            self._logger.warning('no periodic contour result seen; starting anyway')
         self._logger.info(
             f'tuning {self.settings.algorithm}: {self.settings.generations} generations x '
             f'{self.settings.particles} particles, seed {self.settings.seed}, output '

@@ -5,8 +5,7 @@ Node ``ipso_tuner`` (class :class:`IpsoTunerNode`). A ``Tune`` goal on ``~/tune`
 ``autostart: true``) runs one tuning with :class:`ipso_tuner.swarm.SwarmOptimizer`:
 
 1. The axis nodes' gain ranges are read from their parameter descriptors and the search bounds
-   (``bounds.<axis>.<gain>``) are checked against them; the gains the axes hold are read and,
-   once the evaluator has reported a first circle period (the table is past the lead-in),
+   (``bounds.<axis>.<gain>``) are checked against them; the gains the axes hold are read and
    evaluated first (generation 0, the "initial" fitness).
 2. For each particle: the six gains are set on both axis nodes (``set_parameters_atomically``,
    both requests in flight at once), then an ``EvaluateWindow`` goal is sent to the evaluator

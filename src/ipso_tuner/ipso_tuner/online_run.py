@@ -168,6 +168,10 @@ def _overrides(args: argparse.Namespace, out: Path) -> dict[str, dict[str, Any]]
         # Fast mode: blocks of samples per message keep the message rate low; gains then change
         # at block boundaries (every FAST_SAMPLES_PER_MESSAGE ms of simulated time).
         trajectory['samples_per_message'] = outputs.FAST_SAMPLES_PER_MESSAGE
+    if rtf == 0.0:
+        # The simulated machine waits for the tuner: only the samples of the windows are
+        # simulated, so the machine time is their count whatever the latencies.
+        trajectory['pace_by_demand'] = True
     if args.record is not None:
         # The stream starts only once the recorder listens too: the bag holds it from sample 0.
         trajectory['axis_nodes'] = [*AXIS_NODES.values(), RECORDER_NODE]

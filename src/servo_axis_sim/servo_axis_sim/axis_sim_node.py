@@ -210,6 +210,13 @@ class AxisSimNode(Node):
         if any(parameter.name in field_specs(AxisParameters) for parameter in parameters):
             self._params = from_mapping(AxisParameters,
                                         read_dataclass_parameters(self, AxisParameters))
+            gains = self._gains_of(self._params)
+            if gains != self._applied_gains:
+                # Logged when set too: with a stream paced by demand, gains set at the end of
+                # a run (the restored ones) may never run.
+                self.get_logger().info(
+                    f'gains kpp={gains[0]:.6g} kvp={gains[1]:.6g} kvi={gains[2]:.6g} set; '
+                    'they run from the next setpoint block')
 
     @staticmethod
     def _gains_of(params: AxisParameters) -> tuple[float, float, float]:

@@ -19,7 +19,11 @@ every topic in ``axis_feedback_topics`` has a publisher. Pacing:
   answers a block by publishing ``AxisFeedback`` with the same ``first_seq``; a later answer
   also answers every earlier block, so a lost feedback message does not stall the stream).
   After ``flow_control_timeout`` without any answer the next block is published anyway, one
-  block per timeout.
+  block per timeout. With ``pace_by_demand`` the stream also stops, once the lead-in and
+  circle period 0 are out, at the last sample the evaluator's latched ``sample_demand`` names
+  (a block is cut short there): simulated time stands still while nobody needs samples, and
+  a tuner that sets gains while it stands still gets windows at sample indices that do not
+  depend on any latency.
 
 Only a change of ``real_time_factor``, ``samples_per_message`` or ``hold`` re-anchors the pacing
 (at the next sample); the blocks in flight stay counted, so no change puts more than
@@ -32,7 +36,7 @@ from __future__ import annotations
 import collections
 import time
 from builtin_interfaces.msg import Time
-from interfaces_msgs.msg import AxisFeedback, PathSetpoint
+from interfaces_msgs.msg import AxisFeedback, PathSetpoint, SampleDemand
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -42,7 +46,8 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from xy_tune_common.node_runner import spin_node
 from servo_axis_sim.node_settings import PublishingSettings
 from xy_tune_common.param_spec import field_specs
-from xy_tune_common.qos import DATA_QOS, FEEDBACK_QOS, float64_array
+from xy_tune_common.names import DEMAND_TOPIC
+from xy_tune_common.qos import DATA_QOS, DEMAND_QOS, FEEDBACK_QOS, float64_array
 from xy_tune_common.params_file import join_name
 from xy_tune_common.ros_parameters import (check_parameters, declare_dataclass_parameters,
                                            read_dataclass_parameters)
@@ -100,6 +105,10 @@ class TrajectoryNode(Node):
                                      lambda msg, index=index: self._on_feedback(index, msg),
                                      FEEDBACK_QOS)
             for index, topic in enumerate(self._feedback_topics)]
+        self._demand = -1
+        self._demand_received = False
+        self._demand_subscription = self.create_subscription(
+            SampleDemand, DEMAND_TOPIC, self._on_demand, DEMAND_QOS)
 
         self._next_seq = 0
         self._started = False
@@ -205,7 +214,17 @@ class TrajectoryNode(Node):
         # count_publishers or get_subscriptions_info_by_topic.
         listed = self.get_subscriptions_info_by_topic(self._publisher.topic_name)
         subscribers = {join_name(info.node_namespace, info.node_name) for info in listed}
-        return (self._axis_nodes <= subscribers
+        required = set(self._axis_nodes)
+        if self._settings.pace_by_demand:
+            # A stream paced by demand stops after period 0: the evaluator must have all of
+            # it. Its first demand says its inputs are connected; it must subscribe here too.
+            if not self._demand_received:
+                return False
+            demanders = {join_name(info.node_namespace, info.node_name) for info in
+                         self.get_publishers_info_by_topic(
+                             self._demand_subscription.topic_name)}
+            required |= demanders
+        return (required <= subscribers
                 and self._publisher.get_subscription_count() >= len(listed)
                 and all(self.count_publishers(self.resolve_topic_name(topic)) > 0
                         for topic in self._feedback_topics))
@@ -252,6 +271,23 @@ class TrajectoryNode(Node):
             self._last_progress_ns = self._now_ns()
             self._publish_within_flow_window()
 
+    def _on_demand(self, message: SampleDemand) -> None:
+        raised = message.last_seq > self._demand
+        self._demand = message.last_seq
+        self._demand_received = True
+        if raised and self._started and self._settings.real_time_factor == 0.0:
+            self._publish_within_flow_window()
+
+    def _flow_block_size(self) -> int:
+        """Return the size of the next flow-controlled block: 0 while the demand holds it back."""
+        size = self._settings.samples_per_message
+        if not self._settings.pace_by_demand:
+            return size
+        trajectory = self._trajectory
+        last = max(self._demand,
+                   trajectory.circle_start_seq + trajectory.samples_per_period - 1)
+        return max(0, min(size, last - self._next_seq + 1))
+
     def _drop_answered(self) -> bool:
         """Drop the blocks the slowest axis answered from the in-flight list; True if any."""
         slowest = min(self._answered)
@@ -265,14 +301,20 @@ class TrajectoryNode(Node):
         if self._settings.hold:
             return
         room = self._settings.max_blocks_in_flight - len(self._unanswered)
-        for _ in range(min(room, MAX_BLOCKS_PER_TICK)):
-            self._publish_flow_block()
-        if room > 0:
+        published = 0
+        while published < min(room, MAX_BLOCKS_PER_TICK) and self._publish_flow_block():
+            published += 1
+        if published:
             self._publish_clock()
 
-    def _publish_flow_block(self) -> None:
+    def _publish_flow_block(self) -> bool:
+        """Publish the next flow-controlled block; False when the demand holds it back."""
+        size = self._flow_block_size()
+        if size == 0:
+            return False
         self._unanswered.append(self._next_seq)
-        self._publish_block(self._settings.samples_per_message)
+        self._publish_block(size)
+        return True
 
     def _publish_block(self, count: int) -> None:
         first_seq = self._next_seq

@@ -23,5 +23,9 @@ SETPOINT_TOPIC = 'path_setpoint'
 """The setpoint stream, relative to the trajectory's (the table's) namespace; each axis node
 subscribes to it by this relative name, remapped to the table's topic."""
 
+DEMAND_TOPIC = 'sample_demand'
+"""The evaluator's ``SampleDemand`` (latched), relative to the table's namespace: the samples a
+demand-paced trajectory publishes up to."""
+
 DIAGNOSTICS_TOPIC = 'diagnostics'
 """The graph's diagnostics, relative to the table's namespace (the axes reach it by a remap)."""
