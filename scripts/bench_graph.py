@@ -48,6 +48,7 @@ FEEDBACK_TOPICS = ('/x/axis_feedback', '/y/axis_feedback')
 # What AxisSimNode logs when setpoints are missing (docs/servo_axis_sim_nodes.md).
 AXIS_LOST_WARNING = re.compile(r'\[(x|y)\.axis_sim\]: setpoint samples (\d+)\.\.(\d+) lost')
 START_TIMEOUT_S = 60.0
+MONITOR_PROCESS = 'bench_graph monitor (this process)'
 TARGET_REAL_TIME_FACTOR = 10.0
 TARGET_OFFLINE_WALL_S = 10.0
 TARGET_CONTOUR_CUT = 0.30
@@ -248,7 +249,7 @@ def measure_real_time(seconds: float, params_file: Path, work: Path,
             raise RuntimeError('no /path_setpoint sample within '
                                f'{START_TIMEOUT_S:.0f} s of starting the graph')
         pids = {key: process.pid for key, process in graph.processes.items()}
-        pids['bench_graph monitor (this process)'] = os.getpid()
+        pids[MONITOR_PROCESS] = os.getpid()
         cpu_start = {key: process_cpu_s(pid) for key, pid in pids.items()}
         share = MachineShare()
         start = time.monotonic()
@@ -277,6 +278,27 @@ def measure_real_time(seconds: float, params_file: Path, work: Path,
                                            sample_period)
     return {'seconds': elapsed, 'streams': streams, 'processes': processes, 'machine': machine,
             'lost_at_axes': lost_at_axes}
+
+
+def real_time_json(rt: dict[str, Any]) -> dict[str, Any]:
+    """
+    Return one real-time measurement in the ``--json`` form.
+
+    Per stream ``lost`` (samples missing at the monitor), ``inter_arrival_ms`` and
+    ``schedule_lag_ms`` (``p50``, ``p99``, ``max``); per process ``cpu_percent`` (of one
+    core); ``graph_cpu_cores``, the node processes' CPU without the monitor's [cores].
+    """
+    processes = {key: values['cpu_percent'] for key, values in rt['processes'].items()}
+    return {
+        'samples_per_message': rt['samples_per_message'], 'seconds': rt['seconds'],
+        'streams': {topic: {'lost': stats['lost_samples'],
+                            'inter_arrival_ms': stats['inter_arrival_ms'],
+                            'schedule_lag_ms': stats['schedule_lag_ms']}
+                    for topic, stats in rt['streams'].items()},
+        'lost_at_axes': rt['lost_at_axes'],
+        'process_cpu_percent': processes,
+        'graph_cpu_cores': sum(value for key, value in processes.items()
+                               if key != MONITOR_PROCESS) / 100.0}
 
 
 def run_xy_tune(arguments: Sequence[str], log: Path) -> dict[str, Any]:
@@ -481,6 +503,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help='run directories and logs (default runs/bench_graph-<timestamp>)')
     parser.add_argument('--doc', type=Path, default=REPO / 'docs' / 'performance.md',
                         help='the markdown page to write (default docs/performance.md)')
+    parser.add_argument('--json', type=Path, default=None, metavar='FILE',
+                        help='also write the real-time figures and the tunings as JSON')
     parser.add_argument('--skip-online', action='store_true',
                         help='only the offline twin and the contour error (quick check)')
     args = parser.parse_args(argv)
@@ -533,6 +557,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     summary.update(tunings=rows, contour=cuts)
     wall = time.monotonic() - bench_start
     (work / 'bench_graph.json').write_text(json.dumps(summary, indent=2, default=str) + '\n')
+    if args.json is not None:
+        brief = {'machine': machine, 'started': started, 'tunings': rows,
+                 **{key: real_time_json(summary[key]) for key in ('real_time_1', 'real_time_10')
+                    if key in summary}}
+        args.json.write_text(json.dumps(brief, indent=2, default=str) + '\n')
     command = shlex.join(['python', 'scripts/bench_graph.py', *(argv or sys.argv[1:])])
     raw = work.relative_to(REPO) if work.is_relative_to(REPO) else work
     write_document(args.doc, command, started, wall, machine,

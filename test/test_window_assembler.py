@@ -369,11 +369,15 @@ def _at_end_of_period_0():
     return assembler
 
 
-def test_a_request_before_any_sample_demands_every_sample_until_the_stream_is_seen():
+def test_a_request_before_any_sample_demands_every_sample_only_once_stalled():
     from contour_eval.window_assembler import UNBOUNDED_DEMAND
     assembler = WindowAssembler(CONFIG)
+    assert assembler.sample_demand(stalled=True) == -1
     assembler.request_window(GAINS, GAINS, settle_samples=0)
-    assert assembler.sample_demand() == UNBOUNDED_DEMAND
+    # The trajectory sends its lead-in and period 0 anyway; a stream that stands still
+    # elsewhere (the evaluator restarted) has to send a block to say where it is.
+    assert assembler.sample_demand() == -1
+    assert assembler.sample_demand(stalled=True) == UNBOUNDED_DEMAND
 
 
 def test_gains_set_while_the_stream_stands_still_give_the_exact_window_end():

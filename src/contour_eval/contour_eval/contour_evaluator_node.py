@@ -290,7 +290,9 @@ class ContourEvaluatorNode(Node):
             self._publish_demand()
             return
         blocks, since = self._stall_watch
-        if blocks != self._blocks_received or self._demand is None or self._demand < 0:
+        waiting = self._assembler.pending_requests or (
+            self._demand is not None and self._demand >= 0)
+        if blocks != self._blocks_received or not waiting:
             self._stall_watch = (self._blocks_received, now)
         elif now - since >= DEMAND_STALL_S:
             self._publish_demand(stalled=True)

@@ -488,18 +488,22 @@ class WindowAssembler:
         ----------
         stalled : bool
             No block arrives although the demand was not met (a stream lost its last
-            blocks): every window needs what it would need once all streams reached it.
+            blocks), or a window is requested before any block arrived (the evaluator
+            restarted while the stream stands still): every window needs what it would need
+            once all streams reached it.
 
         Returns
         -------
         int
-            A sample index; -1 when no window needs samples; :data:`UNBOUNDED_DEMAND` when a
-            requested window is pending but no setpoint block has arrived yet (this run).
+            A sample index; -1 when no window needs samples; :data:`UNBOUNDED_DEMAND` when
+            stalled with a requested window pending before any setpoint block arrived.
 
         """
         if self._geometry is None:
-            # Where the stream stands is not known yet: every sample up to the first block.
-            return UNBOUNDED_DEMAND if self.pending_requests else -1
+            # Where the stream stands is not known yet. A trajectory sends its lead-in and
+            # period 0 anyway; one that stands still elsewhere (this evaluator restarted) must
+            # send the next block to tell.
+            return UNBOUNDED_DEMAND if stalled and self.pending_requests else -1
         period = self._geometry.samples_per_period
         reached = min(ring.newest for ring in self._rings.values())
         windows = [w for w in self._pending if w.window_id != PERIODIC_WINDOW_ID]

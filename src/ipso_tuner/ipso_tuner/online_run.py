@@ -164,14 +164,16 @@ def _running_graph(namespace: str) -> list[str]:
 def _overrides(args: argparse.Namespace, out: Path) -> dict[str, dict[str, Any]]:
     rtf = 0.0 if args.real_time_factor is None else args.real_time_factor
     trajectory: dict[str, Any] = {'real_time_factor': rtf}
-    if rtf == 0.0 or rtf > 1.0:
-        # Fast mode: blocks of samples per message keep the message rate low; gains then change
-        # at block boundaries (every FAST_SAMPLES_PER_MESSAGE ms of simulated time).
-        trajectory['samples_per_message'] = outputs.FAST_SAMPLES_PER_MESSAGE
     if rtf == 0.0:
         # The simulated machine waits for the tuner: only the samples of the windows are
-        # simulated, so the machine time is their count whatever the latencies.
+        # simulated, so the machine time is their count whatever the latencies. Gains act at
+        # the pause points whatever the block size, so large blocks only save messages.
         trajectory['pace_by_demand'] = True
+        trajectory['samples_per_message'] = outputs.FAST_SAMPLES_PER_MESSAGE
+    elif rtf > 1.0:
+        # Faster than real time: blocks keep the message rate low; gains then change at block
+        # boundaries (every TIMED_SAMPLES_PER_MESSAGE ms of simulated time).
+        trajectory['samples_per_message'] = outputs.TIMED_SAMPLES_PER_MESSAGE
     if args.record is not None:
         # The stream starts only once the recorder listens too: the bag holds it from sample 0.
         trajectory['axis_nodes'] = [*AXIS_NODES.values(), RECORDER_NODE]

@@ -25,7 +25,12 @@ from xy_tune_common.names import AXES, GAIN_NAMES
 from ipso_tuner.tuned_params import TUNED_PARAMS_FILE, write_tuned_params
 from servo_axis_sim.table_config import TableConfig, load_table_config
 
-FAST_SAMPLES_PER_MESSAGE = 100
+FAST_SAMPLES_PER_MESSAGE = 1000
+"""Setpoint samples per message in fast mode (``real_time_factor`` 0, paced by demand):
+measured on 10 x 6 of the default table, 2.9 s of tuning against 4.9 s with 100, the same
+fitness values."""
+TIMED_SAMPLES_PER_MESSAGE = 100
+"""Setpoint samples per message faster than real time (``real_time_factor`` > 1)."""
 EVALUATION_RADIUS_MM = 25.0
 EVALUATION_FEED_MM_MIN = 600.0
 
