@@ -49,47 +49,51 @@ def _records(out):
 
 
 @pytest.mark.graph
-def test_two_tables_in_two_namespaces_tune_side_by_side(small_circle, tmp_path):  # noqa: F811
-    runs = {ns: tmp_path / ns.strip('/') for ns in ('/machine1', '/machine2')}
-    processes = {ns: _start([*SHORT, '--params-file', str(small_circle), '--namespace', ns,
-                             '--out', str(out)]) for ns, out in runs.items()}
-    try:
-        for ns, process in processes.items():
-            output, _ = process.communicate(timeout=RUN_TIMEOUT_S)
-            assert process.returncode == 0, output
-            assert 'warning' not in output, output
-    finally:
-        for process in processes.values():
-            _stop(process)
-    for ns, out in runs.items():
-        result = json.loads((out / 'result.json').read_text())
-        assert result['namespace'] == ns and result['warnings'] == []
-        records = _records(out)
-        assert [r['evaluation'] for r in records] == list(range(1, 8))
-        assert all(r['status'] == 'ok' for r in records), records
-
-
-@pytest.mark.graph
-def test_a_second_graph_in_a_namespace_in_use_is_refused(small_circle, tmp_path):  # noqa: F811
-    first_out, second_out = tmp_path / 'first', tmp_path / 'second'
-    first = _start(['--generations', '50', '--particles', '6', '--no-figures', '--params-file',
-                    str(small_circle), '--namespace', '/machine3', '--out', str(first_out)])
+def test_two_tables_tune_side_by_side_and_a_second_graph_in_a_namespace_in_use_is_refused(
+        small_circle, tmp_path):  # noqa: F811
+    long_out, short_out, refused_out = (tmp_path / name for name in ('long', 'short', 'refused'))
+    long_run = _start(['--generations', '50', '--particles', '6', '--no-figures', '--params-file',
+                       str(small_circle), '--namespace', '/machine1', '--out', str(long_out)])
+    short_run = None
     try:
         deadline = time.monotonic() + RUN_TIMEOUT_S
-        while not (first_out / 'evaluations.jsonl').exists():
-            assert first.poll() is None and time.monotonic() < deadline
+        while not (long_out / 'evaluations.jsonl').exists():
+            assert long_run.poll() is None and time.monotonic() < deadline
             time.sleep(0.05)
-        second = subprocess.run(
+        # A second table in its own namespace tunes to its end while the first one runs.
+        short_run = _start([*SHORT, '--params-file', str(small_circle), '--namespace',
+                            '/machine2', '--out', str(short_out)])
+        # A graph for the namespace in use is refused before it starts anything.
+        refused = subprocess.run(
             [sys.executable, str(XY_TUNE), 'online', *SHORT, '--params-file', str(small_circle),
-             '--namespace', '/machine3', '--out', str(second_out)],
+             '--namespace', '/machine1', '--out', str(refused_out)],
             capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
-        assert second.returncode == 2, second.stderr
-        assert 'runs already in namespace /machine3' in second.stderr
-        assert '/machine3/x/axis_sim' in second.stderr
-        assert not second_out.exists()
-        assert first.poll() is None
+        assert refused.returncode == 2, refused.stderr
+        assert 'runs already in namespace /machine1' in refused.stderr
+        assert '/machine1/x/axis_sim' in refused.stderr
+        assert not refused_out.exists()
+        output, _ = short_run.communicate(timeout=RUN_TIMEOUT_S)
+        assert short_run.returncode == 0, output
+        assert 'warning' not in output, output
+        assert long_run.poll() is None, 'the first table finished before the check'
+        long_run.send_signal(signal.SIGINT)
+        output, _ = long_run.communicate(timeout=RUN_TIMEOUT_S)
+        assert long_run.returncode == 130, output
     finally:
-        _stop(first)
+        for process in (long_run, short_run):
+            if process is not None:
+                _stop(process)
+    short = json.loads((short_out / 'result.json').read_text())
+    assert short['namespace'] == '/machine2' and short['warnings'] == []
+    records = _records(short_out)
+    assert [r['evaluation'] for r in records] == list(range(1, 8))
+    assert all(r['status'] == 'ok' for r in records), records
+    # The first table, canceled after the others: every evaluation it ran is in its own run.
+    long = json.loads((long_out / 'result.json').read_text())
+    assert long['namespace'] == '/machine1' and long['outcome'] == 'canceled'
+    records = _records(long_out)
+    assert [r['evaluation'] for r in records] == list(range(1, len(records) + 1))
+    assert records and all(r['status'] == 'ok' for r in records), records
 
 
 @pytest.mark.graph

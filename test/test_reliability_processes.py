@@ -127,6 +127,8 @@ def test_ctrl_c_of_xy_tune_cancels_and_leaves_the_initial_gains(quick_timeouts, 
     result = json.loads((out / 'result.json').read_text())
     records = (out / 'evaluations.jsonl').read_text().splitlines()
     assert result['outcome'] == 'canceled'
+    # xy_tune completes a canceled run's result.json as a finished one's.
+    assert (result['graph'], result['namespace'], result['mode']) == ('processes', '/', 'online')
     assert result['evaluations'] == len(records) < 1 + 40 * 3
     assert result['final'] == {'source': 'initial', 'gains': result['initial']['gains']}
     assert 'the initial gains restored' in result['message']

@@ -218,6 +218,7 @@ def _tune_in_graph(args: argparse.Namespace, out: Path, params_file: Path,
     recorder = None
     client = TuneClientNode(context=graph.context, namespace=namespace)
     respawns = 0
+    action_result = None
     try:
         graph.add_node(client)
         if args.record is not None:
@@ -268,7 +269,8 @@ def _tune_in_graph(args: argparse.Namespace, out: Path, params_file: Path,
             graph.spin_until(cancel, timeout_sec=cancel_wait)
             graph.spin_until(result_future, timeout_sec=cancel_wait)
             if result_future.done():
-                print(f'xy_tune online: {result_future.result().result.message}')
+                action_result = result_future.result().result
+                print(f'xy_tune online: {action_result.message}')
             raise
         finally:
             if client.progress is not None:
@@ -280,18 +282,29 @@ def _tune_in_graph(args: argparse.Namespace, out: Path, params_file: Path,
             recorder_node.destroy_node()
         client.destroy_node()
         graph.shutdown()
-    wall = time.monotonic() - start
-    if action_result.outcome != Tune.Result.OUTCOME_SUCCEEDED:
+        # Also for a canceled (Ctrl-C) or aborted run: its result.json says where and how it
+        # ran (apply and report read the namespace from it).
+        result = None if action_result is None or not (out / 'result.json').exists() else \
+            _complete_result(out, args, overrides, params_file, time.monotonic() - start,
+                             client.warnings)
+    if action_result.outcome != Tune.Result.OUTCOME_SUCCEEDED or result is None:
         raise RuntimeError(f'the tuning did not succeed: {action_result.message}')
+    return result
+
+
+def _complete_result(out: Path, args: argparse.Namespace, overrides: dict[str, dict[str, Any]],
+                     params_file: Path, wall: float, warnings: list[str]) -> dict[str, Any]:
+    """Add what the tuner does not know (mode, graph, wall time, margins) to result.json."""
+    namespace = args.namespace
     result = json.loads((out / 'result.json').read_text())
     # The simulated time is the tuner's own count (first to last evaluated window, summed
-    # over resumed sessions): the same in one process and as processes.
+    # over resumed sessions).
     result.update(mode='online', wall_time_s=wall,
                   graph='processes' if args.processes else 'in-process',
                   real_time_factor=overrides[join_name(namespace, TRAJECTORY_NODE)][
                       'real_time_factor'],
                   objective=load_tuner_config(params_file, namespace).settings.objective,
-                  namespace=namespace, warnings=client.warnings)
+                  namespace=namespace, warnings=warnings)
     outputs.add_margins(result, outputs.check_params_file(params_file, namespace))
     outputs.write_json(out / 'result.json', result)
     return result
@@ -338,20 +351,21 @@ def run(args: argparse.Namespace) -> int:
 
 def _run_claimed(args: argparse.Namespace, out: Path, params_file: Path) -> int:
     """Run ``xy_tune online`` once this host's claim on the namespace is held."""
-    running = _running_graph(args.namespace)
-    if running:
-        raise ValueError(f'a table\'s graph runs already in namespace {args.namespace} of this '
-                         f'ROS domain (found {", ".join(running)}); start this one with another '
-                         f'--namespace or ROS_DOMAIN_ID')
     variants = [args.algorithm or 'ipso']
     if args.compare:
         variants.append('pso' if variants[0] == 'ipso' else 'ipso')
     bags = [None if args.record is None else
             args.record if index == 0 else args.record.with_name(f'{args.record.name}_{variant}')
             for index, variant in enumerate(variants)]
+    # The paths first: a refusal needs no look at the graph (which takes seconds).
     for bag in bags:
         if bag is not None:
             outputs.check_new_path(bag, '--record')
+    running = _running_graph(args.namespace)
+    if running:
+        raise ValueError(f'a table\'s graph runs already in namespace {args.namespace} of this '
+                         f'ROS domain (found {", ".join(running)}); start this one with another '
+                         f'--namespace or ROS_DOMAIN_ID')
     results = []
     for index, variant in enumerate(variants):
         run_args = argparse.Namespace(**{**vars(args), 'algorithm': variant})
