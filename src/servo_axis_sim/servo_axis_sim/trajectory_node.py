@@ -41,6 +41,7 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.subscription import Subscription
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from xy_tune_common.node_runner import spin_node
@@ -100,11 +101,9 @@ class TrajectoryNode(Node):
         self._axis_nodes = {join_name(self.get_namespace(), name)
                             for name in self.get_parameter('axis_nodes').value}
         self._feedback_topics = list(self.get_parameter('axis_feedback_topics').value)
-        self._feedback_subscriptions = [
-            self.create_subscription(AxisFeedback, topic,
-                                     lambda msg, index=index: self._on_feedback(index, msg),
-                                     FEEDBACK_QOS)
-            for index, topic in enumerate(self._feedback_topics)]
+        self._feedback_subscriptions: list[Subscription] = []
+        if self._settings.real_time_factor == 0.0:
+            self._subscribe_to_feedback()
         self._demand = -1
         self._demand_received = False
         self._demand_subscription = self.create_subscription(
@@ -240,6 +239,7 @@ class TrajectoryNode(Node):
             return
         rtf = self._settings.real_time_factor
         if rtf == 0.0:
+            self._subscribe_to_feedback()
             # The blocks in flight stay counted; those the axes answered while the stream was
             # paced in time (the list is not trimmed then) are dropped first.
             self._drop_answered()
@@ -262,6 +262,18 @@ class TrajectoryNode(Node):
             self._publish_block(block_size)
         if blocks > 0:
             self._publish_clock()
+
+    def _subscribe_to_feedback(self) -> None:
+        """Subscribe to the axes' feedback once flow control first needs it."""
+        # Paced in time, the feedback is not needed: taking 2 kHz of AxisFeedback only to drop
+        # it cost the trajectory more CPU than publishing its own stream.
+        if self._feedback_subscriptions:
+            return
+        self._feedback_subscriptions = [
+            self.create_subscription(AxisFeedback, topic,
+                                     lambda msg, index=index: self._on_feedback(index, msg),
+                                     FEEDBACK_QOS)
+            for index, topic in enumerate(self._feedback_topics)]
 
     def _on_feedback(self, axis_index: int, message: AxisFeedback) -> None:
         self._answered[axis_index] = max(self._answered[axis_index], message.first_seq)
