@@ -10,9 +10,9 @@ setup:
 demo: setup
 	$(ENV) xy_tune online --fast
 
-# One pytest-xdist worker per CPU: the suite is CPU-bound (whole-graph runs in fast mode), so
-# more workers than cores would only slow each graph down. Each worker gets its own ROS domain
-# (test/conftest.py).
+# `-n auto` is one pytest-xdist worker per CPU and one more (test/conftest.py): the graph tests
+# wait on DDS discovery and process start-ups, which the extra worker fills. Each worker gets its
+# own ROS domain (test/conftest.py).
 test: setup
 	$(ENV) python -m pytest -n auto test
 

@@ -23,6 +23,14 @@ def _domain_id() -> int:
     return 1 + os.getpid() % 99
 
 
+def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
+    """Return the workers of ``-n auto``: one per CPU, and one more."""
+    # The graph tests wait on DDS discovery (xy_tune's 2 s look for a running graph) and on
+    # node processes starting; a third worker fills those waits on this 2-CPU machine: the
+    # suite took 89-91 s with 3 workers against 101-117 s with 2 (two runs each, 2026-12-16).
+    return (os.cpu_count() or 1) + 1
+
+
 def pytest_configure(config: pytest.Config) -> None:
     """Isolate DDS for this session before anything initialises rclpy."""
     os.environ['ROS_DOMAIN_ID'] = str(_domain_id())
