@@ -5,8 +5,7 @@ The graph side of a tuning: evaluating a candidate through the live node graph.
 sets a candidate's gains on both axis nodes through their parameter services, sends an
 ``EvaluateWindow`` goal to the contour evaluator and awaits its result (a status and the
 window's metrics), resets tripped axes, and waits for a vanished node (retrying what is not the
-candidate's fault). It owns the clients and the subscription to the periodic results (which
-say the table is on the circle) on the node it is given; the node keeps the parameters,
+candidate's fault). It owns the clients on the node it is given; the node keeps the parameters,
 the ``Tune`` action and the tuning session (``ipso_tuner_node``). Every wait is a coroutine
 on the node's executor, bounded in wall time and stopped by the goal's cancel.
 """

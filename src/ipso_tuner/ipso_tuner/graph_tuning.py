@@ -12,8 +12,8 @@ tell loop with run log, checkpoint and resume) over a
    ``~/measure_frequency_response`` actions (the twin's measurement,
    :data:`servo_axis_sim.frequency_response.TUNING_MEASUREMENT`), continue the path and
    build the :class:`ipso_tuner.margin_screen.MarginScreen`; gains below the limits are
-   refused. Wait for the first periodic result (the table is on the circle); evaluate the
-   initial gains (generation 0).
+   refused. Evaluate the initial gains (generation 0; the evaluator places no window before
+   circle period 1, so nothing waits for the table to be on the circle).
 2. Every generation: each candidate is screened by its predicted margins (an unsafe one is
    recorded and never set), then set and measured (``measure_reliably``), recorded,
    checkpointed and reported (``on_evaluation``); after an evaluation that is not ok the last
