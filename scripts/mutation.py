@@ -340,6 +340,27 @@ _equivalent(_ASSEMBLER, '_place', [
     'evaluated (the window needs samples_per_period more samples).')
 
 
+_equivalent(_ASSEMBLER, '__init__', [
+    ('self._periodic_reported = False  # in this run',
+     'self._periodic_reported = None  # in this run'),
+    ('self._periodic_reported = False  # in this run',
+     'self._periodic_reported = True  # in this run')],
+    '`_start_run`, which every first setpoint block goes through, sets it to False before '
+    'anything reads it (`sample_demand` returns before it while there is no geometry).')
+_equivalent(_ASSEMBLER, '_place', [
+    ('assert window.requested_gains is not None and self._geometry is not None',
+     'assert window.requested_gains is not None or self._geometry is not None'),
+    ('start = max(window.search_from, oldest_held, self._geometry.period_start(1))',
+     'start = max(window.search_from, self._geometry.period_start(1))')],
+    'an assertion that holds either way (only requested windows are placed, with a geometry); '
+    'and the samples below `oldest_held` have left the rings: `present` is false on both axes '
+    'and they lie more than `lateness_samples` below the newest, so they are neither a match '
+    'nor undecided, and searching them too finds nothing.')
+_equivalent(_ASSEMBLER, 'sample_demand', [
+    ('PERIODIC_WINDOW_ID, self._geometry.period_start(self._next_period)))',
+     'None, self._geometry.period_start(self._next_period)))')],
+    'the stand-in window is only read for its `first_seq` (the loop over the windows reads no '
+    '`window_id`).')
 _equivalent(_ASSEMBLER, '_block_arrays', [
     ('converted = tuple(np.asarray(a, dtype=float) for a in arrays)',
      'converted = tuple(np.asarray(a, dtype=None) for a in arrays)'),

@@ -462,3 +462,108 @@ def test_periods_that_left_the_ring_when_a_stream_jumps_ahead_are_not_reported(
     periods = sorted({r.period_index for r in results if r.window_id == 0})
     assert periods[:2] == [0, first_period]
     assert periods == [0, *range(first_period, periods[-1] + 1)]
+
+
+# The search from period 1 on and the sample demand (fast mode paced by the evaluator) ---------
+
+def test_a_lead_in_sample_is_in_period_minus_1():
+    assert [GEOMETRY.period_index(seq) for seq in (0, START - 1, START, START + PERIOD)] == \
+        [-1, -1, 0, 1]
+
+
+def test_a_request_searches_only_the_samples_after_it():
+    """The same gains were on samples 60..79 before the request (a candidate measured again)."""
+    assembler = WindowAssembler(CONFIG)
+    feed(assembler, 0, 60)
+    feed(assembler, 60, 20, gains=NEW)
+    window_id = assembler.request_window(NEW, NEW, settle_samples=0)
+    results = feed(assembler, 80, 100, gains=NEW)
+    result, = [r for r in results if r.window_id == window_id]
+    assert (result.first_seq, result.valid) == (80, True)
+
+
+def test_a_search_held_at_an_undecided_sample_goes_on_from_there_not_before():
+    """X lacks 85 in a search with no match: the search goes on from 85, not from 75 (NEW)."""
+    assembler = WindowAssembler(CONFIG)
+    feed(assembler, 0, 60)
+    feed(assembler, 60, 20, gains=NEW)
+    window_id = assembler.request_window(NEW, NEW, settle_samples=0)
+    feed(assembler, 80, 10, streams=('setpoint', 'y'))
+    _one(assembler, 'x', 80, count=5)
+    _one(assembler, 'x', 86, count=4)
+    results = feed(assembler, 90, 100, gains=NEW)
+    result, = [r for r in results if r.window_id == window_id]
+    assert result.first_seq == 90
+
+
+def test_the_gain_search_after_a_one_sample_restart_counts_from_that_sample():
+    config = dataclasses.replace(CONFIG, max_gain_search_samples=100)
+    assembler = WindowAssembler(config)
+    feed(assembler, 0, 30)
+    _one(assembler, 'setpoint', 0)  # the restart: newest seen is 0 again
+    window_id = assembler.request_window(NEW, NEW, settle_samples=0)
+    reported = []
+    for seq in range(0, 110):
+        streams = ('x', 'y') if seq == 0 else STREAMS
+        reported += [(seq, r) for r in feed(assembler, seq, 1, streams=streams)
+                     if r.window_id == window_id]
+    (seq, result), = reported
+    assert seq == 101 and result.status == 'gains_mismatch'
+
+
+def test_single_sample_blocks_from_sample_0_without_lateness_are_no_restart():
+    assembler = WindowAssembler(dataclasses.replace(CONFIG, lateness_samples=0))
+    window_id = assembler.request_window(OLD, OLD, settle_samples=0)
+    results = []
+    for seq in range(START + 2 * PERIOD):
+        results += feed(assembler, seq, 1)
+    assert RESTARTED not in {r.reason for r in results}
+    result, = [r for r in results if r.window_id == window_id]
+    assert (result.first_seq, result.valid) == (START + PERIOD, True)
+
+
+def test_a_circle_from_sample_0_evaluates_its_first_samples():
+    geometry = dataclasses.replace(GEOMETRY, circle_start_seq=0)
+    assembler = WindowAssembler(CONFIG)
+    results = []
+    for first in range(0, PERIOD, 10):
+        angle = 2.0 * np.pi * np.arange(first, first + 10) / PERIOD
+        x, y = 1.0 + 10.0 * np.cos(angle), 2.0 + 10.0 * np.sin(angle)
+        results += assembler.add_setpoint(first, x, y, geometry)
+        for axis, position in (('x', 1.0 + 10.01 * np.cos(angle)),
+                               ('y', 2.0 + 10.01 * np.sin(angle))):
+            results += assembler.add_feedback(axis, first, position, OLD, 1, False, '')
+    result, = results
+    assert result.valid
+    np.testing.assert_allclose(result.metrics.fitness, 0.01)
+
+
+def test_the_demand_of_period_0_is_its_own_end_while_it_is_pending():
+    assembler = WindowAssembler(CONFIG)
+    feed(assembler, 0, START + 20)
+    assert assembler.pending_windows == 1
+    assert assembler.sample_demand() == START + PERIOD - 1
+
+
+def test_a_request_after_period_1_began_demands_its_window_from_the_next_sample():
+    assembler = WindowAssembler(CONFIG)
+    feed(assembler, 0, 80)
+    assembler.request_window(NEW, NEW, settle_samples=5)
+    assert assembler.sample_demand() == 80 + 5 + PERIOD - 1
+
+
+def test_the_demand_extends_once_the_streams_reach_the_window_end_exactly():
+    """Settle 10 puts the window end on a block end (109): reached == end counts as reached."""
+    missing = WindowAssembler(dataclasses.replace(CONFIG, max_gain_search_samples=100))
+    feed(missing, 0, 60)
+    missing.request_window(NEW, NEW, settle_samples=10)
+    feed(missing, 60, 50)  # the old gains up to the end the window would have
+    assert missing.sample_demand() == 59 + 100 + 1
+    lost = WindowAssembler(CONFIG)
+    feed(lost, 0, 60)
+    lost.request_window(NEW, NEW, settle_samples=10)
+    feed(lost, 60, 20, gains=NEW)
+    feed(lost, 80, 10, gains=NEW, streams=('setpoint', 'y'))
+    _one(lost, 'x', 81, gains=NEW, count=9)  # X lacks 80, inside the window 70..109
+    feed(lost, 90, 20, gains=NEW)
+    assert lost.sample_demand() == 109 + CONFIG.lateness_samples + 1
