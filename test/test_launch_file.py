@@ -73,7 +73,8 @@ def _remappings(arguments: list[str]) -> list[tuple[str, str]]:
 def test_the_launch_file_starts_the_process_graph(launch_module, namespace, tmp_path):
     params_file = tmp_path / 'table.yaml'
     nodes = _launched(launch_module, namespace=namespace, params_file=str(params_file),
-                      real_time_factor='0.0', samples_per_message='100', autostart='true')
+                      real_time_factor='0.0', samples_per_message='1000', autostart='true',
+                      pace_by_demand='true')
     processes = graph_nodes(namespace)
     assert len(nodes) == len(processes) == 5
     for node, launch in zip(nodes, processes):
@@ -98,7 +99,8 @@ def test_the_launch_file_starts_the_process_graph(launch_module, namespace, tmp_
         namespace, f'{namespace.rstrip("/")}/x', f'{namespace.rstrip("/")}/y', namespace,
         namespace]
     trajectory, tuner = nodes[0].kwargs['parameters'][1], nodes[-1].kwargs['parameters'][1]
-    assert trajectory['real_time_factor'] == 0.0 and trajectory['samples_per_message'] == 100
+    assert trajectory['real_time_factor'] == 0.0 and trajectory['samples_per_message'] == 1000
+    assert trajectory['pace_by_demand'] is True
     assert tuner['autostart'] is True
     for axis_node in nodes[1:3]:
         assert axis_node.kwargs['remappings'] == [

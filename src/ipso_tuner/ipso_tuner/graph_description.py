@@ -107,6 +107,9 @@ LAUNCH_ARGUMENTS = {
     'real_time_factor': ('1.0', 'Simulated time per wall-clock time of the trajectory; 0 = as '
                                 'fast as the axes answer'),
     'samples_per_message': ('1', 'Samples per PathSetpoint message'),
+    'pace_by_demand': ('false', 'With real_time_factor 0: the stream stops where the '
+                                'evaluator needs no more samples (what xy_tune online does in '
+                                'fast mode; without a tuner it stops after circle period 0)'),
     'use_sim_time': ('false', 'Every node uses /clock (set the trajectory\'s publish_clock)'),
     'autostart': ('false', 'The tuner starts one tuning with its parameters once it is up'),
 }
@@ -148,6 +151,7 @@ def launch_parameters(node: NodeLaunch, arguments: Mapping[str, str]) -> dict[st
     if node.name == TRAJECTORY_NODE:
         parameters['real_time_factor'] = float(arguments['real_time_factor'])
         parameters['samples_per_message'] = int(arguments['samples_per_message'])
+        parameters['pace_by_demand'] = _boolean(arguments['pace_by_demand'])
         if parameters['use_sim_time']:
             parameters['publish_clock'] = True
     if node.name == TUNER_NODE:

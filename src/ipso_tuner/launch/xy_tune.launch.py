@@ -2,9 +2,9 @@
 Launch one table's tuning graph: trajectory, X and Y axis, contour evaluator, tuner.
 
 ``ros2 launch ipso_tuner xy_tune.launch.py namespace:=/machine1 real_time_factor:=0.0
-samples_per_message:=100 autostart:=true`` starts what ``xy_tune online --processes
---namespace /machine1`` starts: the nodes, namespaces, role parameters, remappings and respawn
-settings come from the one description both use,
+samples_per_message:=1000 pace_by_demand:=true autostart:=true`` starts what
+``xy_tune online --processes --namespace /machine1`` starts: the nodes, namespaces, role
+parameters, remappings and respawn settings come from the one description both use,
 :func:`ipso_tuner.graph_description.graph_nodes` (``test/test_launch_file.py`` compares them).
 Not run on the development machines (no ``launch`` there: the PyPI ROS wheels lack it).
 """
