@@ -26,7 +26,7 @@ from ipso_tuner import outputs, xy_tune
 from ipso_tuner.run_log import read_checkpoint
 from xy_tune_common.gains import bounds_matrix, gains_to_vector
 from ipso_tuner.swarm import SwarmOptimizer
-from ipso_tuner.tuner_config import load_tuner_config
+from ipso_tuner.tuner_config import TunerSettings, load_tuner_config
 from test_xy_tune import small_circle  # noqa: F401 - the module-scoped fixture
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -250,6 +250,12 @@ def test_online_tuner_killed_mid_generation_resumes_and_records_every_evaluation
     for kept, now in zip(before['log']['evaluations'], records):
         assert kept == now
     assert [h['generation'] for h in result['history']] == list(range(1, generations + 1))
+    # Machine time: each session counts from its first window's first sample to its last
+    # window's last (the stream stands still between windows), so each leaves out its first
+    # settle time; the killed session's count is its checkpoint's (up to its last record).
+    settle, period = TunerSettings().settle_samples, 314
+    assert result['simulated_time_s'] == pytest.approx(
+        (total * (settle + period) - 2 * settle) * 1e-3, rel=1e-12)
     asked, recorded = _replay(out, small_circle)
     np.testing.assert_array_equal(asked, recorded)
     best = min((r for r in records if r['status'] == 'ok'), key=lambda r: r['fitness_mm'])
