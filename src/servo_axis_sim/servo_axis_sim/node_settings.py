@@ -57,9 +57,9 @@ class PublishingSettings:
     publish_clock: bool = field(default=False, metadata=spec(
         'Publish /clock (rosgraph_msgs/Clock) with the simulated time of the newest sample', ''))
     pace_by_demand: bool = field(default=False, metadata=spec(
-        'With real_time_factor 0: once the lead-in and circle period 0 are out, publish no '
-        'sample beyond the last one the evaluator needs (its sample_demand topic), so '
-        'simulated time stands still while nobody needs samples', ''))
+        'With real_time_factor 0: sample 0 waits for the evaluator\'s first sample_demand, '
+        'and once the lead-in and circle period 0 are out no sample goes beyond the last one '
+        'it needs, so simulated time stands still while nobody needs samples', ''))
     hold: bool = field(default=False, metadata=spec(
         'Publish no setpoint while true: the axes stand at their last setpoint (what a drive '
         'measurement needs); false again continues the path at the next sample', ''))
