@@ -28,7 +28,7 @@ def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
     # The graph tests wait on DDS discovery (xy_tune's 2 s look for a running graph) and on
     # node processes starting; a third worker fills those waits on this 2-CPU machine: the
     # suite took 89-91 s with 3 workers against 101-117 s with 2 (two runs each, 2026-12-16).
-    return (os.cpu_count() or 1) + 1
+    return len(os.sched_getaffinity(0)) + 1  # the CPUs this process may use
 
 
 def pytest_configure(config: pytest.Config) -> None:

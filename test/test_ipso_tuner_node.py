@@ -62,13 +62,13 @@ def _gains_messages(gains):
 
 class StandInEvaluator(Node):
     """
-    The evaluator's interface without its work: ``EvaluateWindow`` goals and periodic results.
+    The evaluator's interface without its work: ``EvaluateWindow`` goals and their results.
 
     With ``answer`` true every goal succeeds at once with window 1 (a respawned evaluator
     counts its ids from 1 again), the requested gains and :func:`fresh_metrics` of them; before
     it ends, stale window-1 results with other gains and STALE_FITNESS are published on
     ``contour_result``, as an older evaluator's would be. With ``answer`` false no goal ends
-    until it is canceled. A periodic result tells the tuner the table is on the circle.
+    until it is canceled.
     """
 
     def __init__(self, context, answer):
@@ -79,8 +79,6 @@ class StandInEvaluator(Node):
         self._publisher = self.create_publisher(ContourResult, '/contour_result', DATA_QOS)
         self._server = ActionServer(self, EvaluateWindow, '~/evaluate_window', self._execute,
                                     cancel_callback=lambda _: CancelResponse.ACCEPT)
-        self.create_timer(0.02, lambda: self._publisher.publish(
-            ContourResult(window_id=0, period_index=0)))
 
     def destroy_node(self):
         """Destroy the action server too."""

@@ -567,3 +567,13 @@ def test_the_demand_extends_once_the_streams_reach_the_window_end_exactly():
     _one(lost, 'x', 81, gains=NEW, count=9)  # X lacks 80, inside the window 70..109
     feed(lost, 90, 20, gains=NEW)
     assert lost.sample_demand() == 109 + CONFIG.lateness_samples + 1
+
+
+def test_a_request_before_joining_a_stream_far_along_counts_its_search_from_there():
+    """An evaluator (re)started while the stream stands at 70 000: no false gains mismatch."""
+    config = dataclasses.replace(CONFIG, max_gain_search_samples=100)
+    assembler = WindowAssembler(config)
+    window_id = assembler.request_window(NEW, NEW, settle_samples=0)
+    results = feed(assembler, 70_000, 100, gains=NEW)
+    result, = [r for r in results if r.window_id == window_id]
+    assert (result.first_seq, result.valid) == (70_000, True)

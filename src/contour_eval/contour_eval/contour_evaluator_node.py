@@ -79,7 +79,7 @@ STATUS_CODES = {'ok': EvaluateWindow.Result.STATUS_OK,
                 'gains_mismatch': EvaluateWindow.Result.STATUS_GAINS_MISMATCH}
 """A window's status (``WindowResult.status``) as the action result's status code."""
 
-DEMAND_STALL_S = 0.5
+DEMAND_STALL_S = 2.0
 """Wall-clock time without any block while samples are demanded, after which the demand grows
 so that samples lost at the end of a window can be declared lost [s]."""
 
@@ -288,11 +288,17 @@ class ContourEvaluatorNode(Node):
             self._inputs_connected = all(subscription.get_publisher_count() > 0
                                          for subscription in self._subscriptions)
             self._publish_demand()
+            self._stall_watch = (self._blocks_received, now)
             return
         blocks, since = self._stall_watch
+        # Stalled: the trajectory sent what was demanded (or nothing ever came) and some
+        # stream's last blocks are missing. A slow graph that has not reached the demand yet
+        # is no stall: growing the demand then would move every later window.
+        at_demand = self._assembler.geometry is None \
+            or self._assembler.newest_setpoint >= (self._demand or 0)
         waiting = self._assembler.pending_requests or (
             self._demand is not None and self._demand >= 0)
-        if blocks != self._blocks_received or not waiting:
+        if blocks != self._blocks_received or not waiting or not at_demand:
             self._stall_watch = (self._blocks_received, now)
         elif now - since >= DEMAND_STALL_S:
             self._publish_demand(stalled=True)
@@ -303,8 +309,8 @@ class ContourEvaluatorNode(Node):
         if demand == self._demand or not self._inputs_connected:
             return
         if stalled:
-            self.get_logger().info(f'the streams stopped at sample {self._demand} without '
-                                   f'completing the requested window: demand {demand}')
+            self.get_logger().info(f'no block for {DEMAND_STALL_S} s with samples demanded '
+                                   f'(demand {self._demand}): demand {demand}')
         self._demand = demand
         message = SampleDemand(last_seq=demand)
         message.header.stamp = self.get_clock().now().to_msg()

@@ -17,9 +17,9 @@ Windows
 - Requested windows (``window_id`` 1, 2, ...): :meth:`WindowAssembler.request_window` records
   the newest sample index seen by then (over all three streams). The window starts at the first
   later index on which both axes report exactly the requested gains, searched from period 1
-  on, plus ``settle_samples``, and is one period long. Period 0 always runs with the gains the
-  axes start with (after the lead-in from rest), so a window does not depend on when during
-  the lead-in or period 0 its request came.
+  on, plus ``settle_samples``, and is one period long: period 0 (after the lead-in from
+  rest) is never a requested window, so a request during the lead-in or period 0 gives the
+  same window whenever it came.
 
 When a window is final
 ----------------------
@@ -298,6 +298,12 @@ class WindowAssembler:
         return len(self._pending)
 
     @property
+    def newest_setpoint(self) -> int:
+        """Index of the newest setpoint sample held in this run; -1 before any."""
+        ring = self._rings.get('setpoint')
+        return ring.newest if ring is not None else -1
+
+    @property
     def pending_requests(self) -> int:
         """Requested windows not yet reported."""
         return sum(w.window_id != PERIODIC_WINDOW_ID for w in self._pending)
@@ -553,6 +559,11 @@ class WindowAssembler:
                 'revision': np.int64, 'tripped': bool, 'trip_reason': object})
         first_seq = min([first_seq] + [block['first_seq'] for block in self._early_blocks])
         self._next_period = max(0, geometry.period_index(first_seq))
+        for window in self._pending:
+            # Requested before any sample (an evaluator that joins a stream standing at
+            # first_seq): the gains are searched, and their search counted, from there.
+            if window.requested_after < first_seq - 1:
+                window.requested_after, window.search_from = first_seq - 1, first_seq
         for block in self._early_blocks:
             axis, block_seq = block.pop('axis'), block.pop('first_seq')
             self._rings[axis].write(block_seq, len(block['position']), block)

@@ -4,5 +4,5 @@
 # while nobody needs samples (the tuner setting gains, thinking, measuring).
 std_msgs/Header header          # stamp: wall-clock time of the change; frame_id: table
 int64 last_seq                  # highest sample index (PathSetpoint first_seq + k) still needed; -1: none;
-                                # int64 max: a window is requested, and no setpoint arrived for 0.5 s
+                                # int64 max: a window is requested, and no setpoint arrived for 2 s
                                 # nor ever (the evaluator restarted while the stream stood still)

@@ -282,13 +282,22 @@ def _tune_in_graph(args: argparse.Namespace, out: Path, params_file: Path,
             recorder_node.destroy_node()
         client.destroy_node()
         graph.shutdown()
-        # Also for a canceled (Ctrl-C) or aborted run: its result.json says where and how it
-        # ran (apply and report read the namespace from it).
-        result = None if action_result is None or not (out / 'result.json').exists() else \
-            _complete_result(out, args, overrides, params_file, time.monotonic() - start,
-                             client.warnings)
-    if action_result.outcome != Tune.Result.OUTCOME_SUCCEEDED or result is None:
+        # Also for a run canceled by Ctrl-C or its timeout, or aborted: its result.json says
+        # where and how it ran (apply and report read the namespace from it).
+        if action_result is not None and (out / 'result.json').exists():
+            try:
+                result = _complete_result(out, args, overrides, params_file,
+                                          time.monotonic() - start, client.warnings)
+            except (OSError, ValueError) as error:
+                if action_result.outcome == Tune.Result.OUTCOME_SUCCEEDED:
+                    raise
+                # Never instead of why the run ended (the interrupt, the timeout, the abort).
+                print(f'xy_tune online: warning: result.json not completed: {error}',
+                      file=sys.stderr)
+    if action_result.outcome != Tune.Result.OUTCOME_SUCCEEDED:
         raise RuntimeError(f'the tuning did not succeed: {action_result.message}')
+    if not (out / 'result.json').exists():
+        raise RuntimeError(f'the tuner ended without a result.json in {out}')
     return result
 
 

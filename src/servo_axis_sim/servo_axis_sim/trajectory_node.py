@@ -214,7 +214,7 @@ class TrajectoryNode(Node):
         listed = self.get_subscriptions_info_by_topic(self._publisher.topic_name)
         subscribers = {join_name(info.node_namespace, info.node_name) for info in listed}
         required = set(self._axis_nodes)
-        if self._settings.pace_by_demand:
+        if self._settings.pace_by_demand and self._settings.real_time_factor == 0.0:
             # A stream paced by demand stops after period 0: the evaluator must have all of
             # it. Its first demand says its inputs are connected; it must subscribe here too.
             if not self._demand_received:
@@ -288,6 +288,8 @@ class TrajectoryNode(Node):
         self._demand = message.last_seq
         self._demand_received = True
         if raised and self._started and self._settings.real_time_factor == 0.0:
+            # The flow-control timeout counts from here: standing still was no silence.
+            self._last_progress_ns = self._now_ns()
             self._publish_within_flow_window()
 
     def _flow_block_size(self) -> int:
