@@ -361,6 +361,14 @@ _equivalent(_ASSEMBLER, 'sample_demand', [
      'None, self._geometry.period_start(self._next_period)))')],
     'the stand-in window is only read for its `first_seq` (the loop over the windows reads no '
     '`window_id`).')
+_equivalent(_ASSEMBLER, '__init__', [
+    ('self._newest_seen = -1', 'self._newest_seen = -2')],
+    'a request made before any sample has `requested_after` below the run\'s first sample - 1 '
+    'either way, and `_start_run` sets it to that first sample - 1 before anything reads it.')
+_equivalent(_ASSEMBLER, '_start_run', [
+    ('if window.requested_after < first_seq - 1:', 'if window.requested_after <= first_seq - 1:')],
+    'at equality the assignment writes the values the window already holds (`search_from` is '
+    '`requested_after + 1`).')
 _equivalent(_ASSEMBLER, '_block_arrays', [
     ('converted = tuple(np.asarray(a, dtype=float) for a in arrays)',
      'converted = tuple(np.asarray(a, dtype=None) for a in arrays)'),

@@ -577,3 +577,28 @@ def test_a_request_before_joining_a_stream_far_along_counts_its_search_from_ther
     results = feed(assembler, 70_000, 100, gains=NEW)
     result, = [r for r in results if r.window_id == window_id]
     assert (result.first_seq, result.valid) == (70_000, True)
+
+
+def _abandoned_at(assembler, window_id, first, last):
+    """Feed single samples (old gains) from ``first``; return where the window is given up."""
+    reported = []
+    for seq in range(first, last):
+        reported += [(seq, r) for r in feed(assembler, seq, 1) if r.window_id == window_id]
+    (seq, result), = reported
+    assert result.status == 'gains_mismatch'
+    return seq
+
+
+def test_a_request_before_a_stream_that_starts_at_sample_1_counts_its_search_from_sample_1():
+    assembler = WindowAssembler(dataclasses.replace(CONFIG, max_gain_search_samples=100))
+    window_id = assembler.request_window(NEW, NEW, settle_samples=0)
+    assert _abandoned_at(assembler, window_id, 1, 120) == 101
+
+
+def test_a_request_after_early_feedback_counts_its_search_from_after_that_feedback():
+    """Feedback of sample 0 before any setpoint: the request is after it, at sample 0."""
+    assembler = WindowAssembler(dataclasses.replace(CONFIG, max_gain_search_samples=100))
+    feed(assembler, 0, 1, streams=('x', 'y'))
+    window_id = assembler.request_window(NEW, NEW, settle_samples=0)
+    feed(assembler, 0, 1, streams=('setpoint',))
+    assert _abandoned_at(assembler, window_id, 1, 120) == 101
