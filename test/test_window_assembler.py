@@ -28,10 +28,14 @@ def circle(first_seq, radius=RADIUS):
             GEOMETRY.center_y + radius * np.sin(angle))
 
 
+def _events(first, end, streams=('setpoint', 'x', 'y')):
+    """Return the blocks of ``first`` up to (not including) ``end``, in order."""
+    return [(stream, seq) for seq in range(first, end, BLOCK) for stream in streams]
+
+
 def blocks(periods, streams=('setpoint', 'x', 'y')):
     """Return the (stream, first_seq) of every block of a run up to the end of ``periods``."""
-    end = CIRCLE_START + periods * SAMPLES_PER_PERIOD
-    return [(stream, first) for first in range(0, end, BLOCK) for stream in streams]
+    return _events(0, CIRCLE_START + periods * SAMPLES_PER_PERIOD, streams)
 
 
 def deliver(assembler, events, gains=lambda axis, first: GAINS, tripped=lambda a, f: False,
@@ -351,11 +355,6 @@ def test_table_positions_give_the_table_side_metrics_and_their_absence_nan():
 
 
 # Sample demand (what a demand-paced trajectory publishes up to) -------------------------------
-
-def _events(first, end, streams=('setpoint', 'x', 'y')):
-    """Return the blocks of ``first`` up to (not including) ``end``, in order."""
-    return [(stream, seq) for seq in range(first, end, BLOCK) for stream in streams]
-
 
 def _at_end_of_period_0():
     """An assembler that has seen the lead-in and period 0 (samples 0..59), as paused there."""

@@ -233,6 +233,16 @@ def _one(assembler, stream, seq, gains=OLD, count=1):
     return feed(assembler, seq, count, gains, streams=(stream,), block=count)
 
 
+def _abandoned_at(assembler, window_id, first, last):
+    """Feed single samples (old gains) from ``first``; return where and how it is given up."""
+    reported = []
+    for seq in range(first, last):
+        reported += [(seq, r) for r in feed(assembler, seq, 1) if r.window_id == window_id]
+    (seq, result), = reported
+    assert result.status == 'gains_mismatch'
+    return seq, result
+
+
 def _first_period(results):
     return [r for r in results if r.window_id == 0 and r.period_index == 0]
 
@@ -347,10 +357,7 @@ def test_the_gain_search_of_a_request_before_any_sample_counts_from_sample_0():
     config = dataclasses.replace(CONFIG, max_gain_search_samples=30)
     assembler = WindowAssembler(config)
     window_id = assembler.request_window(NEW, NEW, settle_samples=0)
-    reported = []
-    for seq in range(40):
-        reported += [(seq, r) for r in feed(assembler, seq, 1) if r.window_id == window_id]
-    (seq, result), = reported
+    seq, result = _abandoned_at(assembler, window_id, 0, 40)
     assert seq == 30 and 'did not appear on both axes within 30 samples' in result.reason
 
 
@@ -502,13 +509,8 @@ def test_the_gain_search_after_a_one_sample_restart_counts_from_that_sample():
     feed(assembler, 0, 30)
     _one(assembler, 'setpoint', 0)  # the restart: newest seen is 0 again
     window_id = assembler.request_window(NEW, NEW, settle_samples=0)
-    reported = []
-    for seq in range(0, 110):
-        streams = ('x', 'y') if seq == 0 else STREAMS
-        reported += [(seq, r) for r in feed(assembler, seq, 1, streams=streams)
-                     if r.window_id == window_id]
-    (seq, result), = reported
-    assert seq == 101 and result.status == 'gains_mismatch'
+    feed(assembler, 0, 1, streams=('x', 'y'))
+    assert _abandoned_at(assembler, window_id, 1, 110)[0] == 101
 
 
 def test_single_sample_blocks_from_sample_0_without_lateness_are_no_restart():
@@ -579,20 +581,10 @@ def test_a_request_before_joining_a_stream_far_along_counts_its_search_from_ther
     assert (result.first_seq, result.valid) == (70_000, True)
 
 
-def _abandoned_at(assembler, window_id, first, last):
-    """Feed single samples (old gains) from ``first``; return where the window is given up."""
-    reported = []
-    for seq in range(first, last):
-        reported += [(seq, r) for r in feed(assembler, seq, 1) if r.window_id == window_id]
-    (seq, result), = reported
-    assert result.status == 'gains_mismatch'
-    return seq
-
-
 def test_a_request_before_a_stream_that_starts_at_sample_1_counts_its_search_from_sample_1():
     assembler = WindowAssembler(dataclasses.replace(CONFIG, max_gain_search_samples=100))
     window_id = assembler.request_window(NEW, NEW, settle_samples=0)
-    assert _abandoned_at(assembler, window_id, 1, 120) == 101
+    assert _abandoned_at(assembler, window_id, 1, 120)[0] == 101
 
 
 def test_a_request_after_early_feedback_counts_its_search_from_after_that_feedback():
@@ -601,4 +593,4 @@ def test_a_request_after_early_feedback_counts_its_search_from_after_that_feedba
     feed(assembler, 0, 1, streams=('x', 'y'))
     window_id = assembler.request_window(NEW, NEW, settle_samples=0)
     feed(assembler, 0, 1, streams=('setpoint',))
-    assert _abandoned_at(assembler, window_id, 1, 120) == 101
+    assert _abandoned_at(assembler, window_id, 1, 120)[0] == 101

@@ -80,8 +80,9 @@ STATUS_CODES = {'ok': EvaluateWindow.Result.STATUS_OK,
 """A window's status (``WindowResult.status``) as the action result's status code."""
 
 DEMAND_STALL_S = 2.0
-"""Wall-clock time without any block while samples are demanded, after which the demand grows
-so that samples lost at the end of a window can be declared lost [s]."""
+"""Wall-clock time without any block while samples are demanded and the setpoints reached the
+demand, after which the demand grows so that samples lost at the end of a window can be
+declared lost [s]."""
 
 
 @dataclass

@@ -510,13 +510,15 @@ class WindowAssembler:
             # period 0 anyway; one that stands still elsewhere (this evaluator restarted) must
             # send the next block to tell.
             return UNBOUNDED_DEMAND if stalled and self.pending_requests else -1
-        period = self._geometry.samples_per_period
-        reached = min(ring.newest for ring in self._rings.values())
         windows = [w for w in self._pending if w.window_id != PERIODIC_WINDOW_ID]
         if self.config.publish_periodic and not self._periodic_reported:
             periodic = [w for w in self._pending if w.window_id == PERIODIC_WINDOW_ID]
             windows.append(periodic[0] if periodic else _Window(
                 PERIODIC_WINDOW_ID, self._geometry.period_start(self._next_period)))
+        if not windows:
+            return -1  # the evaluator asks on every block: the common case stays cheap
+        period = self._geometry.samples_per_period
+        reached = min(ring.newest for ring in self._rings.values())
         demand = -1
         for window in windows:
             if window.first_seq is None:

@@ -219,6 +219,7 @@ def _tune_in_graph(args: argparse.Namespace, out: Path, params_file: Path,
     client = TuneClientNode(context=graph.context, namespace=namespace)
     respawns = 0
     action_result = None
+    result = None
     try:
         graph.add_node(client)
         if args.record is not None:
@@ -296,7 +297,7 @@ def _tune_in_graph(args: argparse.Namespace, out: Path, params_file: Path,
                       file=sys.stderr)
     if action_result.outcome != Tune.Result.OUTCOME_SUCCEEDED:
         raise RuntimeError(f'the tuning did not succeed: {action_result.message}')
-    if not (out / 'result.json').exists():
+    if result is None:
         raise RuntimeError(f'the tuner ended without a result.json in {out}')
     return result
 
