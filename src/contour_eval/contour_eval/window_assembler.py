@@ -519,7 +519,7 @@ class WindowAssembler:
             return -1  # the evaluator asks on every block: the common case stays cheap
         period = self._geometry.samples_per_period
         reached = min(ring.newest for ring in self._rings.values())
-        demand = -1
+        ends = []
         for window in windows:
             if window.first_seq is None:
                 end = max(window.requested_after + 1, self._geometry.period_start(1)) \
@@ -530,8 +530,8 @@ class WindowAssembler:
                 end = window.first_seq + period - 1
                 if stalled or reached >= end:
                     end += self.config.lateness_samples + 1
-            demand = max(demand, end)
-        return demand
+            ends.append(end)
+        return max(ends)
 
     def _note_seen(self, first_seq: int, count: int) -> None:
         if first_seq < 0:
