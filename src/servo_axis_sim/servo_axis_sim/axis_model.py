@@ -386,16 +386,35 @@ _CONST_SIZE = 28
  _F_RECORD) = range(8)
 
 
+STRIBECK_CUTOFF = 100.0
+"""``(speed / stribeck_speed)**2`` above which the Stribeck term is left out: ``exp(-100)``
+is 4e-44, which changes neither the friction level nor its slope in float64 for any friction
+parameters an axis accepts (the results are the same bit for bit, checked on every table of
+the tests), and ``exp`` is then skipped for two thirds of a circle."""
+
+TANH_SATURATION = 20.0
+"""``|x|`` above which ``tanh(x)`` is exactly +-1 in float64 (it is from 19.06 on)."""
+
+
 @numba.njit(cache=True, inline='always')
 def _friction(speed: float, coulomb: float, static: float, stribeck_speed: float,
               smoothing_speed: float, viscous: float) -> tuple[float, float]:
     """Friction (torque or force) and its non-negative slope at ``speed``."""
     ratio = speed / stribeck_speed
-    decay = math.exp(-ratio * ratio)
-    level = coulomb + (static - coulomb) * decay
-    level_slope = -(static - coulomb) * decay * 2.0 * ratio / stribeck_speed
-    sign = math.tanh(speed / smoothing_speed)
-    sign_slope = (1.0 - sign * sign) / smoothing_speed
+    if ratio * ratio < STRIBECK_CUTOFF:
+        decay = math.exp(-ratio * ratio)
+        level = coulomb + (static - coulomb) * decay
+        level_slope = -(static - coulomb) * decay * 2.0 * ratio / stribeck_speed
+    else:
+        level = coulomb
+        level_slope = 0.0
+    smoothed = speed / smoothing_speed
+    if abs(smoothed) < TANH_SATURATION:
+        sign = math.tanh(smoothed)
+        sign_slope = (1.0 - sign * sign) / smoothing_speed
+    else:
+        sign = math.copysign(1.0, smoothed)
+        sign_slope = 0.0
     value = level * sign + viscous * speed
     slope = level_slope * sign + level * sign_slope + viscous
     return value, max(slope, 0.0)
@@ -426,6 +445,13 @@ def _step_kernel(state, gains, feedforward, const, flags, x_ref, v_ref, a_ref, f
     M) standard normal draws, read only when ``flags[_F_NOISE]``; outputs (B, N).
     ``excitation`` (R, N, M) [V], added to the drive output of every sub-step when
     ``flags[_F_EXCITE]``; ``sub_*`` (B, N * M), written when ``flags[_F_RECORD]``.
+
+    The axes of the batch are independent: the loops over them are innermost, so that the
+    processor overlaps several axes' chains of dependent arithmetic (1.6x the speed of one
+    axis after the other for 6 axes, measured), and each axis's state is indexed in place
+    (``state[b, i]``: a row view per step, or an inlined helper function, cost 2x). Every
+    axis's operations and their order are those of one axis alone: its results do not
+    depend on the batch, bit for bit.
     """
     n_axes = state.shape[0]
     substeps = flags[_F_SUBSTEPS]
@@ -436,134 +462,161 @@ def _step_kernel(state, gains, feedforward, const, flags, x_ref, v_ref, a_ref, f
     compute_delay = flags[_F_COMPUTE_DELAY] != 0
     exciting = flags[_F_EXCITE] != 0
     recording = flags[_F_RECORD] != 0
+    shared_commands = x_ref.shape[0] == 1
     rg = const[_C_RG]               # m/rad
     rg_mm = rg * 1e3
     dt = const[_C_DT]               # drive sub-step [s]
     h = dt / MECHANICS_SUBSTEPS
     kvf = feedforward[0]
     kaf = feedforward[1]
-    for b in range(n_axes):
-        s = state[b]
-        r = b if x_ref.shape[0] > 1 else 0
-        kpp = gains[b, 0]
-        kvp = gains[b, 1]
-        kvi = gains[b, 2]
-        for k in range(first, stop):
-            if s[_TRIP] == 0.0:
-                if delayed:
-                    target_x = s[_DELAYED_X]
-                    target_v = s[_DELAYED_V]
-                    target_a = s[_DELAYED_A]
-                    s[_DELAYED_X] = x_ref[r, k]
-                    s[_DELAYED_V] = v_ref[r, k]
-                    s[_DELAYED_A] = a_ref[r, k]
-                else:
-                    target_x = x_ref[r, k]
-                    target_v = v_ref[r, k]
-                    target_a = a_ref[r, k]
-                start_x = s[_SP_X]
-                start_v = s[_SP_V]
-                start_a = s[_SP_A]
-                trip = 0
-                for j in range(1, substeps + 1):
+    # Per axis, within one command sample: 0 while it steps, else why it tripped (-1: it was
+    # tripped before the sample and holds), its targets and the output its mechanics hold.
+    trip = np.zeros(n_axes, np.int64)
+    targets = np.empty((n_axes, 3))
+    applied = np.empty(n_axes)
+    for k in range(first, stop):
+        stepping = False
+        for b in range(n_axes):
+            if state[b, _TRIP] != 0.0:
+                trip[b] = -1
+                continue
+            trip[b] = 0
+            stepping = True
+            r = 0 if shared_commands else b
+            if delayed:
+                targets[b, 0] = state[b, _DELAYED_X]
+                targets[b, 1] = state[b, _DELAYED_V]
+                targets[b, 2] = state[b, _DELAYED_A]
+                state[b, _DELAYED_X] = x_ref[r, k]
+                state[b, _DELAYED_V] = v_ref[r, k]
+                state[b, _DELAYED_A] = a_ref[r, k]
+            else:
+                targets[b, 0] = x_ref[r, k]
+                targets[b, 1] = v_ref[r, k]
+                targets[b, 2] = a_ref[r, k]
+        for j in range(1, substeps + 1):
+            if not stepping:
+                break
+            for b in range(n_axes):
+                if trip[b] == 0:
                     # Mechanics over one drive sub-step with the held drive output (the one
                     # computed a sub-step earlier with the computation delay).
-                    applied = s[_APPLIED] if compute_delay else s[_OUTPUT]
-                    s[_APPLIED] = s[_OUTPUT]
-                    for _ in range(MECHANICS_SUBSTEPS):
-                        s[_CURRENT] += (applied - s[_CURRENT]) * const[_C_CURRENT_ALPHA]
-                        torque = const[_C_KT] * s[_CURRENT]
-                        fm, fm_slope = _friction(s[_OMEGA], const[_C_TCM], const[_C_TSM],
-                                                 const[_C_WSM], const[_C_W0M], const[_C_BM])
-                        ft, ft_slope = _friction(s[_TABLE_V], const[_C_FCT], const[_C_FST],
-                                                 const[_C_VST], const[_C_V0T], const[_C_BT])
-                        if compliant:
-                            force = const[_C_STIFF] * (rg * s[_THETA] - s[_TABLE_X]) \
-                                + const[_C_DAMP] * (rg * s[_OMEGA] - s[_TABLE_V])
-                            j1 = const[_C_J1]
-                            mass = const[_C_MASS]
-                            s[_OMEGA] = (s[_OMEGA] + h * (torque - rg * force - fm
-                                                          + fm_slope * s[_OMEGA]) / j1) \
-                                / (1.0 + h * fm_slope / j1)
-                            s[_TABLE_V] = (s[_TABLE_V] + h * (force - ft
-                                                              + ft_slope * s[_TABLE_V]) / mass) \
-                                / (1.0 + h * ft_slope / mass)
-                            s[_THETA] += h * s[_OMEGA]
-                            s[_TABLE_X] += h * s[_TABLE_V]
-                        else:
-                            jt = const[_C_JTOT]
-                            slope = fm_slope + rg * rg * ft_slope
-                            s[_OMEGA] = (s[_OMEGA] + h * (torque - fm - rg * ft
-                                                          + slope * s[_OMEGA]) / jt) \
-                                / (1.0 + h * slope / jt)
-                            s[_THETA] += h * s[_OMEGA]
-                            s[_TABLE_V] = rg * s[_OMEGA]
-                            s[_TABLE_X] = rg * s[_THETA]
-                    # Measurement at the end of the sub-step [mm, mm/s].
-                    encoder = _quantize(s[_THETA] * rg_mm, const[_C_ENC_Q])
-                    velocity_fb = (encoder - s[_ENCODER_PREV]) / dt
-                    s[_ENCODER_PREV] = encoder
-                    if linear_scale:
-                        position_fb = _quantize(s[_TABLE_X] * 1e3, const[_C_SCALE_Q])
+                    applied[b] = state[b, _APPLIED] if compute_delay else state[b, _OUTPUT]
+                    state[b, _APPLIED] = state[b, _OUTPUT]
+            for _ in range(MECHANICS_SUBSTEPS):
+                for b in range(n_axes):
+                    if trip[b] != 0:
+                        continue
+                    current = state[b, _CURRENT] \
+                        + (applied[b] - state[b, _CURRENT]) * const[_C_CURRENT_ALPHA]
+                    state[b, _CURRENT] = current
+                    torque = const[_C_KT] * current
+                    omega = state[b, _OMEGA]
+                    table_v = state[b, _TABLE_V]
+                    fm, fm_slope = _friction(omega, const[_C_TCM], const[_C_TSM], const[_C_WSM],
+                                             const[_C_W0M], const[_C_BM])
+                    ft, ft_slope = _friction(table_v, const[_C_FCT], const[_C_FST], const[_C_VST],
+                                             const[_C_V0T], const[_C_BT])
+                    if compliant:
+                        theta = state[b, _THETA]
+                        table_x = state[b, _TABLE_X]
+                        force = const[_C_STIFF] * (rg * theta - table_x) \
+                            + const[_C_DAMP] * (rg * omega - table_v)
+                        j1 = const[_C_J1]
+                        mass = const[_C_MASS]
+                        omega = (omega + h * (torque - rg * force - fm + fm_slope * omega) / j1) \
+                            / (1.0 + h * fm_slope / j1)
+                        table_v = (table_v + h * (force - ft + ft_slope * table_v) / mass) \
+                            / (1.0 + h * ft_slope / mass)
+                        state[b, _OMEGA] = omega
+                        state[b, _TABLE_V] = table_v
+                        state[b, _THETA] = theta + h * omega
+                        state[b, _TABLE_X] = table_x + h * table_v
                     else:
-                        position_fb = encoder
-                    if noisy:
-                        position_fb += const[_C_NOISE] * noise[b, k - first, j - 1]
-                    # Control law for the next sub-step; setpoint interpolated in the sample.
-                    alpha = j / substeps
-                    sp_x = start_x + (target_x - start_x) * alpha
-                    sp_v = start_v + (target_v - start_v) * alpha
-                    sp_a = start_a + (target_a - start_a) * alpha
-                    velocity_error = kpp * (sp_x - position_fb) + kvf * sp_v - velocity_fb
-                    integral = s[_INTEGRAL] + velocity_error * dt
-                    unsaturated = kvp * velocity_error + kvi * integral + kaf * sp_a
-                    if exciting:
-                        unsaturated += excitation[r, k, j - 1]
-                    limit = const[_C_ULIM]
-                    if limit > 0.0 and abs(unsaturated) > limit:
-                        s[_OUTPUT] = math.copysign(limit, unsaturated)
-                        s[_SATURATED_TIME] += dt
-                    else:
-                        s[_OUTPUT] = unsaturated
-                        s[_INTEGRAL] = integral
-                        s[_SATURATED_TIME] = 0.0
-                    s[_FEEDBACK] = position_fb
-                    s[_VELOCITY_FB] = velocity_fb
-                    if recording:
-                        i = k * substeps + j - 1
-                        # The output the mechanics hold from this measurement on (the next
-                        # sub-step's applied value): the plant's input as loop_margins has it.
-                        sub_applied[b, i] = s[_APPLIED] if compute_delay else s[_OUTPUT]
-                        sub_velocity[b, i] = velocity_fb
-                        sub_position[b, i] = position_fb
-                        sub_table[b, i] = s[_TABLE_X] * 1e3
-                    torque = const[_C_KT] * s[_CURRENT]
-                    s[_TORQUE_SQUARED] += (torque * torque - s[_TORQUE_SQUARED]) \
-                        * const[_C_OVERLOAD_ALPHA]
-                    if not (math.isfinite(s[_THETA]) and math.isfinite(s[_OMEGA])
-                            and math.isfinite(s[_TABLE_X]) and math.isfinite(s[_OUTPUT])):
-                        trip = 1
-                    elif abs(s[_OMEGA]) * rg_mm > const[_C_MAX_V]:
-                        trip = 2
-                    elif s[_SATURATED_TIME] > const[_C_MAX_SAT]:
-                        trip = 4
-                    elif 0.0 < const[_C_MAX_TORQUE_SQUARED] < s[_TORQUE_SQUARED]:
-                        # An unstable loop chattering between the torque limits never stays
-                        # saturated for long; the drive's I2t overload protection trips it.
-                        trip = 5
-                    if trip:
-                        break
-                s[_SP_X] = target_x
-                s[_SP_V] = target_v
-                s[_SP_A] = target_a
-                if trip == 0 and abs(x_ref[r, k] - s[_FEEDBACK]) > const[_C_MAX_FE]:
-                    trip = 3
-                if trip:
-                    s[_TRIP] = trip
-            out_feedback[b, k] = s[_FEEDBACK]
-            out_velocity[b, k] = s[_VELOCITY_FB]
-            out_output[b, k] = s[_OUTPUT]
-            out_table[b, k] = s[_TABLE_X] * 1e3
+                        jt = const[_C_JTOT]
+                        slope = fm_slope + rg * rg * ft_slope
+                        omega = (omega + h * (torque - fm - rg * ft + slope * omega) / jt) \
+                            / (1.0 + h * slope / jt)
+                        theta = state[b, _THETA] + h * omega
+                        state[b, _OMEGA] = omega
+                        state[b, _THETA] = theta
+                        state[b, _TABLE_V] = rg * omega
+                        state[b, _TABLE_X] = rg * theta
+            stepping = False
+            for b in range(n_axes):
+                if trip[b] != 0:
+                    continue
+                r = 0 if shared_commands else b
+                # Measurement at the end of the sub-step [mm, mm/s].
+                encoder = _quantize(state[b, _THETA] * rg_mm, const[_C_ENC_Q])
+                velocity_fb = (encoder - state[b, _ENCODER_PREV]) / dt
+                state[b, _ENCODER_PREV] = encoder
+                if linear_scale:
+                    position_fb = _quantize(state[b, _TABLE_X] * 1e3, const[_C_SCALE_Q])
+                else:
+                    position_fb = encoder
+                if noisy:
+                    position_fb += const[_C_NOISE] * noise[b, k - first, j - 1]
+                # Control law for the next sub-step; setpoint interpolated in the sample.
+                alpha = j / substeps
+                sp_x = state[b, _SP_X] + (targets[b, 0] - state[b, _SP_X]) * alpha
+                sp_v = state[b, _SP_V] + (targets[b, 1] - state[b, _SP_V]) * alpha
+                sp_a = state[b, _SP_A] + (targets[b, 2] - state[b, _SP_A]) * alpha
+                velocity_error = gains[b, 0] * (sp_x - position_fb) + kvf * sp_v - velocity_fb
+                integral = state[b, _INTEGRAL] + velocity_error * dt
+                unsaturated = gains[b, 1] * velocity_error + gains[b, 2] * integral \
+                    + kaf * sp_a
+                if exciting:
+                    unsaturated += excitation[r, k, j - 1]
+                limit = const[_C_ULIM]
+                if limit > 0.0 and abs(unsaturated) > limit:
+                    state[b, _OUTPUT] = math.copysign(limit, unsaturated)
+                    state[b, _SATURATED_TIME] += dt
+                else:
+                    state[b, _OUTPUT] = unsaturated
+                    state[b, _INTEGRAL] = integral
+                    state[b, _SATURATED_TIME] = 0.0
+                state[b, _FEEDBACK] = position_fb
+                state[b, _VELOCITY_FB] = velocity_fb
+                if recording:
+                    i = k * substeps + j - 1
+                    # The output the mechanics hold from this measurement on (the next
+                    # sub-step's applied value): the plant's input as loop_margins has it.
+                    sub_applied[b, i] = state[b, _APPLIED] if compute_delay else state[b, _OUTPUT]
+                    sub_velocity[b, i] = velocity_fb
+                    sub_position[b, i] = position_fb
+                    sub_table[b, i] = state[b, _TABLE_X] * 1e3
+                torque = const[_C_KT] * state[b, _CURRENT]
+                state[b, _TORQUE_SQUARED] += (torque * torque - state[b, _TORQUE_SQUARED]) \
+                    * const[_C_OVERLOAD_ALPHA]
+                if not (math.isfinite(state[b, _THETA]) and math.isfinite(state[b, _OMEGA])
+                        and math.isfinite(state[b, _TABLE_X])
+                        and math.isfinite(state[b, _OUTPUT])):
+                    trip[b] = 1
+                elif abs(state[b, _OMEGA]) * rg_mm > const[_C_MAX_V]:
+                    trip[b] = 2
+                elif state[b, _SATURATED_TIME] > const[_C_MAX_SAT]:
+                    trip[b] = 4
+                elif 0.0 < const[_C_MAX_TORQUE_SQUARED] < state[b, _TORQUE_SQUARED]:
+                    # An unstable loop chattering between the torque limits never stays
+                    # saturated for long; the drive's I2t overload protection trips it.
+                    trip[b] = 5
+                else:
+                    stepping = True
+        for b in range(n_axes):
+            if trip[b] >= 0:
+                r = 0 if shared_commands else b
+                state[b, _SP_X] = targets[b, 0]
+                state[b, _SP_V] = targets[b, 1]
+                state[b, _SP_A] = targets[b, 2]
+                if trip[b] == 0 and abs(x_ref[r, k] - state[b, _FEEDBACK]) > const[_C_MAX_FE]:
+                    trip[b] = 3
+                if trip[b] > 0:
+                    state[b, _TRIP] = trip[b]
+            out_feedback[b, k] = state[b, _FEEDBACK]
+            out_velocity[b, k] = state[b, _VELOCITY_FB]
+            out_output[b, k] = state[b, _OUTPUT]
+            out_table[b, k] = state[b, _TABLE_X] * 1e3
 
 
 class AxisSimulator:
