@@ -87,6 +87,33 @@ def test_batch_and_single_axis_stepping_are_identical():
             np.concatenate([first.drive_output[0], second.drive_output[0]]))
 
 
+def test_axes_that_trip_in_a_batch_leave_the_others_as_if_each_ran_alone():
+    # The kernel steps the batch's axes interleaved, sub-step by sub-step: an axis that trips
+    # in the middle of a sample (a non-finite command: at its first sub-step) or at its end (a
+    # following error too large) must stop there without touching the other axes' state.
+    params = AxisParameters(transport_delay=True)
+    gains = np.array([[460.0, 0.03, 0.6], [300.0, 0.045, 0.0], [1.0, 0.001, 0.0],
+                      [200.0, 0.02, 1.0]])
+    x, v, a = (np.tile(c, (4, 1)) for c in circle_commands())
+    x[1, 300:] = np.nan
+    batch = AxisSimulator(params, batch_size=4)
+    batch.set_gains(gains)
+    batch.reset(x[0, 0])
+    batch_trace = batch.run(x, v, a)
+    assert batch_trace.trip_reason[0] == batch_trace.trip_reason[3] == ''
+    assert 'non-finite' in batch_trace.trip_reason[1]
+    assert 'following error' in batch_trace.trip_reason[2]
+    for row, row_gains in enumerate(gains):
+        single = AxisSimulator(params)
+        single.set_gains(row_gains)
+        single.reset(x[0, 0])
+        trace = single.run(x[row], v[row], a[row])
+        for name in ('feedback_position', 'velocity', 'drive_output', 'table_position'):
+            np.testing.assert_array_equal(getattr(batch_trace, name)[row],
+                                          getattr(trace, name)[0])
+        assert batch_trace.trip_reason[row] == trace.trip_reason[0]
+
+
 def test_per_axis_commands_equal_shared_commands():
     x, v, a = circle_commands(300)
     shared = AxisSimulator(AxisParameters(), batch_size=2)
