@@ -77,6 +77,14 @@ def checkpoint_evaluations(out):
     return 0 if checkpoint is None else len(checkpoint['log']['evaluations'])
 
 
+def logged_evaluations(out):
+    """Return the lines of ``evaluations.jsonl`` in ``out`` (0 before the file exists)."""
+    try:
+        return (out / 'evaluations.jsonl').read_text().count('\n')
+    except FileNotFoundError:
+        return 0
+
+
 class StopAfter(outputs.ProgressBar):
     """A progress bar that interrupts the run after ``generations`` generations."""
 
@@ -104,7 +112,10 @@ def test_offline_resume_gives_exactly_the_uninterrupted_result(
     monkeypatch.setattr(outputs, 'ProgressBar', lambda total: StopAfter(total, stop_after))
     assert xy_tune.main(['offline', *arguments, '--out', str(resumed)]) == 130
     monkeypatch.undo()
-    assert read_checkpoint(resumed)['solver']['generation'] == stop_after
+    # Checkpoints are written at most once a second (offline_run.CHECKPOINT_INTERVAL_S): the
+    # last one may be of an earlier generation; the resumed run evaluates the rest again.
+    assert 0 <= read_checkpoint(resumed)['solver']['generation'] <= stop_after
+    assert len(_records(resumed)) == 1 + 3 * stop_after
     # What a kill in the middle of a write leaves: a line after the checkpoint, half a line.
     with open(resumed / 'evaluations.jsonl', 'a') as stream:
         stream.write('{"evaluation": 99, "generation": 9}\n{"evaluat')
@@ -125,7 +136,10 @@ def test_offline_run_killed_by_sigkill_resumes_to_the_same_result(
     process = subprocess.Popen([sys.executable, str(XY_TUNE), 'offline', *arguments, '--out',
                                 str(killed)], env=environment, stdout=subprocess.DEVNULL,
                                stderr=subprocess.DEVNULL)
-    assert _kill_when(process, lambda: checkpoint_evaluations(killed) >= 1 + 2 * 4), \
+    # Killed after generation 2's evaluations are logged: the checkpoint (the initial
+    # evaluation's, or a later one) lies before some of the logged lines.
+    assert _kill_when(process, lambda: logged_evaluations(killed) >= 1 + 2 * 4
+                      and checkpoint_evaluations(killed) >= 1), \
         'the run finished before it could be killed'
     assert not (killed / 'result.json').exists()
     assert xy_tune.main(['offline', *arguments, '--out', str(whole)]) == 0

@@ -13,6 +13,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import time
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -33,6 +34,11 @@ from xy_tune_common.gains import gains_to_dict
 from xy_tune_common.names import AXES, GAIN_NAMES
 
 MODE = 'offline'
+CHECKPOINT_INTERVAL_S = 1.0
+"""Least wall time between two checkpoints of an offline run [s], the most a kill can cost.
+A checkpoint holds the whole log and is rewritten each time: after every one of the 50
+generations it was a tenth of the run. The last generation is always checkpointed; a resumed
+run evaluates again what came after its checkpoint, with the same results."""
 SHOWN_DIFFERENCES = 3
 
 
@@ -204,9 +210,10 @@ def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int
     progress : ProgressBar, optional
         Advanced after every generation.
     resume : bool
-        Continue the run whose ``checkpoint.json`` is in ``out`` (written after every
-        generation); ``algorithm``, ``generations``, ``particles`` and ``seed`` are then the
-        checkpoint's. The twin is deterministic, so the result equals the uninterrupted run's.
+        Continue the run whose ``checkpoint.json`` is in ``out`` (written at most every
+        ``CHECKPOINT_INTERVAL_S`` and after the last generation); ``algorithm``,
+        ``generations``, ``particles`` and ``seed`` are then the checkpoint's. The twin is
+        deterministic, so the result equals the uninterrupted run's.
     namespace : str
         The table's namespace: the ``params_file`` entries of the tuner there apply.
     limits : MarginLimits
@@ -265,8 +272,13 @@ def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int
             _record_screened(session, objective, screen, generation, particles, rows)
         session.simulated_samples = objective.simulated_samples
 
+    last_checkpoint = -math.inf
+
     def advance() -> None:
-        session.checkpoint()
+        nonlocal last_checkpoint
+        if session.done or time.monotonic() - last_checkpoint >= CHECKPOINT_INTERVAL_S:
+            session.checkpoint()
+            last_checkpoint = time.monotonic()
         if progress is not None:
             best = session.log.best.fitness_mm if session.log.best is not None else math.nan
             progress.update(session.log.evaluations, best)
