@@ -393,27 +393,29 @@ parameters an axis accepts (the results are the same bit for bit, checked on eve
 the tests), and ``exp`` is then skipped for two thirds of a circle."""
 
 TANH_SATURATION = 20.0
-"""``|x|`` above which ``tanh(x)`` is exactly +-1 in float64 (it is from 19.06 on)."""
+"""``|speed / smoothing_speed|`` above which the smoothed sign is taken as +-1: ``tanh`` is
+exactly +-1 in float64 from 19.06 on."""
 
 
 @numba.njit(cache=True, inline='always')
 def _friction(speed: float, coulomb: float, static: float, stribeck_speed: float,
               smoothing_speed: float, viscous: float) -> tuple[float, float]:
     """Friction (torque or force) and its non-negative slope at ``speed``."""
-    ratio = speed / stribeck_speed
-    if ratio * ratio < STRIBECK_CUTOFF:
+    # The tests against the cut-offs multiply instead of dividing: a division is the
+    # costliest operation of the mechanics, and only the rare branches need the quotients.
+    if speed * speed < STRIBECK_CUTOFF * stribeck_speed * stribeck_speed:
+        ratio = speed / stribeck_speed
         decay = math.exp(-ratio * ratio)
         level = coulomb + (static - coulomb) * decay
         level_slope = -(static - coulomb) * decay * 2.0 * ratio / stribeck_speed
     else:
         level = coulomb
         level_slope = 0.0
-    smoothed = speed / smoothing_speed
-    if abs(smoothed) < TANH_SATURATION:
-        sign = math.tanh(smoothed)
+    if abs(speed) < TANH_SATURATION * smoothing_speed:
+        sign = math.tanh(speed / smoothing_speed)
         sign_slope = (1.0 - sign * sign) / smoothing_speed
     else:
-        sign = math.copysign(1.0, smoothed)
+        sign = math.copysign(1.0, speed)
         sign_slope = 0.0
     value = level * sign + viscous * speed
     slope = level_slope * sign + level * sign_slope + viscous
