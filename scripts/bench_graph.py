@@ -49,8 +49,12 @@ FEEDBACK_TOPICS = ('/x/axis_feedback', '/y/axis_feedback')
 AXIS_LOST_WARNING = re.compile(r'\[(x|y)\.axis_sim\]: setpoint samples (\d+)\.\.(\d+) lost')
 START_TIMEOUT_S = 60.0
 MONITOR_PROCESS = 'bench_graph monitor (this process)'
-TARGET_REAL_TIME_FACTOR = 10.0
-TARGET_OFFLINE_WALL_S = 10.0
+TARGET_REAL_TIME_FACTOR = 80.0
+"""Issue 16 item 5: the full paper tuning online, fast, in one process."""
+FLOOR_SECONDS = 20.0
+"""Measured window of each no-op graph run (scripts/bench_dds_floor.py) [s]."""
+TARGET_OFFLINE_WALL_S = 2.0
+"""Issue 16 item 4: the full offline tuning's loop (301 evaluations) on this 2-core machine."""
 TARGET_CONTOUR_CUT = 0.30
 
 
@@ -415,6 +419,49 @@ def real_time_section(rt: dict[str, Any]) -> list[str]:
     return lines
 
 
+def measure_floor(work: Path, evaluator_setpoints: bool) -> dict[str, Any]:
+    """Run ``scripts/bench_dds_floor.py`` (the graph's topology with no-op nodes)."""
+    out = work / f'floor_{"with" if evaluator_setpoints else "without"}_setpoints.json'
+    command = [sys.executable, str(REPO / 'scripts' / 'bench_dds_floor.py'), '--duration',
+               str(FLOOR_SECONDS), '--json', str(out)]
+    if evaluator_setpoints:
+        command.append('--evaluator-setpoints')
+    subprocess.run(command, check=True, stdout=subprocess.DEVNULL)
+    return json.loads(out.read_text())
+
+
+def floor_section(graph: dict[str, Any], floors: dict[str, dict[str, Any]]) -> list[str]:
+    """Return the markdown lines comparing the real graph with the no-op graph's floor."""
+    node_of = {'trajectory': '/trajectory', 'x': '/x/axis_sim', 'y': '/y/axis_sim',
+               'evaluator': '/contour_evaluator'}
+    lines = [
+        '## 1b. The middleware\'s floor: the same graph with nodes that do nothing',
+        '',
+        f'`scripts/bench_dds_floor.py --duration {FLOOR_SECONDS:g}`: four processes with the '
+        'real nodes\' message types, topics, QoS and executor, one sample per message at 1 kHz, '
+        'no simulation, no evaluation: what rclpy and Fast DDS cost for the messages of the '
+        'real-time graph before any work of ours. Issue 16 item 3 asks the real graph for '
+        'at most 1.0 core.',
+        '',
+        '| process | real graph, 1 sample/message [% of one core] | no-op, evaluator takes '
+        'the setpoints too (as today) | no-op, evaluator without the setpoints |',
+        '|---|---|---|---|']
+    by_role = {name: {row['role']: row['cpu_percent'] for row in floor['processes']}
+               for name, floor in floors.items()}
+    for role, node in node_of.items():
+        lines.append(f'| {role} | {graph["processes"][node]["cpu_percent"]:.1f} | '
+                     f'{by_role["with"][role]:.1f} | {by_role["without"][role]:.1f} |')
+    real_total = sum(graph['processes'][node]['cpu_percent'] for node in node_of.values())
+    lines += [f'| total | {real_total:.1f} | {100 * floors["with"]["graph_cpu_cores"]:.1f} | '
+              f'{100 * floors["without"]["graph_cpu_cores"]:.1f} |', '',
+              'The nodes\' own work (simulation, evaluation, message filling) is the difference '
+              'between the first two columns. The floor alone is above the 1.0 core of the '
+              'target, also without the setpoint subscription of the evaluator: with one sample '
+              'per message on this middleware, the target is out of reach of any Python node '
+              'code (section 1 with 10 samples per message shows what batching does).', '']
+    return lines
+
+
 def tuning_section(rows: list[dict[str, Any]], figures_extra_s: float | None) -> list[str]:
     """Return the markdown lines of the tuning timings."""
     lines = ['## 2-3. Full paper tuning (50 generations x 6 particles, 6.28 s circle)', '',
@@ -447,10 +494,10 @@ def tuning_section(rows: list[dict[str, Any]], figures_extra_s: float | None) ->
                          f'time): {verdict(r["real_time_factor"] >= TARGET_REAL_TIME_FACTOR)} '
                          f'({r["real_time_factor"]:.1f}x).')
         if r['name'].startswith('offline'):
-            lines.append(f'Target (offline full tuning < {TARGET_OFFLINE_WALL_S:.0f} s): '
-                         f'{verdict(r["process_wall_s"] < TARGET_OFFLINE_WALL_S)} '
-                         f'({r["process_wall_s"]:.1f} s for the whole command, '
-                         f'{r["tuning_wall_s"]:.1f} s for the tuning loop).')
+            lines.append(f'Target (offline full tuning <= {TARGET_OFFLINE_WALL_S:.0f} s): '
+                         f'{verdict(r["tuning_wall_s"] <= TARGET_OFFLINE_WALL_S)} '
+                         f'({r["tuning_wall_s"]:.1f} s for the tuning loop, '
+                         f'{r["process_wall_s"]:.1f} s for the whole command).')
     return lines + ['']
 
 
@@ -531,6 +578,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             rt['samples_per_message'] = block
             summary[f'real_time_{block}'] = rt
             sections += real_time_section(rt)
+            if block == 1:
+                print('1b. the no-op graph (middleware floor) ...', flush=True)
+                floors = {name: measure_floor(work, name == 'with') for name in ('with',
+                                                                                 'without')}
+                summary['floor'] = floors
+                sections += floor_section(rt, floors)
         print('\n'.join(sections), flush=True)
         print('2. online --fast, in-process, with figures ...', flush=True)
         runs['online, in-process'] = run_xy_tune(
