@@ -1,13 +1,16 @@
 """Pure-core tests of the feed-axis model (no ROS)."""
 
 import dataclasses
+import math
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from servo_axis_sim.axis_model import AxisParameters, AxisSimulator
-from servo_axis_sim.table_config import load_table_config
+from servo_axis_sim.axis_model import (
+    _C_BM, _C_BT, _C_FCT, _C_FST, _C_TCM, _C_TSM, _C_V0T, _C_VST, _C_W0M, _C_WSM, _friction,
+    AxisParameters, AxisSimulator)
+from servo_axis_sim.table_config import default_config_path, load_table_config
 from servo_axis_sim.trajectory import CircleTrajectory
 
 SHORT_CIRCLE = CircleTrajectory(radius=2.0, feed=600.0, lead_in_time=0.1)
@@ -253,3 +256,29 @@ def test_linear_scale_feedback_reports_the_table():
     sim.reset(x[0])
     trace = sim.run(x, v, a)
     np.testing.assert_array_equal(trace.feedback_position, trace.table_position)
+
+
+@pytest.mark.parametrize('table_file', ['table.yaml', 'table_heavy.yaml'])
+def test_the_friction_cut_offs_change_no_bit_of_the_friction_on_the_shipped_tables(table_file):
+    # The kernel leaves the Stribeck term out where (v/vs)^2 >= 100 and takes tanh as +-1
+    # where |v/v0| >= 20 (axis_model.STRIBECK_CUTOFF, TANH_SATURATION): the friction and its
+    # slope must be those of the full formula, bit for bit, at every speed of a circle and
+    # beyond, for the motor and the table side of both axes of both shipped tables.
+    table = load_table_config(default_config_path().parent / table_file)
+    for params in (table.x, table.y):
+        const = AxisSimulator._constants(params, 1e-3)
+        sides = ((const[_C_TCM], const[_C_TSM], const[_C_WSM], const[_C_W0M], const[_C_BM]),
+                 (const[_C_FCT], const[_C_FST], const[_C_VST], const[_C_V0T], const[_C_BT]))
+        for coulomb, static, stribeck, smoothing, viscous in sides:
+            speeds = np.concatenate([np.linspace(0.0, 300.0, 6001) * stribeck,
+                                     np.geomspace(1e-9, 1e3, 500) * stribeck])
+            for speed in np.concatenate([speeds, -speeds]):
+                ratio = speed / stribeck
+                decay = math.exp(-ratio * ratio)
+                level = coulomb + (static - coulomb) * decay
+                level_slope = -(static - coulomb) * decay * 2.0 * ratio / stribeck
+                sign = math.tanh(speed / smoothing)
+                sign_slope = (1.0 - sign * sign) / smoothing
+                slope = level_slope * sign + level * sign_slope + viscous
+                assert _friction(speed, coulomb, static, stribeck, smoothing, viscous) \
+                    == (level * sign + viscous * speed, max(slope, 0.0)), speed

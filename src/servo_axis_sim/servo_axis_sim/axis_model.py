@@ -387,10 +387,11 @@ _CONST_SIZE = 28
 
 
 STRIBECK_CUTOFF = 100.0
-"""``(speed / stribeck_speed)**2`` above which the Stribeck term is left out: ``exp(-100)``
-is 4e-44, which changes neither the friction level nor its slope in float64 for any friction
-parameters an axis accepts (the results are the same bit for bit, checked on every table of
-the tests), and ``exp`` is then skipped for two thirds of a circle."""
+"""``(speed / stribeck_speed)**2`` above which the Stribeck term is left out. ``exp(-100)`` is
+4e-44: what is left out lies far below the float64 resolution of the Coulomb level and of the
+viscous slope it is added to (test_axis_model checks the friction bit for bit on both shipped
+tables; only an axis with no viscous friction at all keeps a slope of order 1e-43 the cut-off
+drops). ``exp`` is then skipped for two thirds of a circle."""
 
 TANH_SATURATION = 20.0
 """``|speed / smoothing_speed|`` above which the smoothed sign is taken as +-1: ``tanh`` is
@@ -450,8 +451,9 @@ def _step_kernel(state, gains, feedforward, const, flags, x_ref, v_ref, a_ref, f
 
     The axes of the batch are independent: the loops over them are innermost, so that the
     processor overlaps several axes' chains of dependent arithmetic (1.6x the speed of one
-    axis after the other for 6 axes, measured), and each axis's state is indexed in place
-    (``state[b, i]``: a row view per step, or an inlined helper function, cost 2x). Every
+    axis after the other for a batch of 6, measured on 2026-12-16), and each axis's state is
+    indexed in place (``state[b, i]``: a row view per step, or an inlined helper function,
+    cost 2x). Every
     axis's operations and their order are those of one axis alone: its results do not
     depend on the batch, bit for bit.
     """
