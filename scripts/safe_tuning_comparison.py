@@ -16,14 +16,13 @@ from __future__ import annotations
 import contextlib
 import io
 import json
-import re
 import sys
 import tempfile
 from pathlib import Path
 
 from ipso_tuner import xy_tune
 from ipso_tuner.tuner_config import hard_limit_bounds_section
-from servo_axis_sim.table_config import load_table_config
+from servo_axis_sim.table_config import load_table_config, with_circle
 
 ROOT = Path(__file__).resolve().parents[1]
 LIMITS = ['--min-gain-margin', '6', '--min-phase-margin', '30']
@@ -32,9 +31,7 @@ LOOPS = ('velocity_loop', 'position_loop')
 
 def _params_files(directory: Path) -> dict[str, Path]:
     text = (ROOT / 'config' / 'table.yaml').read_text()
-    section = text.index('/trajectory:')
-    small = text[:section] + re.sub(r'radius: [0-9.]+', 'radius: 2.0', re.sub(
-        r'feed: [0-9.]+', 'feed: 2400.0', text[section:]))
+    small = with_circle(text, 2.0, 2400.0)
     files = {'offline': directory / 'hard_box.yaml', 'online': directory / 'small_hard.yaml'}
     table = load_table_config(ROOT / 'config' / 'table.yaml')
     hard_limits = hard_limit_bounds_section({'x': table.x, 'y': table.y})

@@ -17,6 +17,7 @@ from interfaces_msgs.msg import AxisFeedback, EvaluationRecord
 from ipso_tuner import xy_tune
 from ipso_tuner.outputs import FAST_SAMPLES_PER_MESSAGE
 from ipso_tuner.tuner_config import TunerSettings
+from servo_axis_sim.table_config import with_circle
 from xy_tune_common.names import GAIN_NAMES
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -26,14 +27,8 @@ SHORT = ['--generations', '3', '--particles', '3', '--seed', '7', '--no-figures'
 @pytest.fixture(scope='module')
 def small_circle(tmp_path_factory) -> Path:
     """The default table on a small, fast circle (R = 2 mm, 2400 mm/min: 0.31 s period)."""
-    # Edited as text: a YAML dump would write `axis: y` unquoted, which the ROS params-file
-    # parser reads as a boolean.
-    text = (ROOT / 'config' / 'table.yaml').read_text()
-    section = text.index('/trajectory:')
-    text = text[:section] + re.sub(r'radius: [0-9.]+', 'radius: 2.0', re.sub(
-        r'feed: [0-9.]+', 'feed: 2400.0', text[section:]))
     path = tmp_path_factory.mktemp('params') / 'small.yaml'
-    path.write_text(text)
+    path.write_text(with_circle((ROOT / 'config' / 'table.yaml').read_text(), 2.0, 2400.0))
     return path
 
 
