@@ -8,9 +8,11 @@ the limits, and cost the unsafe ones no circle.
 
 import json
 
+import numpy as np
 import pytest
 
-from ipso_tuner import outputs, xy_tune
+from ipso_tuner import offline_run, outputs, xy_tune
+from ipso_tuner.margin_screen import MarginLimits, measurement_seed
 from ipso_tuner.tuner_config import hard_limit_bounds_section, load_tuner_config
 from ipso_tuner.twin import table_margins
 from servo_axis_sim.table_config import load_table_config
@@ -214,3 +216,19 @@ def test_online_axes_whose_gains_are_below_the_limits_end_the_run_with_the_reaso
     # keep their own gains.
     assert result['simulated_time_s'] == pytest.approx(2 * TUNING_MEASUREMENT.samples(8) * 1e-3)
     assert result['final']['source'] == 'initial'
+
+
+def test_offline_measures_each_axis_with_the_test_signal_the_online_goal_asks_for(monkeypatch):
+    # Online, the tuner sends measurement_seed(seed, axis) in the axis node's goal and the node
+    # draws the multisine's phases from default_rng(goal.seed); offline must draw the same.
+    drawn = []
+    measure = offline_run.simulate_measurement
+
+    def recording(params, *, rng, **options):
+        drawn.append(rng.bit_generator.state)
+        return measure(params, rng=rng, **options)
+    monkeypatch.setattr(offline_run, 'simulate_measurement', recording)
+    offline_run.measure_for_screen(load_table_config(), MarginLimits(6.0, 30.0), seed=5)
+    assert drawn == [np.random.default_rng(measurement_seed(5, axis)).bit_generator.state
+                     for axis in ('x', 'y')]
+    assert len({measurement_seed(seed, axis) for seed in range(4) for axis in 'xy'}) == 8

@@ -39,7 +39,8 @@ from interfaces_msgs.msg import ContourResult
 from rclpy.impl.rcutils_logger import RcutilsLogger
 
 from ipso_tuner.graph_objective import GraphObjective, TuningAborted, TuningCanceled
-from ipso_tuner.margin_screen import MarginLimits, MarginScreen, margins_to_dict
+from ipso_tuner.margin_screen import (MarginLimits, MarginScreen, margins_to_dict,
+                                      measurement_seed)
 from ipso_tuner.measurement_result import plant_from_result
 from ipso_tuner.outputs import default_run_dir
 from ipso_tuner.run_log import Evaluation, RunLog, read_checkpoint
@@ -259,7 +260,7 @@ class GraphTuning:
         released = False
         try:
             await objective.hold_path(True, self.settings.service_timeout, stop)
-            for index, axis in enumerate(AXES):
+            for axis in AXES:
                 self._logger.info(f'measuring the {axis} axis\'s frequency response for '
                                   f'the margin limits {self.limits.to_dict()}')
                 drive = await objective.read_axis_parameters(
@@ -268,7 +269,8 @@ class GraphTuning:
                 result = await objective.measure_axis(
                     axis, TUNING_MEASUREMENT,
                     TUNING_MEASUREMENT.amplitude(drive['torque_limit'], drive['torque_constant']),
-                    self.settings.seed * len(AXES) + index, self.settings.measurement_timeout,
+                    measurement_seed(self.settings.seed, axis),
+                    self.settings.measurement_timeout,
                     stop)
                 plants[axis] = coherent_band(*plant_from_result(result))
                 delays[axis] = bool(drive['computation_delay'])

@@ -210,6 +210,29 @@ class MarginScreen:
                             margins=margins, reasons=['; '.join(v) for v in violations])
 
 
+def measurement_seed(seed: int, axis: str) -> int:
+    """
+    Return the seed of an axis's frequency-response test signal in a tuning run with ``seed``.
+
+    The online tuner sends it in the axis node's ``MeasureFrequencyResponse`` goal, whose
+    phases come from ``numpy.random.default_rng(goal.seed)``; the offline run measures the
+    twin with the same generator, so both measure an axis with the same test signal.
+
+    Parameters
+    ----------
+    seed : int
+        The run's seed (>= 0).
+    axis : str
+        ``'x'`` or ``'y'``.
+
+    Returns
+    -------
+    int
+
+    """
+    return seed * len(AXES) + AXES.index(axis)
+
+
 def margins_to_dict(margins: Mapping[str, LoopMargins]) -> dict[str, Any]:
     """Return ``{axis: {loop: {gain_margin_db, phase_margin_deg, ...}}}`` of plain floats."""
     return {axis: loops.to_dict() for axis, loops in margins.items()}

@@ -22,7 +22,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ipso_tuner import outputs
-from ipso_tuner.margin_screen import MarginLimits, MarginScreen, margins_to_dict
+from ipso_tuner.margin_screen import (MarginLimits, MarginScreen, margins_to_dict,
+                                      measurement_seed)
 from ipso_tuner.run_log import Evaluation, resume_header
 from ipso_tuner.session import TuningSession
 from ipso_tuner.tuner_config import TunerConfig, check_bounds_against_axes, load_tuner_config
@@ -163,7 +164,7 @@ def measure_for_screen(table: TableConfig, limits: MarginLimits, seed: int) -> M
 
     Each axis is measured with :data:`servo_axis_sim.frequency_response.TUNING_MEASUREMENT`
     (the same code as the axis node's measurement), its test signal's phases from
-    ``default_rng([seed, 1, axis index])``.
+    ``default_rng(measurement_seed(seed, axis))``, as the online tuner's measurement.
 
     Raises
     ------
@@ -173,11 +174,11 @@ def measure_for_screen(table: TableConfig, limits: MarginLimits, seed: int) -> M
 
     """
     plants, delays = {}, {}
-    for index, axis in enumerate(AXES):
+    for axis in AXES:
         params = getattr(table, axis)
         measured = simulate_measurement(params, **TUNING_MEASUREMENT.as_kwargs(params),
                                         sample_period=table.trajectory.sample_period,
-                                        rng=np.random.default_rng([seed, 1, index]))
+                                        rng=np.random.default_rng(measurement_seed(seed, axis)))
         plants[axis] = measured.coherent_plant()
         delays[axis] = params.computation_delay
     screen = MarginScreen(plants, delays, limits)
