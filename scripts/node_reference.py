@@ -41,11 +41,14 @@ def _nodes():
     from servo_axis_sim.axis_sim_node import AxisSimNode
     from servo_axis_sim.trajectory_node import TrajectoryNode
 
-    return [('servo_axis_sim', 'trajectory', TrajectoryNode, []),
+    # (package, executable, class, arguments, variants): a variant's extra endpoints (those
+    # the node creates only with some parameter value) are listed with its condition.
+    return [('servo_axis_sim', 'trajectory', TrajectoryNode, [],
+             [('with `real_time_factor` 0', ['--ros-args', '-p', 'real_time_factor:=0.0'])]),
             ('servo_axis_sim', 'axis_sim', AxisSimNode,
-             ['--ros-args', '-r', '__ns:=/x', '-p', "axis:='x'"]),
-            ('contour_eval', 'contour_evaluator', ContourEvaluatorNode, []),
-            ('ipso_tuner', 'ipso_tuner', IpsoTunerNode, [])]
+             ['--ros-args', '-r', '__ns:=/x', '-p', "axis:='x'"], []),
+            ('contour_eval', 'contour_evaluator', ContourEvaluatorNode, [], []),
+            ('ipso_tuner', 'ipso_tuner', IpsoTunerNode, [], [])]
 
 
 def _format_value(value) -> str:
@@ -106,13 +109,24 @@ def generate() -> str:
     rclpy.init(context=context)
     sections = [BEGIN]
     try:
-        for package, executable, node_class, args in _nodes():
+        for package, executable, node_class, args, variants in _nodes():
+            extra = []
+            for condition, variant_args in variants:
+                variant = node_class(context=context, cli_args=variant_args)
+                try:
+                    extra.append((condition, _endpoints(variant)))
+                finally:
+                    variant.destroy_node()
             node = node_class(context=context, cli_args=args or None)
             try:
                 sections.append(f'\n#### `{node.get_fully_qualified_name()}` '
                                 f'(`ros2 run {package} {executable}`)\n')
                 sections.append('| kind | name | type |\n|---|---|---|')
-                sections.extend(_endpoints(node))
+                rows = _endpoints(node)
+                sections.extend(rows)
+                for condition, variant_rows in extra:
+                    sections.extend(row.replace(' |', f' ({condition}) |', 1)
+                                    for row in variant_rows if row not in rows)
                 sections.append('\n| parameter | type | default | range | description |\n'
                                 '|---|---|---|---|---|')
                 names = sorted(n for n in node._parameters
