@@ -15,6 +15,8 @@ from ipso_tuner import offline_run, outputs, xy_tune
 from ipso_tuner.margin_screen import MarginLimits, measurement_seed
 from ipso_tuner.tuner_config import hard_limit_bounds_section, load_tuner_config
 from ipso_tuner.twin import table_margins
+from servo_axis_sim import frequency_response
+from servo_axis_sim.axis_model import AxisSimulator
 from servo_axis_sim.table_config import load_table_config
 from servo_axis_sim.frequency_response import TUNING_MEASUREMENT
 from test_reliability_resume import StopAfter, _comparable, _records
@@ -220,15 +222,21 @@ def test_online_axes_whose_gains_are_below_the_limits_end_the_run_with_the_reaso
 
 def test_offline_measures_each_axis_with_the_test_signal_the_online_goal_asks_for(monkeypatch):
     # Online, the tuner sends measurement_seed(seed, axis) in the axis node's goal and the node
-    # draws the multisine's phases from default_rng(goal.seed); offline must draw the same.
-    drawn = []
-    measure = offline_run.simulate_measurement
+    # builds its DriveMeasurement with default_rng(goal.seed); offline must excite the same.
+    excitations = []
 
-    def recording(params, *, rng, **options):
-        drawn.append(rng.bit_generator.state)
-        return measure(params, rng=rng, **options)
-    monkeypatch.setattr(offline_run, 'simulate_measurement', recording)
-    offline_run.measure_for_screen(load_table_config(), MarginLimits(6.0, 30.0), seed=5)
-    assert drawn == [np.random.default_rng(measurement_seed(5, axis)).bit_generator.state
-                     for axis in ('x', 'y')]
+    class Recording(frequency_response.DriveMeasurement):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            excitations.append(self.excitation)
+    monkeypatch.setattr(frequency_response, 'DriveMeasurement', Recording)
+    table = load_table_config()
+    offline_run.measure_for_screen(table, MarginLimits(6.0, 30.0), seed=5)
+    monkeypatch.undo()
+    for axis, offline in zip(('x', 'y'), excitations, strict=True):
+        params = getattr(table, axis)
+        online = frequency_response.DriveMeasurement(
+            AxisSimulator(params), 0.0, rng=np.random.default_rng(measurement_seed(5, axis)),
+            **TUNING_MEASUREMENT.as_kwargs(params))
+        np.testing.assert_array_equal(offline, online.excitation)
     assert len({measurement_seed(seed, axis) for seed in range(4) for axis in 'xy'}) == 8

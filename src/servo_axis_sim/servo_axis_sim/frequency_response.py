@@ -498,8 +498,10 @@ def simulate_measurement(params: AxisParameters, *, amplitude: float, periods: i
 
     The axis starts at rest at position 0 with its configured gains (``params.kpp``,
     ``kvp``, ``kvi``) and holds it, or moves in passes with a velocity offset; see
-    :class:`DriveMeasurement` for the arguments; ``rng`` gives the test signal's phases and
-    then the simulator's measurement noise.
+    :class:`DriveMeasurement` for the arguments. ``rng`` gives the test signal's phases, as
+    the axis node's ``numpy.random.default_rng(goal.seed)`` does (so the same seed measures with
+    the same signal offline and online), and a generator spawned from it the simulator's
+    measurement noise.
 
     Returns
     -------
@@ -511,13 +513,13 @@ def simulate_measurement(params: AxisParameters, *, amplitude: float, periods: i
         When the drive trips during the measurement.
 
     """
-    phases, noise = rng.spawn(2)
+    (noise,) = rng.spawn(1)
     simulator = AxisSimulator(params, 1, sample_period=sample_period, rng=noise)
     simulator.reset(0.0)
     measurement = DriveMeasurement(simulator, 0.0, amplitude=amplitude, periods=periods,
                                    period_samples=period_samples, f_min=f_min, f_max=f_max,
                                    velocity_offset=velocity_offset, pass_periods=pass_periods,
-                                   rng=phases)
+                                   rng=rng)
     while not measurement.done:
         measurement.step()
     if measurement.tripped:
