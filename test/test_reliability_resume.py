@@ -112,10 +112,9 @@ def test_offline_resume_gives_exactly_the_uninterrupted_result(
     monkeypatch.setattr(outputs, 'ProgressBar', lambda total: StopAfter(total, stop_after))
     assert xy_tune.main(['offline', *arguments, '--out', str(resumed)]) == 130
     monkeypatch.undo()
-    # Checkpoints are written at most once a second (offline_run.CHECKPOINT_INTERVAL_S): the
-    # last one may be of an earlier generation; the resumed run evaluates the rest again.
-    assert 0 <= read_checkpoint(resumed)['solver']['generation'] <= stop_after
-    assert len(_records(resumed)) == 1 + 3 * stop_after
+    # Checkpoints are written at most once a second (offline_run.CHECKPOINT_INTERVAL_S), and
+    # when a stop ends the run: then the last generation told is in it.
+    assert read_checkpoint(resumed)['solver']['generation'] == stop_after
     # What a kill in the middle of a write leaves: a line after the checkpoint, half a line.
     with open(resumed / 'evaluations.jsonl', 'a') as stream:
         stream.write('{"evaluation": 99, "generation": 9}\n{"evaluat')

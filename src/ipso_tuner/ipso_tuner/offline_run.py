@@ -36,10 +36,11 @@ from xy_tune_common.names import AXES, GAIN_NAMES
 
 MODE = 'offline'
 CHECKPOINT_INTERVAL_S = 1.0
-"""Least wall time between two checkpoints of an offline run [s], the most a kill can cost.
-A checkpoint holds the whole log and is rewritten each time: after every one of the 50
-generations it was a tenth of the run. The last generation is always checkpointed; a resumed
-run evaluates again what came after its checkpoint, with the same results."""
+"""Least wall time between two checkpoints of an offline run [s]. A checkpoint holds the whole
+log and is rewritten each time: after every one of the 50 generations it was a tenth of the
+run. The last generation is checkpointed, and so is the last one told when a signal or Ctrl-C
+stops the run; a kill (SIGKILL, a crash) can cost this interval and the generation in
+progress, which a resumed run evaluates again, with the same results."""
 SHOWN_DIFFERENCES = 3
 
 
@@ -277,12 +278,20 @@ def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int
 
     def advance() -> None:
         nonlocal last_checkpoint
-        if session.done or time.monotonic() - last_checkpoint >= CHECKPOINT_INTERVAL_S:
+        written = session.done or time.monotonic() - last_checkpoint >= CHECKPOINT_INTERVAL_S
+        if written:
             session.checkpoint()
             last_checkpoint = time.monotonic()
         if progress is not None:
             best = session.log.best.fitness_mm if session.log.best is not None else math.nan
-            progress.update(session.log.evaluations, best)
+            try:
+                progress.update(session.log.evaluations, best)
+            except BaseException:
+                # A stop (a signal noted by the progress bar, Ctrl-C) ends the run here,
+                # between two generations: every generation told so far is kept.
+                if not written:
+                    session.checkpoint()
+                raise
     try:
         outcome = 'succeeded'
         try:
