@@ -98,6 +98,18 @@ def test_fit_circle_recovers_circles_far_from_the_origin_batched():
     np.testing.assert_allclose(radius, radii, rtol=1e-9)
 
 
+@pytest.mark.parametrize('radius, arc, center_x, rtol', [
+    (1e-3, 0.01, 0.0, 1e-11),     # a micrometre circle, a hundredth of a radian of it
+    (10.0, 1e-3, 1000.0, 1e-7),   # a milliradian of a 10 mm circle, far from the origin
+])
+def test_fit_circle_recovers_short_arcs_of_any_size(radius, arc, center_x, rtol):
+    # Normal equations would square the condition of these thin point sets; the QR of the
+    # centred design keeps the fit as good as the pseudo-inverse of the whole design.
+    angle = np.linspace(0.0, arc, 500)
+    _, _, fitted = fit_circle(center_x + radius * np.cos(angle), radius * np.sin(angle))
+    np.testing.assert_allclose(fitted, radius, rtol=rtol)
+
+
 def test_a_window_of_a_tripped_axis_holding_still_is_evaluated_without_error():
     # Before the fix, fit_circle's normal equations were singular here and the batch failed.
     x_fb = np.vstack([circle(ANGLE)[0], np.full(SAMPLES, CENTER[0] + RADIUS)])

@@ -137,17 +137,18 @@ def fit_circle(x: ArrayLike, y: ArrayLike) -> tuple[FloatArray, FloatArray, Floa
     x0 = np.mean(x, axis=-1, keepdims=True)
     y0 = np.mean(y, axis=-1, keepdims=True)
     u, v = x - x0, y - y0
-    # Least squares of [2u, 2v, 1] @ (cu, cv, c) = u**2 + v**2 through its 3 x 3 normal
-    # equations: sums over the window instead of a pseudo-inverse of the N x 3 design (2x
-    # faster for a batch of circles). Their pseudo-inverse gives the same minimum-norm
-    # solution for degenerate windows: an axis that tripped before the window holds still,
-    # its points lie on a line or coincide.
-    columns = (2.0 * u, 2.0 * v, np.ones_like(u))
+    # Least squares of [2u, 2v, 1] @ (cu, cv, c) = u**2 + v**2 (the circle through the points:
+    # centre (x0 + cu, y0 + cv), radius**2 = c + cu**2 + cv**2). With u and v centred it
+    # splits: c = mean(u**2 + v**2), and (cu, cv) from the N x 2 centred design by a batched QR
+    # (as accurate as the pseudo-inverse of the N x 3 design, also on short arcs, at half its
+    # cost; normal equations would square the condition). A degenerate window (an axis that
+    # tripped before it holds still: its points lie on a line or coincide) gets the
+    # minimum-norm solution through the pseudo-inverse of R.
     target = u * u + v * v
-    normal = np.stack([np.stack([np.sum(p * q, axis=-1) for q in columns], axis=-1)
-                       for p in columns], axis=-2)
-    rhs = np.stack([np.sum(p * target, axis=-1) for p in columns], axis=-1)
-    cu, cv, c = np.moveaxis((np.linalg.pinv(normal) @ rhs[..., np.newaxis])[..., 0], -1, 0)
+    c = np.mean(target, axis=-1)
+    q, r = np.linalg.qr(np.stack((u, v), axis=-1))
+    rhs = np.swapaxes(q, -1, -2) @ (0.5 * (target - c[..., np.newaxis]))[..., np.newaxis]
+    cu, cv = np.moveaxis((np.linalg.pinv(r) @ rhs)[..., 0], -1, 0)
     return x0[..., 0] + cu, y0[..., 0] + cv, np.sqrt(c + cu ** 2 + cv ** 2)
 
 
