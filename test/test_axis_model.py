@@ -282,3 +282,20 @@ def test_the_friction_cut_offs_change_no_bit_of_the_friction_on_the_shipped_tabl
                 slope = level_slope * sign + level * sign_slope + viscous
                 assert _friction(speed, coulomb, static, stribeck, smoothing, viscous) \
                     == (level * sign + viscous * speed, max(slope, 0.0)), speed
+
+
+def test_each_axis_of_a_batch_gets_its_own_row_of_the_excitation():
+    # Shared commands with per-axis excitation: before, every axis got the first row's signal.
+    params = AxisParameters()
+    samples = 200
+    excitation = np.random.default_rng(3).standard_normal(
+        (2, samples * params.loop_rate_multiple))
+    zeros = np.zeros(samples)
+    batch = AxisSimulator(params, batch_size=2)
+    traces = batch.run(zeros, zeros, zeros, excitation=excitation, record=True)
+    for row in range(2):
+        single = AxisSimulator(params).run(zeros, zeros, zeros, excitation=excitation[row],
+                                           record=True)
+        np.testing.assert_array_equal(traces.drive_rate.applied_output[row],
+                                      single.drive_rate.applied_output[0])
+        np.testing.assert_array_equal(traces.velocity[row], single.velocity[0])

@@ -343,7 +343,8 @@ class DriveRateRecord:
     Sub-step ``i = k * M + j`` is the ``j``-th of the ``M = loop_rate_multiple`` sub-steps of
     command sample ``k``. These are the signals a drive's built-in measurement function
     records: the input and outputs of the plant as
-    :class:`servo_axis_sim.loop_margins.PlantResponse` defines them.
+    :class:`servo_axis_sim.loop_margins.PlantResponse` defines them. NaN from the sub-step after
+    an axis tripped on (it takes no more sub-steps).
 
     Attributes
     ----------
@@ -389,9 +390,10 @@ _CONST_SIZE = 28
 STRIBECK_CUTOFF = 100.0
 """``(speed / stribeck_speed)**2`` above which the Stribeck term is left out. ``exp(-100)`` is
 4e-44: what is left out lies far below the float64 resolution of the Coulomb level and of the
-viscous slope it is added to (test_axis_model checks the friction bit for bit on both shipped
-tables; only an axis with no viscous friction at all keeps a slope of order 1e-43 the cut-off
-drops). ``exp`` is then skipped for two thirds of a circle."""
+slope it is added to; the slope it drops times the sign is never positive, so ``max(slope,
+0)`` or a larger term absorbs it also without viscous friction (test_axis_model checks the
+friction bit for bit on both shipped tables). ``exp`` is then skipped for two thirds of a
+circle."""
 
 TANH_SATURATION = 20.0
 """``|speed / smoothing_speed|`` above which the smoothed sign is taken as +-1: ``tanh`` is
@@ -467,6 +469,7 @@ def _step_kernel(state, gains, feedforward, const, flags, x_ref, v_ref, a_ref, f
     exciting = flags[_F_EXCITE] != 0
     recording = flags[_F_RECORD] != 0
     shared_commands = x_ref.shape[0] == 1
+    shared_excitation = excitation.shape[0] == 1
     rg = const[_C_RG]               # m/rad
     rg_mm = rg * 1e3
     dt = const[_C_DT]               # drive sub-step [s]
@@ -550,7 +553,6 @@ def _step_kernel(state, gains, feedforward, const, flags, x_ref, v_ref, a_ref, f
             for b in range(n_axes):
                 if trip[b] != 0:
                     continue
-                r = 0 if shared_commands else b
                 # Measurement at the end of the sub-step [mm, mm/s].
                 encoder = _quantize(state[b, _THETA] * rg_mm, const[_C_ENC_Q])
                 velocity_fb = (encoder - state[b, _ENCODER_PREV]) / dt
@@ -571,7 +573,7 @@ def _step_kernel(state, gains, feedforward, const, flags, x_ref, v_ref, a_ref, f
                 unsaturated = gains[b, 1] * velocity_error + gains[b, 2] * integral \
                     + kaf * sp_a
                 if exciting:
-                    unsaturated += excitation[r, k, j - 1]
+                    unsaturated += excitation[0 if shared_excitation else b, k, j - 1]
                 limit = const[_C_ULIM]
                 if limit > 0.0 and abs(unsaturated) > limit:
                     state[b, _OUTPUT] = math.copysign(limit, unsaturated)
@@ -858,7 +860,9 @@ class AxisSimulator:
             flags[_F_EXCITE] = 1
         records = self._no_records
         if record:
-            records = [np.empty((self.batch_size, n_samples * substeps)) for _ in range(4)]
+            # NaN where a tripped axis took no sub-step.
+            records = [np.full((self.batch_size, n_samples * substeps), np.nan)
+                       for _ in range(4)]
             flags[_F_RECORD] = 1
         noisy = self._flags[_F_NOISE] != 0
         chunk = CHUNK_SAMPLES if noisy else max(n_samples, 1)

@@ -119,8 +119,12 @@ def with_circle(params_text: str, radius: float, feed: float) -> str:
     """
     section = params_text.find('/trajectory:')
     trajectory = params_text[section:] if section >= 0 else ''
-    trajectory, radii = re.subn(r'radius: [0-9.eE+-]+', f'radius: {radius!r}', trajectory, 1)
-    trajectory, feeds = re.subn(r'feed: [0-9.eE+-]+', f'feed: {feed!r}', trajectory, 1)
+    # Whole keys at the start of a line; floats written as floats (a ROS double parameter
+    # refuses `radius: 2`).
+    trajectory, radii = re.subn(r'(?m)^(\s+radius:) [0-9.eE+-]+', rf'\g<1> {float(radius)!r}',
+                                trajectory, 1)
+    trajectory, feeds = re.subn(r'(?m)^(\s+feed:) [0-9.eE+-]+', rf'\g<1> {float(feed)!r}',
+                                trajectory, 1)
     if section < 0 or radii != 1 or feeds != 1:
         raise ValueError('the params file has no /trajectory: entry with a radius and a feed')
     return params_text[:section] + trajectory
