@@ -130,13 +130,20 @@ def main() -> int:
     children = [subprocess.Popen([*command, '--role', role], stdout=subprocess.PIPE, text=True)
                 for role in ROLES]
     rows = []
-    for child in children:
-        output, _ = child.communicate(timeout=START_DELAY_S + options.duration + 60.0)
-        if child.returncode != 0:
-            print(f'bench_dds_floor: a node process failed (exit {child.returncode})',
-                  file=sys.stderr)
-            return 1
-        rows.append(json.loads(output.strip().splitlines()[-1]))
+    try:
+        for child in children:
+            output, _ = child.communicate(timeout=START_DELAY_S + options.duration + 60.0)
+            if child.returncode != 0:
+                print(f'bench_dds_floor: a node process failed (exit {child.returncode})',
+                      file=sys.stderr)
+                return 1
+            rows.append(json.loads(output.strip().splitlines()[-1]))
+    finally:
+        # On a failure or a timeout the other nodes must not stay behind.
+        for child in children:
+            if child.poll() is None:
+                child.kill()
+                child.wait()
     total = sum(row['cpu_percent'] for row in rows)
     print(f'No-op graph, 1 kHz, one sample per message, {options.duration:g} s, evaluator '
           f'{"with" if options.evaluator_setpoints else "without"} the setpoint stream; '

@@ -452,14 +452,18 @@ def floor_section(graph: dict[str, Any], floors: dict[str, dict[str, Any]]) -> l
         lines.append(f'| {role} | {graph["processes"][node]["cpu_percent"]:.1f} | '
                      f'{by_role["with"][role]:.1f} | {by_role["without"][role]:.1f} |')
     real_total = sum(graph['processes'][node]['cpu_percent'] for node in node_of.values())
-    lines += [f'| total | {real_total:.1f} | {100 * floors["with"]["graph_cpu_cores"]:.1f} | '
-              f'{100 * floors["without"]["graph_cpu_cores"]:.1f} |', '',
-              'The nodes\' own work (simulation, evaluation, message filling) is the difference '
-              'between the first two columns. The floor alone is above the 1.0 core of the '
-              'target, also without the setpoint subscription of the evaluator: with one sample '
-              'per message on this middleware, the target is out of reach of any Python node '
-              'code (section 1 with 10 samples per message shows what batching does).', '']
-    return lines
+    floor_cores = {name: floor['graph_cpu_cores'] for name, floor in floors.items()}
+    lines += [f'| total | {real_total:.1f} | {100 * floor_cores["with"]:.1f} | '
+              f'{100 * floor_cores["without"]:.1f} |', '',
+              'The nodes\' own work (simulation, evaluation, message filling) is about the '
+              'difference between the first two columns; the real graph also serves the '
+              'monitor\'s three subscriptions, which the no-op graph does not have.']
+    if min(floor_cores.values()) > 1.0:
+        lines[-1] += (' The floor alone is above the 1.0 core of the target, also without the '
+                      'setpoint subscription of the evaluator: with one sample per message on '
+                      'this middleware, the target is out of reach of any Python node code '
+                      '(section 1 with 10 samples per message shows what batching does).')
+    return lines + ['']
 
 
 def tuning_section(rows: list[dict[str, Any]], figures_extra_s: float | None) -> list[str]:
