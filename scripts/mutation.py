@@ -75,8 +75,11 @@ def _find_packages(source: str) -> list[str]:
                   if re.fullmatch(r'src/(\w+)/\1/__init__\.py', path))
 
 
+# test_frequency_response: the simulator's excitation and drive-rate record paths (the drive's
+# measurement function) are exercised there.
 AXIS_TESTS = ('test/test_axis_model.py', 'test/test_physics_reference.py',
-              'test/test_calibration.py', 'test/test_axis_model_mutants.py')
+              'test/test_calibration.py', 'test/test_frequency_response.py',
+              'test/test_axis_model_mutants.py')
 # test_5 is a whole offline tuning (8 s); the other calibration targets take 0.1 s each.
 AXIS_DESELECT = ('test/test_calibration.py::'
                  'test_5_a_full_offline_tuning_cuts_the_contour_error_at_feedback_and_table',)
@@ -430,6 +433,10 @@ _equivalent(_ASSEMBLER, '__init__', [
     'and `_advance` and `_try_finish` take them after a block was written.')
 
 _AXIS = 'servo_axis_sim/axis_model.py'
+_equivalent(_AXIS, '_step_kernel', [
+    ('targets = np.empty((n_axes, 3))', 'targets = np.empty((n_axes, 4))')],
+    'the kernel writes and reads only columns 0-2 of the per-axis targets; a fourth column '
+    'is never touched.')
 _equivalent(_AXIS, '__init__', [
     ('dtype=np.int64)', 'dtype=None)'), ('dtype=np.int64)', ')')], _INT64_DEFAULT)
 _equivalent(_AXIS, '__init__', [
