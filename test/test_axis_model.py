@@ -299,3 +299,30 @@ def test_each_axis_of_a_batch_gets_its_own_row_of_the_excitation():
         np.testing.assert_array_equal(traces.drive_rate.applied_output[row],
                                       single.drive_rate.applied_output[0])
         np.testing.assert_array_equal(traces.velocity[row], single.velocity[0])
+
+
+def test_a_run_with_excitation_and_records_leaves_the_next_runs_as_they_were():
+    # run() sets the kernel's excite/record flags on a copy: a plain run after one with a test
+    # signal must neither be excited nor record, and records only come when asked for.
+    params = AxisParameters()
+    x, v, a = circle_commands(300)
+    plain = AxisSimulator(params)
+    plain.reset(x[0])
+    expected = plain.run(x, v, a)
+    assert expected.drive_rate is None
+    sim = AxisSimulator(params)
+    sim.reset(x[0])
+    sim.run(x[:1], v[:1], a[:1], excitation=np.zeros(params.loop_rate_multiple), record=True)
+    sim.reset(x[0])
+    again = sim.run(x, v, a)
+    assert again.drive_rate is None
+    np.testing.assert_array_equal(again.feedback_position, expected.feedback_position)
+
+
+@pytest.mark.parametrize('shape', [(3, 80), (80, 2), (1, 79), (2, 2, 80)])
+def test_an_excitation_of_the_wrong_shape_is_refused_with_the_shapes_it_needs(shape):
+    params = AxisParameters()
+    sim = AxisSimulator(params, batch_size=2)
+    with pytest.raises(ValueError, match=r'excitation must have shape \(80,\) or \(2, 80\), '
+                                         r'got \(' + ', '.join(map(str, shape))):
+        sim.run(np.zeros(10), np.zeros(10), np.zeros(10), excitation=np.zeros(shape))

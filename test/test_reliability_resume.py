@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ipso_tuner import outputs, xy_tune
+from ipso_tuner import offline_run, outputs, xy_tune
 from ipso_tuner.run_log import read_checkpoint
 from xy_tune_common.gains import bounds_matrix, gains_to_vector
 from ipso_tuner.swarm import SwarmOptimizer
@@ -293,3 +293,24 @@ def test_offline_resume_with_measurement_noise_gives_exactly_the_uninterrupted_r
                          '--params-file', str(noisy)]) == 0
     assert _records(resumed) == _records(whole)
     assert _comparable(resumed) == {**_comparable(whole), 'resumed': 1}
+
+
+@pytest.mark.parametrize('interval, expected', [(1e9, [1, 1, 1, 7]), (0.0, [1, 3, 5, 7])])
+def test_offline_checkpoints_its_first_evaluation_then_at_most_once_per_interval_and_its_last(
+        small_circle, tmp_path, monkeypatch, interval, expected):  # noqa: F811
+    # What each progress update (after the initial evaluation and each generation) finds
+    # checkpointed: with an interval longer than the run only the initial evaluation and the
+    # finished run; with none, every generation.
+    out = tmp_path / 'run'
+    seen = []
+
+    class Watching(outputs.ProgressBar):
+        def update(self, done, best_fitness):
+            seen.append(checkpoint_evaluations(out))
+            super().update(done, best_fitness)
+    monkeypatch.setattr(offline_run, 'CHECKPOINT_INTERVAL_S', interval)
+    monkeypatch.setattr(outputs, 'ProgressBar', Watching)
+    assert xy_tune.main(['offline', '--generations', '3', '--particles', '2', '--seed', '3',
+                         '--no-figures', '--params-file', str(small_circle), '--out',
+                         str(out)]) == 0
+    assert seen == expected
