@@ -12,7 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from rclpy.action import ActionClient
+from rclpy.task import Future
 
+from interfaces_msgs.action import Tune
 from interfaces_msgs.msg import AxisFeedback, EvaluationRecord
 from ipso_tuner import xy_tune
 from ipso_tuner.outputs import FAST_SAMPLES_PER_MESSAGE
@@ -86,6 +89,25 @@ def test_real_time_in_one_process_holds_the_stream(small_circle, tmp_path):
     assert result['outcome'] == 'succeeded' and result['graph'] == 'in-process'
     assert len(records) == result['evaluations'] == 3
     assert [r['status'] for r in records] == ['ok'] * 3, [r['reason'] for r in records]
+
+
+def test_a_lost_answer_to_the_tune_goal_is_recovered_from_the_goal_s_feedback(
+        small_circle, tmp_path, monkeypatch):
+    # Fast DDS can lose a service's first reply (the server has not yet matched the client's
+    # reply reader): the tuner runs the goal, its feedback arrives, its answer never does.
+    send = ActionClient.send_goal_async
+
+    def losing_the_answer(self, goal, **kwargs):
+        future = send(self, goal, **kwargs)
+        return Future() if isinstance(goal, Tune.Goal) else future
+    monkeypatch.setattr(ActionClient, 'send_goal_async', losing_the_answer)
+    out = tmp_path / 'run'
+    assert xy_tune.main(['online', '--fast', '--generations', '1', '--particles', '2',
+                         '--seed', '4', '--no-figures', '--params-file', str(small_circle),
+                         '--out', str(out)]) == 0
+    result = json.loads((out / 'result.json').read_text())
+    assert result['outcome'] == 'succeeded' and result['evaluations'] == 3
+    assert any('answer to the Tune goal was lost' in line for line in result['warnings'])
 
 
 @pytest.fixture(scope='module')

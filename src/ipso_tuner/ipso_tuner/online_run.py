@@ -18,17 +18,20 @@ import os
 import sys
 import tempfile
 import time
+import uuid
 from pathlib import Path
 from typing import Any, Iterator
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.action import ActionClient
+from rclpy.action.client import ClientGoalHandle
 from rclpy.context import Context
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 
 from interfaces_msgs.action import Tune
+from unique_identifier_msgs.msg import UUID
 from ipso_tuner import outputs
 from ipso_tuner.margin_screen import MarginLimits
 from ipso_tuner.graph import InProcessGraph, ProcessGraph, release_context
@@ -41,6 +44,9 @@ from xy_tune_common.params_file import join_name
 from servo_axis_sim.table_config import default_config_path
 
 SERVER_WAIT_S = 60.0
+GOAL_RESPONSE_GRACE_S = 2.0
+"""How long the tuner's answer to the Tune goal may lag its first feedback [s]; later it counts
+as lost (see ``run``)."""
 DISCOVERY_MIN_S, DISCOVERY_SETTLE_S, DISCOVERY_MAX_S = 2.0, 1.0, 10.0
 """Listening for a graph already running in the table's namespace: at least, unchanged for,
 at most [s]."""
@@ -66,6 +72,7 @@ class TuneClientNode(Node):
         self.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, 10)
         self._reported: dict[str, tuple[int, str]] = {}
         self.warnings: list[str] = []
+        self.feedback_received = False
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         for status in msg.status:
@@ -91,6 +98,7 @@ class TuneClientNode(Node):
 
     def on_feedback(self, feedback_msg: Any) -> None:
         """Advance the progress bar with one evaluation's feedback."""
+        self.feedback_received = True
         feedback = feedback_msg.feedback
         if self.progress is None:
             self.progress = outputs.ProgressBar(feedback.evaluations_total)
@@ -237,14 +245,27 @@ def _tune_in_graph(args: argparse.Namespace, out: Path, params_file: Path,
                          particles=args.particles or 0)
         if args.seed is not None:
             goal.seed = args.seed
+        goal_id = UUID(uuid=list(uuid.uuid4().bytes))
         goal_future = client.action_client.send_goal_async(
-            goal, feedback_callback=client.on_feedback)
-        graph.spin_until(goal_future, timeout_sec=SERVER_WAIT_S, stop=stop)
+            goal, feedback_callback=client.on_feedback, goal_uuid=goal_id)
+        graph.spin_until(goal_future, timeout_sec=SERVER_WAIT_S,
+                         stop=lambda: stop() or client.feedback_received)
+        if client.feedback_received and not stop():
+            graph.spin_until(goal_future, timeout_sec=GOAL_RESPONSE_GRACE_S, stop=stop)
         if stop():
             raise stop.interrupted()
-        if not goal_future.done():
+        if goal_future.done():
+            handle = goal_future.result()
+        elif client.feedback_received:
+            # Feedback for this goal's id means the tuner accepted it and runs it; its answer
+            # was lost (a service's first reply can be, on Fast DDS, while the server has not yet
+            # matched the client's reply reader). The result is asked for by the goal's id.
+            client.warn('the tuner\'s answer to the Tune goal was lost; its feedback shows it '
+                        'runs the goal: waiting for its result')
+            handle = ClientGoalHandle(client.action_client, goal_id,
+                                      Tune.Impl.SendGoalService.Response(accepted=True))
+        else:
             raise RuntimeError(f'the tuner did not answer the Tune goal within {SERVER_WAIT_S} s')
-        handle = goal_future.result()
         if handle is None or not handle.accepted:
             raise RuntimeError('the tuner refused the Tune goal (is a tuning already running?)')
         result_future = handle.get_result_async()
