@@ -112,7 +112,8 @@ CORES = {
     # the helpers only it calls), not the command-line glue (run, evaluate).
     'session': Core('ipso_tuner', ('session.py', 'run_log.py', 'offline_run.py'),
                     ('test/test_session_mutants.py', 'test/test_twin.py',
-                     'test/test_run_directory.py', 'test/test_reliability_resume.py'),
+                     'test/test_run_directory.py', 'test/test_reliability_resume.py',
+                     'test/test_safe_tuning.py'),
                     patterns=('ipso_tuner.session.*', 'ipso_tuner.run_log.*',
                               'ipso_tuner.offline_run.x_tune__*',
                               'ipso_tuner.offline_run.x__record__*',
@@ -255,6 +256,23 @@ _equivalent(_RUN_LOG, 'restore', [
 _equivalent(_RUN_LOG, '_write_atomically', [
     ("with open(tmp, 'w', encoding='utf-8') as stream:",
      "with open(tmp, 'w', encoding=None) as stream:")], _ASCII)
+_equivalent(_RUN_LOG, 'read_checkpoint', [
+    ("document = json.loads(path.read_text(encoding='utf-8'))",
+     "document = json.loads(path.read_text(encoding=None))")], _ASCII)
+_NAN_FALSY = ('`json.dumps` tests `allow_nan` for truth: `None` refuses a non-finite number as '
+              '`False` does.')
+_equivalent(_RUN_LOG, 'write_checkpoint', [
+    ('_write_atomically(path, json.dumps(document, allow_nan=False))',
+     '_write_atomically(path, json.dumps(document, allow_nan=None))')], _NAN_FALSY)
+_equivalent(_RUN_LOG, 'write_result', [
+    ("_write_atomically(path, json.dumps(document, indent=2, allow_nan=False) + '\\n')",
+     "_write_atomically(path, json.dumps(document, indent=2, allow_nan=None) + '\\n')")],
+    _NAN_FALSY)
+_equivalent(_RUN_LOG, '_json_margin', [
+    ("return 'inf' if value > 0 else '-inf'", "return 'inf' if value >= 0 else '-inf'"),
+    ("return 'inf' if value > 0 else '-inf'", "return 'inf' if value > 1 else '-inf'")],
+    'only an infinite value reaches this line (the `isinf` above): +inf is above 0 and 1, '
+    '-inf below both.')
 _equivalent(_RUN_LOG, 'restore', [
     ("log._jsonl = open(path, 'a', encoding='utf-8')",
      "log._jsonl = open(path, 'a', encoding=None)")], _ASCII)
@@ -437,6 +455,22 @@ _equivalent(_AXIS, '_step_kernel', [
     ('targets = np.empty((n_axes, 3))', 'targets = np.empty((n_axes, 4))')],
     'the kernel writes and reads only columns 0-2 of the per-axis targets; a fourth column '
     'is never touched.')
+_equivalent(_AXIS, '__init__', [
+    ('self._no_records = [np.zeros((1, 1))] * 4', 'self._no_records = [np.zeros((2, 1))] * 4'),
+    ('self._no_records = [np.zeros((1, 1))] * 4', 'self._no_records = [np.zeros((1, 2))] * 4')],
+    'the placeholders for the records are passed only with the record flag off, when the '
+    'kernel never touches them; any shape does.')
+_equivalent(_AXIS, 'run', [
+    ('flags[_F_EXCITE] = 1', 'flags[_F_EXCITE] = 2'),
+    ('flags[_F_RECORD] = 1', 'flags[_F_RECORD] = 2')],
+    'the kernel reads its flags as `!= 0`.')
+_equivalent(_AXIS, 'run', [
+    ('excite = np.ascontiguousarray(np.atleast_2d(np.asarray(excitation, np.float64)))',
+     'excite = np.ascontiguousarray(np.atleast_2d(np.asarray(excitation, None)))'),
+    ('excite = np.ascontiguousarray(np.atleast_2d(np.asarray(excitation, np.float64)))',
+     'excite = np.ascontiguousarray(np.atleast_2d(np.asarray(excitation, )))')],
+    'an excitation of floats stays float64 without the dtype; one of integers becomes an '
+    'int64 array that the kernel adds to a float64 output: the same values.')
 _equivalent(_AXIS, '__init__', [
     ('dtype=np.int64)', 'dtype=None)'), ('dtype=np.int64)', ')')], _INT64_DEFAULT)
 _equivalent(_AXIS, '__init__', [
