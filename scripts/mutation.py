@@ -461,6 +461,12 @@ _equivalent(_AXIS, '__init__', [
     'the placeholders for the records are passed only with the record flag off, when the '
     'kernel never touches them; any shape does.')
 _equivalent(_AXIS, 'run', [
+    ('flags = self._flags if excitation is None and not record else self._flags.copy()',
+     'flags = self._flags if (excitation is None and not record) and False else '
+     'self._flags.copy()')],
+    'a plain run then steps with a copy of the flags instead of the flags themselves: the '
+    'kernel only reads them.')
+_equivalent(_AXIS, 'run', [
     ('flags[_F_EXCITE] = 1', 'flags[_F_EXCITE] = 2'),
     ('flags[_F_RECORD] = 1', 'flags[_F_RECORD] = 2')],
     'the kernel reads its flags as `!= 0`.')

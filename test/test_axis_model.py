@@ -301,9 +301,10 @@ def test_each_axis_of_a_batch_gets_its_own_row_of_the_excitation():
         np.testing.assert_array_equal(traces.velocity[row], single.velocity[0])
 
 
-def test_a_run_with_excitation_and_records_leaves_the_next_runs_as_they_were():
+@pytest.mark.parametrize('excite, record', [(True, False), (False, True), (True, True)])
+def test_a_run_with_excitation_or_records_leaves_the_next_runs_as_they_were(excite, record):
     # run() sets the kernel's excite/record flags on a copy: a plain run after one with a test
-    # signal must neither be excited nor record, and records only come when asked for.
+    # signal or records must neither be excited nor record, and records only come when asked.
     params = AxisParameters()
     x, v, a = circle_commands(300)
     plain = AxisSimulator(params)
@@ -312,7 +313,8 @@ def test_a_run_with_excitation_and_records_leaves_the_next_runs_as_they_were():
     assert expected.drive_rate is None
     sim = AxisSimulator(params)
     sim.reset(x[0])
-    sim.run(x[:1], v[:1], a[:1], excitation=np.zeros(params.loop_rate_multiple), record=True)
+    sim.run(x[:1], v[:1], a[:1], record=record,
+            excitation=np.ones(params.loop_rate_multiple) if excite else None)
     sim.reset(x[0])
     again = sim.run(x, v, a)
     assert again.drive_rate is None
@@ -326,3 +328,13 @@ def test_an_excitation_of_the_wrong_shape_is_refused_with_the_shapes_it_needs(sh
     with pytest.raises(ValueError, match=r'excitation must have shape \(80,\) or \(2, 80\), '
                                          r'got \(' + ', '.join(map(str, shape))):
         sim.run(np.zeros(10), np.zeros(10), np.zeros(10), excitation=np.zeros(shape))
+
+
+def test_one_excitation_row_is_shared_by_every_axis_of_a_batch():
+    params = AxisParameters()
+    zeros = np.zeros(10)
+    signal = np.random.default_rng(4).standard_normal(10 * params.loop_rate_multiple)
+    shared = AxisSimulator(params, batch_size=2).run(zeros, zeros, zeros, excitation=signal)
+    alone = AxisSimulator(params).run(zeros, zeros, zeros, excitation=signal)
+    for row in range(2):
+        np.testing.assert_array_equal(shared.drive_output[row], alone.drive_output[0])
