@@ -21,8 +21,9 @@ import tempfile
 from pathlib import Path
 
 from ipso_tuner import xy_tune
+from ipso_tuner.tuned_params import with_entry_values
 from ipso_tuner.tuner_config import hard_limit_bounds_section
-from servo_axis_sim.table_config import load_table_config, with_circle
+from servo_axis_sim.table_config import load_table_config
 
 ROOT = Path(__file__).resolve().parents[1]
 LIMITS = ['--min-gain-margin', '6', '--min-phase-margin', '30']
@@ -31,7 +32,7 @@ LOOPS = ('velocity_loop', 'position_loop')
 
 def _params_files(directory: Path) -> dict[str, Path]:
     text = (ROOT / 'config' / 'table.yaml').read_text()
-    small = with_circle(text, 2.0, 2400.0)
+    small = with_entry_values(text, '/**/trajectory', {'radius': 2.0, 'feed': 2400.0})
     files = {'offline': directory / 'hard_box.yaml', 'online': directory / 'small_hard.yaml'}
     table = load_table_config(ROOT / 'config' / 'table.yaml')
     hard_limits = hard_limit_bounds_section({'x': table.x, 'y': table.y})

@@ -3,8 +3,11 @@
 import json
 from pathlib import Path
 
+import pytest
+
 from ipso_tuner import xy_tune
-from ipso_tuner.tuned_params import TUNED_PARAMS_FILE, tuned_params_text, write_tuned_params
+from ipso_tuner.tuned_params import (TUNED_PARAMS_FILE, tuned_params_text, with_entry_values,
+                                     write_tuned_params)
 from servo_axis_sim.table_config import load_table_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -80,3 +83,15 @@ def test_gains_of_an_exact_entry_that_a_shared_one_sets_go_into_that_entry(tmp_p
     assert _gains(table, 'x') == GAINS['x'] and _gains(table, 'y') == GAINS['y']
     assert table.x.table_mass == 31.0
     assert not (tmp_path / 'tuned.yaml.tmp').exists()
+
+
+def test_entry_values_are_edited_in_place_as_floats_and_a_missing_one_is_refused():
+    text = (ROOT / 'config' / 'table.yaml').read_text()
+    edited = with_entry_values(text, '/**/trajectory', {'radius': 2, 'feed': 2400.0})
+    changed = [(old, new) for old, new in zip(text.splitlines(), edited.splitlines())
+               if old != new]
+    assert [new.split('#')[0].strip() for _, new in changed] == ['radius: 2.0', 'feed: 2400.0']
+    assert all(old.split('#')[1] == new.split('#')[1] for old, new in changed)
+    assert len(edited.splitlines()) == len(text.splitlines()) and edited.endswith('\n')
+    with pytest.raises(ValueError, match='no entry /\\*\\*/trajectory with a one-line rim'):
+        with_entry_values(text, '/**/trajectory', {'rim': 1.0})

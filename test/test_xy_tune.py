@@ -20,7 +20,7 @@ from interfaces_msgs.msg import AxisFeedback, EvaluationRecord
 from ipso_tuner import xy_tune
 from ipso_tuner.outputs import FAST_SAMPLES_PER_MESSAGE
 from ipso_tuner.tuner_config import TunerSettings
-from servo_axis_sim.table_config import with_circle
+from ipso_tuner.tuned_params import with_entry_values
 from xy_tune_common.names import GAIN_NAMES
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -31,7 +31,8 @@ SHORT = ['--generations', '3', '--particles', '3', '--seed', '7', '--no-figures'
 def small_circle(tmp_path_factory) -> Path:
     """The default table on a small, fast circle (R = 2 mm, 2400 mm/min: 0.31 s period)."""
     path = tmp_path_factory.mktemp('params') / 'small.yaml'
-    path.write_text(with_circle((ROOT / 'config' / 'table.yaml').read_text(), 2.0, 2400.0))
+    path.write_text(with_entry_values((ROOT / 'config' / 'table.yaml').read_text(),
+                                      '/**/trajectory', {'radius': 2.0, 'feed': 2400.0}))
     return path
 
 

@@ -54,6 +54,42 @@ def _replace_value(lines: list[str], span: tuple[int, int], name: str, value: fl
     return False
 
 
+def with_entry_values(text: str, key: str, values: Mapping[str, float]) -> str:
+    """
+    Return params-file text with ``values`` set in its top-level entry ``key``, in place.
+
+    The same editing as the tuned gains: the entry's one-line ``name: value`` lines get the
+    new values (as floats, which a double parameter needs), comments and every other line kept.
+
+    Parameters
+    ----------
+    text : str
+        The params file's text.
+    key : str
+        The entry as written in the file, e.g. ``/**/trajectory``.
+    values : mapping
+        Parameter name -> new value.
+
+    Returns
+    -------
+    str
+
+    Raises
+    ------
+    ValueError
+        When the entry is missing or has no one-line value for one of ``values``.
+
+    """
+    lines = text.splitlines()
+    span = _section_span(lines, key)
+    missing = [name for name, value in values.items()
+               if span is None or not _replace_value(lines, span, name, float(value))]
+    if missing:
+        raise ValueError(f'the params file has no entry {key} with a one-line '
+                         f'{", ".join(missing)}')
+    return '\n'.join(lines) + ('\n' if text.endswith('\n') else '')
+
+
 def tuned_params_text(params_file: Path, gains: Gains, namespace: str = '/',
                       note: str = '') -> str:
     """

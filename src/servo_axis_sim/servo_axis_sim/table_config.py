@@ -14,7 +14,6 @@ settings); other nodes' entries are ignored. Every value is validated through
 from __future__ import annotations
 
 import dataclasses
-import re
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -88,46 +87,6 @@ def default_config_path() -> Path:
             return path
     raise FileNotFoundError(
         f'no {CONFIG_FILE} found; looked at {", ".join(str(p) for p in candidates)}')
-
-
-def with_circle(params_text: str, radius: float, feed: float) -> str:
-    """
-    Return the text of a params file with the trajectory's circle replaced.
-
-    Edited as text, so the file's comments and quoting stay: a YAML dump would write
-    ``axis: 'y'`` unquoted, which the ROS params-file parser reads as a boolean.
-
-    Parameters
-    ----------
-    params_text : str
-        A params file in the layout of ``config/table.yaml``: a ``/trajectory:`` entry, its
-        ``radius:`` and ``feed:`` after it.
-    radius : float
-        The new circle radius [mm].
-    feed : float
-        The new feed [mm/min].
-
-    Returns
-    -------
-    str
-
-    Raises
-    ------
-    ValueError
-        When the text has no ``/trajectory:`` entry with a ``radius`` and a ``feed``.
-
-    """
-    section = params_text.find('/trajectory:')
-    trajectory = params_text[section:] if section >= 0 else ''
-    # Whole keys at the start of a line; floats written as floats (a ROS double parameter
-    # refuses `radius: 2`).
-    trajectory, radii = re.subn(r'(?m)^(\s+radius:) [0-9.eE+-]+', rf'\g<1> {float(radius)!r}',
-                                trajectory, 1)
-    trajectory, feeds = re.subn(r'(?m)^(\s+feed:) [0-9.eE+-]+', rf'\g<1> {float(feed)!r}',
-                                trajectory, 1)
-    if section < 0 or radii != 1 or feeds != 1:
-        raise ValueError('the params file has no /trajectory: entry with a radius and a feed')
-    return params_text[:section] + trajectory
 
 
 def _entry_parameters(entries: list[ParamsEntry], node: str, path: Path,
