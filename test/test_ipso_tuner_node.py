@@ -19,6 +19,7 @@ from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
 from rclpy.task import Future  # noqa: E402
 
 from contour_eval.contour_evaluator_node import ContourEvaluatorNode  # noqa: E402
+from ipso_tuner import graph_objective  # noqa: E402
 from ipso_tuner.goal_reservation import GoalReservation  # noqa: E402
 from ipso_tuner.ipso_tuner_node import (  # noqa: E402
     GOAL_START_TIMEOUT_S, IpsoTunerNode, tune_goal_refusal)
@@ -534,6 +535,52 @@ def test_an_unanswered_window_goal_gives_no_result_and_says_why(graph):
         measured, reason = g.run(g.tuner.graph_objective.measure(_some_gains(), settings))
         assert measured is None
         assert reason == 'no answer from /contour_evaluator/evaluate_window within 0.05 s'
+
+
+def _losing_the_window_goal(monkeypatch, *, answer_only):
+    """Make the action clients lose ``EvaluateWindow`` goals' answers (or the goals too).
+
+    Fast DDS can lose a service's first reply; with ``answer_only`` false the goal request
+    itself never leaves the client.
+    """
+    monkeypatch.setattr(graph_objective, 'GOAL_ANSWER_GRACE_S', 0.2)
+    send = ActionClient.send_goal_async
+
+    def losing(self, goal, **kwargs):
+        if not isinstance(goal, EvaluateWindow.Goal):
+            return send(self, goal, **kwargs)
+        if answer_only:
+            send(self, goal, **kwargs)
+        return Future()
+    monkeypatch.setattr(ActionClient, 'send_goal_async', losing)
+
+
+@pytest.mark.graph
+def test_a_window_goal_whose_answer_is_lost_gives_its_result_by_the_goal_s_id(
+        graph, monkeypatch):
+    g = graph(parts=('answering stand-in evaluator',))
+    _losing_the_window_goal(monkeypatch, answer_only=True)
+    g.spin_until(g.tuner.graph_objective._window_client.server_is_ready)
+    gains = _some_gains()
+    measured, reason = g.run(g.tuner.graph_objective.measure(gains, TunerSettings()))
+    assert reason == ''
+    assert measured.status == EvaluateWindow.Result.STATUS_OK
+    assert _gains_tuple(measured.window.gains_x) == tuple(gains['x'][n] for n in GAIN_NAMES)
+    assert len(g.evaluator.goals) == 1 and g.evaluator.canceled == []
+
+
+@pytest.mark.graph
+def test_a_window_goal_the_evaluator_never_got_is_no_answer(graph, monkeypatch):
+    # Asked by its id, the evaluator says it holds no such goal (STATUS_UNKNOWN): that is not
+    # an acceptance; the answer is awaited until service_timeout, as without a result.
+    g = graph(parts=('answering stand-in evaluator',))
+    _losing_the_window_goal(monkeypatch, answer_only=False)
+    g.spin_until(g.tuner.graph_objective._window_client.server_is_ready)
+    measured, reason = g.run(g.tuner.graph_objective.measure(
+        _some_gains(), TunerSettings(service_timeout=1.0)))
+    assert measured is None
+    assert reason == 'no answer from /contour_evaluator/evaluate_window within 1.0 s'
+    assert g.evaluator.goals == []
 
 
 @pytest.mark.graph

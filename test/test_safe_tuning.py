@@ -220,6 +220,35 @@ def test_online_axes_whose_gains_are_below_the_limits_end_the_run_with_the_reaso
     assert result['final']['source'] == 'initial'
 
 
+@pytest.mark.graph
+def test_online_a_measurement_whose_goal_answer_is_lost_still_gives_its_result(
+        small_circle, tmp_path, capfd, monkeypatch):  # noqa: F811
+    # Fast DDS can lose a service's first reply: the axis runs the measurement, its answer to
+    # the goal never arrives; the result is asked for by the goal's id.
+    from interfaces_msgs.action import MeasureFrequencyResponse
+    from rclpy.action import ActionClient
+    from rclpy.task import Future
+    from ipso_tuner import graph_objective
+
+    monkeypatch.setattr(graph_objective, 'GOAL_ANSWER_GRACE_S', 0.2)
+    send = ActionClient.send_goal_async
+
+    def losing_the_answer(self, goal, **kwargs):
+        future = send(self, goal, **kwargs)
+        return Future() if isinstance(goal, MeasureFrequencyResponse.Goal) else future
+    monkeypatch.setattr(ActionClient, 'send_goal_async', losing_the_answer)
+    out = tmp_path / 'run'
+    # The run of the test above: it ends on the measured margins, which it cannot have without
+    # both measurements' results.
+    assert xy_tune.main(['online', '--fast', '--generations', '2', '--particles', '2',
+                         '--no-figures', '--params-file', str(small_circle), '--out', str(out),
+                         '--min-phase-margin', '60']) == 1
+    error = capfd.readouterr().err.strip().splitlines()[-1]
+    assert "the axes' gains are below the margin limits on the measured plants" in error
+    result = json.loads((out / 'result.json').read_text())
+    assert result['simulated_time_s'] == pytest.approx(2 * TUNING_MEASUREMENT.samples(8) * 1e-3)
+
+
 def test_offline_measures_each_axis_with_the_test_signal_the_online_goal_asks_for(monkeypatch):
     # Online, the tuner sends measurement_seed(seed, axis) in the axis node's goal and the node
     # builds its DriveMeasurement with default_rng(goal.seed); offline must excite the same.

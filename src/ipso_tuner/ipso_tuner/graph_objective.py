@@ -18,6 +18,7 @@ import uuid
 from collections.abc import Callable
 from typing import Any
 
+from action_msgs.msg import GoalStatus
 from interfaces_msgs.action import EvaluateWindow, MeasureFrequencyResponse
 from interfaces_msgs.msg import AxisGains, ContourResult
 from rclpy.action import ActionClient
@@ -45,6 +46,9 @@ MEASURED_AGAIN = (EvaluateWindow.Result.STATUS_SAMPLES_MISSING,
                   EvaluateWindow.Result.STATUS_GAINS_MISMATCH)
 """Window statuses that are the data's fault, not the candidate's: the candidate is measured
 again (up to ``retries`` times)."""
+GOAL_ANSWER_GRACE_S = 2.0
+"""How long a goal's answer is awaited before its result is asked for by the goal's id [s]
+(:meth:`GraphObjective.send_goal`)."""
 MEASUREMENT_CANCEL_WAIT_S = 5.0
 """How long an interrupted measurement's cancel and its end (the axis back at its start)
 are awaited before the path may continue [s]."""
@@ -64,6 +68,29 @@ class TuningCanceled(Exception):
 def axis_gains_message(gains: dict[str, float]) -> AxisGains:
     """Return one axis's ``{kpp, kvp, kvi}`` as an ``AxisGains`` message."""
     return AxisGains(**{name: float(gains[name]) for name in GAIN_NAMES})
+
+
+def goal_handle_by_id(client: ActionClient, action_type: Any, goal_id: UUID) -> ClientGoalHandle:
+    """
+    Return a handle of the accepted goal ``goal_id`` of ``client``, made without its answer.
+
+    For a goal the server runs although its answer was lost: its result and cancel go by the
+    goal's id alone. ``action_type`` is the client's action (e.g. ``EvaluateWindow``).
+    """
+    return ClientGoalHandle(client, goal_id,
+                            action_type.Impl.SendGoalService.Response(accepted=True))
+
+
+def _first_of(*futures: Future) -> Future:
+    """Return a future done as soon as one of ``futures`` is (canceling it leaves them)."""
+    first = Future()
+
+    def done(_: Future) -> None:
+        if not first.done():
+            first.set_result(None)
+    for future in futures:
+        future.add_done_callback(done)
+    return first
 
 
 class GraphObjective:
@@ -353,11 +380,11 @@ class GraphObjective:
         goal_id = UUID(uuid=list(uuid.uuid4().bytes))
         result_future = None
         try:
-            handle = await self.wait(client.send_goal_async(goal, goal_uuid=goal_id),
-                                     max(deadline - time.monotonic(), GRAPH_POLL_PERIOD), stop)
+            handle, result_future = await self.send_goal(
+                client, MeasureFrequencyResponse, goal, goal_id,
+                max(deadline - time.monotonic(), GRAPH_POLL_PERIOD), stop)
             if handle is None or not handle.accepted:
                 return None
-            result_future = handle.get_result_async()
             response = await self.wait(result_future,
                                        max(deadline - time.monotonic(), GRAPH_POLL_PERIOD),
                                        stop)
@@ -369,6 +396,61 @@ class GraphObjective:
                 await self.wait(cancel, MEASUREMENT_CANCEL_WAIT_S)
                 if result_future is not None:
                     await self.wait(result_future, MEASUREMENT_CANCEL_WAIT_S)
+
+    async def send_goal(self, client: ActionClient, action_type: Any, goal: Any, goal_id: UUID,
+                        timeout_s: float, stop: Callable[[], bool] | None = None
+                        ) -> tuple[ClientGoalHandle | None, Future | None]:
+        """
+        Send ``goal`` with the id ``goal_id``; return its handle and its result's future.
+
+        Fast DDS can lose a service's first reply (the server has not yet matched the client's
+        reply reader; ``server_is_ready`` does not cover that). So after GOAL_ANSWER_GRACE_S
+        without an answer, with the server there, the goal's result is also asked for by the
+        goal's id: an action server answers that when a goal it accepted ends, and at once
+        with STATUS_UNKNOWN for a goal it does not hold (then only the answer counts, up to
+        ``timeout_s``). The goal counts as accepted when the result comes first.
+
+        Returns
+        -------
+        (ClientGoalHandle or None, Future or None)
+            The handle (None: neither answer nor result within ``timeout_s``) and, for an
+            accepted goal, the future of its result (``GetResultService.Response``).
+
+        Raises
+        ------
+        TuningCanceled
+            When ``stop()`` becomes true while waiting.
+
+        """
+        deadline = time.monotonic() + timeout_s
+        answer = client.send_goal_async(goal, goal_uuid=goal_id)
+        by_id = None
+        try:
+            # The waits are on proxies: a wait that times out cancels its future, and the
+            # answer may still come.
+            await self.wait(_first_of(answer), min(GOAL_ANSWER_GRACE_S, timeout_s), stop)
+            if not answer.done() and client.server_is_ready() \
+                    and deadline > time.monotonic():
+                by_id = goal_handle_by_id(client, action_type, goal_id).get_result_async()
+                await self.wait(_first_of(answer, by_id), deadline - time.monotonic(), stop)
+                if not answer.done() and by_id.done() \
+                        and by_id.result().status != GoalStatus.STATUS_UNKNOWN:
+                    self._node.get_logger().warning(
+                        f'the answer to the {action_type.__name__} goal was lost; the server '
+                        'ran the goal (its result came by the goal\'s id)')
+                    return goal_handle_by_id(client, action_type, goal_id), by_id
+            remaining = deadline - time.monotonic()
+            if not answer.done() and remaining > 0.0:
+                await self.wait(_first_of(answer), remaining, stop)
+            if not answer.done():
+                return None, None
+            handle = answer.result()
+        finally:
+            # Unanswered requests leave the client's pending ones.
+            for future in (answer, by_id):
+                if future is not None and not future.done():
+                    future.cancel()
+        return handle, handle.get_result_async() if handle.accepted else None
 
     # Evaluator ---------------------------------------------------------------------------------
 
@@ -393,8 +475,9 @@ class GraphObjective:
         goal_id = UUID(uuid=list(uuid.uuid4().bytes))
         response = None
         try:
-            handle = await self.wait(self._window_client.send_goal_async(goal, goal_uuid=goal_id),
-                                     settings.service_timeout, stop)
+            handle, result_future = await self.send_goal(
+                self._window_client, EvaluateWindow, goal, goal_id, settings.service_timeout,
+                stop)
             if handle is None:
                 return None, f'no answer from {self.evaluator_action} within ' \
                              f'{settings.service_timeout} s'
@@ -402,7 +485,7 @@ class GraphObjective:
                 return None, f'{self.evaluator_action} rejected the window goal'
             # The evaluator ends the goal itself after result_timeout; the margin is for an
             # evaluator that died with the goal.
-            response = await self.wait(handle.get_result_async(),
+            response = await self.wait(result_future,
                                        settings.result_timeout + settings.service_timeout, stop)
         finally:
             if response is None:

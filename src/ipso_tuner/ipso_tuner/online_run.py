@@ -25,7 +25,6 @@ from typing import Any, Iterator
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.action import ActionClient
-from rclpy.action.client import ClientGoalHandle
 from rclpy.context import Context
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
@@ -35,6 +34,7 @@ from unique_identifier_msgs.msg import UUID
 from ipso_tuner import outputs
 from ipso_tuner.margin_screen import MarginLimits
 from ipso_tuner.graph import InProcessGraph, ProcessGraph, release_context
+from ipso_tuner.graph_objective import goal_handle_by_id
 from ipso_tuner.graph_description import graph_nodes
 from xy_tune_common.names import AXIS_NODES, TRAJECTORY_NODE, TUNER_NODE
 from ipso_tuner.run_log import read_checkpoint, resume_header
@@ -262,8 +262,7 @@ def _tune_in_graph(args: argparse.Namespace, out: Path, params_file: Path,
             # matched the client's reply reader). The result is asked for by the goal's id.
             client.warn('the tuner\'s answer to the Tune goal was lost; its feedback shows it '
                         'runs the goal: waiting for its result')
-            handle = ClientGoalHandle(client.action_client, goal_id,
-                                      Tune.Impl.SendGoalService.Response(accepted=True))
+            handle = goal_handle_by_id(client.action_client, Tune, goal_id)
         else:
             raise RuntimeError(f'the tuner did not answer the Tune goal within {SERVER_WAIT_S} s')
         if handle is None or not handle.accepted:
