@@ -455,6 +455,12 @@ _equivalent(_AXIS, '_step_kernel', [
     ('targets = np.empty((n_axes, 3))', 'targets = np.empty((n_axes, 4))')],
     'the kernel writes and reads only columns 0-2 of the per-axis targets; a fourth column '
     'is never touched.')
+_equivalent(_AXIS, '_step_kernel', [
+    ('if limit > 0.0 and abs(unsaturated) > limit:',
+     'if limit > 0.0 and abs(unsaturated) >= limit:')],
+    'the two differ only for an unsaturated output exactly equal to the limit in float64 (a '
+    'tie a computed output meets only by chance): both then output the limit; `>=` also '
+    'holds the integral and counts one sub-step of saturation.')
 _equivalent(_AXIS, '__init__', [
     ('self._no_records = [np.zeros((1, 1))] * 4', 'self._no_records = [np.zeros((2, 1))] * 4'),
     ('self._no_records = [np.zeros((1, 1))] * 4', 'self._no_records = [np.zeros((1, 2))] * 4')],

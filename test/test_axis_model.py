@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import scipy.optimize
 
 from servo_axis_sim.axis_model import (
     _C_BM, _C_BT, _C_FCT, _C_FST, _C_TCM, _C_TSM, _C_V0T, _C_VST, _C_W0M, _C_WSM, _friction,
@@ -154,6 +155,47 @@ def test_rigid_frictionless_axis_follows_a_ramp_with_the_velocity_lag():
     # P position loop, P velocity loop on a rigid plant: ramp error v/kpp in steady state.
     # Met to 3e-4 (the 9.5 nm encoder count against the 21.7 um lag at the default kpp).
     np.testing.assert_allclose(trace.following_error[0, -50:], speed / params.kpp, rtol=2e-3)
+
+
+def _smoothed_friction(speed, coulomb, ratio, stribeck_speed, smoothing_speed, viscous):
+    """The friction law of docs/plant.md §3, written out: Stribeck level times tanh sign."""
+    level = coulomb * (1.0 + (ratio - 1.0) * np.exp(-(speed / stribeck_speed) ** 2))
+    return level * np.tanh(speed / smoothing_speed) + viscous * speed
+
+
+@pytest.mark.parametrize('compliant', [False, True], ids=['rigid', 'compliant'])
+def test_an_axis_pushed_below_breakaway_creeps_at_the_speed_where_friction_balances(compliant):
+    # The smoothed friction makes a push below breakaway a slow creep at the speed where
+    # friction equals the torque. The mechanics take the friction implicitly (linearised with
+    # its slope): with the stiffest smoothing the parameters admit and the guideways' friction
+    # dominating (motor Coulomb torque 0.024 N*m < rg * 25 N = 0.040 N*m), an explicit or
+    # wrongly signed slope makes the creep chatter (seen: +-57 mm/s for a 0.4 um/s creep).
+    params = AxisParameters(compliant_screw=compliant, motor_coulomb_friction=0.024,
+                            friction_smoothing_velocity=1e-3, kpp=1.0, kvp=0.001, kvi=0.0,
+                            feedforward_mode='off')
+    rg_mm, rg = params.transmission_ratio, params.transmission_ratio_m
+    torque = 0.5 * (params.motor_coulomb_friction + rg * params.table_coulomb_friction)
+
+    def friction_torque(table_speed_mm_s):
+        motor = _smoothed_friction(table_speed_mm_s / rg_mm, params.motor_coulomb_friction,
+                                   params.stribeck_ratio, params.stribeck_velocity / rg_mm,
+                                   params.friction_smoothing_velocity / rg_mm,
+                                   params.motor_viscous_friction)
+        table = _smoothed_friction(table_speed_mm_s * 1e-3, params.table_coulomb_friction,
+                                   params.stribeck_ratio, params.stribeck_velocity * 1e-3,
+                                   params.friction_smoothing_velocity * 1e-3,
+                                   params.table_viscous_friction)
+        return motor + rg * table
+    creep = scipy.optimize.brentq(lambda v: friction_torque(v) - torque, 0.0, 1.0, xtol=1e-15)
+    sim = AxisSimulator(params)
+    sim.reset(0.0)
+    n, substeps = 3000, params.loop_rate_multiple
+    trace = sim.run(np.zeros(n), np.zeros(n), np.zeros(n),
+                    excitation=np.full(n * substeps, torque / params.torque_constant),
+                    record=True)
+    table_speed = np.diff(trace.drive_rate.table_position[0]) / trace.drive_rate.drive_period
+    # Every sub-step of the last half second, encoder-count kicks of the loop included.
+    np.testing.assert_allclose(table_speed[-n * substeps // 2:], creep, rtol=0.02)
 
 
 def test_set_gains_refuses_bad_values_and_changes_nothing():
