@@ -65,16 +65,18 @@ class StandInEvaluator(Node):
     """
     The evaluator's interface without its work: ``EvaluateWindow`` goals and their results.
 
-    With ``answer`` true every goal succeeds at once with window 1 (a respawned evaluator
-    counts its ids from 1 again), the requested gains and :func:`fresh_metrics` of them; before
-    it ends, stale window-1 results with other gains and STALE_FITNESS are published on
-    ``contour_result``, as an older evaluator's would be. With ``answer`` false no goal ends
-    until it is canceled.
+    Every goal gets one feedback first, as the evaluator sends when it runs a goal. With
+    ``answer`` true every goal succeeds after ``delay`` seconds with window 1 (a respawned
+    evaluator counts its ids from 1 again), the requested gains and :func:`fresh_metrics` of
+    them; before it ends, stale window-1 results with other gains and STALE_FITNESS are
+    published on ``contour_result``, as an older evaluator's would be. With ``answer`` false no
+    goal ends until it is canceled.
     """
 
-    def __init__(self, context, answer):
+    def __init__(self, context, answer, delay=0.0):
         super().__init__('contour_evaluator', context=context)
         self.answer = answer
+        self.delay = delay
         self.goals = []
         self.canceled = []
         self._publisher = self.create_publisher(ContourResult, '/contour_result', DATA_QOS)
@@ -92,10 +94,19 @@ class StandInEvaluator(Node):
         return ContourResult(window_id=1, valid=True, gains_x=gains_x, gains_y=gains_y,
                              gains_constant=True, **metrics)
 
+    async def _sleep(self, seconds):
+        woken = Future()
+        timer = self.create_timer(seconds, lambda: woken.set_result(None))
+        await woken
+        self.destroy_timer(timer)
+
     async def _execute(self, handle):
         goal = handle.request
         self.goals.append(goal)
+        handle.publish_feedback(EvaluateWindow.Feedback())
         if self.answer:
+            if self.delay:
+                await self._sleep(self.delay)
             other = _gains_message((1.0, 2.0, 3.0))
             self._publisher.publish(self._window(other, other, stale=True))
             self._publisher.publish(self._window(other, goal.gains_y, stale=True))
@@ -103,10 +114,7 @@ class StandInEvaluator(Node):
             return EvaluateWindow.Result(status=EvaluateWindow.Result.STATUS_OK,
                                          window=self._window(goal.gains_x, goal.gains_y))
         while not handle.is_cancel_requested:
-            woken = Future()
-            timer = self.create_timer(0.02, lambda: woken.set_result(None))
-            await woken
-            self.destroy_timer(timer)
+            await self._sleep(0.02)
         self.canceled.append(goal)
         handle.canceled()
         return EvaluateWindow.Result(status=EvaluateWindow.Result.STATUS_CANCELED,
@@ -117,7 +125,8 @@ class Graph(SpinningClient):
     """The tuner, the ``parts`` of the graph and a client node, on one executor."""
 
     def __init__(self, context, tmp_path, parts=WHOLE_GRAPH,
-                 executor_class=SingleThreadedExecutor, **tuner_parameters):
+                 executor_class=SingleThreadedExecutor, evaluator_delay=0.0,
+                 **tuner_parameters):
         self.executor = executor_class(context=context)
         self.nodes = []
         tuner_parameters = {'generations': 2, 'particles': 3, 'settle_samples': 50,
@@ -130,7 +139,7 @@ class Graph(SpinningClient):
             self.nodes.append(ContourEvaluatorNode(context=context))
         for answer in (True, False):
             if ('answering' if answer else 'silent') + ' stand-in evaluator' in parts:
-                self.evaluator = StandInEvaluator(context, answer)
+                self.evaluator = StandInEvaluator(context, answer, evaluator_delay)
                 self.nodes.append(self.evaluator)
         if 'axes' in parts:
             for axis, gains in INITIAL.items():
@@ -558,21 +567,25 @@ def _losing_the_window_goal(monkeypatch, *, answer_only):
 @pytest.mark.graph
 def test_a_window_goal_whose_answer_is_lost_gives_its_result_by_the_goal_s_id(
         graph, monkeypatch):
-    g = graph(parts=('answering stand-in evaluator',))
+    # The window takes longer than service_timeout (as a real-time window of the default
+    # circle, 6.3 s, can): the evaluator's feedback, not a deadline for the answer, is what
+    # shows the goal runs; its result is then awaited as usual.
+    g = graph(parts=('answering stand-in evaluator',), evaluator_delay=1.5)
     _losing_the_window_goal(monkeypatch, answer_only=True)
     g.spin_until(g.tuner.graph_objective._window_client.server_is_ready)
     gains = _some_gains()
-    measured, reason = g.run(g.tuner.graph_objective.measure(gains, TunerSettings()))
+    measured, reason = g.run(g.tuner.graph_objective.measure(
+        gains, TunerSettings(service_timeout=1.0)))
     assert reason == ''
     assert measured.status == EvaluateWindow.Result.STATUS_OK
     assert _gains_tuple(measured.window.gains_x) == tuple(gains['x'][n] for n in GAIN_NAMES)
-    assert len(g.evaluator.goals) == 1 and g.evaluator.canceled == []
+    assert len(g.evaluator.goals) == 1
 
 
 @pytest.mark.graph
 def test_a_window_goal_the_evaluator_never_got_is_no_answer(graph, monkeypatch):
-    # Asked by its id, the evaluator says it holds no such goal (STATUS_UNKNOWN): that is not
-    # an acceptance; the answer is awaited until service_timeout, as without a result.
+    # No answer and no feedback: nothing shows the goal runs, so it does not count as
+    # accepted; the answer is awaited until service_timeout.
     g = graph(parts=('answering stand-in evaluator',))
     _losing_the_window_goal(monkeypatch, answer_only=False)
     g.spin_until(g.tuner.graph_objective._window_client.server_is_ready)

@@ -93,7 +93,9 @@ class _WindowGoal:
     window_id: int
     deadline: float  # time.monotonic() [s]; inf: none
     done: Future = field(default_factory=Future)
-    last_feedback: tuple[int | None, int] = (None, 0)
+    # None: the first poll sends feedback at once, which tells a client whose answer to the
+    # goal was lost that the evaluator runs it (ipso_tuner's GraphObjective.send_goal).
+    last_feedback: tuple[int | None, int] | None = None
 
 
 def result_message(result: WindowResult) -> ContourResult:

@@ -18,7 +18,6 @@ import uuid
 from collections.abc import Callable
 from typing import Any
 
-from action_msgs.msg import GoalStatus
 from interfaces_msgs.action import EvaluateWindow, MeasureFrequencyResponse
 from interfaces_msgs.msg import AxisGains, ContourResult
 from rclpy.action import ActionClient
@@ -47,8 +46,8 @@ MEASURED_AGAIN = (EvaluateWindow.Result.STATUS_SAMPLES_MISSING,
 """Window statuses that are the data's fault, not the candidate's: the candidate is measured
 again (up to ``retries`` times)."""
 GOAL_ANSWER_GRACE_S = 2.0
-"""How long a goal's answer is awaited before its result is asked for by the goal's id [s]
-(:meth:`GraphObjective.send_goal`)."""
+"""How long a goal's answer is awaited after its first feedback before the result is asked for
+by the goal's id (:meth:`GraphObjective.send_goal`, ``xy_tune online``) [s]."""
 MEASUREMENT_CANCEL_WAIT_S = 5.0
 """How long an interrupted measurement's cancel and its end (the axis back at its start)
 are awaited before the path may continue [s]."""
@@ -404,16 +403,16 @@ class GraphObjective:
         Send ``goal`` with the id ``goal_id``; return its handle and its result's future.
 
         Fast DDS can lose a service's first reply (the server has not yet matched the client's
-        reply reader; ``server_is_ready`` does not cover that). So after GOAL_ANSWER_GRACE_S
-        without an answer, with the server there, the goal's result is also asked for by the
-        goal's id: an action server answers that when a goal it accepted ends, and at once
-        with STATUS_UNKNOWN for a goal it does not hold (then only the answer counts, up to
-        ``timeout_s``). The goal counts as accepted when the result comes first.
+        reply reader; ``server_is_ready`` does not cover that). The evaluator and the axis
+        nodes send feedback for a goal as soon as they run it, and feedback for the goal's id
+        reaches its client without the answer: so feedback counts as the acceptance. When the
+        answer has not come GOAL_ANSWER_GRACE_S after it, the result is asked for by the
+        goal's id, with one warning line.
 
         Returns
         -------
         (ClientGoalHandle or None, Future or None)
-            The handle (None: neither answer nor result within ``timeout_s``) and, for an
+            The handle (None: neither answer nor feedback within ``timeout_s``) and, for an
             accepted goal, the future of its result (``GetResultService.Response``).
 
         Raises
@@ -422,34 +421,30 @@ class GraphObjective:
             When ``stop()`` becomes true while waiting.
 
         """
-        deadline = time.monotonic() + timeout_s
-        answer = client.send_goal_async(goal, goal_uuid=goal_id)
-        by_id = None
+        heard = Future()
+
+        def on_feedback(_feedback: Any) -> None:
+            if not heard.done():
+                heard.set_result(None)
+        answer = client.send_goal_async(goal, feedback_callback=on_feedback, goal_uuid=goal_id)
         try:
-            # The waits are on proxies: a wait that times out cancels its future, and the
-            # answer may still come.
-            await self.wait(_first_of(answer), min(GOAL_ANSWER_GRACE_S, timeout_s), stop)
-            if not answer.done() and client.server_is_ready() \
-                    and deadline > time.monotonic():
-                by_id = goal_handle_by_id(client, action_type, goal_id).get_result_async()
-                await self.wait(_first_of(answer, by_id), deadline - time.monotonic(), stop)
-                if not answer.done() and by_id.done() \
-                        and by_id.result().status != GoalStatus.STATUS_UNKNOWN:
+            # The waits are on proxies: a wait that times out cancels its future.
+            await self.wait(_first_of(answer, heard), timeout_s, stop)
+            if not answer.done() and heard.done():
+                await self.wait(_first_of(answer), GOAL_ANSWER_GRACE_S, stop)
+                if not answer.done():
                     self._node.get_logger().warning(
-                        f'the answer to the {action_type.__name__} goal was lost; the server '
-                        'ran the goal (its result came by the goal\'s id)')
-                    return goal_handle_by_id(client, action_type, goal_id), by_id
-            remaining = deadline - time.monotonic()
-            if not answer.done() and remaining > 0.0:
-                await self.wait(_first_of(answer), remaining, stop)
+                        f'the answer to the {action_type.__name__} goal was lost; its feedback '
+                        'shows the server runs it: its result is asked for by the goal\'s id')
+                    handle = goal_handle_by_id(client, action_type, goal_id)
+                    return handle, handle.get_result_async()
             if not answer.done():
                 return None, None
             handle = answer.result()
         finally:
-            # Unanswered requests leave the client's pending ones.
-            for future in (answer, by_id):
-                if future is not None and not future.done():
-                    future.cancel()
+            # An unanswered request leaves the client's pending ones.
+            if not answer.done():
+                answer.cancel()
         return handle, handle.get_result_async() if handle.accepted else None
 
     # Evaluator ---------------------------------------------------------------------------------

@@ -34,7 +34,7 @@ from unique_identifier_msgs.msg import UUID
 from ipso_tuner import outputs
 from ipso_tuner.margin_screen import MarginLimits
 from ipso_tuner.graph import InProcessGraph, ProcessGraph, release_context
-from ipso_tuner.graph_objective import goal_handle_by_id
+from ipso_tuner.graph_objective import GOAL_ANSWER_GRACE_S, goal_handle_by_id
 from ipso_tuner.graph_description import graph_nodes
 from xy_tune_common.names import AXIS_NODES, TRAJECTORY_NODE, TUNER_NODE
 from ipso_tuner.run_log import read_checkpoint, resume_header
@@ -44,9 +44,6 @@ from xy_tune_common.params_file import join_name
 from servo_axis_sim.table_config import default_config_path
 
 SERVER_WAIT_S = 60.0
-GOAL_RESPONSE_GRACE_S = 2.0
-"""How long the tuner's answer to the Tune goal may lag its first feedback [s]; later it counts
-as lost (see ``run``)."""
 DISCOVERY_MIN_S, DISCOVERY_SETTLE_S, DISCOVERY_MAX_S = 2.0, 1.0, 10.0
 """Listening for a graph already running in the table's namespace: at least, unchanged for,
 at most [s]."""
@@ -251,7 +248,7 @@ def _tune_in_graph(args: argparse.Namespace, out: Path, params_file: Path,
         graph.spin_until(goal_future, timeout_sec=SERVER_WAIT_S,
                          stop=lambda: stop() or client.feedback_received)
         if client.feedback_received and not stop():
-            graph.spin_until(goal_future, timeout_sec=GOAL_RESPONSE_GRACE_S, stop=stop)
+            graph.spin_until(goal_future, timeout_sec=GOAL_ANSWER_GRACE_S, stop=stop)
         if stop():
             raise stop.interrupted()
         if goal_future.done():
