@@ -12,6 +12,11 @@ types, topic names, QoS (``xy_tune_common.qos.DATA_QOS``) and executor (rclpy's
 cost for the graph's messages, before any work of ours: issue 16 item 3 asks the real graph for
 at most 1.0 core.
 
+``--serialized`` takes rclpy's conversion between Python message objects and their serialized
+form out: the subscriptions take the serialized bytes (``raw=True``), and the publishers send
+bytes serialized once at the start (the same bytes on the wire). What is left is the DDS
+transport and rclpy's executor; a real node would still have to encode and decode the bytes.
+
 Each process measures its own CPU (``resource.getrusage``: all its threads, the DDS ones
 included) over the same wall-clock window, after discovery. Prints one table; ``--json FILE``
 also writes the figures.
@@ -35,10 +40,17 @@ START_DELAY_S = 5.0
 """Wall time from the launch to the measured window: the processes start and discover."""
 
 
-def run_role(role: str, window_start: float, duration: float, evaluator_setpoints: bool) -> None:
+SETPOINT_FIELDS = ('x', 'y', 'vx', 'vy', 'ax', 'ay')
+FEEDBACK_FIELDS = ('command_position', 'feedback_position', 'following_error', 'table_position',
+                   'velocity', 'drive_output')
+
+
+def run_role(role: str, window_start: float, duration: float, evaluator_setpoints: bool,
+             serialized: bool) -> None:
     """Run one no-op node until the measured window ends; print its figures as JSON."""
     import rclpy
     from rclpy.experimental import EventsExecutor
+    from rclpy.serialization import serialize_message
     from interfaces_msgs.msg import AxisFeedback, PathSetpoint
     from xy_tune_common.qos import DATA_QOS
 
@@ -48,7 +60,8 @@ def run_role(role: str, window_start: float, duration: float, evaluator_setpoint
     received = [0]
     if role == 'trajectory':
         publisher = node.create_publisher(PathSetpoint, 'path_setpoint', DATA_QOS)
-        message = PathSetpoint()
+        message = PathSetpoint(**dict.fromkeys(SETPOINT_FIELDS, one_sample))
+        as_bytes = serialize_message(message)
         anchor = [0, 0]  # monotonic ns of the first tick, samples published
 
         def tick() -> None:
@@ -57,31 +70,40 @@ def run_role(role: str, window_start: float, duration: float, evaluator_setpoint
                 anchor[0] = now
             due = (now - anchor[0]) // 1_000_000 + 1
             while anchor[1] < due:
-                message.first_seq = anchor[1]
-                for name in ('x', 'y', 'vx', 'vy', 'ax', 'ay'):
-                    setattr(message, name, one_sample)
-                publisher.publish(message)
+                if serialized:
+                    publisher.publish(as_bytes)
+                else:
+                    message.first_seq = anchor[1]
+                    for name in SETPOINT_FIELDS:
+                        setattr(message, name, one_sample)
+                    publisher.publish(message)
                 anchor[1] += 1
         node.create_timer(1e-3, tick)
     elif role in ('x', 'y'):
         publisher = node.create_publisher(AxisFeedback, f'{role}/axis_feedback', DATA_QOS)
-        feedback = AxisFeedback(axis=role)
+        feedback = AxisFeedback(axis=role, **dict.fromkeys(FEEDBACK_FIELDS, one_sample))
+        feedback_bytes = serialize_message(feedback)
 
-        def answer(setpoint: PathSetpoint) -> None:
+        def answer(setpoint: PathSetpoint | bytes) -> None:
             received[0] += 1
+            if serialized:
+                publisher.publish(feedback_bytes)
+                return
             feedback.first_seq = setpoint.first_seq
-            for name in ('command_position', 'feedback_position', 'following_error',
-                         'table_position', 'velocity', 'drive_output'):
+            for name in FEEDBACK_FIELDS:
                 setattr(feedback, name, one_sample)
             publisher.publish(feedback)
-        node.create_subscription(PathSetpoint, 'path_setpoint', answer, DATA_QOS)
+        node.create_subscription(PathSetpoint, 'path_setpoint', answer, DATA_QOS,
+                                 raw=serialized)
     else:
         def take(_message: object) -> None:
             received[0] += 1
         for axis in ('x', 'y'):
-            node.create_subscription(AxisFeedback, f'{axis}/axis_feedback', take, DATA_QOS)
+            node.create_subscription(AxisFeedback, f'{axis}/axis_feedback', take, DATA_QOS,
+                                     raw=serialized)
         if evaluator_setpoints:
-            node.create_subscription(PathSetpoint, 'path_setpoint', take, DATA_QOS)
+            node.create_subscription(PathSetpoint, 'path_setpoint', take, DATA_QOS,
+                                     raw=serialized)
     executor = EventsExecutor(context=node.context)
     executor.add_node(node)
     try:
@@ -109,13 +131,16 @@ def main() -> int:
     parser.add_argument('--duration', type=float, default=20.0, help='measured window [s]')
     parser.add_argument('--evaluator-setpoints', action='store_true',
                         help='the evaluator also takes path_setpoint (as the node does today)')
+    parser.add_argument('--serialized', action='store_true',
+                        help='take and publish serialized messages (no conversion to and from '
+                             'Python message objects)')
     parser.add_argument('--json', metavar='FILE', help='also write the figures as JSON')
     parser.add_argument('--role', choices=ROLES, help=argparse.SUPPRESS)
     parser.add_argument('--window-start', type=float, help=argparse.SUPPRESS)
     options = parser.parse_args()
     if options.role is not None:
         run_role(options.role, options.window_start, options.duration,
-                 options.evaluator_setpoints)
+                 options.evaluator_setpoints, options.serialized)
         return 0
     if os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE') != 'LOCALHOST':
         print('bench_dds_floor: set ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (and a '
@@ -127,6 +152,8 @@ def main() -> int:
                '--window-start', repr(window_start)]
     if options.evaluator_setpoints:
         command.append('--evaluator-setpoints')
+    if options.serialized:
+        command.append('--serialized')
     children = [subprocess.Popen([*command, '--role', role], stdout=subprocess.PIPE, text=True)
                 for role in ROLES]
     rows = []
@@ -146,7 +173,8 @@ def main() -> int:
                 child.wait()
     total = sum(row['cpu_percent'] for row in rows)
     print(f'No-op graph, 1 kHz, one sample per message, {options.duration:g} s, evaluator '
-          f'{"with" if options.evaluator_setpoints else "without"} the setpoint stream; '
+          f'{"with" if options.evaluator_setpoints else "without"} the setpoint stream'
+          f'{", serialized messages" if options.serialized else ""}; '
           f'{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} at the end')
     print('| process | CPU [% of one core] | messages taken per s |')
     print('|---|---|---|')
@@ -157,6 +185,7 @@ def main() -> int:
         with open(options.json, 'w', encoding='utf-8') as stream:
             json.dump({'duration_s': options.duration,
                        'evaluator_setpoints': options.evaluator_setpoints,
+                       'serialized': options.serialized,
                        'processes': rows, 'graph_cpu_cores': total / 100.0}, stream, indent=1)
     return 0
 

@@ -419,13 +419,17 @@ def real_time_section(rt: dict[str, Any]) -> list[str]:
     return lines
 
 
-def measure_floor(work: Path, evaluator_setpoints: bool) -> dict[str, Any]:
+FLOOR_VARIANTS = {'with': ['--evaluator-setpoints'], 'without': [],
+                  'serialized': ['--serialized']}
+"""The no-op graphs measured: the evaluator with / without the setpoint subscription, and
+without it on serialized messages (no conversion to Python message objects)."""
+
+
+def measure_floor(work: Path, variant: str) -> dict[str, Any]:
     """Run ``scripts/bench_dds_floor.py`` (the graph's topology with no-op nodes)."""
-    out = work / f'floor_{"with" if evaluator_setpoints else "without"}_setpoints.json'
+    out = work / f'floor_{variant}.json'
     command = [sys.executable, str(REPO / 'scripts' / 'bench_dds_floor.py'), '--duration',
-               str(FLOOR_SECONDS), '--json', str(out)]
-    if evaluator_setpoints:
-        command.append('--evaluator-setpoints')
+               str(FLOOR_SECONDS), '--json', str(out), *FLOOR_VARIANTS[variant]]
     subprocess.run(command, check=True, stdout=subprocess.DEVNULL)
     return json.loads(out.read_text())
 
@@ -444,25 +448,39 @@ def floor_section(graph: dict[str, Any], floors: dict[str, dict[str, Any]]) -> l
         'at most 1.0 core.',
         '',
         '| process | real graph, 1 sample/message [% of one core] | no-op, evaluator takes '
-        'the setpoints too (as today) | no-op, evaluator without the setpoints |',
-        '|---|---|---|---|']
+        'the setpoints too (as today) | no-op, evaluator without the setpoints | no-op, '
+        'without the setpoints, serialized messages (`--serialized`) |',
+        '|---|---|---|---|---|']
     by_role = {name: {row['role']: row['cpu_percent'] for row in floor['processes']}
                for name, floor in floors.items()}
     for role, node in node_of.items():
         lines.append(f'| {role} | {graph["processes"][node]["cpu_percent"]:.1f} | '
-                     f'{by_role["with"][role]:.1f} | {by_role["without"][role]:.1f} |')
+                     + ' | '.join(f'{by_role[name][role]:.1f}' for name in FLOOR_VARIANTS)
+                     + ' |')
     real_total = sum(graph['processes'][node]['cpu_percent'] for node in node_of.values())
     floor_cores = {name: floor['graph_cpu_cores'] for name, floor in floors.items()}
-    lines += [f'| total | {real_total:.1f} | {100 * floor_cores["with"]:.1f} | '
-              f'{100 * floor_cores["without"]:.1f} |', '',
+    lines += [f'| total | {real_total:.1f} | '
+              + ' | '.join(f'{100 * floor_cores[name]:.1f}' for name in FLOOR_VARIANTS) + ' |',
+              '',
+              '`--serialized`: the subscriptions take the serialized bytes (`raw=True`) and the '
+              'publishers send bytes serialized once, so rclpy converts no message to or from '
+              'a Python object; the rest is the DDS transport and rclpy\'s executor (a real '
+              'node would still encode and decode its bytes).', '',
               'The nodes\' own work (simulation, evaluation, message filling) is about the '
               'difference between the first two columns; the real graph also serves the '
               'monitor\'s three subscriptions, which the no-op graph does not have.']
-    if min(floor_cores.values()) > 1.0:
+    if min(floor_cores['with'], floor_cores['without']) > 1.0:
         lines[-1] += (' The floor alone is above the 1.0 core of the target, also without the '
                       'setpoint subscription of the evaluator: with one sample per message on '
                       'this middleware, the target is out of reach of any Python node code '
                       '(section 1 with 10 samples per message shows what batching does).')
+    own_work = real_total - 100 * floor_cores['with']
+    lines += ['', f'Without the setpoint subscription and on serialized messages the floor is '
+              f'{100 * floor_cores["serialized"]:.1f} % of one core; with the nodes\' own work '
+              f'as estimated above ({own_work:.1f} %, the first two columns\' difference) on '
+              'top, '
+              f'{100 * floor_cores["serialized"] + own_work:.1f} %, before any encoding and '
+              'decoding of the bytes.']
     return lines + ['']
 
 
@@ -582,12 +600,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             rt['samples_per_message'] = block
             summary[f'real_time_{block}'] = rt
             sections += real_time_section(rt)
-            if block == 1:
-                print('1b. the no-op graph (middleware floor) ...', flush=True)
-                floors = {name: measure_floor(work, name == 'with') for name in ('with',
-                                                                                 'without')}
-                summary['floor'] = floors
-                sections += floor_section(rt, floors)
+        print('1b. the no-op graph (middleware floor) ...', flush=True)
+        floors = {name: measure_floor(work, name) for name in FLOOR_VARIANTS}
+        summary['floor'] = floors
+        sections += floor_section(summary['real_time_1'], floors)
         print('\n'.join(sections), flush=True)
         print('2. online --fast, in-process, with figures ...', flush=True)
         runs['online, in-process'] = run_xy_tune(
