@@ -16,6 +16,8 @@ at most 1.0 core.
 form out: the subscriptions take the serialized bytes (``raw=True``), and the publishers send
 bytes serialized once at the start (the same bytes on the wire). What is left is the DDS
 transport and rclpy's executor; a real node would still have to encode and decode the bytes.
+``--best-effort`` makes every topic best effort (``xy_tune_common.qos.FEEDBACK_QOS``) instead
+of reliable.
 
 Each process measures its own CPU (``resource.getrusage``: all its threads, the DDS ones
 included) over the same wall-clock window, after discovery. Prints one table; ``--json FILE``
@@ -46,20 +48,21 @@ FEEDBACK_FIELDS = ('command_position', 'feedback_position', 'following_error', '
 
 
 def run_role(role: str, window_start: float, duration: float, evaluator_setpoints: bool,
-             serialized: bool) -> None:
+             serialized: bool, best_effort: bool) -> None:
     """Run one no-op node until the measured window ends; print its figures as JSON."""
     import rclpy
     from rclpy.experimental import EventsExecutor
     from rclpy.serialization import serialize_message
     from interfaces_msgs.msg import AxisFeedback, PathSetpoint
-    from xy_tune_common.qos import DATA_QOS
+    from xy_tune_common.qos import DATA_QOS, FEEDBACK_QOS
+    qos = FEEDBACK_QOS if best_effort else DATA_QOS
 
     rclpy.init()
     node = rclpy.create_node('floor_' + role)
     one_sample = array.array('d', [0.0])
     received = [0]
     if role == 'trajectory':
-        publisher = node.create_publisher(PathSetpoint, 'path_setpoint', DATA_QOS)
+        publisher = node.create_publisher(PathSetpoint, 'path_setpoint', qos)
         message = PathSetpoint(**dict.fromkeys(SETPOINT_FIELDS, one_sample))
         as_bytes = serialize_message(message)
         anchor = [0, 0]  # monotonic ns of the first tick, samples published
@@ -80,7 +83,7 @@ def run_role(role: str, window_start: float, duration: float, evaluator_setpoint
                 anchor[1] += 1
         node.create_timer(1e-3, tick)
     elif role in ('x', 'y'):
-        publisher = node.create_publisher(AxisFeedback, f'{role}/axis_feedback', DATA_QOS)
+        publisher = node.create_publisher(AxisFeedback, f'{role}/axis_feedback', qos)
         feedback = AxisFeedback(axis=role, **dict.fromkeys(FEEDBACK_FIELDS, one_sample))
         feedback_bytes = serialize_message(feedback)
 
@@ -93,16 +96,16 @@ def run_role(role: str, window_start: float, duration: float, evaluator_setpoint
             for name in FEEDBACK_FIELDS:
                 setattr(feedback, name, one_sample)
             publisher.publish(feedback)
-        node.create_subscription(PathSetpoint, 'path_setpoint', answer, DATA_QOS,
+        node.create_subscription(PathSetpoint, 'path_setpoint', answer, qos,
                                  raw=serialized)
     else:
         def take(_message: object) -> None:
             received[0] += 1
         for axis in ('x', 'y'):
-            node.create_subscription(AxisFeedback, f'{axis}/axis_feedback', take, DATA_QOS,
+            node.create_subscription(AxisFeedback, f'{axis}/axis_feedback', take, qos,
                                      raw=serialized)
         if evaluator_setpoints:
-            node.create_subscription(PathSetpoint, 'path_setpoint', take, DATA_QOS,
+            node.create_subscription(PathSetpoint, 'path_setpoint', take, qos,
                                      raw=serialized)
     executor = EventsExecutor(context=node.context)
     executor.add_node(node)
@@ -134,13 +137,15 @@ def main() -> int:
     parser.add_argument('--serialized', action='store_true',
                         help='take and publish serialized messages (no conversion to and from '
                              'Python message objects)')
+    parser.add_argument('--best-effort', action='store_true',
+                        help='best-effort topics instead of reliable ones')
     parser.add_argument('--json', metavar='FILE', help='also write the figures as JSON')
     parser.add_argument('--role', choices=ROLES, help=argparse.SUPPRESS)
     parser.add_argument('--window-start', type=float, help=argparse.SUPPRESS)
     options = parser.parse_args()
     if options.role is not None:
         run_role(options.role, options.window_start, options.duration,
-                 options.evaluator_setpoints, options.serialized)
+                 options.evaluator_setpoints, options.serialized, options.best_effort)
         return 0
     if os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE') != 'LOCALHOST':
         print('bench_dds_floor: set ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (and a '
@@ -154,6 +159,8 @@ def main() -> int:
         command.append('--evaluator-setpoints')
     if options.serialized:
         command.append('--serialized')
+    if options.best_effort:
+        command.append('--best-effort')
     children = [subprocess.Popen([*command, '--role', role], stdout=subprocess.PIPE, text=True)
                 for role in ROLES]
     rows = []
@@ -174,7 +181,8 @@ def main() -> int:
     total = sum(row['cpu_percent'] for row in rows)
     print(f'No-op graph, 1 kHz, one sample per message, {options.duration:g} s, evaluator '
           f'{"with" if options.evaluator_setpoints else "without"} the setpoint stream'
-          f'{", serialized messages" if options.serialized else ""}; '
+          f'{", serialized messages" if options.serialized else ""}'
+          f'{", best effort" if options.best_effort else ""}; '
           f'{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} at the end')
     print('| process | CPU [% of one core] | messages taken per s |')
     print('|---|---|---|')
@@ -185,7 +193,7 @@ def main() -> int:
         with open(options.json, 'w', encoding='utf-8') as stream:
             json.dump({'duration_s': options.duration,
                        'evaluator_setpoints': options.evaluator_setpoints,
-                       'serialized': options.serialized,
+                       'serialized': options.serialized, 'best_effort': options.best_effort,
                        'processes': rows, 'graph_cpu_cores': total / 100.0}, stream, indent=1)
     return 0
 

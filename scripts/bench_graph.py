@@ -634,6 +634,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         brief = {'machine': machine, 'started': started, 'tunings': rows,
                  **{key: real_time_json(summary[key]) for key in ('real_time_1', 'real_time_10')
                     if key in summary}}
+        if 'floor' in summary:
+            brief['floor_graph_cpu_cores'] = {name: floor['graph_cpu_cores']
+                                              for name, floor in summary['floor'].items()}
         args.json.write_text(json.dumps(brief, indent=2, default=str) + '\n')
     command = shlex.join(['python', 'scripts/bench_graph.py', *(argv or sys.argv[1:])])
     raw = work.relative_to(REPO) if work.is_relative_to(REPO) else work
