@@ -100,7 +100,7 @@ def _section(runs: dict[str, tuple[dict[str, float], float, dict]],
              "calls; a C extension's (rclpy's bindings and executor, the numba kernel) counts "
              'where it is called from, and so does the CPU of threads Python does not see (the '
              'DDS threads; offline the twin\'s X/Y kernel threads, while the main thread waits '
-             'for them). `--no-figures` still loads matplotlib for the evaluation circles.', '']
+             'for them). With `--no-figures` neither run loads matplotlib.', '']
     labels = [label for label, _ in GROUPS] + [REST]
     header = '| own time in | ' + ' | '.join(f'{mode} [s] | share' for mode in runs) + ' |'
     lines += [header, '|---|' + '---|---|' * len(runs)]

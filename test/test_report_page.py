@@ -111,6 +111,18 @@ def test_page_lists_infeasible_candidates_and_the_graphs_health(tmp_path: Path) 
     assert 'evaluation.json is missing' in page
 
 
+def test_a_page_without_figures_draws_nothing_and_says_how_to_draw_them(tmp_path: Path) -> None:
+    # xy_tune --no-figures: only the PNGs there are (none here), no Fig. 3 from the history and
+    # no search space (drawing them was 2 s of a 4.7 s offline run, matplotlib's import most).
+    (tmp_path / 'result.json').write_text(json.dumps(_small_result()))
+    page = report_page.write_report_page(tmp_path, figures=False).read_text(encoding='utf-8')
+    assert IMG_SRC.findall(page) == []
+    assert 'Not in the run directory: fig3_best_fitness.png' in page
+    assert 'Not drawn: the run had --no-figures; <code>xy_tune report DIR</code> draws it.' \
+        in page
+    assert '2 evaluated candidates' in page  # the tables are all there
+
+
 def test_page_from_history_when_there_is_no_evaluations_file(tmp_path: Path) -> None:
     (tmp_path / 'result.json').write_text(json.dumps(_small_result()))
     page = report_page.write_report_page(tmp_path).read_text(encoding='utf-8')

@@ -6,6 +6,7 @@ import math
 import os
 import re
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -76,6 +77,21 @@ def test_offline_tuning_writes_a_consistent_run_directory(small_circle, tmp_path
     result = _check_run_directory(out)
     assert result['mode'] == 'offline'
     assert result['algorithm'] == 'ipso'
+
+
+def test_an_offline_run_without_figures_never_imports_matplotlib(small_circle, tmp_path):
+    # --no-figures is the fast path: matplotlib's import alone was 1.2 s of CPU, and the
+    # report page drew its search-space figure anyway (2 s of a 4.7 s run).
+    out = tmp_path / 'run'
+    arguments = ['offline', *SHORT, '--params-file', str(small_circle), '--out', str(out)]
+    script = ('import sys; from ipso_tuner import xy_tune; '
+              f'code = xy_tune.main({arguments!r}); '
+              'print("matplotlib" in sys.modules); sys.exit(code)')
+    completed = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True,
+                               timeout=300, check=False)
+    assert completed.returncode == 0, completed.stderr
+    assert completed.stdout.strip().splitlines()[-1] == 'False'
+    assert 'Not drawn: the run had --no-figures' in (out / 'report.html').read_text()
 
 
 def test_real_time_in_one_process_holds_the_stream(small_circle, tmp_path):

@@ -419,7 +419,7 @@ def conclude(out: Path, results: list[dict[str, Any]], params_file: Path, *,
         finish_run(out, results[0], params_file,
                    compare=results[1] if len(results) > 1 else None)
     from ipso_tuner import report_page
-    report_page.write_report_page(out)
+    report_page.write_report_page(out, figures=figures)
     print_summary(out, results[0])
     return 0
 

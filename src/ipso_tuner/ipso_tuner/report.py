@@ -23,8 +23,6 @@ from pathlib import Path
 from typing import Any
 
 from ipso_tuner.report_bag import BagMessages, evaluation_samples, run_from_bag
-from ipso_tuner.report_figures import (plot_best_fitness, plot_contour_polar,
-                                       plot_following_error)
 from ipso_tuner.report_samples import TraceSamples
 from ipso_tuner.report_tables import gains_table_markdown
 
@@ -60,6 +58,11 @@ def write_report(out_dir: Path | str, result: Mapping[str, Any],
         The files written.
 
     """
+    # matplotlib only where a figure is drawn: its import is 1.2 s of CPU, and a run with
+    # --no-figures (report_page without figures) never needs it.
+    from ipso_tuner.report_figures import (plot_best_fitness, plot_contour_polar,
+                                           plot_following_error)
+
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     runs = [result] if compare_result is None else [compare_result, result]

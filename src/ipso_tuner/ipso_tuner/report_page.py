@@ -35,7 +35,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from ipso_tuner import report, report_figures, report_tables
+from ipso_tuner import report, report_tables
 from xy_tune_common.names import AXES, GAIN_NAMES
 
 REPORT_FILE = 'report.html'
@@ -391,14 +391,15 @@ def _image(png: bytes, alt: str, caption: str, css_class: str = '') -> str:
             '</figcaption></figure>')
 
 
-def _figures(run_dir: Path, result: Mapping[str, Any] | None) -> str:
+def _figures(run_dir: Path, result: Mapping[str, Any] | None, draw: bool) -> str:
     blocks, missing = [], []
     for name, caption in FIGURES:
         path = run_dir / name
         css_class = name.split('_', 1)[0]
         if path.is_file():
             blocks.append(_image(path.read_bytes(), name, caption, css_class))
-        elif name == report.FIG3_FILE and result and result.get('history'):
+        elif draw and name == report.FIG3_FILE and result and result.get('history'):
+            from ipso_tuner import report_figures
             png = report_figures.figure_png(report_figures.best_fitness_figure([result]))
             blocks.append(_image(png, name, caption + f' (drawn from {RESULT_FILE})',
                                  css_class))
@@ -449,7 +450,7 @@ def _kept_note(result: Mapping[str, Any] | None) -> str:
 
 def render_page(run_dir: Path, result: Mapping[str, Any] | None,
                 evaluations: Sequence[Mapping[str, Any]] | None,
-                evaluation: Mapping[str, Any] | None) -> str:
+                evaluation: Mapping[str, Any] | None, *, figures: bool = True) -> str:
     """
     Return the report page's HTML.
 
@@ -463,6 +464,10 @@ def render_page(run_dir: Path, result: Mapping[str, Any] | None,
         The lines of ``evaluations.jsonl``.
     evaluation : mapping or None
         ``evaluation.json``.
+    figures : bool
+        Draw what the run directory lacks (Fig. 3 from the history, the search space); false
+        (a run with ``--no-figures``) embeds only the PNGs there are, and matplotlib is not
+        imported.
 
     Returns
     -------
@@ -474,7 +479,11 @@ def render_page(run_dir: Path, result: Mapping[str, Any] | None,
     algorithm = str((result or {}).get('algorithm') or 'tuning').upper()
     title = f'{algorithm} servo tuning report - {run_dir.resolve().name}'
     search = '<p class="missing">No evaluated candidates to show.</p>'
-    if candidates:
+    if candidates and not figures:
+        search = ('<p class="missing">Not drawn: the run had --no-figures; '
+                  '<code>xy_tune report DIR</code> draws it.</p>')
+    elif candidates:
+        from ipso_tuner import report_figures
         figure = report_figures.search_space_figure(
             candidates, (result or {}).get('bounds'), (result or {}).get('initial'),
             (result or {}).get('best'))
@@ -491,7 +500,7 @@ def render_page(run_dir: Path, result: Mapping[str, Any] | None,
         '<h2 id="summary-heading">Summary: before and after tuning</h2>',
         summary_table(result, evaluation), _kept_note(result),
         '<h2>Graph health</h2>', _health(result, candidates),
-        '<h2>Figures</h2>', _figures(run_dir, result),
+        '<h2>Figures</h2>', _figures(run_dir, result, figures),
         '<h2>Where the swarm searched</h2>', search,
         '<h2>Candidates that were not feasible</h2>', _candidates_table(candidates, source),
         f'<footer>Written {stamp} by ipso_tuner.report_page from {html.escape(str(run_dir))}.'
@@ -501,7 +510,8 @@ def render_page(run_dir: Path, result: Mapping[str, Any] | None,
 
 def write_report_page(run_dir: Path | str, out_dir: Path | str | None = None, *,
                       result: Mapping[str, Any] | None = None,
-                      evaluations: Sequence[Mapping[str, Any]] | None = None) -> Path:
+                      evaluations: Sequence[Mapping[str, Any]] | None = None,
+                      figures: bool = True) -> Path:
     """
     Write ``report.html`` of a run directory.
 
@@ -518,6 +528,8 @@ def write_report_page(run_dir: Path | str, out_dir: Path | str | None = None, *,
     evaluations : sequence of mapping, optional
         The evaluations instead of ``run_dir/evaluations.jsonl`` (e.g.
         :func:`ipso_tuner.report_bag.evaluations_from_bag`).
+    figures : bool
+        Draw the figures the run directory lacks (see :func:`render_page`).
 
     Returns
     -------
@@ -543,5 +555,6 @@ def write_report_page(run_dir: Path | str, out_dir: Path | str | None = None, *,
     out = Path(out_dir) if out_dir is not None else run
     out.mkdir(parents=True, exist_ok=True)
     page = out / REPORT_FILE
-    page.write_text(render_page(run, result, evaluations, evaluation), encoding='utf-8')
+    page.write_text(render_page(run, result, evaluations, evaluation, figures=figures),
+                    encoding='utf-8')
     return page
