@@ -472,7 +472,8 @@ def floor_section(graph: dict[str, Any], floors: dict[str, dict[str, Any]]) -> l
     if min(floor_cores['with'], floor_cores['without']) > 1.0:
         lines[-1] += (' The floor alone is above the 1.0 core of the target, also without the '
                       'setpoint subscription of the evaluator: with one sample per message on '
-                      'this middleware, the target is out of reach of any Python node code '
+                      'this middleware, the target is out of reach of Python node code that '
+                      'takes and publishes message objects '
                       '(section 1 with 10 samples per message shows what batching does).')
     own_work = real_total - 100 * floor_cores['with']
     lines += ['', f'Without the setpoint subscription and on serialized messages the floor is '

@@ -158,7 +158,7 @@ def test_rigid_frictionless_axis_follows_a_ramp_with_the_velocity_lag():
 
 
 def _smoothed_friction(speed, coulomb, ratio, stribeck_speed, smoothing_speed, viscous):
-    """The friction law of docs/plant.md §3, written out: Stribeck level times tanh sign."""
+    """The friction law of docs/plant.md §1, written out: Stribeck level times tanh sign."""
     level = coulomb * (1.0 + (ratio - 1.0) * np.exp(-(speed / stribeck_speed) ** 2))
     return level * np.tanh(speed / smoothing_speed) + viscous * speed
 
@@ -167,7 +167,7 @@ def _smoothed_friction(speed, coulomb, ratio, stribeck_speed, smoothing_speed, v
 def test_an_axis_pushed_below_breakaway_creeps_at_the_speed_where_friction_balances(compliant):
     # The smoothed friction makes a push below breakaway a slow creep at the speed where
     # friction equals the torque. The mechanics take the friction implicitly (linearised with
-    # its slope): with the stiffest smoothing the parameters admit and the guideways' friction
+    # its slope): with a smoothing 20 times stiffer than the default and the guideways' friction
     # dominating (motor Coulomb torque 0.024 N*m < rg * 25 N = 0.040 N*m), an explicit or
     # wrongly signed slope makes the creep chatter (seen: +-57 mm/s for a 0.4 um/s creep).
     params = AxisParameters(compliant_screw=compliant, motor_coulomb_friction=0.024,
@@ -194,7 +194,7 @@ def test_an_axis_pushed_below_breakaway_creeps_at_the_speed_where_friction_balan
                     excitation=np.full(n * substeps, torque / params.torque_constant),
                     record=True)
     table_speed = np.diff(trace.drive_rate.table_position[0]) / trace.drive_rate.drive_period
-    # Every sub-step of the last half second, encoder-count kicks of the loop included.
+    # Every sub-step of the second half of the run, encoder-count kicks of the loop included.
     np.testing.assert_allclose(table_speed[-n * substeps // 2:], creep, rtol=0.02)
 
 

@@ -194,6 +194,17 @@ def test_requested_window_starts_after_the_new_gains_plus_settle(graph):
     assert [r.first_seq for r in graph.results if r.window_id == 1] == [switch + 5]
 
 
+def test_a_window_goal_gets_feedback_at_once_and_again_at_least_every_second(graph):
+    # A client whose answer to the goal was lost takes feedback for it as the acceptance
+    # (ipso_tuner's GraphObjective.send_goal): the first comes at the first poll, before any
+    # sample, and it is repeated unchanged, in case one is lost in the same race.
+    graph.request(NEW_GAINS, NEW_GAINS, settle_samples=5)
+    graph.spin_until(lambda: len(graph.feedback) >= 2)
+    first, second = (f.feedback for f in graph.feedback[:2])
+    assert (first.placed, first.samples_received) == (False, 0)
+    assert second == first
+
+
 @pytest.mark.parametrize('fault, status, reason', [
     ({'trip': {('y', 100)}}, EvaluateWindow.Result.STATUS_TRIPPED,
      'y axis tripped: following error too large'),

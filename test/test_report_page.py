@@ -113,7 +113,7 @@ def test_page_lists_infeasible_candidates_and_the_graphs_health(tmp_path: Path) 
 
 def test_a_page_without_figures_draws_nothing_and_says_how_to_draw_them(tmp_path: Path) -> None:
     # xy_tune --no-figures: only the PNGs there are (none here), no Fig. 3 from the history and
-    # no search space (drawing them was 2 s of a 4.7 s offline run, matplotlib's import most).
+    # no search space (matplotlib is not even imported).
     (tmp_path / 'result.json').write_text(json.dumps(_small_result()))
     page = report_page.write_report_page(tmp_path, figures=False).read_text(encoding='utf-8')
     assert IMG_SRC.findall(page) == []

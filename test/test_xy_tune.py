@@ -80,8 +80,8 @@ def test_offline_tuning_writes_a_consistent_run_directory(small_circle, tmp_path
 
 
 def test_an_offline_run_without_figures_never_imports_matplotlib(small_circle, tmp_path):
-    # --no-figures is the fast path: matplotlib's import alone was 1.2 s of CPU, and the
-    # report page drew its search-space figure anyway (2 s of a 4.7 s run).
+    # --no-figures is the fast path: the report page drew its search-space figure anyway
+    # (matplotlib's import and the figure: 1.1-1.5 s of a 4.9-5.4 s offline run).
     out = tmp_path / 'run'
     arguments = ['offline', *SHORT, '--params-file', str(small_circle), '--out', str(out)]
     script = ('import sys; from ipso_tuner import xy_tune; '

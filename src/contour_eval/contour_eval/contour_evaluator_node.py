@@ -72,6 +72,11 @@ def gains_message(gains: GainTriple) -> AxisGains:
 WINDOW_GOAL_POLL_PERIOD = 0.1
 """How often the goals in progress are looked at for a cancel, their timeout and feedback [s]
 (wall-clock: simulated time may stand still)."""
+FEEDBACK_REPEAT_S = 1.0
+"""A goal in progress gets feedback at its first poll and then at least this often, changed or
+not [s]: a client whose answer to the goal was lost (Fast DDS can lose a service's first reply)
+takes feedback for the goal as its acceptance (ipso_tuner's ``GraphObjective.send_goal``), and
+a single feedback message could be lost in the same race."""
 
 STATUS_CODES = {'ok': EvaluateWindow.Result.STATUS_OK,
                 'tripped': EvaluateWindow.Result.STATUS_TRIPPED,
@@ -93,9 +98,8 @@ class _WindowGoal:
     window_id: int
     deadline: float  # time.monotonic() [s]; inf: none
     done: Future = field(default_factory=Future)
-    # None: the first poll sends feedback at once, which tells a client whose answer to the
-    # goal was lost that the evaluator runs it (ipso_tuner's GraphObjective.send_goal).
-    last_feedback: tuple[int | None, int] | None = None
+    last_feedback: tuple[int | None, int] | None = None  # None: none sent yet
+    last_feedback_time: float = -math.inf  # time.monotonic() [s]
 
 
 def result_message(result: WindowResult) -> ContourResult:
@@ -274,8 +278,9 @@ class ContourEvaluatorNode(Node):
                                         else 'timeout')
                 continue
             progress = self._assembler.request_progress(pending.window_id)
-            if progress != pending.last_feedback:
-                pending.last_feedback = progress
+            if progress != pending.last_feedback \
+                    or now - pending.last_feedback_time >= FEEDBACK_REPEAT_S:
+                pending.last_feedback, pending.last_feedback_time = progress, now
                 first_seq, received = progress
                 geometry = self._assembler.geometry
                 pending.handle.publish_feedback(EvaluateWindow.Feedback(

@@ -413,7 +413,8 @@ def _figures(run_dir: Path, result: Mapping[str, Any] | None, draw: bool) -> str
     if missing:
         text += ('<p class="missing">Not in the run directory: '
                  f'{html.escape(", ".join(missing))} (a run with --no-figures, or no '
-                 'before/after traces; <code>xy_tune report DIR</code> draws them).</p>')
+                 'before/after traces; <code>xy_tune report DIR</code> draws Fig. 3, the '
+                 'evaluation circles of Fig. 4 need a run without --no-figures).</p>')
     return text
 
 
