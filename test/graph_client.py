@@ -1,9 +1,12 @@
-"""What the whole-graph tests share: bounded spinning, service calls, Tune goals, axis gains."""
+"""What the whole-graph tests share: bounded spinning, service calls, Tune goals, axis gains,
+lost goal answers."""
 
 import contextlib
 import time
 
 import pytest
+from rclpy.action import ActionClient
+from rclpy.task import Future
 
 from interfaces_msgs.action import Tune
 from xy_tune_common.names import GAIN_NAMES
@@ -17,6 +20,25 @@ SPIN_DEADLINE_S = 300.0
 
 Generous: the longest wait of these tests, a whole short tuning, takes seconds.
 """
+
+
+def lose_goal_answers(monkeypatch, goal_type, *, send=True):
+    """
+    Make every action client lose the answers to goals of ``goal_type`` (e.g. ``Tune.Goal``).
+
+    Fast DDS can lose a service's first reply (the server has not yet matched the client's
+    reply reader): the server runs the goal, the client never hears its answer. With ``send``
+    false the goal request itself never leaves the client.
+    """
+    send_goal = ActionClient.send_goal_async
+
+    def losing(self, goal, **kwargs):
+        if not isinstance(goal, goal_type):
+            return send_goal(self, goal, **kwargs)
+        if send:
+            send_goal(self, goal, **kwargs)
+        return Future()
+    monkeypatch.setattr(ActionClient, 'send_goal_async', losing)
 
 
 @contextlib.contextmanager

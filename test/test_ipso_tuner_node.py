@@ -25,7 +25,8 @@ from ipso_tuner.ipso_tuner_node import (  # noqa: E402
     GOAL_START_TIMEOUT_S, IpsoTunerNode, tune_goal_refusal)
 from xy_tune_common.names import GAIN_NAMES  # noqa: E402
 from ipso_tuner.tuner_config import TunerSettings  # noqa: E402
-from graph_client import AXIS_SETPOINT_REMAP, closing_each, SpinningClient  # noqa: E402
+from graph_client import (  # noqa: E402
+    AXIS_SETPOINT_REMAP, closing_each, lose_goal_answers, SpinningClient)
 from servo_axis_sim.axis_sim_node import AxisSimNode  # noqa: E402
 from servo_axis_sim.trajectory_node import TrajectoryNode  # noqa: E402
 from xy_tune_common.qos import DATA_QOS  # noqa: E402
@@ -546,24 +547,6 @@ def test_an_unanswered_window_goal_gives_no_result_and_says_why(graph):
         assert reason == 'no answer from /contour_evaluator/evaluate_window within 0.05 s'
 
 
-def _losing_the_window_goal(monkeypatch, *, answer_only):
-    """Make the action clients lose ``EvaluateWindow`` goals' answers (or the goals too).
-
-    Fast DDS can lose a service's first reply; with ``answer_only`` false the goal request
-    itself never leaves the client.
-    """
-    monkeypatch.setattr(graph_objective, 'GOAL_ANSWER_GRACE_S', 0.2)
-    send = ActionClient.send_goal_async
-
-    def losing(self, goal, **kwargs):
-        if not isinstance(goal, EvaluateWindow.Goal):
-            return send(self, goal, **kwargs)
-        if answer_only:
-            send(self, goal, **kwargs)
-        return Future()
-    monkeypatch.setattr(ActionClient, 'send_goal_async', losing)
-
-
 @pytest.mark.graph
 def test_a_window_goal_whose_answer_is_lost_gives_its_result_by_the_goal_s_id(
         graph, monkeypatch):
@@ -571,7 +554,8 @@ def test_a_window_goal_whose_answer_is_lost_gives_its_result_by_the_goal_s_id(
     # circle, 6.3 s, can): the evaluator's feedback, not a deadline for the answer, is what
     # shows the goal runs; its result is then awaited as usual.
     g = graph(parts=('answering stand-in evaluator',), evaluator_delay=1.5)
-    _losing_the_window_goal(monkeypatch, answer_only=True)
+    monkeypatch.setattr(graph_objective, 'GOAL_ANSWER_GRACE_S', 0.2)
+    lose_goal_answers(monkeypatch, EvaluateWindow.Goal)
     g.spin_until(g.tuner.graph_objective._window_client.server_is_ready)
     gains = _some_gains()
     measured, reason = g.run(g.tuner.graph_objective.measure(
@@ -587,7 +571,7 @@ def test_a_window_goal_the_evaluator_never_got_is_no_answer(graph, monkeypatch):
     # No answer and no feedback: nothing shows the goal runs, so it does not count as
     # accepted; the answer is awaited until service_timeout.
     g = graph(parts=('answering stand-in evaluator',))
-    _losing_the_window_goal(monkeypatch, answer_only=False)
+    lose_goal_answers(monkeypatch, EvaluateWindow.Goal, send=False)
     g.spin_until(g.tuner.graph_objective._window_client.server_is_ready)
     measured, reason = g.run(g.tuner.graph_objective.measure(
         _some_gains(), TunerSettings(service_timeout=1.0)))

@@ -223,20 +223,14 @@ def test_online_axes_whose_gains_are_below_the_limits_end_the_run_with_the_reaso
 @pytest.mark.graph
 def test_online_a_measurement_whose_goal_answer_is_lost_still_gives_its_result(
         small_circle, tmp_path, capfd, monkeypatch):  # noqa: F811
-    # Fast DDS can lose a service's first reply: the axis runs the measurement, its answer to
-    # the goal never arrives; the result is asked for by the goal's id.
+    # The axis runs the measurement, its answer to the goal never arrives; its feedback shows
+    # it runs, and the result is asked for by the goal's id.
     from interfaces_msgs.action import MeasureFrequencyResponse
-    from rclpy.action import ActionClient
-    from rclpy.task import Future
+    from graph_client import lose_goal_answers
     from ipso_tuner import graph_objective
 
     monkeypatch.setattr(graph_objective, 'GOAL_ANSWER_GRACE_S', 0.2)
-    send = ActionClient.send_goal_async
-
-    def losing_the_answer(self, goal, **kwargs):
-        future = send(self, goal, **kwargs)
-        return Future() if isinstance(goal, MeasureFrequencyResponse.Goal) else future
-    monkeypatch.setattr(ActionClient, 'send_goal_async', losing_the_answer)
+    lose_goal_answers(monkeypatch, MeasureFrequencyResponse.Goal)
     out = tmp_path / 'run'
     # The run of the test above: it ends on the measured margins, which it cannot have without
     # both measurements' results.

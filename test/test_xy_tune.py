@@ -13,9 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from rclpy.action import ActionClient
-from rclpy.task import Future
 
+from graph_client import lose_goal_answers
 from interfaces_msgs.action import Tune
 from interfaces_msgs.msg import AxisFeedback, EvaluationRecord
 from ipso_tuner import xy_tune
@@ -110,14 +109,8 @@ def test_real_time_in_one_process_holds_the_stream(small_circle, tmp_path):
 
 def test_a_lost_answer_to_the_tune_goal_is_recovered_from_the_goal_s_feedback(
         small_circle, tmp_path, monkeypatch):
-    # Fast DDS can lose a service's first reply (the server has not yet matched the client's
-    # reply reader): the tuner runs the goal, its feedback arrives, its answer never does.
-    send = ActionClient.send_goal_async
-
-    def losing_the_answer(self, goal, **kwargs):
-        future = send(self, goal, **kwargs)
-        return Future() if isinstance(goal, Tune.Goal) else future
-    monkeypatch.setattr(ActionClient, 'send_goal_async', losing_the_answer)
+    # The tuner runs the goal, its feedback arrives, its answer never does.
+    lose_goal_answers(monkeypatch, Tune.Goal)
     out = tmp_path / 'run'
     assert xy_tune.main(['online', '--fast', '--generations', '1', '--particles', '2',
                          '--seed', '4', '--no-figures', '--params-file', str(small_circle),
