@@ -22,19 +22,23 @@ Generous: the longest wait of these tests, a whole short tuning, takes seconds.
 """
 
 
-def lose_goal_answers(monkeypatch, goal_type, *, send=True):
+def lose_goal_answers(monkeypatch, goal_type, *, send=True, feedback=True):
     """
     Make every action client lose the answers to goals of ``goal_type`` (e.g. ``Tune.Goal``).
 
     Fast DDS can lose a service's first reply (the server has not yet matched the client's
     reply reader): the server runs the goal, the client never hears its answer. With ``send``
-    false the goal request itself never leaves the client.
+    false the goal request itself never leaves the client; with ``feedback`` false the goal's
+    feedback never reaches the client either (a short goal can end before its feedback
+    subscription is matched).
     """
     send_goal = ActionClient.send_goal_async
 
     def losing(self, goal, **kwargs):
         if not isinstance(goal, goal_type):
             return send_goal(self, goal, **kwargs)
+        if not feedback:
+            kwargs.pop('feedback_callback', None)
         if send:
             send_goal(self, goal, **kwargs)
         return Future()

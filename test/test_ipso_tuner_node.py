@@ -567,10 +567,28 @@ def test_a_window_goal_whose_answer_is_lost_gives_its_result_by_the_goal_s_id(
 
 
 @pytest.mark.graph
-def test_a_window_goal_the_evaluator_never_got_is_no_answer(graph, monkeypatch):
-    # No answer and no feedback: nothing shows the goal runs, so it does not count as
-    # accepted; the answer is awaited until service_timeout.
+def test_a_short_window_goal_whose_answer_and_feedback_are_lost_gives_its_result_by_its_id(
+        graph, monkeypatch):
+    # The goal ends before any of its feedback reaches the tuner: its result, asked for by the
+    # goal's id while there is no answer, shows that the evaluator ran it.
     g = graph(parts=('answering stand-in evaluator',))
+    monkeypatch.setattr(graph_objective, 'GOAL_ANSWER_GRACE_S', 0.2)
+    lose_goal_answers(monkeypatch, EvaluateWindow.Goal, feedback=False)
+    g.spin_until(g.tuner.graph_objective._window_client.server_is_ready)
+    measured, reason = g.run(g.tuner.graph_objective.measure(
+        _some_gains(), TunerSettings(service_timeout=5.0)))
+    assert reason == ''
+    assert measured.status == EvaluateWindow.Result.STATUS_OK
+    assert len(g.evaluator.goals) == 1
+
+
+@pytest.mark.graph
+def test_a_window_goal_the_evaluator_never_got_is_no_answer(graph, monkeypatch):
+    # No answer, no feedback, and asked for by its id the evaluator holds no such goal
+    # (STATUS_UNKNOWN, every time): it does not count as accepted; the answer is awaited until
+    # service_timeout.
+    g = graph(parts=('answering stand-in evaluator',))
+    monkeypatch.setattr(graph_objective, 'GOAL_ANSWER_GRACE_S', 0.2)
     lose_goal_answers(monkeypatch, EvaluateWindow.Goal, send=False)
     g.spin_until(g.tuner.graph_objective._window_client.server_is_ready)
     measured, reason = g.run(g.tuner.graph_objective.measure(

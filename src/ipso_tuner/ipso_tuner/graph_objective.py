@@ -18,6 +18,7 @@ import uuid
 from collections.abc import Callable
 from typing import Any
 
+from action_msgs.msg import GoalStatus
 from interfaces_msgs.action import EvaluateWindow, MeasureFrequencyResponse
 from interfaces_msgs.msg import AxisGains, ContourResult
 from rclpy.action import ActionClient
@@ -47,7 +48,8 @@ MEASURED_AGAIN = (EvaluateWindow.Result.STATUS_SAMPLES_MISSING,
 again (up to ``retries`` times)."""
 GOAL_ANSWER_GRACE_S = 2.0
 """How long a goal's answer is awaited after its first feedback before the result is asked for
-by the goal's id (:meth:`GraphObjective.send_goal`, ``xy_tune online``) [s]."""
+by the goal's id, and how often it is asked for by the id while there is no answer
+(:meth:`GraphObjective.send_goal`; ``xy_tune online`` uses the first) [s]."""
 MEASUREMENT_CANCEL_WAIT_S = 5.0
 """How long an interrupted measurement's cancel and its end (the axis back at its start)
 are awaited before the path may continue [s]."""
@@ -403,17 +405,24 @@ class GraphObjective:
         Send ``goal`` with the id ``goal_id``; return its handle and its result's future.
 
         Fast DDS can lose a service's first reply (the server has not yet matched the client's
-        reply reader; ``server_is_ready`` does not cover that). The evaluator and the axis
-        nodes send feedback for a goal as soon as they run it, and feedback for the goal's id
-        reaches its client without the answer: so feedback counts as the acceptance. When the
-        answer has not come GOAL_ANSWER_GRACE_S after it, the result is asked for by the
-        goal's id, with one warning line.
+        reply reader; ``server_is_ready`` does not cover that). Without the answer, two things
+        show that the server runs the goal:
+
+        - feedback for the goal's id, which reaches the client without the answer (the
+          evaluator and the axis nodes send it from the start and then at least once a
+          second); GOAL_ANSWER_GRACE_S after it the result is asked for by the goal's id;
+        - its result asked for by the goal's id, every GOAL_ANSWER_GRACE_S while there is no
+          answer: an action server answers that with the result once the goal has ended (a
+          short goal can end before its feedback is matched), and at once with
+          STATUS_UNKNOWN for a goal it does not hold (yet), which is asked again.
+
+        Either is reported in one warning line.
 
         Returns
         -------
         (ClientGoalHandle or None, Future or None)
-            The handle (None: neither answer nor feedback within ``timeout_s``) and, for an
-            accepted goal, the future of its result (``GetResultService.Response``).
+            The handle (None: neither answer, feedback nor result within ``timeout_s``) and,
+            for an accepted goal, the future of its result (``GetResultService.Response``).
 
         Raises
         ------
@@ -421,30 +430,48 @@ class GraphObjective:
             When ``stop()`` becomes true while waiting.
 
         """
+        deadline = time.monotonic() + timeout_s
         heard = Future()
 
         def on_feedback(_feedback: Any) -> None:
             if not heard.done():
                 heard.set_result(None)
         answer = client.send_goal_async(goal, feedback_callback=on_feedback, goal_uuid=goal_id)
+        by_id: Future | None = None
+        lost = f'the answer to the {action_type.__name__} goal was lost; '
         try:
-            # The waits are on proxies: a wait that times out cancels its future.
-            await self.wait(_first_of(answer, heard), timeout_s, stop)
-            if not answer.done() and heard.done():
-                await self.wait(_first_of(answer), GOAL_ANSWER_GRACE_S, stop)
-                if not answer.done():
+            while not answer.done():
+                remaining = deadline - time.monotonic()
+                if remaining <= 0.0:
+                    return None, None
+                # The waits are on proxies: a wait that times out cancels its future.
+                waiting = (answer, heard) if by_id is None else (answer, heard, by_id)
+                await self.wait(_first_of(*waiting), min(GOAL_ANSWER_GRACE_S, remaining), stop)
+                if answer.done():
+                    break
+                if heard.done():
+                    await self.wait(_first_of(answer), GOAL_ANSWER_GRACE_S, stop)
+                    if answer.done():
+                        break
                     self._node.get_logger().warning(
-                        f'the answer to the {action_type.__name__} goal was lost; its feedback '
-                        'shows the server runs it: its result is asked for by the goal\'s id')
+                        lost + 'its feedback shows the server runs it: its result is asked '
+                        'for by the goal\'s id')
                     handle = goal_handle_by_id(client, action_type, goal_id)
                     return handle, handle.get_result_async()
-            if not answer.done():
-                return None, None
+                if by_id is not None and by_id.done():
+                    if by_id.result().status != GoalStatus.STATUS_UNKNOWN:
+                        self._node.get_logger().warning(
+                            lost + 'the server ran it (its result came by the goal\'s id)')
+                        return goal_handle_by_id(client, action_type, goal_id), by_id
+                    by_id = None  # not held (yet): asked again
+                if by_id is None and client.server_is_ready():
+                    by_id = goal_handle_by_id(client, action_type, goal_id).get_result_async()
             handle = answer.result()
         finally:
-            # An unanswered request leaves the client's pending ones.
-            if not answer.done():
-                answer.cancel()
+            # Unanswered requests leave the client's pending ones.
+            for future in (answer, by_id):
+                if future is not None and not future.done():
+                    future.cancel()
         return handle, handle.get_result_async() if handle.accepted else None
 
     # Evaluator ---------------------------------------------------------------------------------
