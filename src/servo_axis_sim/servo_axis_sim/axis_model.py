@@ -676,7 +676,10 @@ class AxisSimulator:
         self._gains = np.empty((batch_size, 3))
         self._gains[:] = (params.kpp, params.kvp, params.kvi)
         self._state = np.zeros((batch_size, _STATE_SIZE))
-        self._no_noise = np.zeros((1, 1, 1))
+        # NaN: were a flag left set by mistake, the kernel would read this placeholder (as
+        # noise or excitation), and the axis would trip at once on a non-finite state instead
+        # of running on with silent zeros or memory past the array.
+        self._no_noise = np.full((1, 1, 1), np.nan)
         self._no_records = [np.zeros((1, 1))] * 4
         self.reset(0.0)
 
