@@ -492,12 +492,13 @@ _equivalent(_AXIS, '__init__', [
      'self._feedforward = np.array(params.feedforward_gains(), )')],
     '`feedforward_gains` returns floats in every mode (`AxisParameters` converts an int given '
     'for kvf or kaf to float when it is made), so the array is float64 anyway.')
+_NO_NOISE = 'self._no_noise = np.full((1, 1, 1), np.nan)'
 _equivalent(_AXIS, '__init__', [
-    ('self._no_noise = np.zeros((1, 1, 1))', 'self._no_noise = np.zeros((2, 1, 1))'),
-    ('self._no_noise = np.zeros((1, 1, 1))', 'self._no_noise = np.zeros((1, 2, 1))'),
-    ('self._no_noise = np.zeros((1, 1, 1))', 'self._no_noise = np.zeros((1, 1, 2))')],
-    'the placeholder is passed only without measurement noise, when the kernel never reads '
-    '`noise` (only under `flags[_F_NOISE]`); any 3-D float array compiles the same.')
+    (_NO_NOISE, _NO_NOISE.replace('(1, 1, 1)', shape))
+    for shape in ('(2, 1, 1)', '(1, 2, 1)', '(1, 1, 2)')],
+    'the placeholder is passed only without measurement noise or excitation, when the kernel '
+    'never reads it (only under `flags[_F_NOISE]` or `flags[_F_EXCITE]`); any 3-D float array '
+    'compiles the same.')
 _equivalent(_AXIS, 'set_gains', [
     ('reason = check_value(name, param, float(rows[row, column]), 0.0)',
      'reason = check_value(name, param, float(rows[row, column]), None)'),
