@@ -547,22 +547,34 @@ def test_an_unanswered_window_goal_gives_no_result_and_says_why(graph):
         assert reason == 'no answer from /contour_evaluator/evaluate_window within 0.05 s'
 
 
+def _measure_losing_the_answer(graph, monkeypatch, service_timeout, evaluator_delay=0.0,
+                               **losing):
+    """Measure one window of ``_some_gains()`` with the window goal's answer lost.
+
+    ``losing``: :func:`graph_client.lose_goal_answers`'s options. Returns the graph, the
+    result (or None) and the reason of ``GraphObjective.measure``.
+    """
+    g = graph(parts=('answering stand-in evaluator',), evaluator_delay=evaluator_delay)
+    monkeypatch.setattr(graph_objective, 'GOAL_ANSWER_GRACE_S', 0.2)
+    lose_goal_answers(monkeypatch, EvaluateWindow.Goal, **losing)
+    g.spin_until(g.tuner.graph_objective._window_client.server_is_ready)
+    measured, reason = g.run(g.tuner.graph_objective.measure(
+        _some_gains(), TunerSettings(service_timeout=service_timeout)))
+    return g, measured, reason
+
+
 @pytest.mark.graph
 def test_a_window_goal_whose_answer_is_lost_gives_its_result_by_the_goal_s_id(
         graph, monkeypatch):
     # The window takes longer than service_timeout (as a real-time window of the default
     # circle, 6.3 s, can): the evaluator's feedback, not a deadline for the answer, is what
     # shows the goal runs; its result is then awaited as usual.
-    g = graph(parts=('answering stand-in evaluator',), evaluator_delay=1.5)
-    monkeypatch.setattr(graph_objective, 'GOAL_ANSWER_GRACE_S', 0.2)
-    lose_goal_answers(monkeypatch, EvaluateWindow.Goal)
-    g.spin_until(g.tuner.graph_objective._window_client.server_is_ready)
-    gains = _some_gains()
-    measured, reason = g.run(g.tuner.graph_objective.measure(
-        gains, TunerSettings(service_timeout=1.0)))
+    g, measured, reason = _measure_losing_the_answer(graph, monkeypatch, 1.0,
+                                                     evaluator_delay=1.5)
     assert reason == ''
     assert measured.status == EvaluateWindow.Result.STATUS_OK
-    assert _gains_tuple(measured.window.gains_x) == tuple(gains['x'][n] for n in GAIN_NAMES)
+    assert _gains_tuple(measured.window.gains_x) == \
+        tuple(_some_gains()['x'][n] for n in GAIN_NAMES)
     assert len(g.evaluator.goals) == 1
 
 
@@ -571,12 +583,7 @@ def test_a_short_window_goal_whose_answer_and_feedback_are_lost_gives_its_result
         graph, monkeypatch):
     # The goal ends before any of its feedback reaches the tuner: its result, asked for by the
     # goal's id while there is no answer, shows that the evaluator ran it.
-    g = graph(parts=('answering stand-in evaluator',))
-    monkeypatch.setattr(graph_objective, 'GOAL_ANSWER_GRACE_S', 0.2)
-    lose_goal_answers(monkeypatch, EvaluateWindow.Goal, feedback=False)
-    g.spin_until(g.tuner.graph_objective._window_client.server_is_ready)
-    measured, reason = g.run(g.tuner.graph_objective.measure(
-        _some_gains(), TunerSettings(service_timeout=5.0)))
+    g, measured, reason = _measure_losing_the_answer(graph, monkeypatch, 5.0, feedback=False)
     assert reason == ''
     assert measured.status == EvaluateWindow.Result.STATUS_OK
     assert len(g.evaluator.goals) == 1
@@ -587,12 +594,7 @@ def test_a_window_goal_the_evaluator_never_got_is_no_answer(graph, monkeypatch):
     # No answer, no feedback, and asked for by its id the evaluator holds no such goal
     # (STATUS_UNKNOWN, every time): it does not count as accepted; the answer is awaited until
     # service_timeout.
-    g = graph(parts=('answering stand-in evaluator',))
-    monkeypatch.setattr(graph_objective, 'GOAL_ANSWER_GRACE_S', 0.2)
-    lose_goal_answers(monkeypatch, EvaluateWindow.Goal, send=False)
-    g.spin_until(g.tuner.graph_objective._window_client.server_is_ready)
-    measured, reason = g.run(g.tuner.graph_objective.measure(
-        _some_gains(), TunerSettings(service_timeout=1.0)))
+    g, measured, reason = _measure_losing_the_answer(graph, monkeypatch, 1.0, send=False)
     assert measured is None
     assert reason == 'no answer from /contour_evaluator/evaluate_window within 1.0 s'
     assert g.evaluator.goals == []
