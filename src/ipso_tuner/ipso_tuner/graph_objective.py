@@ -437,6 +437,8 @@ class GraphObjective:
             if not heard.done():
                 heard.set_result(None)
         answer = client.send_goal_async(goal, feedback_callback=on_feedback, goal_uuid=goal_id)
+        # The handle the goal has if it runs although its answer was lost.
+        recovered = goal_handle_by_id(client, action_type, goal_id)
         by_id: Future | None = None
         lost = f'the answer to the {action_type.__name__} goal was lost; '
         try:
@@ -456,16 +458,15 @@ class GraphObjective:
                     self._node.get_logger().warning(
                         lost + 'its feedback shows the server runs it: its result is asked '
                         'for by the goal\'s id')
-                    handle = goal_handle_by_id(client, action_type, goal_id)
-                    return handle, handle.get_result_async()
+                    return recovered, recovered.get_result_async()
                 if by_id is not None and by_id.done():
                     if by_id.result().status != GoalStatus.STATUS_UNKNOWN:
                         self._node.get_logger().warning(
                             lost + 'the server ran it (its result came by the goal\'s id)')
-                        return goal_handle_by_id(client, action_type, goal_id), by_id
+                        return recovered, by_id
                     by_id = None  # not held (yet): asked again
                 if by_id is None and client.server_is_ready():
-                    by_id = goal_handle_by_id(client, action_type, goal_id).get_result_async()
+                    by_id = recovered.get_result_async()
             handle = answer.result()
         finally:
             # Unanswered requests leave the client's pending ones.
