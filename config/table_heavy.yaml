@@ -34,6 +34,7 @@
     friction_smoothing_velocity: 0.02   # [mm/s] numerical smoothing of sign(v) (model choice)
     torque_constant: 100.0      # [N*m/V] drive torque per unit of the paper's "volt" (calib., docs/plant.md)
     torque_limit: 10.0          # [N*m] cat.: ~3x rated torque (peak) of a 1 kW motor
+    torque_filter_time_constant: 3.0e-5   # [s] drive's torque-command low-pass, as the lab table's (docs/plant.md §3)
     current_loop_bandwidth: 1000.0   # [Hz] cat.: current-loop bandwidth of an industrial servo drive
     computation_delay: true     # drive output applied one 125 us loop cycle after its measurement
     loop_rate_multiple: 8       # [-] drive loops at 8 kHz, 8x the 1 kHz command rate
@@ -74,6 +75,7 @@
     friction_smoothing_velocity: 0.02   # [mm/s] as X
     torque_constant: 100.0      # [N*m/V] same drive scaling as X
     torque_limit: 10.0          # [N*m] same motor as X
+    torque_filter_time_constant: 3.0e-5   # [s] as X
     current_loop_bandwidth: 1000.0   # [Hz] as X
     computation_delay: true     # as X
     loop_rate_multiple: 8       # [-] as X

@@ -194,8 +194,13 @@ def test_an_axis_pushed_below_breakaway_creeps_at_the_speed_where_friction_balan
                     excitation=np.full(n * substeps, torque / params.torque_constant),
                     record=True)
     table_speed = np.diff(trace.drive_rate.table_position[0]) / trace.drive_rate.drive_period
-    # Every sub-step of the second half of the run, encoder-count kicks of the loop included.
-    np.testing.assert_allclose(table_speed[-n * substeps // 2:], creep, rtol=0.02)
+    # Every sub-step of the second half of the run, encoder-count kicks of the loop included:
+    # the friction, linearized once per 125 us drive cycle (MECHANICS_STEPS = 1), answers a
+    # kick within 4 % on the rigid axis (0.7 % at 4 mechanics steps a cycle); a wrong slope
+    # chatters by orders of magnitude.
+    settled = table_speed[-n * substeps // 2:]
+    np.testing.assert_allclose(settled, creep, rtol=0.05)
+    assert np.median(settled) == pytest.approx(creep, rel=2e-3)
 
 
 def test_set_gains_refuses_bad_values_and_changes_nothing():
@@ -323,7 +328,7 @@ def test_the_friction_cut_offs_change_no_bit_of_the_friction_on_the_shipped_tabl
                 sign_slope = (1.0 - sign * sign) / smoothing
                 slope = level_slope * sign + level * sign_slope + viscous
                 assert _friction(speed, coulomb, static, stribeck, smoothing, viscous) \
-                    == (level * sign + viscous * speed, max(slope, 0.0)), speed
+                    == (level * sign, max(slope, 0.0) - viscous), speed
 
 
 def test_each_axis_of_a_batch_gets_its_own_row_of_the_excitation():

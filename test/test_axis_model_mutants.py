@@ -16,7 +16,8 @@ import math
 import numpy as np
 import pytest
 
-from servo_axis_sim.axis_model import _C_STIFF, AxisSimulator, CHUNK_SAMPLES, TRIP_REASONS
+from servo_axis_sim.axis_model import (AxisSimulator, CHUNK_SAMPLES, PLANT_STATES, TRIP_REASONS,
+                                       continuous_plant)
 from servo_axis_sim.table_config import load_table_config
 
 N = 200
@@ -255,6 +256,7 @@ def test_under_half_the_coulomb_torque_the_rigid_axis_creeps_steadily(axis):
 
 
 def test_the_kernel_gets_the_axial_stiffness_in_newtons_per_metre(axis):
-    const = AxisSimulator._constants(axis, 1e-3)
-    assert const[_C_STIFF] == axis.axial_stiffness * 1e6
-    assert const[_C_STIFF] == 50e6
+    # The table's acceleration per metre of screw deflection is k / m, k = 50 N/um.
+    a = continuous_plant(axis).a
+    row, column = PLANT_STATES.index('table_v'), PLANT_STATES.index('table_x')
+    assert a[row, column] == pytest.approx(-50e6 / axis.table_mass, rel=1e-12)

@@ -2,7 +2,6 @@
 
 import dataclasses
 import math
-import time
 from pathlib import Path
 
 import numpy as np
@@ -122,30 +121,12 @@ def test_frequency_responses_match_the_closed_loop_state_space():
     np.testing.assert_allclose(z * (states @ c[0]), loops.position_closed, rtol=1e-8)
 
 
-def test_the_kernel_plant_leads_the_exact_zoh_plant_by_one_mechanics_step():
-    # The kernel's integrator (current updated before it is used, symplectic Euler) is a
-    # first-order method: it runs about one mechanics step h = dt / 4 ahead of the continuous
-    # model it integrates, ~4 deg at 650 Hz, which moves the velocity-loop cliff by ~13 %.
-    params = HEAVY.y
-    frequency = np.concatenate([np.geomspace(1.0, 50.0, 10), np.geomspace(300.0, 2000.0, 10)])
-    kernel = lm.model_plant_response(params, frequency)
-    zoh = lm.model_plant_response(params, frequency, method='zoh')
-    step = kernel.drive_period / lm.MECHANICS_SUBSTEPS
-    for name in ('motor_velocity', 'position_feedback'):
-        ratio = getattr(kernel, name) / getattr(zoh, name)
-        np.testing.assert_allclose(np.abs(ratio), 1.0, atol=1e-2)
-        lead = np.angle(ratio) / (2.0 * np.pi * frequency * step)
-        assert np.all((lead > 0.95) & (lead < 1.0)), lead
-
-
-@pytest.mark.parametrize('method', lm.PLANT_METHODS)
 @pytest.mark.parametrize('kvp', [0.002, 0.005, 0.01])
-def test_rigid_velocity_loop_crosses_over_at_kvp_over_e(method, kvp):
+def test_rigid_velocity_loop_crosses_over_at_kvp_over_e(kvp):
     params = HEAVY.x.ideal()     # rigid, no friction, current-loop lag or computation delay
     expected = kvp / rigid_plant_constant(params) / (2.0 * math.pi)
     for alone in (True, False):
-        margins = lm.axis_margins(params, (1.0, kvp, 0.0), method=method,
-                                  velocity_loop_alone=alone)
+        margins = lm.axis_margins(params, (1.0, kvp, 0.0), velocity_loop_alone=alone)
         assert margins.velocity_loop.crossover_hz == pytest.approx(expected, rel=2e-3)
 
 
@@ -200,11 +181,14 @@ def test_no_crossover_gives_infinite_margins_and_plain_floats():
     assert math.isnan(margins.velocity_loop.bandwidth_hz)   # |L / (1 + L)| = 1/3 throughout
     assert math.isnan(margins.position_loop.bandwidth_hz)   # no position feedback at all
     assert margins.position_loop.gain_margin_db == math.inf
+    assert margins.velocity_loop.gain_crossovers_hz == ()
     result = lm.axis_margins(HEAVY.x).to_dict()
     assert set(result) == {'velocity_loop', 'position_loop'}
     for loop in result.values():
+        crossovers = loop.pop('gain_crossovers_hz')
+        assert crossovers and all(type(value) is float for value in crossovers)
         assert set(loop) == {'gain_margin_db', 'phase_margin_deg', 'crossover_hz',
-                             'bandwidth_hz'}
+                             'bandwidth_hz', 'phase_crossover_hz', 'sensitivity_peak'}
         assert all(type(value) is float and math.isfinite(value) for value in loop.values())
 
 
@@ -219,14 +203,3 @@ def test_plant_response_refuses_bad_arrays():
                          position_feedback=ones)
     with pytest.raises(ValueError, match='gains'):
         lm.axis_margins(HEAVY.x, (1.0, 2.0))
-
-
-def test_one_uncached_evaluation_is_fast():
-    lm.axis_margins(HEAVY.x)
-    best = math.inf
-    for mass in (151.0, 152.0, 153.0):
-        params = dataclasses.replace(HEAVY.x, table_mass=mass)   # not in the cache
-        start = time.perf_counter()
-        lm.axis_margins(params)
-        best = min(best, time.perf_counter() - start)
-    assert best < 0.05

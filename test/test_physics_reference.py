@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from servo_axis_sim.axis_model import AxisParameters, AxisSimulator, MECHANICS_SUBSTEPS
+from servo_axis_sim.axis_model import AxisParameters, AxisSimulator
 
 TS = 1e-3
 """Command sample period [s]."""
@@ -34,7 +34,8 @@ LAB_X = dict(
     motor_viscous_friction=1.0e-3, motor_coulomb_friction=0.12,
     table_viscous_friction=100.0, table_coulomb_friction=25.0,
     stribeck_ratio=1.3, stribeck_velocity=0.5, friction_smoothing_velocity=0.02,
-    torque_constant=5.0, torque_limit=7.2, current_loop_bandwidth=1000.0,
+    torque_constant=5.0, torque_limit=7.2, torque_filter_time_constant=0.0,
+    current_loop_bandwidth=1000.0,
     computation_delay=True, loop_rate_multiple=8, position_feedback='motor_encoder',
     motor_encoder_counts=1048576, scale_resolution=5.0e-5, measurement_noise=0.0,
     transport_delay=False, max_following_error=1.0, max_velocity=1000.0,
@@ -253,9 +254,8 @@ def test_current_loop_is_a_first_order_lag_of_its_bandwidth(bandwidth):
 
     After the step the velocity lags the ideal-current run's by ``a lag`` (``a`` its
     acceleration); a first-order lag ``1/(1 + s/w)``, ``w = 2 pi f``, has ``lag = 1/w`` in
-    continuous time; exactly discretized at the mechanics step ``h = Ts / (M
-    MECHANICS_SUBSTEPS)`` and integrated by the explicit Euler step it is ``h / (exp(w h) -
-    1)`` (``1/w - h/2``). The deficit of the velocity difference decays as ``exp(-w t)``
+    continuous time, and the simulator steps the linear plant by its exact hold map, so the
+    sampled lag is that too. The deficit of the velocity difference decays as ``exp(-w t)``
     once the setpoint is constant: at 50 Hz its decay rate over 1-4 ms after the step gives
     ``w``. Heavy plant (its inertia makes the probe's loop damping change the difference by
     only 3e-4); measured lag -2.4e-4..-2.8e-4, rate +0.1..0.2 %.
@@ -270,11 +270,32 @@ def test_current_loop_is_a_first_order_lag_of_its_bandwidth(bandwidth):
     acceleration = np.polyfit(t[-10:], ideal.velocity[0, -10:], 1)[0]
     difference = ideal.velocity[0] - lagged.velocity[0]
     omega = 2.0 * math.pi * bandwidth
-    h = TS / params.loop_rate_multiple / MECHANICS_SUBSTEPS
-    assert difference[-1] / acceleration == pytest.approx(h / math.expm1(omega * h), rel=1e-3)
+    assert difference[-1] / acceleration == pytest.approx(1.0 / omega, rel=1e-3)
     if bandwidth < 100.0:
         deficit = difference[-1] - difference[start + 2:start + 6]
         np.testing.assert_allclose(-np.diff(np.log(deficit)) / TS, omega, rtol=5e-3)
+
+
+@pytest.mark.parametrize('time_constant', [50e-6, 1e-3])
+def test_the_torque_filter_adds_its_time_constant_to_the_current_loop_lag(time_constant):
+    """
+    The drive's torque-command filter ``1/(1 + T s)`` in series with the current loop.
+
+    Two first-order lags in series delay a ramp by the sum of their time constants, ``T +
+    1/w``: the velocity behind the ideal run's is ``a (T + 1/w)`` (as in the current-loop test
+    above, which has ``T = 0``).
+    """
+    base = dict(HEAVY, compliant_screw=False, **FRICTIONLESS)
+    n, start = 60, 5
+    a = np.where(np.arange(n) >= start, 0.5 / (PROBE['torque_constant'] * PROBE['kaf']), 0.0)
+    ideal = run(axis(base, current_loop_bandwidth=0.0, **PROBE), np.zeros(n), a=a)
+    lagged = run(axis(base, current_loop_bandwidth=1000.0, torque_filter_time_constant=time_constant,
+                      **PROBE), np.zeros(n), a=a)
+    t = np.arange(n) * TS
+    acceleration = np.polyfit(t[-10:], ideal.velocity[0, -10:], 1)[0]
+    difference = ideal.velocity[0] - lagged.velocity[0]
+    expected = time_constant + 1.0 / (2.0 * math.pi * 1000.0)
+    assert difference[-1] / acceleration == pytest.approx(expected, rel=2e-3)
 
 
 @pytest.mark.parametrize('speed', [10.0, -10.0, 100.0])

@@ -26,7 +26,7 @@ import dataclasses
 import json
 import math
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -45,15 +45,23 @@ def _json_number(value: float) -> float | None:
     return float(value) if math.isfinite(value) else None
 
 
-def _json_margin(value: float) -> float | str | None:
-    """Return a margin as strict JSON: finite as is, infinite as ``"inf"``/``"-inf"``, NaN null."""
+def _json_margin(value: float | Sequence[float]) -> Any:
+    """
+    Return a margin as strict JSON: finite as is, infinite as ``"inf"``/``"-inf"``, NaN null.
+
+    A list of values (a loop's gain crossovers) becomes a list of such values.
+    """
+    if isinstance(value, (list, tuple)):
+        return [_json_margin(v) for v in value]
     if math.isinf(value):
         return 'inf' if value > 0 else '-inf'
     return _json_number(value)
 
 
-def _margin_from_json(value: float | str | None) -> float:
-    """Inverse of :func:`_json_margin`."""
+def _margin_from_json(value: Any) -> Any:
+    """Inverse of :func:`_json_margin` (a list back to a list of floats)."""
+    if isinstance(value, list):
+        return [_margin_from_json(v) for v in value]
     return math.nan if value is None else float(value)
 
 

@@ -35,6 +35,7 @@ stops integrating and holds until :meth:`AxisSimulator.reset`.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
@@ -49,8 +50,11 @@ from xy_tune_common.param_spec import check_value, field_specs, spec, validate_f
 
 FloatArray = NDArray[np.float64]
 
-MECHANICS_SUBSTEPS = 4
-"""Integration steps of the mechanics per drive sub-step (32 kHz at the default 8 kHz loop)."""
+MECHANICS_STEPS = 1
+"""Steps of the mechanics per drive sub-step. The linear plant is stepped by its exact hold
+map, so the number changes only how often the Coulomb and Stribeck friction is evaluated
+(``docs/plant.md`` §1: refining it to 8 changes the contour errors by far less than one encoder
+count)."""
 
 CHUNK_SAMPLES = 4096
 """Command samples stepped per kernel call when measurement noise is drawn (bounds memory)."""
@@ -72,6 +76,7 @@ POSITION_FEEDBACK_SOURCES = ('linear_scale', 'motor_encoder')
 IDEAL_PLANT: dict[str, Any] = dict(
     compliant_screw=False, motor_coulomb_friction=0.0, motor_viscous_friction=0.0,
     table_coulomb_friction=0.0, table_viscous_friction=0.0, current_loop_bandwidth=0.0,
+    torque_filter_time_constant=0.0,
     torque_limit=0.0, motor_encoder_counts=0, scale_resolution=0.0, measurement_noise=0.0,
     transport_delay=False, computation_delay=False)
 """Every non-ideality of the axis switched off: the rigid plant of the paper's eq. 1-2."""
@@ -142,6 +147,9 @@ class AxisParameters:
         'torque command, see docs/plant.md)', 'N*m/V', 0.01, 1e4))
     torque_limit: float = field(default=7.2, metadata=spec(
         'Peak motor torque (amplifier current limit); 0 = no saturation', 'N*m', 0.0, 1e4))
+    torque_filter_time_constant: float = field(default=3.0e-5, metadata=spec(
+        'Time constant of the drive\'s first-order low-pass on the torque command, between '
+        'the velocity loop and the current loop; 0 = off', 's', 0.0, 0.01))
     current_loop_bandwidth: float = field(default=2000.0, metadata=spec(
         'Bandwidth of the current loop, modelled as a first-order lag; 0 = ideal', 'Hz',
         0.0, 1e5))
@@ -370,21 +378,211 @@ class DriveRateRecord:
     drive_period: float
 
 
-# Layout of the kernel's per-axis state vector.
-_THETA, _OMEGA, _TABLE_X, _TABLE_V, _INTEGRAL, _CURRENT, _OUTPUT, _ENCODER_PREV = range(8)
-_SP_X, _SP_V, _SP_A, _DELAYED_X, _DELAYED_V, _DELAYED_A = range(8, 14)
-_FEEDBACK, _VELOCITY_FB, _SATURATED_TIME, _TRIP, _APPLIED, _TORQUE_SQUARED = range(14, 20)
-_STATE_SIZE = 20
+PLANT_STATES = ('theta', 'omega', 'table_x', 'table_v', 'current', 'torque_filter')
+"""The linear plant's state, in this order: motor angle [rad], motor speed [rad/s], table
+position [m], table speed [m/s], current [V: torque / torque_constant], torque-command filter
+output [V]. They are also the first six entries of the kernel's state vector."""
+
+PLANT_SIZE = len(PLANT_STATES)
+
+
+@dataclass(frozen=True)
+class LinearPlant:
+    """
+    The continuous-time linear part of one axis, from the drive output to the mechanics.
+
+    ``s' = A s + b u + F f``: ``u`` the drive output applied [V], ``f = [f_m, f_t]`` the
+    friction the linear part leaves out (Coulomb and Stribeck; the viscous friction is in
+    ``A``): the torque on the motor side [N*m] and the force on the table [N]. On a rigid
+    screw both act on the one body (``f_t`` through ``rg``) and ``x = rg theta``,
+    ``v = rg omega`` hold at all times. A torque filter of time constant 0 or an ideal current
+    loop (bandwidth 0) has no dynamics: its state follows its input at once (``instant``).
+
+    Attributes
+    ----------
+    a : ndarray, shape (6, 6)
+        State matrix, states as :data:`PLANT_STATES` [SI per second].
+    b : ndarray, shape (6,)
+        Drive-output input [state units per V per second].
+    friction : ndarray, shape (6, 2)
+        Friction inputs, columns ``f_m`` [per N*m] and ``f_t`` [per N], per second.
+    instant : tuple of bool, length 2
+        Whether the current and the torque filter follow their input at once.
+
+    """
+
+    a: FloatArray
+    b: FloatArray
+    friction: FloatArray
+    instant: tuple[bool, bool]
+
+
+def continuous_plant(params: AxisParameters) -> LinearPlant:
+    """
+    Return the continuous-time linear plant of an axis (:class:`LinearPlant`).
+
+    The drive output passes the torque-command filter ``T_f f' = u - f`` and the current loop
+    ``i' = w_c (f - i)`` (each skipped when off); the motor torque ``Kt i`` drives the two-mass
+    mechanics of :mod:`servo_axis_sim.axis_model` (or the rigid body) with the viscous
+    frictions; the Coulomb and Stribeck friction enter as the inputs ``f``.
+
+    Parameters
+    ----------
+    params : AxisParameters
+        The axis (gains, feedforward, quantization and monitors are not used).
+
+    Returns
+    -------
+    LinearPlant
+
+    """
+    theta, omega, table_x, table_v, current, filtered = range(PLANT_SIZE)
+    rg = params.transmission_ratio_m
+    a = np.zeros((PLANT_SIZE, PLANT_SIZE))
+    b = np.zeros(PLANT_SIZE)
+    friction = np.zeros((PLANT_SIZE, 2))
+    # What the current loop follows, and what the torque is made of: a row over the state
+    # plus a part of the input, as a stage that is off passes its input straight on.
+    source, source_in = np.zeros(PLANT_SIZE), 1.0
+    filter_instant = params.torque_filter_time_constant == 0.0
+    if not filter_instant:
+        a[filtered, filtered] = -1.0 / params.torque_filter_time_constant
+        b[filtered] = 1.0 / params.torque_filter_time_constant
+        source, source_in = np.eye(PLANT_SIZE)[filtered], 0.0
+    bandwidth = 2.0 * math.pi * params.current_loop_bandwidth
+    current_instant = bandwidth == 0.0
+    if current_instant:
+        drive, drive_in = source, source_in
+    else:
+        a[current] = bandwidth * source
+        a[current, current] -= bandwidth
+        b[current] = bandwidth * source_in
+        drive, drive_in = np.eye(PLANT_SIZE)[current], 0.0
+    kt = params.torque_constant
+    a[theta, omega] = 1.0
+    if params.compliant_screw:
+        j1 = params.motor_side_inertia
+        mass = params.table_mass
+        stiffness = params.axial_stiffness * 1e6
+        effective_mass = 1.0 / (1.0 / mass + rg * rg / j1)
+        damping = 2.0 * params.axial_damping_ratio * math.sqrt(stiffness * effective_mass)
+        # F = k (rg theta - x) + c (rg omega - v) as a row over the state.
+        force = np.zeros(PLANT_SIZE)
+        force[[theta, omega, table_x, table_v]] = (stiffness * rg, damping * rg, -stiffness,
+                                                   -damping)
+        a[omega] = (kt * drive - rg * force) / j1
+        a[omega, omega] -= params.motor_viscous_friction / j1
+        b[omega] = kt * drive_in / j1
+        friction[omega, 0] = -1.0 / j1
+        a[table_x, table_v] = 1.0
+        a[table_v] = force / mass
+        a[table_v, table_v] -= params.table_viscous_friction / mass
+        friction[table_v, 1] = -1.0 / mass
+    else:
+        inertia = params.total_inertia
+        a[omega] = kt * drive / inertia
+        a[omega, omega] -= (params.motor_viscous_friction
+                            + rg * rg * params.table_viscous_friction) / inertia
+        b[omega] = kt * drive_in / inertia
+        friction[omega] = (-1.0 / inertia, -rg / inertia)
+        a[table_x] = rg * a[theta]
+        a[table_v] = rg * a[omega]
+        b[table_v] = rg * b[omega]
+        friction[table_v] = rg * friction[omega]
+    return LinearPlant(a=a, b=b, friction=friction, instant=(current_instant, filter_instant))
+
+
+def discrete_plant(params: AxisParameters, step: float) -> tuple[FloatArray, FloatArray,
+                                                                  FloatArray]:
+    """
+    Return the exact zero-order-hold map of the linear plant over ``step``.
+
+    ``s[n+1] = A s[n] + b u[n] + F f[n]`` with the drive output ``u`` and the friction ``f``
+    held over the step: the matrix exponential of the continuous plant
+    (:func:`continuous_plant`) augmented by its inputs, so the linear part is the physical
+    plant's at the step's ends whatever the step. A stage without dynamics (``instant``) takes
+    its input's value at the step's end.
+
+    Parameters
+    ----------
+    params : AxisParameters
+        The axis.
+    step : float
+        Hold interval [s].
+
+    Returns
+    -------
+    A : ndarray, shape (6, 6)
+    b : ndarray, shape (6,)
+    F : ndarray, shape (6, 2)
+
+    """
+    plant = continuous_plant(params)
+    n = PLANT_SIZE
+    block = np.zeros((n + 3, n + 3))
+    block[:n, :n] = plant.a * step
+    block[:n, n] = plant.b * step
+    block[:n, n + 1:] = plant.friction * step
+    # Imported here: scipy costs a process that never builds a plant ~0.25 s at start-up.
+    from scipy import linalg
+    phi = linalg.expm(block)
+    a, b, friction = phi[:n, :n], phi[:n, n].copy(), phi[:n, n + 1:].copy()
+    current_instant, filter_instant = plant.instant
+    filtered, current = PLANT_STATES.index('torque_filter'), PLANT_STATES.index('current')
+    if filter_instant:
+        a[filtered], b[filtered], friction[filtered] = 0.0, 1.0, 0.0
+    if current_instant:
+        a[current], b[current], friction[current] = a[filtered], b[filtered], friction[filtered]
+    return a, b, friction
+
+
+def _plant_key(params: AxisParameters) -> tuple[Any, ...]:
+    """The fields :func:`continuous_plant` reads (gains, monitors and sensors do not enter)."""
+    return tuple(getattr(params, name) for name in _PLANT_FIELDS)
+
+
+_PLANT_FIELDS = ('motor_inertia', 'screw_inertia', 'table_mass', 'screw_lead', 'compliant_screw',
+                 'axial_stiffness', 'axial_damping_ratio', 'motor_viscous_friction',
+                 'table_viscous_friction', 'torque_constant', 'torque_filter_time_constant',
+                 'current_loop_bandwidth')
+
+
+@functools.lru_cache(maxsize=256)
+def _cached_plant_map(key: tuple[Any, ...], step: float) -> FloatArray:
+    params = AxisParameters(**dict(zip(_PLANT_FIELDS, key)))
+    a, b, friction = discrete_plant(params, step)
+    merged = np.column_stack([a, b, friction])
+    merged.setflags(write=False)
+    return merged
+
+
+def plant_map(params: AxisParameters, step: float) -> FloatArray:
+    """
+    Return the kernel's exact hold map ``[A | b | F]`` of :func:`discrete_plant` over ``step``.
+
+    Cached per plant and step (read-only, shape (6, 9)): a twin builds simulators for every
+    batch of candidates, which differ in their gains only.
+    """
+    return _cached_plant_map(_plant_key(params), float(step))
+
+
+# Layout of the kernel's per-axis state vector: the linear plant first (PLANT_STATES).
+_THETA, _OMEGA, _TABLE_X, _TABLE_V, _CURRENT, _FILTER = range(PLANT_SIZE)
+_INTEGRAL, _OUTPUT, _ENCODER_PREV, _SP_X, _SP_V, _SP_A = range(6, 12)
+_DELAYED_X, _DELAYED_V, _DELAYED_A, _FEEDBACK, _VELOCITY_FB, _SATURATED_TIME = range(12, 18)
+_TRIP, _APPLIED, _TORQUE_SQUARED = range(18, 21)
+_STATE_SIZE = 21
 
 # Layout of the kernel's constant vector.
-(_C_RG, _C_J1, _C_MASS, _C_JTOT, _C_STIFF, _C_DAMP, _C_BM, _C_TCM, _C_TSM, _C_WSM, _C_W0M,
- _C_BT, _C_FCT, _C_FST, _C_VST, _C_V0T, _C_KT, _C_ULIM, _C_CURRENT_ALPHA, _C_ENC_Q, _C_SCALE_Q,
- _C_NOISE, _C_MAX_FE, _C_MAX_V, _C_MAX_SAT, _C_DT, _C_OVERLOAD_ALPHA,
- _C_MAX_TORQUE_SQUARED) = range(28)
-_CONST_SIZE = 28
+(_C_RG, _C_BM, _C_TCM, _C_TSM, _C_WSM, _C_W0M, _C_BT, _C_FCT, _C_FST, _C_VST, _C_V0T, _C_KT,
+ _C_ULIM, _C_ENC_Q, _C_SCALE_Q, _C_NOISE, _C_MAX_FE, _C_MAX_V, _C_MAX_SAT, _C_DT,
+ _C_OVERLOAD_ALPHA, _C_MAX_TORQUE_SQUARED) = range(22)
+_CONST_SIZE = 22
 # Layout of the kernel's integer flags.
 (_F_SUBSTEPS, _F_COMPLIANT, _F_LINEAR_SCALE, _F_DELAY, _F_NOISE, _F_COMPUTE_DELAY, _F_EXCITE,
- _F_RECORD) = range(8)
+ _F_RECORD, _F_MECHANICS_STEPS) = range(9)
+# Columns of the kernel's plant map (PLANT_SIZE rows): A, then b, then the friction inputs F.
+_P_INPUT, _P_MOTOR_FRICTION, _P_TABLE_FRICTION = range(PLANT_SIZE, PLANT_SIZE + 3)
 
 
 STRIBECK_CUTOFF = 100.0
@@ -403,7 +601,12 @@ exactly +-1 in float64 from 19.06 on."""
 @numba.njit(cache=True, inline='always')
 def _friction(speed: float, coulomb: float, static: float, stribeck_speed: float,
               smoothing_speed: float, viscous: float) -> tuple[float, float]:
-    """Friction (torque or force) and its non-negative slope at ``speed``."""
+    """
+    Coulomb and Stribeck friction (torque or force) at ``speed`` and its slope there.
+
+    ``viscous`` is the viscous coefficient the linear plant holds: the slope returned is that
+    of the whole friction, at least 0, less ``viscous``.
+    """
     # The tests against the cut-offs multiply instead of dividing: a division is the
     # costliest operation of the mechanics, and only the rare branches need the quotients.
     if speed * speed < STRIBECK_CUTOFF * stribeck_speed * stribeck_speed:
@@ -420,9 +623,10 @@ def _friction(speed: float, coulomb: float, static: float, stribeck_speed: float
     else:
         sign = math.copysign(1.0, speed)
         sign_slope = 0.0
-    value = level * sign + viscous * speed
+    # The viscous part is in the linear plant; the slope of the whole friction is kept
+    # non-negative (a falling Stribeck curve taken implicitly would feed energy in).
     slope = level_slope * sign + level * sign_slope + viscous
-    return value, max(slope, 0.0)
+    return level * sign, max(slope, 0.0) - viscous
 
 
 @numba.njit(cache=True, inline='always')
@@ -439,14 +643,15 @@ def _quantize_array(values: FloatArray, quantum: float) -> FloatArray:
 
 # nogil: the X and Y axes of a batched circle run step in two threads at once (xy_table).
 @numba.njit(cache=True, nogil=True)
-def _step_kernel(state, gains, feedforward, const, flags, x_ref, v_ref, a_ref, first, stop,
-                 noise, out_feedback, out_velocity, out_output, out_table, excitation,
+def _step_kernel(state, gains, feedforward, const, plant, flags, x_ref, v_ref, a_ref, first,
+                 stop, noise, out_feedback, out_velocity, out_output, out_table, excitation,
                  sub_applied, sub_velocity, sub_position, sub_table):  # pragma: no cover
     """
     Step every axis of the batch through command samples ``first .. stop - 1``.
 
     One code path for any B. ``state`` (B, _STATE_SIZE) is updated in place; ``gains`` (B, 3);
-    ``feedforward`` (2,); commands (R, N) with R = 1 (shared) or B; ``noise`` (B, stop - first,
+    ``feedforward`` (2,); ``plant`` (PLANT_SIZE, PLANT_SIZE + 3) the exact hold map of the
+    linear plant over one mechanics step (``[A | b | F]``, :func:`discrete_plant`); commands (R, N) with R = 1 (shared) or B; ``noise`` (B, stop - first,
     M) standard normal draws, read only when ``flags[_F_NOISE]``; outputs (B, N).
     ``excitation`` (R, N, M) [V], added to the drive output of every sub-step when
     ``flags[_F_EXCITE]``; ``sub_*`` (B, N * M), written when ``flags[_F_RECORD]``.
@@ -473,7 +678,7 @@ def _step_kernel(state, gains, feedforward, const, flags, x_ref, v_ref, a_ref, f
     rg = const[_C_RG]               # m/rad
     rg_mm = rg * 1e3
     dt = const[_C_DT]               # drive sub-step [s]
-    h = dt / MECHANICS_SUBSTEPS
+    mechanics_steps = flags[_F_MECHANICS_STEPS]
     kvf = feedforward[0]
     kaf = feedforward[1]
     # Per axis, within one command sample: 0 while it steps, else why it tripped (-1: it was
@@ -481,6 +686,7 @@ def _step_kernel(state, gains, feedforward, const, flags, x_ref, v_ref, a_ref, f
     trip = np.zeros(n_axes, np.int64)
     targets = np.empty((n_axes, 3))
     applied = np.empty(n_axes)
+    free = np.empty((n_axes, PLANT_SIZE))
     for k in range(first, stop):
         stepping = False
         for b in range(n_axes):
@@ -510,45 +716,49 @@ def _step_kernel(state, gains, feedforward, const, flags, x_ref, v_ref, a_ref, f
                     # computed a sub-step earlier with the computation delay).
                     applied[b] = state[b, _APPLIED] if compute_delay else state[b, _OUTPUT]
                     state[b, _APPLIED] = state[b, _OUTPUT]
-            for _ in range(MECHANICS_SUBSTEPS):
+            for _ in range(mechanics_steps):
                 for b in range(n_axes):
                     if trip[b] != 0:
                         continue
-                    current = state[b, _CURRENT] \
-                        + (applied[b] - state[b, _CURRENT]) * const[_C_CURRENT_ALPHA]
-                    state[b, _CURRENT] = current
-                    torque = const[_C_KT] * current
                     omega = state[b, _OMEGA]
                     table_v = state[b, _TABLE_V]
                     fm, fm_slope = _friction(omega, const[_C_TCM], const[_C_TSM], const[_C_WSM],
                                              const[_C_W0M], const[_C_BM])
                     ft, ft_slope = _friction(table_v, const[_C_FCT], const[_C_FST], const[_C_VST],
                                              const[_C_V0T], const[_C_BT])
+                    # The exact hold map of the linear plant with the friction at the step's
+                    # start ...
+                    for i in range(PLANT_SIZE):
+                        value = plant[i, _P_INPUT] * applied[b] \
+                            + plant[i, _P_MOTOR_FRICTION] * fm + plant[i, _P_TABLE_FRICTION] * ft
+                        for col in range(PLANT_SIZE):
+                            value += plant[i, col] * state[b, col]
+                        free[b, i] = value
+                    # ... and the friction's change over the step taken implicitly, linearized
+                    # at the start, f = f0 + slope (speed_end - speed_start): a table below
+                    # breakaway sticks instead of chattering across zero speed.
+                    r_motor = free[b, _OMEGA] - omega
                     if compliant:
-                        theta = state[b, _THETA]
-                        table_x = state[b, _TABLE_X]
-                        force = const[_C_STIFF] * (rg * theta - table_x) \
-                            + const[_C_DAMP] * (rg * omega - table_v)
-                        j1 = const[_C_J1]
-                        mass = const[_C_MASS]
-                        omega = (omega + h * (torque - rg * force - fm + fm_slope * omega) / j1) \
-                            / (1.0 + h * fm_slope / j1)
-                        table_v = (table_v + h * (force - ft + ft_slope * table_v) / mass) \
-                            / (1.0 + h * ft_slope / mass)
-                        state[b, _OMEGA] = omega
-                        state[b, _TABLE_V] = table_v
-                        state[b, _THETA] = theta + h * omega
-                        state[b, _TABLE_X] = table_x + h * table_v
+                        r_table = free[b, _TABLE_V] - table_v
+                        m00 = 1.0 - plant[_OMEGA, _P_MOTOR_FRICTION] * fm_slope
+                        m01 = -plant[_OMEGA, _P_TABLE_FRICTION] * ft_slope
+                        m10 = -plant[_TABLE_V, _P_MOTOR_FRICTION] * fm_slope
+                        m11 = 1.0 - plant[_TABLE_V, _P_TABLE_FRICTION] * ft_slope
+                        det = m00 * m11 - m01 * m10
+                        fm_change = fm_slope * (m11 * r_motor - m01 * r_table) / det
+                        ft_change = ft_slope * (m00 * r_table - m10 * r_motor) / det
                     else:
-                        jt = const[_C_JTOT]
-                        slope = fm_slope + rg * rg * ft_slope
-                        omega = (omega + h * (torque - fm - rg * ft + slope * omega) / jt) \
-                            / (1.0 + h * slope / jt)
-                        theta = state[b, _THETA] + h * omega
-                        state[b, _OMEGA] = omega
-                        state[b, _THETA] = theta
-                        state[b, _TABLE_V] = rg * omega
-                        state[b, _TABLE_X] = rg * theta
+                        d_omega = r_motor / (1.0 - plant[_OMEGA, _P_MOTOR_FRICTION] * fm_slope
+                                             - plant[_OMEGA, _P_TABLE_FRICTION] * rg * ft_slope)
+                        fm_change = fm_slope * d_omega
+                        ft_change = ft_slope * rg * d_omega
+                    for i in range(PLANT_SIZE):
+                        state[b, i] = free[b, i] + plant[i, _P_MOTOR_FRICTION] * fm_change \
+                            + plant[i, _P_TABLE_FRICTION] * ft_change
+                    if not compliant:
+                        # One body: the table is where the screw puts it, to the last bit.
+                        state[b, _TABLE_X] = rg * state[b, _THETA]
+                        state[b, _TABLE_V] = rg * state[b, _OMEGA]
             stepping = False
             for b in range(n_axes):
                 if trip[b] != 0:
@@ -651,7 +861,8 @@ class AxisSimulator:
 
     def __init__(self, params: AxisParameters, batch_size: int = 1, *,
                  sample_period: float = 1e-3,
-                 rng: np.random.Generator | Sequence[np.random.Generator] | None = None) -> None:
+                 rng: np.random.Generator | Sequence[np.random.Generator] | None = None,
+                 mechanics_steps: int | None = None) -> None:
         if batch_size < 1:
             raise ValueError(f'batch_size must be at least 1, got {batch_size}')
         if not (math.isfinite(sample_period) and sample_period > 0.0):
@@ -666,11 +877,18 @@ class AxisSimulator:
         self.batch_size = batch_size
         self.sample_period = sample_period
         self._rng = rng
+        if mechanics_steps is None:
+            mechanics_steps = MECHANICS_STEPS
+        if not 1 <= mechanics_steps <= 64:
+            raise ValueError(f'mechanics_steps must be 1 to 64, got {mechanics_steps}')
         self._const = self._constants(params, sample_period)
+        self._plant = plant_map(params, sample_period / params.loop_rate_multiple
+                                / mechanics_steps)
         self._flags = np.array([
             params.loop_rate_multiple, int(params.compliant_screw),
             int(params.position_feedback == 'linear_scale'), int(params.transport_delay),
-            int(params.measurement_noise > 0.0), int(params.computation_delay), 0, 0],
+            int(params.measurement_noise > 0.0), int(params.computation_delay), 0, 0,
+            mechanics_steps],
             dtype=np.int64)
         self._feedforward = np.array(params.feedforward_gains(), dtype=np.float64)
         self._gains = np.empty((batch_size, 3))
@@ -686,18 +904,9 @@ class AxisSimulator:
     @staticmethod
     def _constants(p: AxisParameters, sample_period: float) -> FloatArray:
         rg = p.transmission_ratio_m
-        motor_side = p.motor_side_inertia
-        stiffness = p.axial_stiffness * 1e6
-        effective_mass = 1.0 / (1.0 / p.table_mass + rg * rg / motor_side)
         substep = sample_period / p.loop_rate_multiple
-        bandwidth = 2.0 * math.pi * p.current_loop_bandwidth
         const = np.zeros(_CONST_SIZE)
         const[_C_RG] = rg
-        const[_C_J1] = motor_side
-        const[_C_MASS] = p.table_mass
-        const[_C_JTOT] = p.total_inertia
-        const[_C_STIFF] = stiffness
-        const[_C_DAMP] = 2.0 * p.axial_damping_ratio * math.sqrt(stiffness * effective_mass)
         const[_C_BM] = p.motor_viscous_friction
         const[_C_TCM] = p.motor_coulomb_friction
         const[_C_TSM] = p.motor_coulomb_friction * p.stribeck_ratio
@@ -710,8 +919,6 @@ class AxisSimulator:
         const[_C_V0T] = p.friction_smoothing_velocity * 1e-3
         const[_C_KT] = p.torque_constant
         const[_C_ULIM] = p.torque_limit / p.torque_constant
-        const[_C_CURRENT_ALPHA] = 1.0 if bandwidth == 0.0 else \
-            -math.expm1(-bandwidth * substep / MECHANICS_SUBSTEPS)
         const[_C_ENC_Q] = p.screw_lead / p.motor_encoder_counts if p.motor_encoder_counts \
             else 0.0
         const[_C_SCALE_Q] = p.scale_resolution
@@ -878,7 +1085,7 @@ class AxisSimulator:
                     noise = self._rng.standard_normal((self.batch_size, *noise_shape))
                 else:
                     noise = np.stack([g.standard_normal(noise_shape) for g in self._rng])
-            _step_kernel(self._state, self._gains, self._feedforward, self._const,
+            _step_kernel(self._state, self._gains, self._feedforward, self._const, self._plant,
                          flags, commands[0], commands[1], commands[2], first, stop,
                          noise, feedback, velocity, output, table, excite, *records)
         command = np.broadcast_to(commands[0], size).copy()

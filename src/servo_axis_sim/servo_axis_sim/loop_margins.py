@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from servo_axis_sim.axis_model import AxisParameters, MECHANICS_SUBSTEPS
+from servo_axis_sim.axis_model import AxisParameters, PLANT_SIZE, PLANT_STATES, discrete_plant
 
 FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]
@@ -52,8 +52,6 @@ DEFAULT_POINTS = 4000
 
 LOWEST_FREQUENCY_HZ = 1.0
 """Lowest frequency of the default grid [Hz]."""
-
-PLANT_METHODS = ('kernel', 'zoh')
 
 _HALF_POWER = 1.0 / math.sqrt(2.0)
 
@@ -131,15 +129,23 @@ class LoopMargin:
         grid; negative: unstable.
     phase_margin_deg : float
         ``180 deg + phase of L`` (wrapped to (-180, 180]) at the gain crossovers
-        (``|L| = 1``), the one closest to 0 [deg]; ``inf`` without a gain crossover on the
-        grid.
+        (``|L| = 1``), the one of smallest magnitude (the crossing nearest -1) [deg]; ``inf``
+        without a gain crossover on the grid.
     crossover_hz : float
-        Gain crossover frequency at which the phase margin is taken [Hz]; ``nan`` without one.
+        The gain crossover that sets the phase margin (the one with the smallest phase margin,
+        which on a loop with a resonance need be neither the first nor the last) [Hz]; ``nan``
+        without one.
     bandwidth_hz : float
         Lowest frequency at which the closed loop ``|L / (1 + L)|`` falls below -3 dB [Hz];
         ``inf`` if it does not on the grid, ``nan`` if it is below it at the lowest frequency.
     phase_crossover_hz : float
         Phase crossover frequency at which the gain margin is taken [Hz]; ``nan`` without one.
+    gain_crossovers_hz : tuple of float
+        Every gain crossover on the grid, increasing [Hz]; a loop gain with a resonance crosses
+        0 dB more than once.
+    sensitivity_peak : float
+        ``Ms = max |1 / (1 + L)|`` on the grid [-] (``1 / Ms`` is the least distance of the
+        Nyquist curve from -1); ``inf`` where ``L = -1`` on the grid.
 
     """
 
@@ -148,13 +154,18 @@ class LoopMargin:
     crossover_hz: float
     bandwidth_hz: float
     phase_crossover_hz: float = math.nan
+    gain_crossovers_hz: tuple[float, ...] = ()
+    sensitivity_peak: float = math.nan
 
-    def to_dict(self) -> dict[str, float]:
+    def to_dict(self) -> dict[str, Any]:
         """Return the margins as plain floats (non-finite values kept as ``inf`` / ``nan``)."""
         return {'gain_margin_db': float(self.gain_margin_db),
                 'phase_margin_deg': float(self.phase_margin_deg),
                 'crossover_hz': float(self.crossover_hz),
-                'bandwidth_hz': float(self.bandwidth_hz)}
+                'bandwidth_hz': float(self.bandwidth_hz),
+                'phase_crossover_hz': float(self.phase_crossover_hz),
+                'gain_crossovers_hz': [float(f) for f in self.gain_crossovers_hz],
+                'sensitivity_peak': float(self.sensitivity_peak)}
 
 
 @dataclass(frozen=True)
@@ -251,15 +262,16 @@ def drive_period(params: AxisParameters, sample_period: float = 1e-3) -> float:
     return sample_period / params.loop_rate_multiple
 
 
-def plant_state_space(params: AxisParameters, sample_period: float = 1e-3,
-                      method: str = 'kernel') -> tuple[FloatArray, FloatArray, FloatArray]:
+def plant_state_space(params: AxisParameters,
+                      sample_period: float = 1e-3) -> tuple[FloatArray, FloatArray, FloatArray]:
     """
     Return the discrete-time linear plant of one drive sub-step.
 
-    State ``s = [i, theta, omega, x, v]`` (two-mass) or ``[i, theta, omega]``
-    (``compliant_screw`` false): current [V], motor angle [rad], motor speed [rad/s], table
-    position [m], table speed [m/s]. ``s[n+1] = A s[n] + B u[n]`` with ``u`` the drive output
-    applied (held) during the sub-step [V]; ``y[n] = C s[n]`` sampled at its end.
+    The exact zero-order-hold map of the continuous plant over the drive sub-step
+    (:func:`servo_axis_sim.axis_model.discrete_plant`, the map the simulator steps with):
+    ``s[n+1] = A s[n] + B u[n]`` with ``u`` the drive output applied (held) during the
+    sub-step [V], ``y[n] = C s[n]`` sampled at its end; states as
+    :data:`servo_axis_sim.axis_model.PLANT_STATES`.
 
     Parameters
     ----------
@@ -267,111 +279,19 @@ def plant_state_space(params: AxisParameters, sample_period: float = 1e-3,
         The axis; Coulomb/Stribeck friction, quantization and saturation are ignored.
     sample_period : float
         Command sample period ``Ts`` [s].
-    method : {'kernel', 'zoh'}
-        ``kernel``: the simulator's integrator composed over ``MECHANICS_SUBSTEPS`` steps;
-        ``zoh``: exact zero-order-hold discretization of the continuous model.
 
     Returns
     -------
-    A : ndarray, shape (n, n)
-    B : ndarray, shape (n,)
-    C : ndarray, shape (2, n)
+    A : ndarray, shape (6, 6)
+    B : ndarray, shape (6,)
+    C : ndarray, shape (2, 6)
         Rows: motor encoder ``rg * theta`` [mm] and table position [mm].
 
     """
-    if method not in PLANT_METHODS:
-        raise ValueError(f'method must be one of {PLANT_METHODS}, got {method!r}')
-    dt = drive_period(params, sample_period)
-    h = dt / MECHANICS_SUBSTEPS
-    rg = params.transmission_ratio_m
-    rg_mm = rg * 1e3
-    kt = params.torque_constant
-    bm = params.motor_viscous_friction
-    bt = params.table_viscous_friction
-    bandwidth = 2.0 * math.pi * params.current_loop_bandwidth
-    compliant = params.compliant_screw
-    n = 5 if compliant else 3
-    if compliant:
-        j1 = params.motor_side_inertia
-        mass = params.table_mass
-        stiffness = params.axial_stiffness * 1e6
-        effective_mass = 1.0 / (1.0 / mass + rg * rg / j1)
-        damping = 2.0 * params.axial_damping_ratio * math.sqrt(stiffness * effective_mass)
-        # Force F = k (rg theta - x) + c (rg omega - v) as a row over the state.
-        force = np.array([0.0, stiffness * rg, damping * rg, -stiffness, -damping])
-    else:
-        jt = params.total_inertia
-        slope = bm + rg * rg * bt
-    c = np.zeros((2, n))
-    c[0, 1] = rg_mm
-    if compliant:
-        c[1, 3] = 1e3
-    else:
-        c[1, 1] = rg_mm
-    if method == 'zoh':
-        ac = np.zeros((n, n))
-        bc = np.zeros(n)
-        if bandwidth > 0.0:
-            ac[0, 0] = -bandwidth
-            bc[0] = bandwidth
-        ac[1, 2] = 1.0
-        if compliant:
-            ac[2] = -rg * force / j1
-            ac[2, 2] -= bm / j1
-            ac[3, 4] = 1.0
-            ac[4] = force / mass
-            ac[4, 4] -= bt / mass
-            current_row = np.array([kt / j1, 0.0, 0.0, 0.0, 0.0])
-        else:
-            ac[2, 2] = -slope / jt
-            current_row = np.array([kt / jt, 0.0, 0.0])
-        if bandwidth > 0.0:
-            ac[2] += current_row
-        else:
-            # Ideal current loop: the current is the input; keep a dummy decaying state.
-            ac[0, 0] = -1.0
-            bc[2] = current_row[0]
-        block = np.zeros((n + 1, n + 1))
-        block[:n, :n] = ac * dt
-        block[:n, n] = bc * dt
-        # Imported here, as scipy.optimize below: scipy costs a node process that never
-        # discretizes a plant ~0.4 s of CPU at start-up.
-        from scipy import linalg
-        phi = linalg.expm(block)
-        return phi[:n, :n], phi[:n, n].copy(), c
-    # The kernel: current lag first, torque from the new current, then symplectic Euler with
-    # the viscous friction implicit.
-    alpha = 1.0 if bandwidth == 0.0 else -math.expm1(-bandwidth * h)
-    a_h = np.zeros((n, n))
-    b_h = np.zeros(n)
-    a_h[0, 0] = 1.0 - alpha
-    b_h[0] = alpha
-    torque_row = kt * a_h[0]          # torque = kt * i_new = kt ((1 - alpha) i + alpha u)
-    torque_in = kt * alpha
-    if compliant:
-        motor = 1.0 + h * bm / j1
-        omega_row = (np.eye(n)[2] + h * (torque_row - rg * force) / j1) / motor
-        omega_in = h * torque_in / j1 / motor
-        table = 1.0 + h * bt / mass
-        v_row = (np.eye(n)[4] + h * force / mass) / table
-        a_h[2] = omega_row
-        b_h[2] = omega_in
-        a_h[4] = v_row
-        a_h[1] = np.eye(n)[1] + h * omega_row
-        b_h[1] = h * omega_in
-        a_h[3] = np.eye(n)[3] + h * v_row
-    else:
-        rigid = 1.0 + h * slope / jt
-        omega_row = (np.eye(n)[2] + h * torque_row / jt) / rigid
-        omega_in = h * torque_in / jt / rigid
-        a_h[2] = omega_row
-        b_h[2] = omega_in
-        a_h[1] = np.eye(n)[1] + h * omega_row
-        b_h[1] = h * omega_in
-    a = np.eye(n)
-    b = np.zeros(n)
-    for _ in range(MECHANICS_SUBSTEPS):
-        a, b = a_h @ a, a_h @ b + b_h
+    a, b, _ = discrete_plant(params, drive_period(params, sample_period))
+    c = np.zeros((2, PLANT_SIZE))
+    c[0, PLANT_STATES.index('theta')] = params.transmission_ratio_m * 1e3
+    c[1, PLANT_STATES.index('table_x')] = 1e3
     return a, b, c
 
 
@@ -395,8 +315,7 @@ def without_nonlinear_friction(params: AxisParameters) -> AxisParameters:
 
 
 def model_plant_response(params: AxisParameters, frequency_hz: ArrayLike | None = None,
-                         sample_period: float = 1e-3, *,
-                         method: str = 'kernel') -> PlantResponse:
+                         sample_period: float = 1e-3) -> PlantResponse:
     """
     Return the modelled plant response seen by the drive (:class:`PlantResponse`).
 
@@ -409,8 +328,6 @@ def model_plant_response(params: AxisParameters, frequency_hz: ArrayLike | None 
         :func:`frequency_grid`.
     sample_period : float
         Command sample period ``Ts`` [s]; the drive runs at ``Ts / loop_rate_multiple``.
-    method : {'kernel', 'zoh'}
-        Discretization, see :func:`plant_state_space`.
 
     Returns
     -------
@@ -422,7 +339,7 @@ def model_plant_response(params: AxisParameters, frequency_hz: ArrayLike | None 
     dt = drive_period(params, sample_period)
     frequency = frequency_grid(dt) if frequency_hz is None \
         else np.asarray(frequency_hz, dtype=np.float64)
-    a, b, c = plant_state_space(params, sample_period, method)
+    a, b, c = plant_state_space(params, sample_period)
     z = np.exp(2j * math.pi * frequency * dt)
     encoder, table = _transfer(a, b, c, z)
     velocity = encoder * (1.0 - 1.0 / z) / dt
@@ -488,7 +405,9 @@ def open_loop_margin(frequency_hz: FloatArray, open_loop: ComplexArray,
     the drive output, ``|L| >> 1`` there) a crossover bounds a gain reduction instead and is
     left out. The last grid point counts as a phase crossover if ``L`` is real and negative
     there (the Nyquist frequency of a discrete loop) and the phase falls into it. The phase
-    margin is the one closest to 0 among the gain crossovers.
+    margin is the one of smallest magnitude among the gain crossovers, the crossing nearest
+    -1 (a loop with a resonance can cross 0 dB several times; the worst crossing is neither
+    always the first nor the last).
 
     Parameters
     ----------
@@ -514,13 +433,18 @@ def open_loop_margin(frequency_hz: FloatArray, open_loop: ComplexArray,
     index = np.flatnonzero(above[:-1] != above[1:])
     phase_margin = math.inf
     crossover = math.nan
+    crossovers: tuple[float, ...] = ()
     if index.size:
         t = log_mag[index] / (log_mag[index] - log_mag[index + 1])
         crossing_phase = phase[index] + t * (phase[index + 1] - phase[index])
         margins = 180.0 - (-np.degrees(crossing_phase)) % 360.0
+        crossing_hz = np.exp(log_f[index] + t * d_log_f[index])
+        # The worst crossing is the one nearest -1: a crossing at L ~ +1 (phase ~0 deg, the
+        # wrapped margin ~ +-180 deg) is the farthest from instability, not the nearest.
         worst = int(np.argmin(np.abs(margins)))
         phase_margin = float(margins[worst])
-        crossover = float(np.exp(log_f[index[worst]] + t[worst] * d_log_f[index[worst]]))
+        crossover = float(crossing_hz[worst])
+        crossovers = tuple(float(f) for f in crossing_hz)
     # Phase crossovers: the phase falls through -180 deg + k 360 deg (a rising phase bounds a
     # gain reduction, not an increase).
     turns = (phase + math.pi) / (2.0 * math.pi)
@@ -546,9 +470,12 @@ def open_loop_margin(frequency_hz: FloatArray, open_loop: ComplexArray,
         gain_margin = float(candidates_db[smallest])
         phase_crossover = float(candidates_hz[smallest])
     closed = open_loop / (1.0 + open_loop) if closed_loop is None else closed_loop
+    with np.errstate(divide='ignore'):
+        sensitivity_peak = float(np.max(1.0 / np.abs(1.0 + open_loop)))
     return LoopMargin(gain_margin_db=gain_margin, phase_margin_deg=phase_margin,
                       crossover_hz=crossover, bandwidth_hz=_bandwidth(frequency_hz, closed),
-                      phase_crossover_hz=phase_crossover)
+                      phase_crossover_hz=phase_crossover, gain_crossovers_hz=crossovers,
+                      sensitivity_peak=sensitivity_peak)
 
 
 def _bandwidth(frequency_hz: FloatArray, closed_loop: ComplexArray) -> float:
@@ -625,14 +552,13 @@ def loop_margins(plant: PlantResponse, gains: ArrayLike, *, computation_delay: b
 
 
 @functools.lru_cache(maxsize=64)
-def _cached_plant(params: AxisParameters, sample_period: float, method: str) -> PlantResponse:
-    return model_plant_response(params, None, sample_period, method=method)
+def _cached_plant(params: AxisParameters, sample_period: float) -> PlantResponse:
+    return model_plant_response(params, None, sample_period)
 
 
-def axis_plant_response(params: AxisParameters, sample_period: float = 1e-3,
-                        method: str = 'kernel') -> PlantResponse:
+def axis_plant_response(params: AxisParameters, sample_period: float = 1e-3) -> PlantResponse:
     """Return :func:`model_plant_response` on the default grid, cached per axis (read-only)."""
-    return _cached_plant(params, float(sample_period), method)
+    return _cached_plant(params, float(sample_period))
 
 
 def _axis_gains(params: AxisParameters, gains: ArrayLike | None) -> FloatArray:
@@ -642,7 +568,7 @@ def _axis_gains(params: AxisParameters, gains: ArrayLike | None) -> FloatArray:
 
 
 def axis_margins(params: AxisParameters, gains: ArrayLike | None = None,
-                 sample_period: float = 1e-3, *, method: str = 'kernel',
+                 sample_period: float = 1e-3, *,
                  velocity_loop_alone: bool = False) -> LoopMargins:
     """
     Return the margins of both loops of the modelled axis.
@@ -655,8 +581,6 @@ def axis_margins(params: AxisParameters, gains: ArrayLike | None = None,
         ``(kpp 1/s, kvp V*s/mm, kvi V/mm)``; ``None`` takes the axis's own.
     sample_period : float
         Command sample period ``Ts`` [s].
-    method : {'kernel', 'zoh'}
-        Plant discretization, see :func:`plant_state_space`.
     velocity_loop_alone : bool
         See :func:`loop_responses`.
 
@@ -665,7 +589,7 @@ def axis_margins(params: AxisParameters, gains: ArrayLike | None = None,
     LoopMargins
 
     """
-    return loop_margins(axis_plant_response(params, sample_period, method),
+    return loop_margins(axis_plant_response(params, sample_period),
                         _axis_gains(params, gains), computation_delay=params.computation_delay,
                         velocity_loop_alone=velocity_loop_alone)
 
@@ -675,10 +599,9 @@ def axis_margins_batch(params: AxisParameters, gains: ArrayLike, sample_period: 
     """
     Return :func:`axis_margins` for ``G`` gain sets, shape (G, 3), in one evaluation.
 
-    ``options`` are ``method`` and ``velocity_loop_alone`` as in :func:`axis_margins`.
+    ``options`` are those of :func:`loop_margins_batch` but ``computation_delay`` (the axis's).
     """
-    method = options.pop('method', 'kernel')
-    return loop_margins_batch(axis_plant_response(params, sample_period, method), gains,
+    return loop_margins_batch(axis_plant_response(params, sample_period), gains,
                               computation_delay=params.computation_delay, **options)
 
 
@@ -748,19 +671,17 @@ def axis_velocity_loop_cliff(params: AxisParameters, kpp: float | None = None,
     """
     Return :func:`velocity_loop_cliff` of the modelled axis [V*s/mm].
 
-    ``kpp``, ``kvi`` default to the axis's own; ``options`` are ``method`` (plant
-    discretization) and the keyword options of :func:`velocity_loop_cliff`.
+    ``kpp``, ``kvi`` default to the axis's own; ``options`` are the keyword options of
+    :func:`velocity_loop_cliff`.
     """
-    method = options.pop('method', 'kernel')
-    return velocity_loop_cliff(axis_plant_response(params, sample_period, method),
+    return velocity_loop_cliff(axis_plant_response(params, sample_period),
                                params.kpp if kpp is None else kpp,
                                params.kvi if kvi is None else kvi,
                                computation_delay=params.computation_delay, **options)
 
 
 def closed_loop_state_space(params: AxisParameters, gains: ArrayLike | None = None,
-                            sample_period: float = 1e-3,
-                            method: str = 'kernel') -> tuple[FloatArray, FloatArray, FloatArray]:
+                            sample_period: float = 1e-3) -> tuple[FloatArray, FloatArray, FloatArray]:
     """
     Return the whole linearized drive at its sub-step as one discrete-time system.
 
@@ -778,8 +699,6 @@ def closed_loop_state_space(params: AxisParameters, gains: ArrayLike | None = No
         ``(kpp 1/s, kvp V*s/mm, kvi V/mm)``; ``None`` takes the axis's own.
     sample_period : float
         Command sample period ``Ts`` [s].
-    method : {'kernel', 'zoh'}
-        Plant discretization, see :func:`plant_state_space`.
 
     Returns
     -------
@@ -792,7 +711,7 @@ def closed_loop_state_space(params: AxisParameters, gains: ArrayLike | None = No
 
     """
     kpp, kvp, kvi = _axis_gains(params, gains)
-    a, b, c = plant_state_space(params, sample_period, method)
+    a, b, c = plant_state_space(params, sample_period)
     dt = drive_period(params, sample_period)
     encoder = c[0]
     feedback = c[1] if params.position_feedback == 'linear_scale' else c[0]
@@ -826,7 +745,7 @@ def closed_loop_state_space(params: AxisParameters, gains: ArrayLike | None = No
 
 
 def closed_loop_spectral_radius(params: AxisParameters, gains: ArrayLike | None = None,
-                                sample_period: float = 1e-3, method: str = 'kernel') -> float:
+                                sample_period: float = 1e-3) -> float:
     """
     Return the largest closed-loop eigenvalue magnitude of the linearized drive.
 
@@ -841,8 +760,6 @@ def closed_loop_spectral_radius(params: AxisParameters, gains: ArrayLike | None 
         ``(kpp, kvp, kvi)``; ``None`` takes the axis's own.
     sample_period : float
         Command sample period ``Ts`` [s].
-    method : {'kernel', 'zoh'}
-        Plant discretization, see :func:`plant_state_space`.
 
     Returns
     -------
@@ -850,5 +767,5 @@ def closed_loop_spectral_radius(params: AxisParameters, gains: ArrayLike | None 
         Spectral radius [-].
 
     """
-    a_cl = closed_loop_state_space(params, gains, sample_period, method)[0]
+    a_cl = closed_loop_state_space(params, gains, sample_period)[0]
     return float(np.max(np.abs(np.linalg.eigvals(a_cl))))
