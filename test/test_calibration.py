@@ -162,12 +162,21 @@ def test_3_reversal_peak_is_the_quasi_static_servo_stiffness_estimate(table, gai
 
 
 @pytest.mark.parametrize('gains', [BEFORE, PAPER_TUNED], ids=['before', 'paper_tuned'])
-def test_4_the_paper_s_gains_have_commissioning_margins_and_run_without_a_trip(table, gains):
+def test_4_the_paper_s_gains_are_stable_and_the_before_gains_commissionable(table, gains):
+    # On the physical plant (exact hold, 30 us torque filter): the before gains keep at least
+    # 6 dB / 35 deg on every loop (docs/plant.md §4, target 4). The paper's tuned gains are
+    # stable and run, but their X velocity loop has 25 deg: not what an engineer commissions
+    # (the margin-constrained tuning of `make demo` is).
+    least_gain, least_phase = (6.0, 35.0) if gains is BEFORE else (4.0, 20.0)
+    phases = []
     for index, params in enumerate((table.x, table.y)):
         margins = axis_margins(params, gains[3 * index:3 * index + 3])
         for loop in (margins.velocity_loop, margins.position_loop):
-            assert loop.gain_margin_db >= 4.0
-            assert loop.phase_margin_deg >= 30.0
+            assert loop.gain_margin_db >= least_gain
+            assert loop.phase_margin_deg >= least_phase
+            phases.append(loop.phase_margin_deg)
+    if gains is PAPER_TUNED:
+        assert min(phases) < 30.0
     for circle in (table.trajectory, EVALUATION_CIRCLE):
         run = simulate_circle(table, gains, circle)
         assert not run.tripped.any(), run.trip_reason

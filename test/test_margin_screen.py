@@ -7,12 +7,12 @@ import pytest
 
 from ipso_tuner.margin_screen import MarginLimits, MarginScreen
 from servo_axis_sim.loop_margins import LoopMargin, LoopMargins, axis_margins, \
-    axis_plant_response
+    axis_plant_response, loop_margins
 from servo_axis_sim.table_config import load_table_config
 
 TABLE = load_table_config()
 DEFAULT = [460.0, 0.03, 0.6, 460.0, 0.04, 0.56]
-STIFF_X = [500.0, 0.1, 1.0, 460.0, 0.04, 0.56]  # X velocity loop: 2.1 dB, 13.5 deg
+STIFF_X = [500.0, 0.08, 1.0, 460.0, 0.04, 0.56]  # X velocity 1.9 dB / 12 deg, position 7.1 / 79
 
 
 def _screen(limits):
@@ -67,3 +67,60 @@ def test_a_start_from_gains_below_the_limits_is_refused_with_the_violations():
         "the axes' gains are below the margin limits on the measured plants ("
         + screen.screen([STIFF_X]).reasons[0]
         + '): start from safer gains or lower the limits')
+
+
+def test_a_violation_of_the_position_loop_alone_names_that_loop_only():
+    # X 1000 / 0.02 / 0.3: velocity loop 12.5 dB, position loop 9.4 dB (python-control agrees
+    # with the model, test_plant_discretization.py); Y as X.
+    screened = _screen(MarginLimits(10.0, 0.0)).screen([[1000.0, 0.02, 0.3] * 2])
+    assert screened.reasons == ['x position loop 9.4 dB < 10 dB; y position loop 9.4 dB < 10 dB']
+
+
+def _loops(gain_db, phase_deg):
+    margin = LoopMargin(gain_db, phase_deg, 100.0, 50.0)
+    return {'x': LoopMargins(margin, LoopMargin(math.inf, 80.0, 10.0, 20.0)),
+            'y': LoopMargins(LoopMargin(20.0, 60.0, 100.0, 50.0),
+                             LoopMargin(20.0, 80.0, 10.0, 20.0))}
+
+
+def test_a_margin_must_hold_the_limit_plus_the_guard_band():
+    limits = MarginLimits(6.0, 30.0, margin_guard_db=0.5, margin_guard_deg=2.0)
+    assert limits.violations(_loops(6.5, 32.0)) == []
+    assert limits.violations(_loops(6.49, 31.99)) == [
+        'x velocity loop 6.5 dB < 6 dB + 0.5 dB guard',
+        'x velocity loop 32.0 deg < 30 deg + 2 deg guard']
+    # Exactly at the limit is not enough with a guard, enough without.
+    assert len(limits.violations(_loops(6.0, 30.0))) == 2
+    assert MarginLimits(6.0, 30.0).violations(_loops(6.0, 30.0)) == []
+    with pytest.raises(ValueError, match='margin_guard_deg'):
+        MarginLimits(6.0, 30.0, margin_guard_deg=-1.0)
+
+
+def test_the_slack_of_final_margins_is_the_least_margin_less_the_limit_without_guard():
+    limits = MarginLimits(6.0, 30.0, margin_guard_db=0.5, margin_guard_deg=2.0)
+    margins = {'x': {'velocity_loop': {'gain_margin_db': 6.2, 'phase_margin_deg': 29.0},
+                     'position_loop': {'gain_margin_db': 12.0, 'phase_margin_deg': 70.0}},
+               'y': {'velocity_loop': {'gain_margin_db': 7.0, 'phase_margin_deg': 33.0},
+                     'position_loop': {'gain_margin_db': 5.5, 'phase_margin_deg': 60.0}}}
+    slack = limits.slack(margins)
+    assert slack['holds'] is False
+    assert slack['gain_margin_slack_db'] == pytest.approx(-0.5)
+    assert slack['gain_margin_worst_loop'] == 'y position loop'
+    assert slack['phase_margin_slack_deg'] == pytest.approx(-1.0)
+    assert slack['phase_margin_worst_loop'] == 'x velocity loop'
+    assert MarginLimits(5.0, 0.0).slack(margins) == {
+        'holds': True, 'gain_margin_slack_db': pytest.approx(0.5),
+        'gain_margin_worst_loop': 'y position loop'}
+
+
+def test_each_axis_is_screened_with_its_own_computation_delay():
+    plants = {axis: axis_plant_response(getattr(TABLE, axis)) for axis in 'xy'}
+    screen = MarginScreen(plants, {'x': True, 'y': False}, MarginLimits(6.0, 30.0))
+    (predicted,) = screen.predict([DEFAULT])
+    gains_y = DEFAULT[3:]
+    assert predicted['y'] == loop_margins(plants['y'], gains_y, computation_delay=False)
+    assert predicted['y'] != loop_margins(plants['y'], gains_y, computation_delay=True)
+    assert predicted['x'] == loop_margins(plants['x'], DEFAULT[:3], computation_delay=True)
+    # Without the delay the Y velocity loop has more phase margin (one 125 us cycle less lag).
+    assert predicted['y'].velocity_loop.phase_margin_deg > \
+        axis_margins(TABLE.y, gains_y).velocity_loop.phase_margin_deg + 5.0

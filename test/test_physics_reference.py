@@ -289,8 +289,8 @@ def test_the_torque_filter_adds_its_time_constant_to_the_current_loop_lag(time_c
     n, start = 60, 5
     a = np.where(np.arange(n) >= start, 0.5 / (PROBE['torque_constant'] * PROBE['kaf']), 0.0)
     ideal = run(axis(base, current_loop_bandwidth=0.0, **PROBE), np.zeros(n), a=a)
-    lagged = run(axis(base, current_loop_bandwidth=1000.0, torque_filter_time_constant=time_constant,
-                      **PROBE), np.zeros(n), a=a)
+    lagged = run(axis(base, current_loop_bandwidth=1000.0,
+                      torque_filter_time_constant=time_constant, **PROBE), np.zeros(n), a=a)
     t = np.arange(n) * TS
     acceleration = np.polyfit(t[-10:], ideal.velocity[0, -10:], 1)[0]
     difference = ideal.velocity[0] - lagged.velocity[0]

@@ -73,16 +73,21 @@ def test_unsafe_candidates_never_run_and_every_run_one_and_the_best_meet_the_lim
         assert record['reason'].startswith('predicted margins below the limits: ')
         assert not _meets(record['predicted_margins'])
     assert all(_meets(r['predicted_margins']) for r in ran)
-    # Against the model, independent of the measurement: nothing that ran tripped, and its
-    # model margins are the limits' within the measurement's error (0.3 dB, 2.5 deg).
+    # Against the model of the physical plant, independent of the measurement: nothing that
+    # ran tripped, and with the screen's guard band (0.5 dB, 2 deg by default) every candidate
+    # that ran holds the limits themselves on it.
     assert all(r['status'] == 'ok' for r in ran), [r['reason'] for r in ran]
     for record in ran:
         gains = [record['gains'][axis][g] for axis in 'xy' for g in ('kpp', 'kvp', 'kvi')]
         modelled = table_margins(load_table_config(hard_box), gains)
-        assert _meets(modelled, 6.0 - 0.3, 30.0 - 2.5), (gains, modelled)
+        assert _meets(modelled), (gains, modelled)
     result = json.loads((tmp_path / 'safe' / 'result.json').read_text())
-    assert result['margin_limits'] == {'min_gain_margin_db': 6.0, 'min_phase_margin_deg': 30.0}
-    assert _meets(result['best']['predicted_margins'])
+    assert result['margin_limits'] == {'min_gain_margin_db': 6.0, 'min_phase_margin_deg': 30.0,
+                                       'margin_guard_db': 0.5, 'margin_guard_deg': 2.0}
+    assert _meets(result['best']['predicted_margins'], 6.5, 32.0)
+    check = result['best']['margin_check']
+    assert check['holds'] is True
+    assert check['phase_margin_slack_deg'] >= 0.0 and check['gain_margin_slack_db'] >= 0.0
     # Without the screen this box's best is on the cliff: below the limits.
     free = json.loads((tmp_path / 'free' / 'result.json').read_text())
     assert not _meets({axis: free['best']['margins'][axis] for axis in 'xy'})
@@ -195,8 +200,10 @@ def test_online_no_unsafe_candidate_s_gains_ever_reach_an_axis(hard_box, tmp_pat
         [(r['evaluation'], 3) for r in unsafe]
     assert all(w == 0 for _, s, w in published if s == 3)
     result = json.loads((out / 'result.json').read_text())
-    assert result['margin_limits'] == {'min_gain_margin_db': 6.0, 'min_phase_margin_deg': 30.0}
-    assert _meets(result['best']['predicted_margins'])
+    assert result['margin_limits'] == {'min_gain_margin_db': 6.0, 'min_phase_margin_deg': 30.0,
+                                       'margin_guard_db': 0.5, 'margin_guard_deg': 2.0}
+    assert _meets(result['best']['predicted_margins'], 6.5, 32.0)
+    assert result['best']['margin_check']['holds'] is True
     # The machine time counts both axes' measurements (64 periods of 0.512 s each).
     assert result['simulated_time_s'] > 2 * TUNING_MEASUREMENT.samples(8) * 1e-3
 

@@ -95,8 +95,9 @@ def start_tuning(settings: TunerSettings, bounds: dict[str, GainBounds], options
             generations=settings.generations, particles=settings.particles, bounds=bounds,
             options=options, output_dir=output_dir,
             state={'initial_gains': None, 'safe_gains': None,
-                   'margin_limits': MarginLimits(settings.min_gain_margin_db,
-                                                 settings.min_phase_margin_deg).to_dict()})
+                   'margin_limits': MarginLimits(
+                       settings.min_gain_margin_db, settings.min_phase_margin_deg,
+                       settings.margin_guard_db, settings.margin_guard_deg).to_dict()})
         return GraphTuning(settings, session, objective, logger, stop, on_evaluation)
     session = TuningSession.resume(checkpoint, output_dir)
     header = session.log.header

@@ -45,14 +45,24 @@ class MarginLimits:
         Least gain margin [dB]; 0 = not constrained.
     min_phase_margin_deg : float
         Least phase margin [deg]; 0 = not constrained.
+    margin_guard_db, margin_guard_deg : float
+        Guard band the screen adds to each limit that is set [dB, deg]: a predicted margin
+        must hold the limit plus the guard, so that the scatter of a measured plant about
+        the physical one cannot let a candidate below the limit run.
 
     """
 
     min_gain_margin_db: float = 0.0
     min_phase_margin_deg: float = 0.0
+    margin_guard_db: float = 0.0
+    margin_guard_deg: float = 0.0
 
     def __post_init__(self) -> None:
         """Refuse negative or non-finite limits, and a phase margin of 90 deg or more."""
+        for name in ('margin_guard_db', 'margin_guard_deg'):
+            guard = getattr(self, name)
+            if not (math.isfinite(guard) and guard >= 0.0):
+                raise ValueError(f'the {name} must be 0 or more, got {guard}')
         if not (math.isfinite(self.min_gain_margin_db) and self.min_gain_margin_db >= 0.0):
             raise ValueError(f'the least gain margin must be 0 dB (off) or more, got '
                              f'{self.min_gain_margin_db}')
@@ -76,7 +86,9 @@ class MarginLimits:
         values = {'min_gain_margin_db': settings.min_gain_margin_db
                   if min_gain_margin_db is None else float(min_gain_margin_db),
                   'min_phase_margin_deg': settings.min_phase_margin_deg
-                  if min_phase_margin_deg is None else float(min_phase_margin_deg)}
+                  if min_phase_margin_deg is None else float(min_phase_margin_deg),
+                  'margin_guard_db': settings.margin_guard_db,
+                  'margin_guard_deg': settings.margin_guard_deg}
         specs = field_specs(TunerSettings)
         for name, value in values.items():
             # The tuner node's own range: what the node would refuse is refused here first.
@@ -108,15 +120,44 @@ class MarginLimits:
             for loop in LOOPS:
                 margin = getattr(loops, loop)
                 name = f'{axis} {loop.replace("_", " ")}'
-                if self.min_gain_margin_db > 0.0 and \
-                        not margin.gain_margin_db >= self.min_gain_margin_db:
-                    found.append(f'{name} {margin.gain_margin_db:.1f} dB < '
-                                 f'{self.min_gain_margin_db:g} dB')
-                if self.min_phase_margin_deg > 0.0 and \
-                        not margin.phase_margin_deg >= self.min_phase_margin_deg:
-                    found.append(f'{name} {margin.phase_margin_deg:.1f} deg < '
-                                 f'{self.min_phase_margin_deg:g} deg')
+                for value, limit, guard, unit in (
+                        (margin.gain_margin_db, self.min_gain_margin_db, self.margin_guard_db,
+                         'dB'),
+                        (margin.phase_margin_deg, self.min_phase_margin_deg,
+                         self.margin_guard_deg, 'deg')):
+                    if limit > 0.0 and not value >= limit + guard:
+                        band = f' + {guard:g} {unit} guard' if guard > 0.0 else ''
+                        found.append(f'{name} {value:.1f} {unit} < {limit:g} {unit}{band}')
         return found
+
+    def slack(self, margins: Mapping[str, Mapping[str, Mapping[str, float]]]) -> dict[str, Any]:
+        """
+        Say by how much margins (``{axis: {loop: {gain_margin_db, ...}}}``) hold the limits.
+
+        Without the guard band: this is the check of a run's final gains on the plant model.
+
+        Returns
+        -------
+        dict
+            ``holds`` (every set limit met), and per limit that is set the least margin over
+            the loops less the limit (``gain_margin_slack_db``, ``phase_margin_slack_deg``;
+            negative: below it) and the loop it is on.
+
+        """
+        report: dict[str, Any] = {'holds': True}
+        for key, limit, label in (('gain_margin_db', self.min_gain_margin_db, 'gain_margin'),
+                                  ('phase_margin_deg', self.min_phase_margin_deg,
+                                   'phase_margin')):
+            if limit <= 0.0:
+                continue
+            values = {f'{axis} {loop.replace("_", " ")}': float(margins[axis][loop][key])
+                      for axis in AXES for loop in LOOPS}
+            worst = min(values, key=lambda name: values[name])
+            unit = key.rsplit('_', 1)[1]
+            report[f'{label}_slack_{unit}'] = values[worst] - limit
+            report[f'{label}_worst_loop'] = worst
+            report['holds'] = report['holds'] and values[worst] >= limit
+        return report
 
     def to_dict(self) -> dict[str, float]:
         """Return the limits as plain floats."""

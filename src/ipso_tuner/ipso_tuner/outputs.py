@@ -259,13 +259,21 @@ def add_margins(result: dict[str, Any], table: TableConfig) -> dict[str, Any]:
     Add the stability margins of the initial and the best gains to a ``result.json`` dict.
 
     Each of ``initial`` and ``best`` (where present) gets ``margins``: both loops of both axes
-    of the linearized model (:func:`ipso_tuner.twin.table_margins`). Returns ``result``.
+    of the linearized model (:func:`ipso_tuner.twin.table_margins`); with margin limits,
+    ``best`` also gets ``margin_check``, how far its model margins hold the limits
+    (:meth:`ipso_tuner.margin_screen.MarginLimits.slack`). Returns ``result``.
     """
+    from ipso_tuner.margin_screen import MarginLimits
     from ipso_tuner.twin import table_margins
 
     for key in ('initial', 'best'):
         if result.get(key):
             result[key]['margins'] = table_margins(table, gains_to_vector(result[key]['gains']))
+    limits = MarginLimits(**result.get('margin_limits') or {})
+    if limits.active and result.get('best'):
+        # The screen judged the candidates on the measured plants with a guard band; the
+        # final gains are checked here on the model of the physical plant, without it.
+        result['best']['margin_check'] = limits.slack(result['best']['margins'])
     return result
 
 
@@ -461,4 +469,14 @@ def print_summary(out: Path, result: dict[str, Any], stream: TextIO | None = Non
                          f'{margins[0]["phase_margin_deg"]:.0f} deg -> '
                          f'{margins[1]["gain_margin_db"]:.1f} dB / '
                          f'{margins[1]["phase_margin_deg"]:.0f} deg\n')
+    check = result['best'].get('margin_check')
+    if check:
+        limits = result.get('margin_limits', {})
+        parts = [f'{check[f"{label}_worst_loop"]} {check[f"{label}_slack_{unit}"]:+.2f} {text} '
+                 f'over {limits[f"min_{label}_{unit}"]:g} {text}'
+                 for label, unit, text in (('gain_margin', 'db', 'dB'),
+                                           ('phase_margin', 'deg', 'deg'))
+                 if f'{label}_slack_{unit}' in check]
+        stream.write(f'final gains on the plant model: {"; ".join(parts)} '
+                     f'({"limits hold" if check["holds"] else "BELOW THE LIMITS"})\n')
     stream.write(f'run directory: {out}\n')

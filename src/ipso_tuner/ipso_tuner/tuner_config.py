@@ -93,6 +93,14 @@ class TunerSettings:
     min_phase_margin_deg: float = dataclasses.field(default=0.0, metadata=spec(
         'Least phase margin of every loop of both axes, as min_gain_margin_db (0 = off)',
         'deg', 0.0, 89.0))
+    margin_guard_db: float = dataclasses.field(default=0.5, metadata=spec(
+        'Guard band added to min_gain_margin_db by the screen: a candidate runs only if its '
+        'predicted gain margins hold the limit plus this (the measured plant scatters about '
+        'the physical one by up to 0.3 dB, docs/plant.md §7a)', 'dB', 0.0, 20.0))
+    margin_guard_deg: float = dataclasses.field(default=2.0, metadata=spec(
+        'Guard band added to min_phase_margin_deg by the screen, as margin_guard_db (the '
+        'measured phase margins scatter by -1.2 to +2.0 deg about the physical plant\'s)',
+        'deg', 0.0, 30.0))
     measurement_timeout: float = dataclasses.field(default=300.0, metadata=spec(
         'Wall-clock time one axis measurement may take, start-up refusals while the axis '
         'comes to a standstill included', 's', 1.0, 86400.0))

@@ -492,8 +492,8 @@ def continuous_plant(params: AxisParameters) -> LinearPlant:
     return LinearPlant(a=a, b=b, friction=friction, instant=(current_instant, filter_instant))
 
 
-def discrete_plant(params: AxisParameters, step: float) -> tuple[FloatArray, FloatArray,
-                                                                  FloatArray]:
+def discrete_plant(params: AxisParameters,
+                   step: float) -> tuple[FloatArray, FloatArray, FloatArray]:
     """
     Return the exact zero-order-hold map of the linear plant over ``step``.
 
@@ -537,7 +537,7 @@ def discrete_plant(params: AxisParameters, step: float) -> tuple[FloatArray, Flo
 
 
 def _plant_key(params: AxisParameters) -> tuple[Any, ...]:
-    """The fields :func:`continuous_plant` reads (gains, monitors and sensors do not enter)."""
+    """Return the fields :func:`continuous_plant` reads (not gains, monitors or sensors)."""
     return tuple(getattr(params, name) for name in _PLANT_FIELDS)
 
 
@@ -651,7 +651,8 @@ def _step_kernel(state, gains, feedforward, const, plant, flags, x_ref, v_ref, a
 
     One code path for any B. ``state`` (B, _STATE_SIZE) is updated in place; ``gains`` (B, 3);
     ``feedforward`` (2,); ``plant`` (PLANT_SIZE, PLANT_SIZE + 3) the exact hold map of the
-    linear plant over one mechanics step (``[A | b | F]``, :func:`discrete_plant`); commands (R, N) with R = 1 (shared) or B; ``noise`` (B, stop - first,
+    linear plant over one mechanics step (``[A | b | F]``, :func:`discrete_plant`); commands
+    (R, N) with R = 1 (shared) or B; ``noise`` (B, stop - first,
     M) standard normal draws, read only when ``flags[_F_NOISE]``; outputs (B, N).
     ``excitation`` (R, N, M) [V], added to the drive output of every sub-step when
     ``flags[_F_EXCITE]``; ``sub_*`` (B, N * M), written when ``flags[_F_RECORD]``.

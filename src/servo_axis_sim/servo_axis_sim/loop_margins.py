@@ -681,7 +681,8 @@ def axis_velocity_loop_cliff(params: AxisParameters, kpp: float | None = None,
 
 
 def closed_loop_state_space(params: AxisParameters, gains: ArrayLike | None = None,
-                            sample_period: float = 1e-3) -> tuple[FloatArray, FloatArray, FloatArray]:
+                            sample_period: float = 1e-3
+                            ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """
     Return the whole linearized drive at its sub-step as one discrete-time system.
 
