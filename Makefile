@@ -7,8 +7,11 @@ ENV := source env.sh &&
 setup:
 	bash scripts/setup_workspace.sh
 
+# The paper's tuning, then the same with the margins an engineer would commission as
+# constraints (the unconstrained one ends at 24 deg on X: README "What make demo does").
 demo: setup
 	$(ENV) xy_tune online --fast
+	$(ENV) xy_tune online --fast --min-gain-margin 6 --min-phase-margin 30
 
 # `-n auto` is one pytest-xdist worker per CPU and one more (test/conftest.py): the graph tests
 # wait on DDS discovery and process start-ups, which the extra worker fills. Each worker gets its

@@ -206,7 +206,8 @@ def test_a_cancel_during_the_axes_measurement_lets_the_path_go_on(
     assert not hold() and g.axis_gains() == initial
     document = json.loads((tmp_path / 'result.json').read_text())
     assert document['outcome'] == 'canceled' and document['evaluations'] == 0
-    assert document['margin_limits'] == {'min_gain_margin_db': 0.0, 'min_phase_margin_deg': 30.0}
+    assert document['margin_limits'] == {'min_gain_margin_db': 0.0, 'min_phase_margin_deg': 30.0,
+                                         'margin_guard_db': 0.5, 'margin_guard_deg': 2.0}
     # The path goes on: new contour results arrive after the cancel.
     seen = sum(len(results) for results in g.results.values())
     g.spin_until(lambda: sum(len(results) for results in g.results.values()) > seen + 2)

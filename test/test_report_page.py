@@ -138,7 +138,7 @@ def test_demo_page_has_every_part(tmp_path: Path) -> None:
     page = page_path.read_text(encoding='utf-8')
     assert len(IMG_SRC.findall(page)) == 5
     assert 'All 301 evaluated candidates were feasible (from evaluations.jsonl)' in page
-    assert '<td>0.6157</td><td>0.3348</td>' in page  # fitness before / after [µm]
+    assert '<td>0.6159</td><td>0.3350</td>' in page  # fitness before / after [µm]
     assert '<td>3.98</td><td>2.14</td>' in page  # max contour error at the feedback [µm]
     assert 'No candidate beat the initial gains' not in page
 

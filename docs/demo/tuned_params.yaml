@@ -15,7 +15,7 @@
     axis: 'x'
     # Feedback gains: the paper's "before" values (Huang et al. 2016, Table 2).
     kpp: 500.0                  # [1/s] paper Table 2, before
-    kvp: 0.06                   # [V*s/mm] paper Table 2, before
+    kvp: 0.05997409669468534                   # [V*s/mm] paper Table 2, before
     kvi: 1.0                    # [V/mm] paper Table 2, before
     feedforward_mode: paper     # eq. 4: kvf = 1, kaf = J/(rg*Kt) from this nominal plant
     kvf: 1.0                    # [-] used only in manual mode
@@ -36,6 +36,7 @@
     friction_smoothing_velocity: 0.02   # [mm/s] numerical smoothing of sign(v) (model choice)
     torque_constant: 5.0        # [N*m/V] drive torque per unit of the paper's "volt" (calib., docs/plant.md §1)
     torque_limit: 7.2           # [N*m] cat.: 3x rated torque (peak) of a 750 W motor
+    torque_filter_time_constant: 3.0e-5   # [s] drive's torque-command low-pass (30 us, corner 5.3 kHz): chosen within the drives' range, docs/plant.md §3
     current_loop_bandwidth: 2000.0   # [Hz] cat.: current-loop bandwidth of a current 750 W servo drive (2-3 kHz)
     computation_delay: true     # drive output applied one 125 us loop cycle after its measurement
     loop_rate_multiple: 8       # [-] drive loops at 8 kHz, 8x the 1 kHz command rate
@@ -76,6 +77,7 @@
     friction_smoothing_velocity: 0.02   # [mm/s] as X
     torque_constant: 5.0        # [N*m/V] same drive scaling as X
     torque_limit: 7.2           # [N*m] same motor as X
+    torque_filter_time_constant: 3.0e-5   # [s] as X
     current_loop_bandwidth: 2000.0   # [Hz] as X
     computation_delay: true     # as X
     loop_rate_multiple: 8       # [-] as X

@@ -222,7 +222,14 @@ def _margin_text(margin: Mapping[str, Any] | None) -> str:
                       ('crossover_hz', 'Hz')):
         value = _number(margin.get(key))
         parts.append(f'{value:.3g} {unit}' if math.isfinite(value) else f'inf {unit}')
-    return ' / '.join(parts)
+    text = ' / '.join(parts)
+    peak = _number(margin.get('sensitivity_peak'))
+    crossovers = margin.get('gain_crossovers_hz') or []
+    if math.isfinite(peak):
+        text += f', Ms {peak:.2f}'
+    if len(crossovers) > 1:
+        text += ' (0 dB at ' + ', '.join(f'{_number(f):.0f}' for f in crossovers) + ' Hz)'
+    return text
 
 
 def _after_heading(result: Mapping[str, Any]) -> str:
@@ -278,7 +285,12 @@ def summary_table(result: Mapping[str, Any] | None,
                for side, circle in zip(sides, circles)]
     if any(margins):
         rows.append('<tr class="group"><td colspan="4">stability margins of the linearized '
-                    'loops: gain margin / phase margin / crossover</td></tr>')
+                    'loops on the physical plant: gain margin / phase margin / the gain '
+                    'crossover that sets it, sensitivity peak Ms. Around the axial mode the '
+                    'velocity loop crosses 0 dB up to three times; the worst crossing can lie '
+                    'above the closed loop\'s -3 dB bandwidth, because the resonance lifts the '
+                    'loop gain back to 1 there after the closed loop has already rolled off'
+                    '</td></tr>')
         for axis in AXES:
             for loop in ('velocity_loop', 'position_loop'):
                 cells = [_margin_text(m.get(axis, {}).get(loop)) for m in margins]
