@@ -76,9 +76,13 @@ def test_a_measurement_at_standstill_is_the_core_measurement_bit_for_bit(setup):
     np.testing.assert_array_equal(result.drive_output, record.applied_output[0])
     np.testing.assert_array_equal(result.motor_velocity, record.velocity_feedback[0])
     np.testing.assert_array_equal(result.table_position, record.table_position[0])
+    np.testing.assert_array_equal(result.position_feedback, record.position_feedback[0])
     np.testing.assert_array_equal(result.frequency_hz, estimate.plant.frequency_hz)
     np.testing.assert_array_equal(
         result.magnitude_db, 20.0 * np.log10(np.abs(estimate.plant.motor_velocity)))
+    np.testing.assert_array_equal(result.phase_deg,
+                                  np.degrees(np.angle(estimate.plant.motor_velocity)))
+    assert list(result.kept_periods) == [1, 2, 3, 4] and result.travel == 0.0
     np.testing.assert_array_equal(result.coherence, estimate.coherence['motor_velocity'])
     assert (result.drive_period, result.period_samples) == (1e-3 / 8, 4096)
     assert len(result.excitation) == 5 * 4096 and result.peak_motion == estimate.peak_motion

@@ -127,6 +127,45 @@ def test_the_simulated_plant_is_the_continuous_plant_sampled_with_a_hold(name):
         np.testing.assert_allclose(measured, expected, rtol=1e-3)
 
 
+@pytest.mark.parametrize('axis', ['x', 'y'])
+def test_the_measured_level_is_the_rigid_body_line_on_the_lowest_coherent_bins(axis):
+    # The tuning's measurement (in motion, so the friction slides one way and the plant is
+    # linear), on its coherent band: its lowest bins lie on the rigid body's line
+    # -20 log10(E w), E = J / (rg Kt) from the masses here, -90 deg, times the two-mass
+    # factor of the axial mode, all written here.
+    from servo_axis_sim.frequency_response import TUNING_MEASUREMENT, simulate_measurement
+    params = getattr(LIGHT, axis)
+    rg_mm = params.screw_lead / (2.0 * math.pi)
+    inertia = params.motor_inertia + params.screw_inertia \
+        + params.table_mass * (rg_mm * 1e-3) ** 2
+    plant_constant = inertia / (rg_mm * params.torque_constant)
+    measured = simulate_measurement(params, **TUNING_MEASUREMENT.as_kwargs(params),
+                                    rng=np.random.default_rng(3)).coherent_plant()
+    coherent = measured.frequency_hz >= 40.0
+    frequency = measured.frequency_hz[coherent][:8]
+    response = measured.motor_velocity[coherent][:8]
+    assert frequency[-1] < 60.0
+    # The two-mass factor (1 - (f/fa)^2) / (1 - (f/fr)^2), undamped: antiresonance
+    # fa = sqrt(k/m), resonance fr = sqrt(k (1/m + rg^2/J1)); -0.15 dB at 50 Hz on X.
+    k = params.axial_stiffness * 1e6
+    j1 = params.motor_inertia + params.screw_inertia
+    fa = math.sqrt(k / params.table_mass) / (2.0 * math.pi)
+    fr = math.sqrt(k * (1.0 / params.table_mass + (rg_mm * 1e-3) ** 2 / j1)) / (2.0 * math.pi)
+    two_mass_db = 20.0 * np.log10((1.0 - (frequency / fa) ** 2) / (1.0 - (frequency / fr) ** 2))
+    rigid_db = -20.0 * np.log10(plant_constant * 2.0 * math.pi * frequency)
+    level = 20.0 * np.log10(np.abs(response)) - rigid_db - two_mass_db
+    # The estimate scatters by a few tenths of a dB on these least coherent bins.
+    assert np.median(np.abs(level)) < 0.5 and np.max(np.abs(level)) < 1.0, level
+    # Phase: -90 deg, less the hold and the backward difference (one drive cycle T), the
+    # current loop and the torque filter.
+    w = 2.0 * math.pi * frequency
+    lag = np.degrees(w * 1e-3 / params.loop_rate_multiple
+                     + np.arctan(frequency / params.current_loop_bandwidth)
+                     + np.arctan(w * params.torque_filter_time_constant))
+    error = np.degrees(np.angle(response)) + 90.0 + lag
+    assert np.median(np.abs(error)) < 1.5 and np.max(np.abs(error)) < 8.0, error
+
+
 def test_refining_the_mechanics_step_changes_no_contour_error_by_a_count():
     # The linear plant is exact at any step; only the friction's once-per-step linearization
     # depends on it. The tuning circle with friction and quantization, 1 and 8 mechanics steps
