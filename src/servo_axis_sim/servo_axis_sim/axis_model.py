@@ -728,34 +728,50 @@ def _step_kernel(state, gains, feedforward, const, plant, flags, x_ref, v_ref, a
                     ft, ft_slope = _friction(table_v, const[_C_FCT], const[_C_FST], const[_C_VST],
                                              const[_C_V0T], const[_C_BT])
                     # The exact hold map of the linear plant with the friction at the step's
-                    # start ...
-                    for i in range(PLANT_SIZE):
-                        value = plant[i, _P_INPUT] * applied[b] \
-                            + plant[i, _P_MOTOR_FRICTION] * fm + plant[i, _P_TABLE_FRICTION] * ft
+                    # start. The drive's stages (current loop, torque filter) do not see the
+                    # mechanics or the friction: those entries of the map are exact zeros,
+                    # left out.
+                    u = applied[b]
+                    for i in range(_CURRENT):
+                        value = plant[i, _P_INPUT] * u + plant[i, _P_MOTOR_FRICTION] * fm \
+                            + plant[i, _P_TABLE_FRICTION] * ft
                         for col in range(PLANT_SIZE):
                             value += plant[i, col] * state[b, col]
                         free[b, i] = value
-                    # ... and the friction's change over the step taken implicitly, linearized
-                    # at the start, f = f0 + slope (speed_end - speed_start): a table below
-                    # breakaway sticks instead of chattering across zero speed.
-                    r_motor = free[b, _OMEGA] - omega
-                    if compliant:
-                        r_table = free[b, _TABLE_V] - table_v
-                        m00 = 1.0 - plant[_OMEGA, _P_MOTOR_FRICTION] * fm_slope
-                        m01 = -plant[_OMEGA, _P_TABLE_FRICTION] * ft_slope
-                        m10 = -plant[_TABLE_V, _P_MOTOR_FRICTION] * fm_slope
-                        m11 = 1.0 - plant[_TABLE_V, _P_TABLE_FRICTION] * ft_slope
-                        det = m00 * m11 - m01 * m10
-                        fm_change = fm_slope * (m11 * r_motor - m01 * r_table) / det
-                        ft_change = ft_slope * (m00 * r_table - m10 * r_motor) / det
+                    current = plant[_CURRENT, _P_INPUT] * u \
+                        + plant[_CURRENT, _CURRENT] * state[b, _CURRENT] \
+                        + plant[_CURRENT, _FILTER] * state[b, _FILTER]
+                    state[b, _FILTER] = plant[_FILTER, _P_INPUT] * u \
+                        + plant[_FILTER, _FILTER] * state[b, _FILTER]
+                    state[b, _CURRENT] = current
+                    if fm_slope == 0.0 and ft_slope == 0.0:
+                        # Both sides sliding fast: the friction is constant over the step.
+                        for i in range(_CURRENT):
+                            state[b, i] = free[b, i]
                     else:
-                        d_omega = r_motor / (1.0 - plant[_OMEGA, _P_MOTOR_FRICTION] * fm_slope
-                                             - plant[_OMEGA, _P_TABLE_FRICTION] * rg * ft_slope)
-                        fm_change = fm_slope * d_omega
-                        ft_change = ft_slope * rg * d_omega
-                    for i in range(PLANT_SIZE):
-                        state[b, i] = free[b, i] + plant[i, _P_MOTOR_FRICTION] * fm_change \
-                            + plant[i, _P_TABLE_FRICTION] * ft_change
+                        # The friction's change over the step taken implicitly, linearized at
+                        # its start, f = f0 + slope (speed_end - speed_start): a table below
+                        # breakaway sticks instead of chattering across zero speed.
+                        r_motor = free[b, _OMEGA] - omega
+                        if compliant:
+                            r_table = free[b, _TABLE_V] - table_v
+                            m00 = 1.0 - plant[_OMEGA, _P_MOTOR_FRICTION] * fm_slope
+                            m01 = -plant[_OMEGA, _P_TABLE_FRICTION] * ft_slope
+                            m10 = -plant[_TABLE_V, _P_MOTOR_FRICTION] * fm_slope
+                            m11 = 1.0 - plant[_TABLE_V, _P_TABLE_FRICTION] * ft_slope
+                            det = m00 * m11 - m01 * m10
+                            fm_change = fm_slope * (m11 * r_motor - m01 * r_table) / det
+                            ft_change = ft_slope * (m00 * r_table - m10 * r_motor) / det
+                        else:
+                            d_omega = r_motor / (1.0 - plant[_OMEGA, _P_MOTOR_FRICTION]
+                                                 * fm_slope - plant[_OMEGA, _P_TABLE_FRICTION]
+                                                 * rg * ft_slope)
+                            fm_change = fm_slope * d_omega
+                            ft_change = ft_slope * rg * d_omega
+                        for i in range(_CURRENT):
+                            state[b, i] = free[b, i] \
+                                + plant[i, _P_MOTOR_FRICTION] * fm_change \
+                                + plant[i, _P_TABLE_FRICTION] * ft_change
                     if not compliant:
                         # One body: the table is where the screw puts it, to the last bit.
                         state[b, _TABLE_X] = rg * state[b, _THETA]
