@@ -87,7 +87,8 @@ KERNELS = ('_step_kernel', '_friction', '_quantize')
 STATUS_KILLED = ('killed', 'timeout', 'segfault')
 # Test files this mutation work extends; with --src head they are taken from the working tree.
 OWN_TESTS = ('test/test_swarm_update.py', 'test/test_metrics_reference.py',
-             'test/test_physics_reference.py', 'test/test_twin.py')
+             'test/test_physics_reference.py', 'test/test_twin.py',
+             'test/test_plant_discretization.py')
 
 
 @dataclasses.dataclass(frozen=True)
@@ -132,9 +133,29 @@ CORES = {
     'assembler': Core('contour_eval', ('window_assembler.py',),
                       ('test/test_window_assembler.py', 'test/test_window_assembler_mutants.py')),
     'axis_model': Core('servo_axis_sim', ('axis_model.py',), AXIS_TESTS, deselect=AXIS_DESELECT),
+    # The cores added since the first rounds (issue 27): the linearized loops and their margin
+    # selection, the drive's measurement, the margin screen, the params-file rules, the tuned
+    # params and `xy_tune apply` (against live axis nodes in the test's own rclpy context).
+    'loop_margins': Core('servo_axis_sim', ('loop_margins.py',),
+                         ('test/test_loop_margins.py', 'test/test_plant_discretization.py',
+                          'test/test_margin_screen.py')),
+    'frequency_response': Core('servo_axis_sim', ('frequency_response.py',),
+                               ('test/test_frequency_response.py',
+                                'test/test_plant_discretization.py',
+                                'test/test_axis_measurement_node.py')),
+    'margin_screen': Core('ipso_tuner', ('margin_screen.py',),
+                          ('test/test_margin_screen.py', 'test/test_safe_tuning.py'),
+                          keyword='not online'),
+    'params_file': Core('xy_tune_common', ('params_file.py',),
+                        ('test/test_params_file.py', 'test/test_params_file_live.py')),
+    'tuned_params': Core('ipso_tuner', ('tuned_params.py', 'apply_run.py'),
+                         ('test/test_tuned_params.py', 'test/test_apply_run.py',
+                          'test/test_apply_live.py')),
 }
 TARGETS = {'optimizer': 0.9, 'session': 0.9, 'metrics': 0.9, 'assembler': 0.9,
-           'axis_model': 0.8, 'axis_kernel': 0.8}
+           'axis_model': 0.8, 'axis_kernel': 0.8, 'loop_margins': 0.9,
+           'frequency_response': 0.9, 'margin_screen': 0.9, 'params_file': 0.9,
+           'tuned_params': 0.9}
 
 # Surviving mutants that cannot be killed because they do not change behaviour. Key: (file
 # relative to src/, function, original line, mutated line), the lines stripped; value: why.
@@ -746,6 +767,20 @@ def _changed_lines(path: str, before: str, after: str, function: str) -> dict[st
             'before': '', 'after': ''}
 
 
+def crash_status(code: int | None, status: str) -> str:
+    """
+    Return ``'segfault'`` for a test process that crashed, else mutmut's ``status``.
+
+    mutmut calls a test run that ended on a signal it does not list "suspicious": an abort
+    (-6, or 134 through a shell) or a segfault reported as 139 (128 + 11). The crash is the
+    mutant detected, as the script's own kernel runs count it (a numba kernel that writes past
+    an array aborts or segfaults the process).
+    """
+    if status == 'suspicious' and code is not None and (code < 0 or 128 < code < 160):
+        return 'segfault'
+    return status
+
+
 def collect(core: Core, core_dir: Path,
             names: Sequence[str] = ()) -> list[dict[str, Any]]:
     """Return every counted mutant of the core with its status (survivors described)."""
@@ -761,7 +796,7 @@ def collect(core: Core, core_dir: Path,
                     continue
                 if names and key not in names:
                     continue
-                status = status_by_exit_code[code]
+                status = crash_status(code, status_by_exit_code[code])
                 mutant = {'name': key, 'status': status, 'function': _function_of(key)}
                 if status not in STATUS_KILLED:
                     mutant.update(_describe(core_dir, path, key, modules))
