@@ -136,21 +136,23 @@ CORES = {
     # The cores added since the first rounds (issue 27): the linearized loops and their margin
     # selection, the drive's measurement, the margin screen, the params-file rules, the tuned
     # params and `xy_tune apply` (against live axis nodes in the test's own rclpy context).
+    # Their tests simulate and measure (seconds per mutant): a seeded sample of each.
     'loop_margins': Core('servo_axis_sim', ('loop_margins.py',),
                          ('test/test_loop_margins.py', 'test/test_plant_discretization.py',
-                          'test/test_margin_screen.py')),
+                          'test/test_margin_screen.py'), sample=150),
     'frequency_response': Core('servo_axis_sim', ('frequency_response.py',),
                                ('test/test_frequency_response.py',
                                 'test/test_plant_discretization.py',
-                                'test/test_axis_measurement_node.py')),
+                                'test/test_axis_measurement_node.py'), sample=150),
     'margin_screen': Core('ipso_tuner', ('margin_screen.py',),
                           ('test/test_margin_screen.py', 'test/test_safe_tuning.py'),
-                          keyword='not online'),
+                          keyword='not online', sample=150),
     'params_file': Core('xy_tune_common', ('params_file.py',),
-                        ('test/test_params_file.py', 'test/test_params_file_live.py')),
+                        ('test/test_params_file.py', 'test/test_params_file_live.py'),
+                        sample=150),
     'tuned_params': Core('ipso_tuner', ('tuned_params.py', 'apply_run.py'),
                          ('test/test_tuned_params.py', 'test/test_apply_run.py',
-                          'test/test_apply_live.py')),
+                          'test/test_apply_live.py'), sample=150),
 }
 TARGETS = {'optimizer': 0.9, 'session': 0.9, 'metrics': 0.9, 'assembler': 0.9,
            'axis_model': 0.8, 'axis_kernel': 0.8, 'loop_margins': 0.9,

@@ -62,6 +62,7 @@ def test_a_measurement_at_standstill_is_the_core_measurement_bit_for_bit(setup):
     assert response.status == GoalStatus.STATUS_SUCCEEDED, response.result.message
     result = response.result
     assert result.success and 'peak motion' in result.message
+    assert result.status == MeasureFrequencyResponse.Result.STATUS_MEASURED
     # The same measurement with the core alone: the node's axis at rest at 0 mm, its own
     # noise generator, the goal's seed for the phases.
     params = AxisParameters()
@@ -96,6 +97,7 @@ def test_refused_while_the_axis_follows_a_path_or_is_tripped(setup):
     spin_until(executor, lambda: recorder.feedback['x'])
     moving = result_of(executor, operator.send(executor, amplitude=1.0)).result
     assert not moving.success and 'follows a moving path' in moving.message
+    assert moving.status == MeasureFrequencyResponse.Result.STATUS_MOVING
     assert len(moving.excitation) == 0
     # A 50 mm setpoint step trips the drive (following error).
     operator.setpoints.publish(setpoint_block(10, np.full(10, 50.0)))
@@ -103,6 +105,7 @@ def test_refused_while_the_axis_follows_a_path_or_is_tripped(setup):
                == AxisFeedback.STATUS_TRIPPED)
     tripped = result_of(executor, operator.send(executor, amplitude=1.0)).result
     assert not tripped.success and 'tripped' in tripped.message
+    assert tripped.status == MeasureFrequencyResponse.Result.STATUS_TRIPPED
 
 
 def test_one_measurement_at_a_time_and_a_setpoint_block_ends_it(setup):
@@ -110,11 +113,13 @@ def test_one_measurement_at_a_time_and_a_setpoint_block_ends_it(setup):
     first = operator.send(executor, amplitude=1.0, periods=200)
     second = result_of(executor, operator.send(executor, amplitude=1.0)).result
     assert not second.success and second.message == 'a measurement is running'
+    assert second.status == MeasureFrequencyResponse.Result.STATUS_BUSY
     spin_until(executor, lambda: operator.feedback)
     operator.setpoints.publish(setpoint_block(0, np.zeros(10)))
     aborted = result_of(executor, first)
     assert aborted.status == GoalStatus.STATUS_ABORTED
     assert aborted.result.message == 'setpoint block 0 arrived'
+    assert aborted.result.status == MeasureFrequencyResponse.Result.STATUS_ABORTED
     # The block was answered: the path has priority.
     spin_until(executor, lambda: recorder.feedback['x'])
     assert recorder.feedback['x'][0].first_seq == 0
@@ -124,6 +129,7 @@ def test_bad_goals_are_refused_with_a_reason(setup):
     executor, operator, _ = setup
     refused = result_of(executor, operator.send(executor, amplitude=0.0)).result
     assert not refused.success and 'amplitude must be positive' in refused.message
+    assert refused.status == MeasureFrequencyResponse.Result.STATUS_INVALID_GOAL
     empty = result_of(executor, operator.send(executor, amplitude=1.0, f_min=5000.0)).result
     assert not empty.success and 'no DFT bin' in empty.message
 
@@ -149,6 +155,7 @@ def test_a_canceled_measurement_in_motion_brings_the_axis_back_to_the_path(setup
     spin_until(executor, cancel.done)
     ended = result_of(executor, result_future)
     assert ended.status == GoalStatus.STATUS_CANCELED
+    assert ended.result.status == MeasureFrequencyResponse.Result.STATUS_CANCELED
     # The path continues where it was: the axis is on it, not 10 mm off (1 mm trips).
     operator.setpoints.publish(setpoint_block(10, np.zeros(10)))
     spin_until(executor, lambda: len(recorder.feedback['x']) >= 2)

@@ -34,7 +34,6 @@ from unique_identifier_msgs.msg import UUID
 
 from ipso_tuner.tuner_config import TunerSettings
 from servo_axis_sim.frequency_response import MeasurementSettings
-from servo_axis_sim.node_settings import MOVING_PATH_REFUSAL
 from xy_tune_common.gains import Gains
 from xy_tune_common.names import GAIN_NAMES
 from xy_tune_common.params_file import join_name
@@ -362,7 +361,7 @@ class GraphObjective:
             if result.success:
                 return result
             why = f'{name} refused or aborted the measurement: {result.message}'
-            if not result.message.startswith(MOVING_PATH_REFUSAL):
+            if result.status != MeasureFrequencyResponse.Result.STATUS_MOVING:
                 break
             await self.wait(Future(), GRAPH_POLL_PERIOD, stop)
         raise TuningAborted(why)

@@ -301,20 +301,22 @@ class AxisSimNode(Node):
         feedback.trip_reason = trace.trip_reason[0] if tripped else ''
         self._publisher.publish(feedback)
 
-    def _measurement_refusal(self) -> str:
-        """Say why a measurement cannot start now, or return ''."""
+    def _measurement_refusal(self) -> tuple[int, str]:
+        """Say why a measurement cannot start now: a Result status and the reason, or (0, '')."""
+        result = MeasureFrequencyResponse.Result
         if self._measurement is not None:
-            return 'a measurement is running'
+            return result.STATUS_BUSY, 'a measurement is running'
         if self._simulator is not None and self._simulator.tripped[0]:
-            return f'the axis is tripped ({self._simulator.trip_reasons[0]}); reset it first'
+            return (result.STATUS_TRIPPED,
+                    f'the axis is tripped ({self._simulator.trip_reasons[0]}); reset it first')
         if time.monotonic() - self._last_setpoint_at < STANDSTILL_AFTER_S:
-            return (f'{MOVING_PATH_REFUSAL} (a setpoint block arrived less than '
-                    f'{STANDSTILL_AFTER_S} s ago)')
-        return ''
+            return (result.STATUS_MOVING, f'{MOVING_PATH_REFUSAL} (a setpoint block arrived '
+                    f'less than {STANDSTILL_AFTER_S} s ago)')
+        return result.STATUS_MEASURED, ''
 
     async def _measure(self, handle: ServerGoalHandle) -> MeasureFrequencyResponse.Result:
         goal = handle.request
-        refusal = self._measurement_refusal()
+        status, refusal = self._measurement_refusal()
         measurement = None
         if not refusal:
             if self._simulator is None:
@@ -332,11 +334,11 @@ class AxisSimNode(Node):
                     f_max=goal.f_max or None, velocity_offset=goal.velocity_offset,
                     pass_periods=goal.pass_periods or 2, rng=np.random.default_rng(goal.seed))
             except ValueError as error:
-                refusal = str(error)
+                status, refusal = MeasureFrequencyResponse.Result.STATUS_INVALID_GOAL, str(error)
         if measurement is None:
             self.get_logger().warning(f'frequency response measurement refused: {refusal}')
             handle.abort()
-            return MeasureFrequencyResponse.Result(success=False, message=refusal)
+            return MeasureFrequencyResponse.Result(success=False, status=status, message=refusal)
         self._measurement, self._measurement_aborted = measurement, ''
         self.get_logger().info(
             f'measuring the frequency response: {goal.amplitude:g} V peak, '
@@ -359,14 +361,18 @@ class AxisSimNode(Node):
                 # Mid-pass the axis may be a pass length from where the path left it.
                 measurement.return_to_start()
             handle.canceled()
-            return MeasureFrequencyResponse.Result(success=False, message='canceled')
+            return MeasureFrequencyResponse.Result(
+                success=False, status=MeasureFrequencyResponse.Result.STATUS_CANCELED,
+                message='canceled')
         why = self._measurement_aborted or (
             f'the drive tripped ({self._simulator.trip_reasons[0]})' if measurement.tripped
             else '')
         if why:
             self.get_logger().warning(f'frequency response measurement aborted: {why}')
             handle.abort()
-            return MeasureFrequencyResponse.Result(success=False, message=why)
+            return MeasureFrequencyResponse.Result(
+                success=False, status=MeasureFrequencyResponse.Result.STATUS_ABORTED,
+                message=why)
         handle.succeed()
         return self._measurement_result(measurement)
 
@@ -386,7 +392,7 @@ class AxisSimNode(Node):
         record = estimate.record
         response = estimate.plant.motor_velocity
         return MeasureFrequencyResponse.Result(
-            success=True,
+            success=True, status=MeasureFrequencyResponse.Result.STATUS_MEASURED,
             message=(f'{len(measurement.kept_periods)} periods averaged, peak motion '
                      f'{estimate.peak_motion * 1e3:.3g} um, peak drive output '
                      f'{estimate.peak_output:.3g} V'),
