@@ -22,6 +22,7 @@ import numpy as np
 
 from xy_tune_common.gains import gains_to_vector
 from xy_tune_common.names import AXES, GAIN_NAMES
+from ipso_tuner.run_log import _write_atomically
 from ipso_tuner.tuned_params import TUNED_PARAMS_FILE, write_tuned_params
 from servo_axis_sim.table_config import TableConfig, load_table_config
 
@@ -123,10 +124,13 @@ def _clean(value: Any) -> Any:
 
 
 def write_json(path: Path, data: dict[str, Any]) -> None:
-    """Write ``data`` as indented JSON; NaN and inf become null (JSON has neither)."""
-    tmp = path.with_suffix(path.suffix + '.tmp')
-    tmp.write_text(json.dumps(_clean(data), indent=2) + '\n')
-    tmp.replace(path)
+    """
+    Write ``data`` as indented, strict JSON; NaN and inf become null (JSON has neither).
+
+    Through the run log's one atomic writer (a temporary file, fsync, rename): a crash leaves
+    the old file or the new one, whole, whichever of the run's files it is.
+    """
+    _write_atomically(path, json.dumps(_clean(data), indent=2, allow_nan=False) + '\n')
 
 
 class Interrupted(KeyboardInterrupt):
