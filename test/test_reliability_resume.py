@@ -205,6 +205,26 @@ def test_offline_resume_of_an_online_checkpoint_is_refused(
     assert _files(out) == before
 
 
+@pytest.mark.parametrize('mode', ['offline', 'online'])
+def test_resume_of_a_finished_run_is_refused_and_leaves_it_as_it_was(
+        small_circle, tmp_path, monkeypatch, capsys, mode):  # noqa: F811
+    out = tmp_path / 'run'
+    _interrupted_run(small_circle, out, monkeypatch)
+    assert xy_tune.main(['offline', '--resume', str(out), '--no-figures',
+                         '--params-file', str(small_circle)]) == 0
+    finished = json.loads((out / 'result.json').read_text())
+    assert finished['outcome'] == 'succeeded' and finished['simulated_time_s'] > 0.0
+    before = _files(out)
+    capsys.readouterr()
+    # Checked before any graph starts: online refuses it too, with the same line.
+    assert xy_tune.main([mode, '--resume', str(out), '--no-figures', '--generations', '5',
+                         '--params-file', str(small_circle)]) == 2
+    error = capsys.readouterr().err
+    assert 'that run finished' in error and 'start a new run with --out' in error
+    assert 'Traceback' not in error and len(error.splitlines()) == 1
+    assert _files(out) == before
+
+
 def test_resume_without_a_checkpoint_is_a_usage_error(tmp_path, capsys):
     assert xy_tune.main(['offline', '--resume', str(tmp_path)]) == 2
     error = capsys.readouterr().err

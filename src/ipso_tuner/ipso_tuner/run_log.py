@@ -36,7 +36,8 @@ from xy_tune_common.names import AXES, GAIN_NAMES
 
 STATUSES = ('ok', 'infeasible', 'failed', 'unsafe')
 CHECKPOINT_NAME = 'checkpoint.json'
-RUN_FILES = ('evaluations.jsonl', 'result.json', CHECKPOINT_NAME)
+RESULT_NAME = 'result.json'
+RUN_FILES = ('evaluations.jsonl', RESULT_NAME, CHECKPOINT_NAME)
 """Files whose presence means a directory holds a run (a new run refuses to start there)."""
 CHECKPOINT_FORMAT = 'xy-servo-tune-checkpoint-1'
 
@@ -219,12 +220,25 @@ def resume_header(run_dir: str | Path) -> dict[str, Any]:
     Raises
     ------
     ValueError
-        ``run_dir`` holds no checkpoint, or an unreadable one.
+        ``run_dir`` holds no checkpoint, or an unreadable one, or a run that finished (its
+        ``result.json`` says ``succeeded``): resuming it would rewrite its record (its simulated
+        and wall time, ``resumed``) without anything left to run. Nothing is touched.
 
     """
     checkpoint = read_checkpoint(run_dir)
     if checkpoint is None:
         raise ValueError(f'--resume {run_dir}: no {CHECKPOINT_NAME} there (nothing to resume)')
+    result_path = Path(run_dir) / RESULT_NAME
+    if result_path.exists():
+        try:
+            finished = json.loads(result_path.read_text(encoding='utf-8'))
+        except json.JSONDecodeError as error:
+            raise ValueError(f'{result_path}: not valid JSON ({error})') from None
+        if isinstance(finished, dict) and finished.get('outcome') == 'succeeded':
+            raise ValueError(
+                f'--resume {run_dir}: that run finished ({finished.get("evaluations")} '
+                f'evaluations, outcome succeeded); nothing to resume, and it is left as it '
+                f'is: start a new run with --out')
     return dict(checkpoint['log']['header'])
 
 
@@ -423,7 +437,7 @@ class RunLog:
         """
         if self._output_dir is None:
             return None
-        path = self._output_dir / 'result.json'
+        path = self._output_dir / RESULT_NAME
         _write_atomically(path, json.dumps(document, indent=2, allow_nan=False) + '\n')
         return path
 
