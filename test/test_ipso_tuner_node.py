@@ -282,13 +282,18 @@ def test_inertia_weights_that_would_cross_are_refused_with_a_reason(graph):
 
 
 @pytest.mark.graph
-def test_cancel_restores_the_initial_gains_and_bounds_wait_for_the_next_tuning(graph, tmp_path):
+def test_cancel_restores_the_initial_gains_and_settings_are_refused_during_a_tuning(
+        graph, tmp_path):
     g = graph()
+    bounds = list(g.tuner.get_parameter('bounds.x.kpp').value)
     handle = g.send_goal(generations=20, particles=3)
     g.spin_until(lambda: any(f.generation >= 1 for f in g.feedback))
-    # Accepted, for the next tuning (the node logs so; rclpy drops a success's reason).
-    (during,) = g.set_tuner_parameters(**{'bounds.x.kpp': [100.0, 400.0]})
-    assert during.successful
+    # Refused with the reason while the tuning runs (it keeps the settings it started with).
+    for change in ({'bounds.x.kpp': [100.0, 400.0]}, {'w_max': 0.95}, {'settle_samples': 150}):
+        (during,) = g.set_tuner_parameters(**change)
+        assert not during.successful and 'a tuning is running' in during.reason, change
+        assert 'set it again after the tuning ends' in during.reason
+    assert list(g.tuner.get_parameter('bounds.x.kpp').value) == bounds
     g.call(handle.cancel_goal_async())
     result = g.call(handle.get_result_async()).result
     assert result.outcome == Tune.Result.OUTCOME_CANCELED, result.message
@@ -297,6 +302,10 @@ def test_cancel_restores_the_initial_gains_and_bounds_wait_for_the_next_tuning(g
     document = json.loads((tmp_path / 'result.json').read_text())
     assert document['outcome'] == 'canceled'
     assert document['evaluations'] == result.evaluations
+    # After the tuning the same change is taken.
+    g.spin_until(lambda: not g.tuner.tuning)
+    (after,) = g.set_tuner_parameters(**{'bounds.x.kpp': [100.0, 400.0]})
+    assert after.successful
 
 
 @pytest.mark.graph

@@ -82,6 +82,10 @@ OUTCOME_CODES = {'succeeded': Tune.Result.OUTCOME_SUCCEEDED,
                  'aborted': Tune.Result.OUTCOME_ABORTED}
 """A tuning's outcome (``GraphTuning.run``) as the Tune result's code."""
 GOAL_LIMITED_FIELDS = ('generations', 'particles')
+
+TUNING_RUNNING_REFUSAL = ('a tuning is running and keeps the settings it started with; set it '
+                          'again after the tuning ends (it then applies to the next one)')
+"""Why a tuner parameter (bounds, swarm options, tuner settings) is refused during a tuning."""
 """Tune goal fields that must lie within the range of the node parameter of the same name."""
 GOAL_START_TIMEOUT_S = 10.0
 """An accepted goal whose execution has not started after this long never will (rclpy drops
@@ -131,6 +135,9 @@ class IpsoTunerNode(Node):
                 reason = bounds_reason(f'bounds.{axis}.{gain}', pair)
                 if reason:
                     raise ValueError(reason)
+        self._tuning_parameters = frozenset(
+            [*field_specs(TunerSettings), *field_specs(SwarmOptions),
+             *(f'bounds.{axis}.{gain}' for axis in AXES for gain in field_specs(GainBounds))])
         self.add_on_set_parameters_callback(self._check_parameters)
         settings = self._settings()
 
@@ -213,20 +220,21 @@ class IpsoTunerNode(Node):
                 SwarmOptions(**{**read_dataclass_parameters(self, SwarmOptions), **updates})
             except ValueError as refusal:
                 return SetParametersResult(successful=False, reason=str(refusal))
-        bounds_changed = False
         for parameter in parameters:
             axis, gain = self._bounds_key(parameter.name)
             if axis is None:
                 continue
-            bounds_changed = True
             reason = bounds_reason(parameter.name, list(parameter.value),
                                    self._objective.axis_limits.get(axis, {}).get(gain))
             if reason:
                 return SetParametersResult(successful=False, reason=reason)
-        if self._tuning is not None and bounds_changed:
-            # Said in the log: rclpy does not pass a reason on to the client on success.
-            self.get_logger().info(f'{", ".join(p.name for p in parameters)}: a tuning is '
-                                   'running; the new bounds apply to the next tuning')
+        running = [p.name for p in parameters if p.name in self._tuning_parameters]
+        if self._tuning is not None and running:
+            # A tuning runs on the settings it started with: a change now would silently wait
+            # for the next one, so it is refused, and the client is told why.
+            reason = (f'{", ".join(running)}: {TUNING_RUNNING_REFUSAL}')
+            self.get_logger().warning(f'parameter change refused: {reason}')
+            return SetParametersResult(successful=False, reason=reason)
         return SetParametersResult(successful=True)
 
     @staticmethod
