@@ -94,6 +94,37 @@ def test_node_refuses_an_out_of_range_parameter_at_start_up_in_one_line(executab
     assert 'cannot start' in result.stderr and name in result.stderr, result.stderr
 
 
+# Executable -> a -p override with a typo in the name, and the declared name it meant.
+TYPOS = {
+    'trajectory': ('radious:=3.0', 'radius'),
+    'axis_sim': ('kppp:=300.0', 'kpp'),
+    'contour_evaluator': ('max_pending_request:=4', 'max_pending_requests'),
+    'ipso_tuner': ('generation:=3', 'generations'),
+}
+
+
+@pytest.mark.parametrize('executable', list(NODES))
+def test_node_refuses_an_undeclared_override_naming_the_closest_parameter(executable):
+    package, _, _, ros_args = NODES[executable]
+    override, meant = TYPOS[executable]
+    command = [str(INSTALL / package / 'lib' / package / executable), '--ros-args', *ros_args,
+               '-p', override]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 1, result.stdout + result.stderr
+    assert 'Traceback' not in result.stderr, result.stderr
+    typo = override.split(':=')[0]
+    assert f'unknown parameter {typo}' in result.stderr, result.stderr
+    assert f'did you mean {meant}?' in result.stderr, result.stderr
+
+
+def test_a_string_parameter_rcl_reads_as_a_boolean_gets_the_quoting_hint():
+    command = [str(INSTALL / 'servo_axis_sim' / 'lib' / 'servo_axis_sim' / 'axis_sim'),
+               '--ros-args', '-p', 'axis:=y']
+    result = subprocess.run(command, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 1, result.stdout + result.stderr
+    assert "expecting type 'STRING'" in result.stderr and "-p \"axis:='y'\"" in result.stderr
+
+
 def test_node_refuses_a_params_file_that_is_not_yaml_in_one_line(tmp_path):
     params_file = tmp_path / 'broken.yaml'
     params_file.write_text('/x/axis_sim:\n  ros__parameters:\n    kpp: [1,\n')

@@ -7,14 +7,14 @@ import signal
 import sys
 
 import rclpy
-from rclpy.exceptions import ParameterException
+from rclpy.exceptions import InvalidParameterTypeException, ParameterException
 from rclpy.executors import Executor, ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.signals import install_signal_handlers, SignalHandlerOptions
 
-from xy_tune_common.ros_parameters import unknown_start_up_parameters
+from xy_tune_common.ros_parameters import QUOTING_HINT, unknown_start_up_parameters
 
 SHUTDOWN_POLL_PERIOD = 0.2
 """Longest wait of one ``spin_once`` [s]: the ``EventsExecutor`` does not return from an
@@ -71,7 +71,9 @@ def spin_node(node_class: type[Node], args: list[str] | None = None, *,
             if unknown:
                 raise ValueError('; '.join(unknown))
         except (ParameterException, ValueError) as refusal:
-            logger.fatal(f'cannot start: {refusal}')
+            hint = f'; {QUOTING_HINT}' if isinstance(
+                refusal, InvalidParameterTypeException) else ''
+            logger.fatal(f'cannot start: {refusal}{hint}')
             raise SystemExit(1) from refusal
         signal.signal(signal.SIGINT, default_handler)
         if interrupted:

@@ -214,10 +214,41 @@ def unknown_start_up_parameters(node: Node, args: Sequence[str]) -> list[str]:
     """
     entries = [entry for path in params_files_in(args) for entry in read_params_file(path)]
     values, sources = node_parameters(entries, node.get_fully_qualified_name())
+    for name in overrides_in(args):
+        sources.setdefault(name, f'-p {name}:=...')
+        values.setdefault(name, None)
     declared = [name for name in values if node.has_parameter(name)]
     return [f'{sources[name]}: unknown parameter {name} (node '
-            f'{node.get_fully_qualified_name()})'
+            f'{node.get_fully_qualified_name()}){_closest_hint(node, name)}'
             for name in unknown_parameters(values, declared)]
+
+
+def overrides_in(args: Sequence[str]) -> list[str]:
+    """Return the parameter names of the ``-p`` / ``--param`` overrides in ``args``, in order."""
+    names, inside = [], False
+    for index, token in enumerate(args):
+        if token == '--ros-args':
+            inside = True
+        elif token == '--':
+            inside = False
+        elif inside and token in ('-p', '--param') and index + 1 < len(args):
+            assignment = args[index + 1]
+            if ':=' in assignment:
+                names.append(assignment.split(':=', 1)[0])
+    return names
+
+
+def _closest_hint(node: Node, name: str) -> str:
+    """Return ``'; did you mean kpp?'`` for the declared name closest to ``name``, or ''."""
+    import difflib
+
+    close = difflib.get_close_matches(name, list(node._parameters), n=1, cutoff=0.6)
+    return f'; did you mean {close[0]}?' if close else ''
+
+
+QUOTING_HINT = ("rcl reads an unquoted value as YAML: y, n, yes, no, on, off, true and false "
+                "are booleans and digits numbers; quote a string, e.g. -p \"axis:='y'\"")
+"""Said with a start-up value of the wrong type (the README's own ``-p axis:=y`` once)."""
 
 
 def read_dataclass_parameters(node: Node, cls: type, *, prefix: str = '') -> dict[str, Any]:
