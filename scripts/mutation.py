@@ -184,6 +184,42 @@ def _equivalent(file: str, function: str, pairs: Sequence[tuple[str, str]], why:
         EQUIVALENT[(file, function, before, after)] = why
 
 
+_LOOPS = 'servo_axis_sim/loop_margins.py'
+_FLOAT_INPUT = ('the gains and frequencies come in as floats, or as ints that numpy promotes to '
+                'float64 in the first arithmetic with the complex and float arrays: the same '
+                'values.')
+_equivalent(_LOOPS, 'loop_margins_batch', [
+    ('rows = np.atleast_2d(np.asarray(gains, dtype=np.float64))',
+     'rows = np.atleast_2d(np.asarray(gains, dtype=None))')], _FLOAT_INPUT)
+_equivalent(_LOOPS, 'loop_responses', [
+    ('values = np.asarray(gains, dtype=np.float64)', 'values = np.asarray(gains, )')],
+    _FLOAT_INPUT)
+_equivalent(_LOOPS, 'model_plant_response', [
+    ('else np.asarray(frequency_hz, dtype=np.float64)',
+     'else np.asarray(frequency_hz, dtype=None)')], _FLOAT_INPUT)
+_equivalent(_LOOPS, 'closed_loop_state_space', [
+    ('integral_next[integ] += 1.0', 'integral_next[integ] = 1.0')],
+    'the velocity error does not depend on the integral state: `error[integ]` is 0, so the '
+    'entry is 1.0 either way.')
+_equivalent(_LOOPS, 'open_loop_margin', [
+    ('above = log_mag > 0.0', 'above = log_mag >= 0.0')],
+    'differs only where |L| is exactly 1 at a grid point (log 0.0 to the last bit); a crossing '
+    'there is found between the same two points either way.')
+_equivalent(_LOOPS, 'velocity_loop_cliff', [
+    ('scan = np.geomspace(bracket[0], bracket[1], scan_points)',
+     'scan = np.geomspace(bracket[0], bracket[1], )'),
+    ('stable = np.flatnonzero((scanned[:, 0] > 0.0) & (scanned[:, 1] > 0.0))',
+     'stable = np.flatnonzero((scanned[:, 0] > 0.0) & (scanned[:, 1] >= 0.0))'),
+    ('negative = first + np.flatnonzero(~(scanned[first:, 0] > 0.0))',
+     'negative = first + np.flatnonzero(~(scanned[first:, 0] >= 0.0))')],
+    'the scan only brackets the sign change that Brent\'s method then refines to `rtol`: '
+    'numpy\'s default 50 scan points bracket the same one on these loops, and a margin of '
+    'exactly 0.0 on a scan point does not occur.')
+_equivalent(_LOOPS, 'velocity_loop_cliff', [
+    ('return float(optimize.brentq(lambda k: float(margins(k)[0, 0]), float(scan[high - 1]),',
+     'return float(optimize.brentq(lambda k: float(margins(k)[0, 1]), float(scan[high - 1]),')],
+    'at the stability limit the gain and the phase crossover coincide (L = -1): the gain and '
+    'the phase margin change sign at the same kvp, and Brent\'s method finds it on either.')
 _SWARM = 'ipso_tuner/swarm.py'
 _SWARM_STATE = 'ipso_tuner/swarm_state.py'
 _equivalent(_SWARM_STATE, '_array_to_json', [

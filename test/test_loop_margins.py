@@ -203,3 +203,79 @@ def test_plant_response_refuses_bad_arrays():
                          position_feedback=ones)
     with pytest.raises(ValueError, match='gains'):
         lm.axis_margins(HEAVY.x, (1.0, 2.0))
+
+
+# --- pinned against closed forms and hand-built loops (mutation testing, issue 27) ----------
+
+DENSE = np.geomspace(0.1, 4000.0, 20000)
+
+
+def test_an_integrator_loop_closes_to_a_first_order_lag_of_its_gain():
+    # L = K / s: T = K / (s + K), -3 dB at w = K; the default closed loop is L / (1 + L).
+    gain = 2.0 * math.pi * 80.0
+    result = lm.open_loop_margin(DENSE, gain / (2j * math.pi * DENSE))
+    assert result.bandwidth_hz == pytest.approx(80.0, rel=1e-4)
+    assert result.phase_margin_deg == pytest.approx(90.0, abs=1e-6)
+
+
+def test_the_rigid_velocity_loop_closes_at_kvp_over_e():
+    # No computation delay, no current lag: the velocity loop kvp / (E s) closes to a
+    # first-order lag whose -3 dB point is kvp / E; the hold and the encoder's differencing
+    # (about one drive cycle of lag, w T = 0.05 rad here) lift it by about w T / 2 ... w T.
+    params = HEAVY.x.ideal()
+    kvp = 0.005
+    expected = kvp / rigid_plant_constant(params) / (2.0 * math.pi)
+    margins = lm.axis_margins(params, (1.0, kvp, 0.0), velocity_loop_alone=True)
+    assert expected < margins.velocity_loop.bandwidth_hz < 1.06 * expected
+
+
+def test_a_one_cycle_delay_crosses_minus_180_deg_at_nyquist():
+    # L = a z^-1: the phase falls to exactly -180 deg at the last grid point (Nyquist), where
+    # |L| = a: the gain margin -20 log10(a) is taken there.
+    dt = 1.25e-4
+    frequency = lm.frequency_grid(dt, 2000)
+    loop = 0.25 * np.exp(-2j * math.pi * frequency * dt)
+    result = lm.open_loop_margin(frequency, loop)
+    assert result.gain_margin_db == pytest.approx(-20.0 * math.log10(0.25), abs=1e-9)
+    assert result.phase_crossover_hz == frequency[-1] == 0.5 / dt
+
+
+def test_the_velocity_loop_alone_is_the_inner_loop_without_the_position_feedback():
+    params = HEAVY.x
+    gains = (params.kpp, params.kvp, params.kvi)
+    plant = lm.axis_plant_response(params)
+    alone = lm.loop_margins(plant, gains, velocity_loop_alone=True).velocity_loop
+    cascade = lm.loop_margins(plant, gains).velocity_loop
+    # Built here: D C_v G_v with D = z^-1, C_v = kvp + kvi dt / (1 - z^-1).
+    z_inv = np.exp(-2j * math.pi * plant.frequency_hz * plant.drive_period)
+    inner = z_inv * (params.kvp + params.kvi * plant.drive_period / (1.0 - z_inv)) \
+        * plant.motor_velocity
+    reference = lm.open_loop_margin(plant.frequency_hz, inner)
+    assert alone.gain_margin_db == pytest.approx(reference.gain_margin_db, abs=1e-9)
+    assert alone.gain_margin_db > cascade.gain_margin_db + 0.5
+
+
+def test_loop_responses_apply_the_computation_delay_by_default():
+    plant = lm.axis_plant_response(HEAVY.x)
+    gains = (HEAVY.x.kpp, HEAVY.x.kvp, HEAVY.x.kvi)
+    default = lm.loop_responses(plant, gains)
+    delayed = lm.loop_responses(plant, gains, computation_delay=True)
+    np.testing.assert_array_equal(default.velocity_open, delayed.velocity_open)
+    with pytest.raises(ValueError, match='gains'):
+        lm.loop_responses(plant, [[1.0, 2.0]])
+
+
+def test_the_model_runs_at_the_drive_rate_of_the_given_command_period():
+    params = HEAVY.x
+    plant = lm.model_plant_response(params, None, 2e-3)
+    assert plant.drive_period == 2e-3 / params.loop_rate_multiple
+    assert plant.frequency_hz[-1] == 0.5 / plant.drive_period
+
+
+def test_the_cliff_of_an_axis_without_computation_delay_is_its_zero_gain_margin():
+    params = dataclasses.replace(HEAVY.y, computation_delay=False)
+    cliff = lm.axis_velocity_loop_cliff(params)
+    at = lm.axis_margins(params, (params.kpp, cliff, params.kvi)).velocity_loop
+    assert at.gain_margin_db == pytest.approx(0.0, abs=0.02)
+    # With the delay the same axis tips over at a lower kvp.
+    assert lm.axis_velocity_loop_cliff(HEAVY.y) < 0.9 * cliff
