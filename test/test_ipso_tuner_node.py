@@ -8,6 +8,7 @@ import pytest
 rclpy = pytest.importorskip('rclpy')
 pytest.importorskip('interfaces_msgs.msg')
 
+from diagnostic_msgs.msg import DiagnosticStatus  # noqa: E402
 from interfaces_msgs.action import EvaluateWindow, Tune  # noqa: E402
 from interfaces_msgs.msg import AxisGains, ContourResult, EvaluationRecord  # noqa: E402
 from rcl_interfaces.msg import SetParametersResult  # noqa: E402
@@ -237,6 +238,14 @@ def test_a_short_tuning_records_everything_and_leaves_the_best_gains(graph, tmp_
     document = json.loads((tmp_path / 'result.json').read_text())
     assert document['evaluations'] == total and document['outcome'] == 'succeeded'
     assert [h['generation'] for h in document['history']] == [1, 2, 3]
+    # What /diagnostics says once it is over: the last run's outcome, in um, not "no tuning".
+    g.spin_until(lambda: not g.tuner.tuning)
+    status = g.tuner._status()
+    assert status.level == DiagnosticStatus.OK
+    assert status.message.startswith('idle; last run succeeded: 13 evaluations')
+    assert status.values['outcome'] == 'succeeded' and status.values['evaluations'] == '13'
+    assert status.values['best_fitness_um'] == f'{result.best_fitness * 1e3:.4g}'
+    assert ' um' in status.message and ' mm' not in status.message
     assert all(len(h['particles']) == 4 for h in document['history'])
     assert document['best']['fitness_mm'] == result.best_fitness
 
@@ -302,8 +311,11 @@ def test_cancel_restores_the_initial_gains_and_settings_are_refused_during_a_tun
     document = json.loads((tmp_path / 'result.json').read_text())
     assert document['outcome'] == 'canceled'
     assert document['evaluations'] == result.evaluations
-    # After the tuning the same change is taken.
+    # After the tuning the same change is taken, and /diagnostics warns of the cancel.
     g.spin_until(lambda: not g.tuner.tuning)
+    status = g.tuner._status()
+    assert status.level == DiagnosticStatus.WARN
+    assert status.message.startswith('idle; last run canceled')
     (after,) = g.set_tuner_parameters(**{'bounds.x.kpp': [100.0, 400.0]})
     assert after.successful
 

@@ -87,7 +87,8 @@ def start_tuning(settings: TunerSettings, bounds: dict[str, GainBounds], options
         When the output directory or its checkpoint cannot be used.
 
     """
-    output_dir = Path(settings.output_dir or default_run_dir())
+    # Absolute: the log and the diagnostics name a directory a user can open from anywhere.
+    output_dir = Path(settings.output_dir or default_run_dir()).resolve()
     checkpoint = read_checkpoint(output_dir) if settings.resume else None
     if checkpoint is None:
         session = TuningSession.new(
@@ -110,6 +111,11 @@ def start_tuning(settings: TunerSettings, bounds: dict[str, GainBounds], options
         f'optimizer state restored; the goal\'s algorithm, N, L and seed are replaced by '
         f'the run\'s')
     return GraphTuning(settings, session, objective, logger, stop, on_evaluation)
+
+
+def _um(fitness_mm: float) -> str:
+    """Return a fitness for people: ``'0.335 um'`` (``'n/a'`` when NaN)."""
+    return f'{fitness_mm * 1e3:.4g} um' if math.isfinite(fitness_mm) else 'n/a'
 
 
 class GraphTuning:
@@ -312,10 +318,10 @@ class GraphTuning:
 
     def _log_generation(self, record: GenerationRecord) -> None:
         feasible = np.isfinite(record.fitness)
-        generation_best = f'{np.min(record.fitness[feasible]):.6g}' if feasible.any() else '-'
+        generation_best = _um(np.min(record.fitness[feasible])) if feasible.any() else '-'
         self._logger.info(
-            f'generation {record.generation}/{self.solver.generations}: best '
-            f'{record.best_fitness:.6g} mm, this generation {generation_best} mm, '
+            f'generation {record.generation}/{self.solver.generations}: swarm best '
+            f'{_um(record.best_fitness)}, this generation\'s best {generation_best}, '
             f'{int(feasible.sum())}/{feasible.size} feasible, w={record.w:.4f} '
             f'c1={record.c1:.4f} c2={record.c2:.4f} vmax_scale={record.vmax_scale:.4f}')
 
@@ -408,8 +414,8 @@ class GraphTuning:
                 await self._objective.reset_trips(self.settings.service_timeout)
         best, initial = self.log.best, self.log.initial
         summary = (f'{self.log.evaluations} evaluations; initial fitness '
-                   f'{initial.fitness_mm if initial else math.nan:.6g} mm, best '
-                   f'{best.fitness_mm if best else math.nan:.6g} mm; {what}')
+                   f'{_um(initial.fitness_mm if initial else math.nan)}, best '
+                   f'{_um(best.fitness_mm if best else math.nan)}; {what}')
         message = f'{message}: {summary}' if message else summary
         final = {'source': source, 'gains': gains}
         try:
@@ -419,5 +425,8 @@ class GraphTuning:
         except OSError as error:
             # The goal must still end, and say where the record is missing.
             message = f'{message}; result.json could not be written: {error}'
-        self._logger.info(f'tuning {outcome}: {message}')
+        # A cancel is the user's (WARN), an abort a fault (ERROR): the reason is in the log,
+        # not only in the goal's result.
+        {'succeeded': self._logger.info, 'canceled': self._logger.warning}.get(
+            outcome, self._logger.error)(f'tuning {outcome}: {message}')
         return outcome, message, final

@@ -66,7 +66,7 @@ from xy_tune_common.gains import GainBounds, bounds_reason, gains_to_dict
 from xy_tune_common.names import AXES
 from ipso_tuner.swarm import VARIANTS, SwarmOptions
 from ipso_tuner.tuner_config import TunerSettings
-from xy_tune_common.diagnostics import OK, DiagnosticsPublisher, NodeStatus
+from xy_tune_common.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, NodeStatus
 from xy_tune_common.node_runner import spin_node
 from xy_tune_common.param_spec import field_specs
 from xy_tune_common.ros_parameters import (check_parameters, declare_dataclass_parameters,
@@ -156,7 +156,7 @@ class IpsoTunerNode(Node):
         self._limits_timer = self.create_timer(GRAPH_POLL_PERIOD * 5, self._on_limits_timer,
                                                callback_group=self._group,
                                                clock=self._steady_clock)
-        self._last_run_summary = 'no tuning yet'
+        self._last_run: tuple[bytes, str, dict[str, str]] = (OK, 'no tuning yet', {})
         self._diagnostics = DiagnosticsPublisher(self, 'tuner', self._status)
         self._autostart_client: ActionClient | None = None
         if settings.autostart:
@@ -277,7 +277,8 @@ class IpsoTunerNode(Node):
         """Return the tuning's progress for /diagnostics (idle: the last run's summary)."""
         run = self._tuning
         if run is None:
-            return NodeStatus(OK, f'idle; {self._last_run_summary}', {})
+            level, summary, values = self._last_run
+            return NodeStatus(level, f'idle; {summary}', values)
         evaluations = run.log.evaluations
         infeasible = sum(1 for generation in range(run.solver.generations + 1)
                          for e in run.log.evaluations_of(generation) if not e.ok)
@@ -319,18 +320,30 @@ class IpsoTunerNode(Node):
                                lambda tuning, evaluation: self._publish(goal_handle, tuning,
                                                                         evaluation))
         except (OSError, ValueError) as error:
+            message = f'the tuning could not start: {error}'
+            self.get_logger().error(message)
+            self._last_run = (ERROR, f'last run aborted: {message}', {'outcome': 'aborted'})
+            self._diagnostics.publish()
             goal_handle.abort()
             return Tune.Result(initial_fitness=math.nan, best_fitness=math.nan,
-                               outcome=Tune.Result.OUTCOME_ABORTED,
-                               message=f'the tuning could not start: {error}')
+                               outcome=Tune.Result.OUTCOME_ABORTED, message=message)
         self._tuning = run
         self._diagnostics.publish()
+        outcome, message = 'aborted', 'the tuning ended without an outcome'
         try:
             outcome, message, _ = await run.run()
         finally:
+            # Set before the tuning counts as over, so that the diagnostics published at its
+            # end already say how it ended.
+            best = run.log.best
+            self._last_run = (
+                OK if outcome == 'succeeded' else WARN if outcome == 'canceled' else ERROR,
+                f'last run {outcome}: {message}',
+                {'outcome': outcome, 'evaluations': str(run.log.evaluations),
+                 'best_fitness_um': f'{best.fitness_mm * 1e3:.4g}' if best else 'none',
+                 'output_dir': str(run.log.output_dir or '')})
             self._tuning = None
             self._diagnostics.publish()
-        self._last_run_summary = f'last run: {message}'
         {'succeeded': goal_handle.succeed, 'canceled': goal_handle.canceled}.get(
             outcome, goal_handle.abort)()
         return self._result(run, OUTCOME_CODES[outcome], message)
