@@ -25,7 +25,7 @@ def _domain_id() -> int:
 
 def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
     """Return the workers of ``-n auto``: one per CPU, and one more."""
-    # The graph tests wait on DDS discovery (xy_tune's 2 s look for a running graph) and on
+    # The graph tests wait on DDS discovery (xy_tune's 5 s look for a running graph) and on
     # node processes starting; a third worker fills those waits on this 2-CPU machine: the
     # suite took 89-91 s with 3 workers against 101-117 s with 2 (two runs each, 2026-12-16).
     return len(os.sched_getaffinity(0)) + 1  # the CPUs this process may use

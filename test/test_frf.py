@@ -62,3 +62,18 @@ def test_an_out_directory_holding_something_is_refused_and_left_untouched(tmp_pa
     assert 'not empty' in capsys.readouterr().err
     assert hashlib.sha256((out / 'frf.json').read_bytes()).hexdigest() == before
     assert sorted(p.name for p in out.iterdir()) == ['frf.json']
+
+
+def test_beside_a_running_axis_of_the_namespace_frf_refuses_and_starts_no_second_node(
+        ros_context, tmp_path, capsys):
+    from servo_axis_sim.axis_sim_node import AxisSimNode
+
+    running = AxisSimNode(context=ros_context, namespace='/m1/x')
+    try:
+        out = tmp_path / 'frf'
+        assert xy_tune.main(['frf', '--axis', 'x', '--namespace', '/m1', '--out', str(out)]) == 2
+        error = capsys.readouterr().err
+        assert 'graph runs already in namespace /m1 (/m1/x/axis_sim)' in error, error
+        assert 'Traceback' not in error and not out.exists()
+    finally:
+        running.destroy_node()

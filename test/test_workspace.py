@@ -73,6 +73,46 @@ def test_node_starts_and_shuts_down_cleanly_on_sigint(executable, ros_context):
             process.communicate()
 
 
+@pytest.mark.parametrize('executable', list(NODES))
+def test_a_second_node_of_the_same_name_refuses_to_start_and_the_first_runs_on(
+        executable, ros_context):
+    import rclpy
+
+    package, name, namespace, ros_args = NODES[executable]
+    command = [str(INSTALL / package / 'lib' / package / executable), '--ros-args', *ros_args]
+    first = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                             text=True)
+    probe = rclpy.create_node('workspace_probe', context=ros_context)
+    try:
+        assert _wait_for_node(probe, name, namespace, first), f'{executable} did not come up'
+        # It answers a parameter request once it runs, i.e. after its own look for another
+        # node of its name (two that start together both refuse).
+        from rclpy.parameter_client import AsyncParameterClient
+        client = AsyncParameterClient(probe, f'{namespace.rstrip("/")}/{name}')
+        assert client.wait_for_services(timeout_sec=30.0)
+        answer = client.list_parameters()
+        executor = rclpy.executors.SingleThreadedExecutor(context=ros_context)
+        executor.add_node(probe)
+        executor.spin_until_future_complete(answer, timeout_sec=30.0)
+        executor.remove_node(probe)
+        executor.shutdown()
+        assert answer.done() and first.poll() is None, first.stdout.read()
+        second = subprocess.run(command, capture_output=True, text=True, timeout=60)
+        assert second.returncode == 1, second.stdout + second.stderr
+        full_name = f'{namespace.rstrip("/")}/{name}'
+        assert f'a node named {full_name} already runs' in second.stderr, second.stderr
+        assert 'another namespace' in second.stderr and 'Traceback' not in second.stderr
+        assert first.poll() is None
+        first.send_signal(signal.SIGINT)
+        output, _ = first.communicate(timeout=30)
+        assert first.returncode == 0, output
+    finally:
+        probe.destroy_node()
+        if first.poll() is None:
+            first.kill()
+            first.communicate()
+
+
 # Executable -> a parameter override outside its descriptor's range.
 OUT_OF_RANGE = {
     'trajectory': ('radius:=-1.0', 'radius'),

@@ -123,6 +123,15 @@ def run(args: argparse.Namespace) -> int:
     params: AxisParameters = getattr(table, args.axis)
     out = args.out or outputs.default_run_dir()
     outputs.check_new_run_dir(out)
+    # frf brings up an axis node of its own: beside a running table it would be a second node
+    # of the same name, and would measure its own default gains, not the running axis's.
+    from ipso_tuner.online_run import running_graph
+    running = running_graph(args.namespace)
+    if running:
+        raise ValueError(f'a table\'s graph runs already in namespace {args.namespace} ('
+                         f'{", ".join(running)}): xy_tune frf brings up an axis node of its '
+                         f'own there; stop that graph first, or measure with another '
+                         f'--namespace or ROS_DOMAIN_ID')
     goal = MeasureFrequencyResponse.Goal(amplitude=args.amplitude, periods=args.periods,
                                          seed=args.seed, velocity_offset=args.velocity_offset)
     result = _measure(params_file, args.namespace, args.axis, goal)

@@ -44,9 +44,10 @@ from xy_tune_common.params_file import join_name
 from servo_axis_sim.table_config import default_config_path
 
 SERVER_WAIT_S = 60.0
-DISCOVERY_MIN_S, DISCOVERY_SETTLE_S, DISCOVERY_MAX_S = 2.0, 1.0, 10.0
+DISCOVERY_MIN_S, DISCOVERY_SETTLE_S, DISCOVERY_MAX_S = 5.0, 1.0, 10.0
 """Listening for a graph already running in the table's namespace: at least, unchanged for,
-at most [s]."""
+at most [s]. A running node on this host was seen 2.2-3.8 s after a new participant started
+(loopback discovery, Fast DDS from the wheels, 2026-12-22; the node runner waits as long)."""
 WARN_LEVEL = ord(DiagnosticStatus.WARN)
 RECORDER_NODE = 'xy_tune_recorder'
 CANCEL_MARGIN_S = 10.0
@@ -116,7 +117,7 @@ def _namespace_claimed(namespace: str) -> Iterator[None]:
 
     An exclusive ``flock`` that the kernel drops when the process ends, however it ends, so
     a crash leaves no stale claim. It catches a second run on this host at once; the DDS
-    probe (:func:`_running_graph`) still covers a graph started on another host, which
+    probe (:func:`running_graph`) still covers a graph started on another host, which
     discovery on a loaded machine can miss for seconds (found on a fresh-clone CI run).
     """
     lock_path = _graph_lock_path(namespace)
@@ -131,14 +132,14 @@ def _namespace_claimed(namespace: str) -> Iterator[None]:
         yield  # closing the file at the end of the run drops the lock
 
 
-def _running_graph(namespace: str) -> list[str]:
+def running_graph(namespace: str) -> list[str]:
     """
     Return the nodes of a table's graph in ``namespace`` that already run in this domain.
 
     A probe node in a context of its own listens to the graph until one of those nodes
     shows up, or the list of nodes it sees has not changed for :data:`DISCOVERY_SETTLE_S`
-    after at least :data:`DISCOVERY_MIN_S` (DDS discovery on one host takes well under a
-    second, more on a loaded machine), and at most :data:`DISCOVERY_MAX_S`.
+    after at least :data:`DISCOVERY_MIN_S` (DDS discovery on one host took 2-4 s here), and
+    at most :data:`DISCOVERY_MAX_S`.
     """
     expected = {launch.key for launch in graph_nodes(namespace)}
     context = Context()
@@ -388,7 +389,7 @@ def _run_claimed(args: argparse.Namespace, out: Path, params_file: Path) -> int:
     for bag in bags:
         if bag is not None:
             outputs.check_new_path(bag, '--record')
-    running = _running_graph(args.namespace)
+    running = running_graph(args.namespace)
     if running:
         raise ValueError(f'a table\'s graph runs already in namespace {args.namespace} of this '
                          f'ROS domain (found {", ".join(running)}); start this one with another '

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+import os
 import signal
 import sys
+import time
 
 import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, ParameterException
@@ -19,6 +21,33 @@ from xy_tune_common.ros_parameters import QUOTING_HINT, unknown_start_up_paramet
 SHUTDOWN_POLL_PERIOD = 0.2
 """Longest wait of one ``spin_once`` [s]: the ``EventsExecutor`` does not return from an
 unbounded wait when rclpy's SIGINT handler shuts the context down, a bounded one does."""
+
+
+DISCOVERY_SETTLE_S = 5.0
+"""How long a starting node looks for another node of its fully qualified name before it runs
+[s]: a running peer on this machine (loopback discovery) was seen 2.2-3.8 s after the start
+(Fast DDS from the wheels, 2026-12-22), so a shorter wait would let a duplicate through."""
+
+
+def _duplicate_of(node: Node, interrupted: list[int]) -> str:
+    """
+    Say why ``node`` must not run because another node already has its name, or return ''.
+
+    Two nodes of one fully qualified name (a second ``axis_sim`` in ``/machine1/x``) share
+    their topics, parameters and services: a tuning would set the gains of either and read the
+    feedback of both. The node waits :data:`DISCOVERY_SETTLE_S` for discovery before it
+    answers anything (it is not spun yet), then counts the nodes of its name in the graph.
+    """
+    name, namespace = node.get_name(), node.get_namespace()
+    deadline = time.monotonic() + DISCOVERY_SETTLE_S
+    while time.monotonic() < deadline and not interrupted:
+        if sum(1 for other in node.get_node_names_and_namespaces()
+               if other == (name, namespace)) > 1:
+            return (f'a node named {node.get_fully_qualified_name()} already runs (ROS_DOMAIN_ID='
+                    f'{os.environ.get("ROS_DOMAIN_ID", "0")}); start this one in another '
+                    f'namespace (--ros-args -r __ns:=/other) or another ROS_DOMAIN_ID')
+        time.sleep(0.05)
+    return ''
 
 
 def spin_node(node_class: type[Node], args: list[str] | None = None, *,
@@ -49,9 +78,10 @@ def spin_node(node_class: type[Node], args: list[str] | None = None, *,
     ------
     SystemExit
         With status 1 when rcl cannot parse the arguments (a ``--params-file`` that is not
-        valid YAML) or the node refuses its parameters at start-up (a value out of range or
-        of the wrong type, not one of its choices, or a key of its params-file entries that
-        it does not declare): the reason is logged in one line instead of a traceback.
+        valid YAML), the node refuses its parameters at start-up (a value out of range or
+        of the wrong type, not one of its choices, or a key of its params-file entries or a
+        ``-p`` override that it does not declare), or a node of its fully qualified name
+        already runs: the reason is logged in one line instead of a traceback.
 
     """
     interrupted: list[int] = []
@@ -75,6 +105,10 @@ def spin_node(node_class: type[Node], args: list[str] | None = None, *,
                 refusal, InvalidParameterTypeException) else ''
             logger.fatal(f'cannot start: {refusal}{hint}')
             raise SystemExit(1) from refusal
+        duplicate = _duplicate_of(node, interrupted)
+        if duplicate:
+            logger.fatal(f'cannot start: {duplicate}')
+            raise SystemExit(1)
         signal.signal(signal.SIGINT, default_handler)
         if interrupted:
             return
