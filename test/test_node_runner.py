@@ -1,8 +1,9 @@
 """The node executables' ``main()`` (``xy_tune_common.node_runner.spin_node``), run as processes.
 
-A Ctrl-C makes rclpy's handler shut the context down at any point, also between two rcl calls
-of a running callback; the callback's next call then fails. The process must exit 0 then, and
-still fail on any error of a callback while the context is up.
+A shutdown of the context from elsewhere can come at any point, also between two rcl calls of a
+running callback; the callback's next call then fails. The process must exit 0 then, and still
+fail on any error of a callback while the context is up. (SIGINT and SIGTERM no longer shut the
+context down: they ask the node to stop, test_reliability_processes.py.)
 """
 
 import subprocess
@@ -29,7 +30,7 @@ NODE_SCRIPT = textwrap.dedent('''
 
         def _on_timer(self):
             if SHUT_DOWN_FIRST:
-                # What rclpy's SIGINT handler does between two calls of this callback.
+                # What an external shutdown does between two calls of this callback.
                 rclpy.shutdown(context=self.context)
                 self.get_subscriptions_info_by_topic('/any')
             else:

@@ -141,3 +141,37 @@ def test_ctrl_c_of_xy_tune_cancels_and_leaves_the_initial_gains(quick_timeouts, 
         initial = result['initial']['gains'][axis]
         assert (kpp, kvp, kvi) == pytest.approx((initial['kpp'], initial['kvp'],
                                                  initial['kvi']), rel=1e-5)
+
+
+@pytest.mark.graph
+@pytest.mark.parametrize('stop', [signal.SIGTERM, signal.SIGINT])
+def test_a_tuner_process_stopped_mid_tuning_restores_the_gains_and_finishes_its_record(
+        quick_timeouts, tmp_path, stop):
+    out = tmp_path / 'run'
+    process = _start(['--generations', '40', '--particles', '3', '--seed', '3', '--no-figures',
+                      '--params-file', str(quick_timeouts), '--out', str(out)])
+    try:
+        _wait_for(process, lambda: checkpoint_evaluations(out) >= 4)
+        (tuner,) = [pid for command, pid in _children(process.pid).items()
+                    if 'ipso_tuner/ipso_tuner' in command]
+        os.kill(tuner, stop)
+        output, _ = process.communicate(timeout=300)
+    finally:
+        _stop(process)
+    # xy_tune says the tuning did not finish; the tuner's own record is complete.
+    assert process.returncode != 0, output
+    result = json.loads((out / 'result.json').read_text())
+    assert result['outcome'] == 'canceled', result['message']
+    assert f'the tuner node was stopped ({stop.name})' in result['message']
+    assert 'the initial gains restored' in result['message']
+    assert result['final'] == {'source': 'initial', 'gains': result['initial']['gains']}
+    tuner_log = (out / 'node_logs' / 'ipso_tuner.log').read_text()
+    assert 'Traceback' not in tuner_log and 'context is invalid' not in tuner_log, tuner_log
+    assert f'{stop.name}: stopping the tuning first' in tuner_log
+    for axis in ('x', 'y'):
+        log = (out / 'node_logs' / f'{axis}_axis_sim.log').read_text()
+        kpp, kvp, kvi = (float(v) for v in re.findall(
+            r'gains kpp=(\S+) kvp=(\S+) kvi=(\S+)', log)[-1])
+        initial = result['initial']['gains'][axis]
+        assert (kpp, kvp, kvi) == pytest.approx((initial['kpp'], initial['kvp'],
+                                                 initial['kvi']), rel=1e-5)

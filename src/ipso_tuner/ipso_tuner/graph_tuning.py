@@ -142,6 +142,8 @@ class GraphTuning:
         # preparation): the axes may hold an untested candidate or a trip, so the trips are
         # reset after the final gains are set.
         self._interrupted = False
+        self.cancel_reason = 'canceled'
+        """What a stop of the run is called in its record (a node being shut down says so)."""
         # A run of an older version has no limits in its checkpoint: unconstrained.
         self.limits = MarginLimits(**session.state.get('margin_limits', {}))
         self.screen: MarginScreen | None = None
@@ -209,12 +211,12 @@ class GraphTuning:
             await self._prepare()
             while not self.solver.done:
                 if not await self._run_generation():
-                    outcome, message = 'canceled', 'canceled'
+                    outcome, message = 'canceled', self.cancel_reason
                     break
             else:
                 outcome = 'succeeded'
         except TuningCanceled:
-            outcome, message = 'canceled', 'canceled'
+            outcome, message = 'canceled', self.cancel_reason
             self._interrupted = True
         except TuningAborted as error:
             message = str(error)

@@ -148,6 +148,7 @@ class IpsoTunerNode(Node):
         self._record_publisher = self.create_publisher(EvaluationRecord, 'evaluation_record',
                                                        DATA_QOS)
         self._tuning: GraphTuning | None = None
+        self._stopping = ''
         self._reservation = GoalReservation(GOAL_START_TIMEOUT_S)
         self._action_server = ActionServer(
             self, Tune, '~/tune', execute_callback=self._execute,
@@ -260,7 +261,8 @@ class IpsoTunerNode(Node):
     def _on_goal(self, goal: Tune.Goal) -> GoalResponse:
         highs = {name: self.describe_parameter(name).integer_range[0].to_value
                  for name in GOAL_LIMITED_FIELDS}
-        reason = tune_goal_refusal(goal, highs)
+        reason = tune_goal_refusal(goal, highs) or (
+            'the tuner node is shutting down' if self._stopping else '')
         if not reason:
             reserved, note = self._reservation.reserve()
             if not reserved:
@@ -272,6 +274,24 @@ class IpsoTunerNode(Node):
             self.get_logger().warning(f'Tune goal refused: {reason}')
             return GoalResponse.REJECT
         return GoalResponse.ACCEPT
+
+    def begin_shutdown(self, signal_name: str) -> None:
+        """
+        Stop a running tuning as a cancel does, because the node is being shut down.
+
+        Called by the node runner on SIGINT or SIGTERM: the tuning ends with the gains of
+        ``restore_on_cancel`` on the axes and its ``result.json`` (``outcome: canceled``),
+        while the node's clients still work; new goals are refused from now on.
+        """
+        self._stopping = f'canceled: the tuner node was stopped ({signal_name})'
+        if self._tuning is not None:
+            self._tuning.cancel_reason = self._stopping
+            self.get_logger().warning(f'{signal_name}: stopping the tuning first (the gains '
+                                      f'of restore_on_cancel, then result.json)')
+
+    def shutdown_pending(self) -> bool:
+        """Whether a tuning (or a goal about to start one) still has to end."""
+        return self.tuning
 
     def _status(self) -> NodeStatus:
         """Return the tuning's progress for /diagnostics (idle: the last run's summary)."""
@@ -316,7 +336,8 @@ class IpsoTunerNode(Node):
             seed=settings.seed if goal.seed < 0 else goal.seed)
         try:
             run = start_tuning(settings, self._bounds(), self._options(), self._objective,
-                               self.get_logger(), lambda: goal_handle.is_cancel_requested,
+                               self.get_logger(),
+                               lambda: goal_handle.is_cancel_requested or self._stopping,
                                lambda tuning, evaluation: self._publish(goal_handle, tuning,
                                                                         evaluation))
         except (OSError, ValueError) as error:
@@ -328,6 +349,8 @@ class IpsoTunerNode(Node):
             return Tune.Result(initial_fitness=math.nan, best_fitness=math.nan,
                                outcome=Tune.Result.OUTCOME_ABORTED, message=message)
         self._tuning = run
+        if self._stopping:
+            run.cancel_reason = self._stopping
         self._diagnostics.publish()
         outcome, message = 'aborted', 'the tuning ended without an outcome'
         try:
@@ -344,8 +367,11 @@ class IpsoTunerNode(Node):
                  'output_dir': str(run.log.output_dir or '')})
             self._tuning = None
             self._diagnostics.publish()
-        {'succeeded': goal_handle.succeed, 'canceled': goal_handle.canceled}.get(
-            outcome, goal_handle.abort)()
+        # A run stopped by the node's shutdown, not by its client, ends the goal as aborted
+        # (a goal can only be canceled on the client's request); its record says canceled.
+        {'succeeded': goal_handle.succeed,
+         'canceled': goal_handle.canceled if goal_handle.is_cancel_requested
+         else goal_handle.abort}.get(outcome, goal_handle.abort)()
         return self._result(run, OUTCOME_CODES[outcome], message)
 
     def _publish(self, goal_handle: ServerGoalHandle, run: GraphTuning,

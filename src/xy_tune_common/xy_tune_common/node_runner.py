@@ -14,7 +14,7 @@ from rclpy.executors import Executor, ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
-from rclpy.signals import install_signal_handlers, SignalHandlerOptions
+from rclpy.signals import SignalHandlerOptions
 
 from xy_tune_common.ros_parameters import QUOTING_HINT, unknown_start_up_parameters
 
@@ -22,6 +22,9 @@ SHUTDOWN_POLL_PERIOD = 0.2
 """Longest wait of one ``spin_once`` [s]: the ``EventsExecutor`` does not return from an
 unbounded wait when rclpy's SIGINT handler shuts the context down, a bounded one does."""
 
+
+GRACEFUL_STOP_S = 120.0
+"""Longest time a node may take to finish after SIGINT or SIGTERM [s] (``begin_shutdown``)."""
 
 DISCOVERY_SETTLE_S = 5.0
 """How long a starting node looks for another node of its fully qualified name before it runs
@@ -55,11 +58,14 @@ def spin_node(node_class: type[Node], args: list[str] | None = None, *,
     """
     Build ``node_class`` and spin it until Ctrl-C or an external shutdown.
 
-    The shape of the Jazzy demos' ``main()``. rclpy's signal handlers are installed once the
-    node is built. A Ctrl-C during start-up is only noted (an exception raised inside the
-    constructor's C calls could be swallowed or turned into another error, and rclpy's own
-    handler would shut the context down under the constructor), and the node exits cleanly
-    as soon as it is built.
+    The shape of the Jazzy demos' ``main()``. A Ctrl-C during start-up is only noted (an
+    exception raised inside the constructor's C calls could be swallowed or turned into
+    another error), and the node exits cleanly as soon as it is built. Once it runs, SIGINT
+    and SIGTERM ask it to stop instead of shutting the context down under it (rclpy's own
+    handlers would): a node with ``begin_shutdown(signal_name)`` is told, and spun on while
+    its ``shutdown_pending()`` is true (a tuner sets the safe gains and writes its run record,
+    through clients that still work), for at most :data:`GRACEFUL_STOP_S` or until a second
+    signal. The process then exits with status 0, as ROS 2 nodes do on a Ctrl-C.
 
     Parameters
     ----------
@@ -85,7 +91,7 @@ def spin_node(node_class: type[Node], args: list[str] | None = None, *,
 
     """
     interrupted: list[int] = []
-    default_handler = signal.signal(signal.SIGINT, lambda number, _: interrupted.append(number))
+    signal.signal(signal.SIGINT, lambda number, _: interrupted.append(number))
     logger = rclpy.logging.get_logger(node_class.__name__)
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
@@ -109,19 +115,35 @@ def spin_node(node_class: type[Node], args: list[str] | None = None, *,
         if duplicate:
             logger.fatal(f'cannot start: {duplicate}')
             raise SystemExit(1)
-        signal.signal(signal.SIGINT, default_handler)
         if interrupted:
             return
-        install_signal_handlers(SignalHandlerOptions.ALL)
+        # SIGINT and SIGTERM only ask the node to stop; the context stays valid until it has
+        # (a tuner sets safe gains and writes its run record through it). A second signal, or
+        # GRACEFUL_STOP_S, ends it anyway.
+        stops: list[int] = []
+        for number in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(number, lambda received, _: stops.append(received))
         executor = executor_class(context=node.context)
         executor.add_node(node)
+        deadline = None
         while node.context.ok():
+            if stops:
+                if deadline is None:
+                    deadline = time.monotonic() + GRACEFUL_STOP_S
+                    begin = getattr(node, 'begin_shutdown', None)
+                    if begin is not None:
+                        begin(signal.Signals(stops[0]).name)
+                busy = getattr(node, 'shutdown_pending', lambda: False)()
+                if not busy or len(stops) > 1 or time.monotonic() > deadline:
+                    if busy:
+                        logger.error('stopped before the node could finish its shutdown')
+                    break
             try:
                 executor.spin_once(timeout_sec=SHUTDOWN_POLL_PERIOD)
             except RuntimeError:
-                # rclpy's SIGINT handler shuts the context down between two calls of a
-                # running callback: the callback's next rcl call fails (an RCLError, or the
-                # EventsExecutor's "Unable to convert call argument"). That is the Ctrl-C,
+                # A shutdown of the context from elsewhere (rclpy.shutdown) between two calls
+                # of a running callback: the callback's next rcl call fails (an RCLError, or
+                # the EventsExecutor's "Unable to convert call argument"). That is the stop,
                 # not a fault; any other error is.
                 if node.context.ok():
                     raise
