@@ -5,7 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from ipso_tuner.margin_screen import MarginLimits, MarginScreen
+from ipso_tuner.margin_screen import MarginLimits, MarginScreen, measurement_seed
+from ipso_tuner.tuner_config import TunerSettings
 from servo_axis_sim.loop_margins import LoopMargin, LoopMargins, axis_margins, \
     axis_plant_response, loop_margins
 from servo_axis_sim.table_config import load_table_config
@@ -124,3 +125,46 @@ def test_each_axis_is_screened_with_its_own_computation_delay():
     # Without the delay the Y velocity loop has more phase margin (one 125 us cycle less lag).
     assert predicted['y'].velocity_loop.phase_margin_deg > \
         axis_margins(TABLE.y, gains_y).velocity_loop.phase_margin_deg + 5.0
+
+
+def test_the_measurement_seed_of_each_axis_is_the_run_seed_doubled_plus_the_axis():
+    assert [measurement_seed(5, 'x'), measurement_seed(5, 'y'), measurement_seed(0, 'y')] == \
+        [10, 11, 1]
+
+
+def test_limits_are_chosen_from_the_options_or_else_the_tuner_settings():
+    settings = TunerSettings(min_gain_margin_db=4.0, min_phase_margin_deg=25.0,
+                             margin_guard_db=0.7, margin_guard_deg=1.5)
+    assert MarginLimits.chosen(settings, None, None).to_dict() == {
+        'min_gain_margin_db': 4.0, 'min_phase_margin_deg': 25.0,
+        'margin_guard_db': 0.7, 'margin_guard_deg': 1.5}
+    chosen = MarginLimits.chosen(settings, 6, 30)
+    assert chosen.to_dict() == {'min_gain_margin_db': 6.0, 'min_phase_margin_deg': 30.0,
+                                'margin_guard_db': 0.7, 'margin_guard_deg': 1.5}
+    assert type(chosen.min_gain_margin_db) is float
+    # The tuner node's own range (0 .. 60 dB, 0 .. 89 deg), before anything starts.
+    with pytest.raises(ValueError, match='min_gain_margin_db'):
+        MarginLimits.chosen(settings, 61.0, None)
+    with pytest.raises(ValueError, match='min_phase_margin_deg'):
+        MarginLimits.chosen(settings, None, 89.5)
+
+
+def test_a_limit_of_zero_is_off_and_a_small_one_is_not():
+    assert MarginLimits(0.0, 30.0).violations(_loops(-5.0, 40.0)) == []
+    assert MarginLimits(0.5, 0.0).violations(_loops(0.3, 10.0)) == [
+        'x velocity loop 0.3 dB < 0.5 dB']
+
+
+def test_a_screen_needs_a_plant_and_a_delay_for_each_axis():
+    plants = {axis: axis_plant_response(getattr(TABLE, axis)) for axis in 'xy'}
+    for given, delays in (({'x': plants['x']}, {'x': True, 'y': True}),
+                          (plants, {'x': True})):
+        with pytest.raises(ValueError, match="a plant and a computation delay for each of"):
+            MarginScreen(given, delays, MarginLimits(6.0, 30.0))
+
+
+def test_the_screen_returns_the_predicted_margins_of_every_candidate():
+    screen = _screen(MarginLimits(6.0, 30.0))
+    screened = screen.screen([DEFAULT, STIFF_X])
+    assert screened.margins == screen.predict([DEFAULT, STIFF_X])
+    assert screened.margins[1]['x'] == axis_margins(TABLE.x, STIFF_X[:3])
