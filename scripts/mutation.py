@@ -220,15 +220,15 @@ _equivalent(_LOOPS, 'velocity_loop_cliff', [
     'at the stability limit the gain and the phase crossover coincide (L = -1): the gain and '
     'the phase margin change sign at the same kvp, and Brent\'s method finds it on either.')
 _SCREEN = 'ipso_tuner/margin_screen.py'
-_equivalent(_SCREEN, 'MarginScreen.predict', [
+_equivalent(_SCREEN, 'predict', [
     ('rows = np.atleast_2d(np.asarray(candidates, dtype=np.float64))',
      'rows = np.atleast_2d(np.asarray(candidates, dtype=None))'),
     ('rows = np.atleast_2d(np.asarray(candidates, dtype=np.float64))',
      'rows = np.atleast_2d(np.asarray(candidates, ))')], _FLOAT_INPUT)
-_equivalent(_SCREEN, 'MarginScreen.start_refusal', [
+_equivalent(_SCREEN, 'start_refusal', [
     ('reason = self.screen(np.asarray(gains, dtype=np.float64)[None]).reasons[0]',
      'reason = self.screen(np.asarray(gains, )[None]).reasons[0]')], _FLOAT_INPUT)
-_equivalent(_SCREEN, 'MarginScreen.screen', [
+_equivalent(_SCREEN, 'screen', [
     ("return ScreenResult(safe=np.array([not v for v in violations], dtype=bool),",
      "return ScreenResult(safe=np.array([not v for v in violations], dtype=None),")],
     'a list of Python bools gives a bool array without the dtype too.')
