@@ -1,8 +1,14 @@
 """The README stays true: its node reference is what the nodes declare, its commands exist."""
 
 import importlib.util
+import json
 import re
+import signal
+import subprocess
+import time
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -28,3 +34,48 @@ def test_readme_commands_are_make_targets_and_ci_runs_the_test_command():
     for target in re.findall(r'^make (\w+)', readme, flags=re.MULTILINE):
         assert re.search(rf'^{target}:', makefile, flags=re.MULTILINE), target
     assert 'make test' in (ROOT / '.ci' / 'run').read_text()
+
+
+def _node_by_node_commands(readme: str) -> list[list[str]]:
+    """The README's node-by-node block: one argument list per `ros2 run` line."""
+    import shlex
+
+    block = readme.split('or node by node', 1)[1].split('```bash', 1)[1].split('```', 1)[0]
+    return [shlex.split(line) for line in block.splitlines() if line.startswith('ros2 run ')]
+
+
+@pytest.mark.graph
+def test_the_readme_node_by_node_commands_run_a_tuning_as_written(tmp_path):
+    # `ros2 run PKG EXE ARGS` is the installed executable with ARGS (no ros2 CLI here); the
+    # table goes into a namespace of the test's own, and the tuning is made short.
+    commands = _node_by_node_commands((ROOT / 'README.md').read_text())
+    assert [c[2:4] for c in commands] == [['servo_axis_sim', 'trajectory'],
+                                          ['servo_axis_sim', 'axis_sim'],
+                                          ['servo_axis_sim', 'axis_sim'],
+                                          ['contour_eval', 'contour_evaluator'],
+                                          ['ipso_tuner', 'ipso_tuner']]
+    out = tmp_path / 'run'
+    processes = []
+    try:
+        for command in commands:
+            package, executable, *arguments = command[2:]
+            arguments = [a.replace('/machine1', '/readme_table') for a in arguments]
+            if executable == 'ipso_tuner':
+                arguments += ['-p', 'generations:=2', '-p', 'particles:=2',
+                              '-p', f'output_dir:={out}']
+            processes.append(subprocess.Popen(
+                [str(ROOT / 'install' / package / 'lib' / package / executable), *arguments],
+                cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                start_new_session=True))
+        for _ in range(6000):
+            if (out / 'result.json').exists() or any(p.poll() is not None for p in processes):
+                break
+            time.sleep(0.05)
+    finally:
+        for process in processes:
+            if process.poll() is None:
+                process.send_signal(signal.SIGINT)
+        outputs = [process.communicate(timeout=60)[0] for process in processes]
+    assert [p.returncode for p in processes] == [0] * 5, outputs
+    result = json.loads((out / 'result.json').read_text())
+    assert result['outcome'] == 'succeeded' and result['evaluations'] == 1 + 2 * 2, result
