@@ -1,6 +1,7 @@
 """In-process tests of the axis node, alone and in the graph with the trajectory node."""
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -250,3 +251,32 @@ def test_starts_with_the_table_parameters_file(ros_context, graph):
                                cli_args=['--ros-args', '--params-file', TABLE_YAML]))
         for name, value in expected.items():
             assert node.get_parameter(name).value == value, name
+
+
+def test_an_axis_without_a_setpoint_publisher_says_which_topic_and_remap_are_missing(
+        ros_context, monkeypatch):
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from servo_axis_sim import axis_sim_node
+
+    monkeypatch.setattr(axis_sim_node, 'SETPOINT_GRACE_S', 0.0)
+    # Started as a ROS user would in NS/x, without the remap to the table's stream.
+    node = AxisSimNode(context=ros_context, namespace='/m1/x',
+                       parameter_overrides=[Parameter('axis', value='x')])
+    try:
+        status = node._status()
+        assert status.level == DiagnosticStatus.ERROR
+        assert status.message.startswith('no publisher on /m1/x/path_setpoint for ')
+        assert '-r path_setpoint:=/m1/path_setpoint' in status.message
+        # A publisher there clears it.
+        publisher_node = Node('setpoints', namespace='/m1/x', context=ros_context)
+        publisher_node.create_publisher(PathSetpoint, 'path_setpoint', DATA_QOS)
+        try:
+            for _ in range(200):
+                if node._status().level == DiagnosticStatus.OK:
+                    break
+                time.sleep(0.05)
+            assert node._status().level == DiagnosticStatus.OK
+        finally:
+            publisher_node.destroy_node()
+    finally:
+        node.destroy_node()

@@ -74,6 +74,10 @@ MEASUREMENT_STEP_S = 0.005
 """Timer period of the measurement's steps, one multisine period each [s]."""
 
 
+SETPOINT_GRACE_S = 5.0
+"""Time without a publisher of this axis's setpoints before the axis says so [s]."""
+
+
 class AxisSimNode(Node):
     """Simulate one feed axis: step the model on each setpoint block, publish the feedback."""
 
@@ -117,7 +121,10 @@ class AxisSimNode(Node):
         # feedback topic has a publisher. So the subscription comes first (no block is sent
         # before this axis listens) and the publisher last, after the kernel warm-up (the
         # stream does not start while this node cannot take it yet).
-        self.create_subscription(PathSetpoint, SETPOINT_TOPIC, self._on_setpoint, DATA_QOS)
+        self._setpoints = self.create_subscription(PathSetpoint, SETPOINT_TOPIC,
+                                                   self._on_setpoint, DATA_QOS)
+        self._unconnected_since: float | None = time.monotonic()
+        self._unconnected_warned = False
         # Load the compiled stepping kernel now, not on the first setpoint block: a fresh
         # process takes about 2 s for it, during which a real-time stream would be lost.
         AxisSimulator(self._params).run(np.zeros(1), np.zeros(1), np.zeros(1))
@@ -151,6 +158,32 @@ class AxisSimNode(Node):
         """Whether a setpoint block has been simulated (plant constants are then fixed)."""
         return self._simulator is not None
 
+    def _setpoint_connection(self, now: float) -> str:
+        """
+        Say that no node publishes this axis's setpoints for a while, or return ''.
+
+        Checked with every diagnostics report (once a second). After
+        :data:`SETPOINT_GRACE_S` without a publisher it is an ERROR on ``/diagnostics`` and
+        a WARN line in the log (once, and again after each reconnect), naming the resolved
+        topic and the remap a node-by-node start is likely missing.
+        """
+        if self._setpoints.get_publisher_count() > 0:
+            self._unconnected_since, self._unconnected_warned = None, False
+            return ''
+        if self._unconnected_since is None:
+            self._unconnected_since = now
+        if now - self._unconnected_since < SETPOINT_GRACE_S:
+            return ''
+        topic = self._setpoints.topic_name
+        table = self.get_namespace().rsplit('/', 1)[0] or ''
+        message = (f'no publisher on {topic} for {now - self._unconnected_since:.0f} s: this '
+                   f'axis gets no setpoints (started in {self.get_namespace()} without '
+                   f'-r path_setpoint:={table}/path_setpoint?)')
+        if not self._unconnected_warned:
+            self.get_logger().warning(message)
+            self._unconnected_warned = True
+        return message
+
     def _status(self) -> NodeStatus:
         """Return the axis's state for /diagnostics: trip, I2t, lost setpoints, feedback rate."""
         now = time.monotonic()
@@ -171,6 +204,9 @@ class AxisSimNode(Node):
             'gain_revision': self._gain_revision}
         if tripped:
             return NodeStatus(ERROR, f'tripped: {reason}', values)
+        unconnected = self._setpoint_connection(now)
+        if unconnected:
+            return NodeStatus(ERROR, unconnected, values)
         lost, self._lost_reported = self._lost_setpoints - self._lost_reported, \
             self._lost_setpoints
         if lost:
