@@ -1,5 +1,7 @@
 """ContourEvaluatorNode in-process: synthetic setpoints and feedback through real topics."""
 
+import time
+
 import numpy as np
 import pytest
 
@@ -282,3 +284,40 @@ def test_trajectory_restart_with_the_same_circle_starts_a_new_run(graph):
     assert 'restarted from sample 0' in abandoned.reason
     assert [(r.period_index, r.valid, r.sample_count) for r in new_run] \
         == [(0, True, SAMPLES_PER_PERIOD), (1, True, SAMPLES_PER_PERIOD)]
+
+
+def test_an_axis_feedback_silent_while_setpoints_arrive_is_named_with_the_remap(
+        graph, monkeypatch):
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from contour_eval import contour_evaluator_node
+
+    g = graph
+    monkeypatch.setattr(contour_evaluator_node, 'STREAM_GRACE_S', 0.3)
+    # Setpoints and the x feedback flow; the y axis has a publisher but never answers.
+    status = None
+    for block in range(400):
+        first = block * BLOCK
+        g.publishers['setpoint'].publish(setpoint_message(first))
+        g.publishers['x'].publish(feedback_message('x', first))
+        g.executor.spin_once(timeout_sec=0.01)
+        status = g.evaluator._status()
+        if status.level == DiagnosticStatus.ERROR:
+            break
+        time.sleep(0.01)  # the grace is wall-clock time: let it pass (bounded by the loop)
+    assert status.level == DiagnosticStatus.ERROR, status.message
+    assert status.message.startswith('setpoints arrive, but nothing on /y/axis_feedback')
+    assert '-r path_setpoint:=<table>/path_setpoint' in status.message
+
+
+def test_an_evaluator_without_publishers_names_the_topic_it_waits_for(ros_context, monkeypatch):
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from contour_eval import contour_evaluator_node
+
+    monkeypatch.setattr(contour_evaluator_node, 'STREAM_GRACE_S', 0.0)
+    node = ContourEvaluatorNode(context=ros_context, namespace='/m1')
+    try:
+        status = node._status()
+        assert status.level == DiagnosticStatus.ERROR
+        assert status.message.startswith('no publisher on /m1/path_setpoint for ')
+    finally:
+        node.destroy_node()

@@ -41,7 +41,7 @@ from rclpy.task import Future
 
 from contour_eval.window_assembler import (AssemblerConfig, CircleGeometry, GainTriple,
                                            RequestRefused, WindowAssembler, WindowResult)
-from xy_tune_common.diagnostics import OK, WARN, DiagnosticsPublisher, NodeStatus
+from xy_tune_common.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, NodeStatus
 from xy_tune_common.node_runner import spin_node
 from xy_tune_common.names import AXIS_NODES, DEMAND_TOPIC, SETPOINT_TOPIC
 from xy_tune_common.param_spec import from_mapping, spec
@@ -83,6 +83,9 @@ STATUS_CODES = {'ok': EvaluateWindow.Result.STATUS_OK,
                 'samples_missing': EvaluateWindow.Result.STATUS_SAMPLES_MISSING,
                 'gains_mismatch': EvaluateWindow.Result.STATUS_GAINS_MISMATCH}
 """A window's status (``WindowResult.status``) as the action result's status code."""
+
+STREAM_GRACE_S = 5.0
+"""Time an input stream may be missing before the evaluator says so [s]."""
 
 DEMAND_STALL_S = 2.0
 """Wall-clock time without any block while samples are demanded and the setpoints reached the
@@ -162,6 +165,11 @@ class ContourEvaluatorNode(Node):
         self._invalid_requested = 0
         self._invalid_since_report = 0
         self._last_invalid_reason = ''
+        # When each stream last delivered a block, and since when each has had no publisher.
+        self._last_block: dict[str, float | None] = {'setpoint': None, 'x': None, 'y': None}
+        self._first_setpoint_at: float | None = None
+        self._unconnected_since: dict[str, float] = {}
+        self._health_warned = ''
         self._diagnostics = DiagnosticsPublisher(self, 'contour evaluator', self._status)
 
     def _status(self) -> NodeStatus:
@@ -172,12 +180,48 @@ class ContourEvaluatorNode(Node):
                   'last_invalid_reason': self._last_invalid_reason,
                   'pending_windows': self._assembler.pending_windows,
                   'pending_requests': self._assembler.pending_requests}
+        trouble = self._stream_health(time.monotonic())
+        if trouble:
+            return NodeStatus(ERROR, trouble, values)
         invalid, self._invalid_since_report = self._invalid_since_report, 0
         if invalid:
             return NodeStatus(WARN, f'{invalid} requested window(s) invalid: '
                                     f'{self._last_invalid_reason}', values)
         return NodeStatus(OK, 'evaluating' if self._assembler.geometry else
                           'waiting for the circle', values)
+
+    def _stream_health(self, now: float) -> str:
+        """
+        Say which input stream is missing for more than :data:`STREAM_GRACE_S`, or return ''.
+
+        A stream without a publisher, or an axis's feedback silent while setpoints arrive
+        (the axis does not get them: a node-by-node start without its setpoint remap). Said
+        as an ERROR on ``/diagnostics`` and once in a WARN line, with the resolved topic.
+        """
+        trouble = ''
+        for stream, subscription in zip(('setpoint', *AXIS_NODES), self._subscriptions):
+            if subscription.get_publisher_count() > 0:
+                self._unconnected_since.pop(stream, None)
+                continue
+            since = self._unconnected_since.setdefault(stream, now)
+            if now - since >= STREAM_GRACE_S:
+                trouble = (f'no publisher on {subscription.topic_name} for more than '
+                           f'{STREAM_GRACE_S:g} s')
+                break
+        setpoints = self._last_block['setpoint']
+        if not trouble and setpoints is not None and now - setpoints < STREAM_GRACE_S:
+            for axis, subscription in zip(AXIS_NODES, self._subscriptions[1:]):
+                # Silent since its last block, or since the setpoints began.
+                last = self._last_block[axis] or self._first_setpoint_at
+                if setpoints - last >= STREAM_GRACE_S:
+                    trouble = (f'setpoints arrive, but nothing on {subscription.topic_name} '
+                               f'for more than {STREAM_GRACE_S:g} s: does the {axis} axis get '
+                               f'them (its -r path_setpoint:=<table>/path_setpoint remap)?')
+                    break
+        if trouble and trouble != self._health_warned:
+            self.get_logger().warning(trouble)
+        self._health_warned = trouble
+        return trouble
 
     @property
     def assembler(self) -> WindowAssembler:
@@ -196,6 +240,9 @@ class ContourEvaluatorNode(Node):
                     'reported invalid')
             first = self._assembler.geometry is None
             self._blocks_received += 1
+            self._last_block['setpoint'] = time.monotonic()
+            if self._first_setpoint_at is None:
+                self._first_setpoint_at = self._last_block['setpoint']
             results = self._assembler.add_setpoint(
                 message.first_seq, np.asarray(message.x), np.asarray(message.y), geometry)
             if first:
@@ -212,6 +259,7 @@ class ContourEvaluatorNode(Node):
                 f'feedback of axis {message.axis!r} arrived on the {axis} feedback topic; it '
                 f'is taken as the {axis} axis', throttle_duration_sec=5.0)
         self._blocks_received += 1
+        self._last_block[axis] = time.monotonic()
         try:
             results = self._assembler.add_feedback(
                 axis, message.first_seq, np.asarray(message.feedback_position),

@@ -176,8 +176,8 @@ class AxisSimNode(Node):
             return ''
         topic = self._setpoints.topic_name
         table = self.get_namespace().rsplit('/', 1)[0] or ''
-        message = (f'no publisher on {topic} for {now - self._unconnected_since:.0f} s: this '
-                   f'axis gets no setpoints (started in {self.get_namespace()} without '
+        message = (f'no publisher on {topic} for more than {SETPOINT_GRACE_S:g} s: this axis '
+                   f'gets no setpoints (started in {self.get_namespace()} without '
                    f'-r path_setpoint:={table}/path_setpoint?)')
         if not self._unconnected_warned:
             self.get_logger().warning(message)
