@@ -628,3 +628,20 @@ def test_reconnect_timeout_is_the_runs_not_the_live_parameter(graph):
     settings = TunerSettings(service_timeout=0.05, reconnect_timeout=0.05)
     refusal = g.run(g.tuner.graph_objective.set_gains_reliably(_some_gains(), settings))
     assert 'did not answer set_parameters' in refusal
+
+
+def test_a_tuner_alone_names_the_services_and_the_action_it_waits_for(ros_context, monkeypatch):
+    from ipso_tuner import ipso_tuner_node
+
+    monkeypatch.setattr(ipso_tuner_node, 'CONNECTION_GRACE_S', 0.0)
+    tuner = IpsoTunerNode(context=ros_context, namespace='/m1')
+    try:
+        tuner._status()   # starts the count
+        status = tuner._status()
+        assert status.level == DiagnosticStatus.ERROR
+        assert status.message.startswith(
+            'waiting for /m1/x/axis_sim/get_parameters (x axis node), '
+            '/m1/y/axis_sim/get_parameters (y axis node), '
+            "/m1/contour_evaluator/evaluate_window (the contour evaluator's action)")
+    finally:
+        tuner.destroy_node()

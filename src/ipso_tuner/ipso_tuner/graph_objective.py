@@ -206,6 +206,15 @@ class GraphObjective:
         """Return whether both axis nodes' parameter services answer."""
         return all(c.services_are_ready() for c in self._parameter_clients.values())
 
+    def missing_connections(self) -> list[str]:
+        """Return the services and actions of the graph that do not answer now, by name."""
+        missing = [f'{name}/get_parameters ({axis} axis node)'
+                   for axis, name in self.axis_nodes.items()
+                   if not self._parameter_clients[axis].services_are_ready()]
+        if not self._window_client.server_is_ready():
+            missing.append(f'{self.evaluator_action} (the contour evaluator\'s action)')
+        return missing
+
     def graph_ready(self) -> bool:
         """Return whether both axes' services and the evaluator's window service answer."""
         return (self.axes_ready()

@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from collections.abc import Mapping
 from typing import Any
 
@@ -88,6 +89,10 @@ TUNING_RUNNING_REFUSAL = ('a tuning is running and keeps the settings it started
 """Why a tuner parameter (bounds, swarm options, tuner settings) is refused during a tuning."""
 """Tune goal fields that must lie within the range of the node parameter of the same name."""
 GOAL_START_TIMEOUT_S = 10.0
+
+CONNECTION_GRACE_S = 5.0
+"""Time the axes' parameter services or the evaluator's action may be missing before the
+tuner says so on /diagnostics and in its log [s]."""
 """An accepted goal whose execution has not started after this long never will (rclpy drops
 it when its handle or the goal response fails, e.g. the client went away): its reservation is
 given up when the next goal arrives [s]."""
@@ -149,6 +154,8 @@ class IpsoTunerNode(Node):
                                                        DATA_QOS)
         self._tuning: GraphTuning | None = None
         self._stopping = ''
+        self._missing_since: float | None = time.monotonic()
+        self._missing_warned = ''
         self._reservation = GoalReservation(GOAL_START_TIMEOUT_S)
         self._action_server = ActionServer(
             self, Tune, '~/tune', execute_callback=self._execute,
@@ -296,6 +303,19 @@ class IpsoTunerNode(Node):
     def _status(self) -> NodeStatus:
         """Return the tuning's progress for /diagnostics (idle: the last run's summary)."""
         run = self._tuning
+        missing = self._objective.missing_connections()
+        now = time.monotonic()
+        if not missing:
+            self._missing_since, self._missing_warned = None, ''
+        elif self._missing_since is None:
+            self._missing_since = now
+        elif now - self._missing_since >= CONNECTION_GRACE_S:
+            message = (f'waiting for {", ".join(missing)} for more than {CONNECTION_GRACE_S:g} '
+                       f's (is the graph started in the namespace {self.get_namespace()}?)')
+            if message != self._missing_warned:
+                self.get_logger().warning(message)
+                self._missing_warned = message
+            return NodeStatus(ERROR, message, {'missing': ', '.join(missing)})
         if run is None:
             level, summary, values = self._last_run
             return NodeStatus(level, f'idle; {summary}', values)
