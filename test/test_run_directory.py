@@ -158,3 +158,21 @@ def test_bounds_outside_the_axis_limits_are_refused_before_anything_starts(
     error = capsys.readouterr().err
     assert 'bounds.y.kvp = [0.01, 0.5] is outside the range the axis node admits' in error
     assert not out.exists()
+
+
+def test_compare_exports_the_better_run_s_gains_and_says_which(tmp_path, capsys):
+    import yaml
+
+    out = tmp_path / 'run'
+    assert xy_tune.main(['offline', '--generations', '2', '--particles', '3', '--seed', '5',
+                         '--no-figures', '--compare', '--out', str(out)]) == 0
+    printed = capsys.readouterr().out
+    runs = [json.loads((out / 'result.json').read_text()),
+            json.loads((out / 'compare_pso' / 'result.json').read_text())]
+    better = min(runs, key=lambda r: r['best']['fitness_mm'])
+    assert f'tuned_params.yaml carries the {better["algorithm"].upper()} run' in printed
+    tuned = yaml.safe_load((out / 'tuned_params.yaml').read_text())
+    for axis in ('x', 'y'):
+        values = tuned[f'/**/{axis}/axis_sim']['ros__parameters']
+        assert {g: values[g] for g in ('kpp', 'kvp', 'kvi')} == \
+            pytest.approx(outputs.final_gains(better)[axis], rel=1e-9)

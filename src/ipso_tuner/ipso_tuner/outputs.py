@@ -417,12 +417,20 @@ def conclude(out: Path, results: list[dict[str, Any]], params_file: Path, *,
     """
     if not all(r.get('best') for r in results):
         return 1
-    result = results[0]
+    # With --compare the better run's gains are the ones to commission (a tie: the first).
+    result = min(results, key=lambda r: r['best']['fitness_mm'])
+    where = out if result is results[0] else out / f'compare_{result["algorithm"]}'
+    if len(results) > 1:
+        other = results[1] if result is results[0] else results[0]
+        print(f'--compare: {TUNED_PARAMS_FILE} carries the {result["algorithm"].upper()} '
+              f'run\'s gains ({result["best"]["fitness_mm"] * 1e3:.4g} um against '
+              f'{other["algorithm"].upper()}\'s {other["best"]["fitness_mm"] * 1e3:.4g} um); '
+              f'Table 2 and the figures show both runs')
     try:
         write_tuned_params(out / TUNED_PARAMS_FILE, params_file, final_gains(result),
                            result.get('namespace', '/'),
                            note=f'{TUNED_PARAMS_FILE}: {params_file} with the final gains of '
-                                f'the {result["algorithm"].upper()} run in {out} '
+                                f'the {result["algorithm"].upper()} run in {where} '
                                 f'({result["mode"]}).')
     except ValueError as error:
         # The run's own results are complete; only the export could not be made.
