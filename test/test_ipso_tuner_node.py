@@ -357,6 +357,24 @@ def test_invalid_windows_are_infeasible_and_the_tuning_goes_on(graph, tmp_path):
 
 
 @pytest.mark.graph
+def test_windows_that_keep_losing_samples_stop_the_tuning_with_the_reason(graph, tmp_path):
+    # What a graph that cannot keep up with a real-time stream looks like to the tuner: every
+    # window loses samples (here the y axis drops 60 % of its feedback blocks).
+    g = graph(max_lossy_windows=2, retries=0, generations=20)
+    g.spin_until(g.axis_parameters['y'].services_are_ready)
+    (set_result,) = g.call(g.axis_parameters['y'].set_parameters(
+        [Parameter('fault_drop_fraction', value=0.6)])).results
+    assert set_result.successful
+    result = g.call(g.send_goal(generations=20, particles=3, seed=1).get_result_async()).result
+    assert result.outcome == Tune.Result.OUTCOME_ABORTED, result.message
+    assert '2 windows in a row lost samples (samples missing' in result.message
+    assert 'xy_tune online --processes' in result.message
+    lines = (tmp_path / 'evaluations.jsonl').read_text().splitlines()
+    assert len(lines) < 1 + 20 * 3
+    assert g.axis_gains() == INITIAL
+
+
+@pytest.mark.graph
 def test_autostart_tunes_without_a_client_with_the_nodes_seed(graph, tmp_path):
     # The autostart goal is a default Tune.Goal(): its seed must not replace the node's.
     assert Tune.Goal().seed == -1

@@ -265,3 +265,11 @@ def test_bad_arguments_are_usage_errors(argv, capsys):
         xy_tune.main(argv)
     assert exit_info.value.code == 2
     assert 'error' in capsys.readouterr().err
+
+
+def test_real_time_in_one_process_is_refused_before_anything_starts(tmp_path, capsys):
+    out = tmp_path / 'run'
+    assert xy_tune.main(['online', '--real-time-factor', '1', '--out', str(out)]) == 2
+    error = capsys.readouterr().err
+    assert 'add --processes' in error and len(error.strip().splitlines()) == 1
+    assert not out.exists()

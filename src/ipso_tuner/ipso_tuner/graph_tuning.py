@@ -113,6 +113,10 @@ def start_tuning(settings: TunerSettings, bounds: dict[str, GainBounds], options
     return GraphTuning(settings, session, objective, logger, stop, on_evaluation)
 
 
+LOST_SAMPLES_REASON = 'samples missing'
+"""How the evaluator's reason for a window with lost samples begins."""
+
+
 def _um(fitness_mm: float) -> str:
     """Return a fitness for people: ``'0.335 um'`` (``'n/a'`` when NaN)."""
     return f'{fitness_mm * 1e3:.4g} um' if math.isfinite(fitness_mm) else 'n/a'
@@ -143,6 +147,7 @@ class GraphTuning:
         # reset after the final gains are set.
         self._interrupted = False
         self.cancel_reason = 'canceled'
+        self._lossy_windows = 0
         """What a stop of the run is called in its record (a node being shut down says so)."""
         # A run of an older version has no limits in its checkpoint: unconstrained.
         self.limits = MarginLimits(**session.state.get('margin_limits', {}))
@@ -357,6 +362,15 @@ class GraphTuning:
             self.session.state['safe_gains'] = gains
         self.session.checkpoint()
         self._on_evaluation(self, evaluation)
+        self._lossy_windows = self._lossy_windows + 1 \
+            if reason.startswith(LOST_SAMPLES_REASON) else 0
+        if 0 < self.settings.max_lossy_windows <= self._lossy_windows:
+            # The graph does not keep up with a timed stream: every later window would lose
+            # samples too, and the run would end "none feasible" after the whole budget.
+            raise TuningAborted(
+                f'{self._lossy_windows} windows in a row lost samples ({reason}): the graph '
+                f'does not keep up with the stream in real time; run it as processes '
+                f'(xy_tune online --processes), slower, or with more samples per message')
         if not evaluation.ok:
             self._logger.warning(
                 f'evaluation {evaluation.evaluation} (generation {generation}, particle '

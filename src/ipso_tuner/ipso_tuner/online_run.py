@@ -50,6 +50,9 @@ at most [s]. A running node on this host was seen 2.2-3.8 s after a new particip
 (loopback discovery, Fast DDS from the wheels, 2026-12-22; the node runner waits as long)."""
 WARN_LEVEL = ord(DiagnosticStatus.WARN)
 RECORDER_NODE = 'xy_tune_recorder'
+REAL_TIME_LOSSY_WINDOWS = 3
+"""Windows in a row with lost samples after which a real-time tuning stops (the tuner's
+``max_lossy_windows``)."""
 CANCEL_MARGIN_S = 10.0
 """Added to the longest time the tuner may take to put safe gains back after a cancel [s]."""
 
@@ -180,10 +183,17 @@ def _overrides(args: argparse.Namespace, out: Path) -> dict[str, dict[str, Any]]
         # Faster than real time: blocks keep the message rate low; gains then change at block
         # boundaries (every TIMED_SAMPLES_PER_MESSAGE ms of simulated time).
         trajectory['samples_per_message'] = outputs.TIMED_SAMPLES_PER_MESSAGE
+    else:
+        # Real time: 10 samples per message lost none with a p99 lag of 5 ms at 54 % of one
+        # core; one per message took 1.6 cores here (docs/performance.md).
+        trajectory['samples_per_message'] = outputs.REAL_TIME_SAMPLES_PER_MESSAGE
     if args.record is not None:
         # The stream starts only once the recorder listens too: the bag holds it from sample 0.
         trajectory['axis_nodes'] = [*AXIS_NODES.values(), RECORDER_NODE]
     tuner: dict[str, Any] = {'output_dir': str(out.resolve())}
+    if rtf > 0.0:
+        # In wall-clock time a graph that falls behind loses samples in every window.
+        tuner['max_lossy_windows'] = REAL_TIME_LOSSY_WINDOWS
     if args.resume is not None:
         tuner['resume'] = True
     for name in ('algorithm', 'generations', 'particles', 'seed'):
@@ -362,6 +372,13 @@ def run(args: argparse.Namespace) -> int:
     config = load_tuner_config(params_file, args.namespace)
     check_bounds_against_axes(config, {'x': table.x, 'y': table.y})
     MarginLimits.chosen(config.settings, args.min_gain_margin, args.min_phase_margin)
+    if args.real_time_factor and not args.processes:
+        # One executor for the four nodes cannot keep a timed stream here: in a measurement it
+        # lost about 3 700 of 6 283 samples of every window and ended "none feasible" after 73 s.
+        raise ValueError(f'--real-time-factor {args.real_time_factor:g} runs the table in '
+                         f'wall-clock time, which the graph in one process cannot hold on '
+                         f'this machine (it lost most samples of every window): add '
+                         f'--processes (each node its own process), or use --fast')
     out = args.resume or args.out or outputs.default_run_dir()
     if args.resume is not None:
         resume_header(args.resume)

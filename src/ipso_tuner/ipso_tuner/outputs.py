@@ -30,6 +30,11 @@ FAST_SAMPLES_PER_MESSAGE = 1000
 """Setpoint samples per message in fast mode (``real_time_factor`` 0, paced by demand):
 measured on 10 x 6 of the default table, 2.9 s of tuning against 4.9 s with 100, the same
 fitness values."""
+REAL_TIME_SAMPLES_PER_MESSAGE = 10
+"""Setpoint samples per message in real time (``real_time_factor`` up to 1): 0 samples lost,
+setpoint lag p99 5.0 ms, 54 % of one core for the graph as processes (docs/performance.md);
+one sample per message (``-p samples_per_message:=1`` on the trajectory node) cost 1.6
+cores and a p99 lag of 543 ms on this 2-core machine."""
 TIMED_SAMPLES_PER_MESSAGE = 100
 """Setpoint samples per message faster than real time (``real_time_factor`` > 1)."""
 EVALUATION_RADIUS_MM = 25.0

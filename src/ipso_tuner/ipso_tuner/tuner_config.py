@@ -101,6 +101,11 @@ class TunerSettings:
         'Guard band added to min_phase_margin_deg by the screen, as margin_guard_db (the '
         'measured phase margins scatter by -1.2 to +2.0 deg about the physical plant\'s)',
         'deg', 0.0, 30.0))
+    max_lossy_windows: int = dataclasses.field(default=0, metadata=spec(
+        'Stop a tuning (aborted, with the reason) after this many windows in a row lost '
+        'setpoint or feedback samples: a graph that cannot keep up with a real-time stream '
+        'would lose every later one too; 0 = never (xy_tune online sets 3 in real time)', '-',
+        0, 1000))
     measurement_timeout: float = dataclasses.field(default=300.0, metadata=spec(
         'Wall-clock time one axis measurement may take, start-up refusals while the axis '
         'comes to a standstill included', 's', 1.0, 86400.0))
