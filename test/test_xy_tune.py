@@ -93,16 +93,17 @@ def test_an_offline_run_without_figures_never_imports_matplotlib(small_circle, t
     assert 'Not drawn: the run had --no-figures' in (out / 'report.html').read_text()
 
 
-def test_real_time_in_one_process_holds_the_stream(small_circle, tmp_path):
-    # One sample per message at 1 kHz, every node on one EventsExecutor (the Python executor
-    # lost ~60 % of the samples and no window was valid): every evaluation is ok.
+@pytest.mark.graph
+def test_real_time_as_processes_holds_the_stream(small_circle, tmp_path):
+    # 10 samples per message at 1 kHz, each node its own process (in one process real time
+    # is refused, test_reliability_inputs.py): every evaluation is ok.
     out = tmp_path / 'real_time'
     assert xy_tune.main(['online', '--generations', '1', '--particles', '2', '--seed', '4',
-                         '--real-time-factor', '1', '--no-figures', '--params-file',
-                         str(small_circle), '--out', str(out)]) == 0
+                         '--real-time-factor', '1', '--processes', '--no-figures',
+                         '--params-file', str(small_circle), '--out', str(out)]) == 0
     result = json.loads((out / 'result.json').read_text())
     records = [json.loads(line) for line in (out / 'evaluations.jsonl').read_text().splitlines()]
-    assert result['outcome'] == 'succeeded' and result['graph'] == 'in-process'
+    assert result['outcome'] == 'succeeded' and result['graph'] == 'processes'
     assert len(records) == result['evaluations'] == 3
     assert [r['status'] for r in records] == ['ok'] * 3, [r['reason'] for r in records]
 
