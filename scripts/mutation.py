@@ -232,6 +232,15 @@ _equivalent(_SCREEN, 'screen', [
     ("return ScreenResult(safe=np.array([not v for v in violations], dtype=bool),",
      "return ScreenResult(safe=np.array([not v for v in violations], dtype=None),")],
     'a list of Python bools gives a bool array without the dtype too.')
+_equivalent(_SCREEN, 'chosen', [
+    ('reason = check_value(name, specs[name][1], value, 0.0)',
+     'reason = check_value(name, specs[name][1], value, None)')],
+    '`check_value` looks at its `expected` argument only to pick the checks of a bool, a '
+    'string or an array parameter; with 0.0 or None both limits get the numeric range check.')
+_MEASURE = 'servo_axis_sim/frequency_response.py'
+_equivalent(_MEASURE, 'estimate_plant_response', [
+    ('r = np.asarray(excitation, dtype=np.float64)', 'r = np.asarray(excitation, )')],
+    _FLOAT_INPUT)
 _SWARM = 'ipso_tuner/swarm.py'
 _SWARM_STATE = 'ipso_tuner/swarm_state.py'
 _equivalent(_SWARM_STATE, '_array_to_json', [

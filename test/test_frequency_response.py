@@ -1,19 +1,23 @@
 """The simulated drive measurement of the plant's frequency response, against the model."""
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from servo_axis_sim.axis_model import AxisSimulator
-from servo_axis_sim.frequency_response import (TUNING_MEASUREMENT, DriveMeasurement,
-                                               excited_bins, multisine, simulate_measurement)
-from servo_axis_sim.loop_margins import (loop_margins_batch, model_plant_response,
-                                         without_nonlinear_friction)
+from servo_axis_sim.frequency_response import (RIGID_FIT_BINS, TUNING_MEASUREMENT,
+                                               DriveMeasurement, coherent_band,
+                                               estimate_plant_response, excited_bins,
+                                               multisine, simulate_measurement)
+from servo_axis_sim.loop_margins import (PlantResponse, loop_margins_batch,
+                                         model_plant_response, without_nonlinear_friction)
 from servo_axis_sim.table_config import load_table_config
 
 ROOT = Path(__file__).resolve().parents[1]
 TABLES = ('table.yaml', 'table_heavy.yaml')
+LIGHT = load_table_config(ROOT / 'config' / 'table.yaml')
 AMPLITUDE = 1.0  # peak test signal [V]: 5 N*m on the default table, below its 7.2 N*m peak
 
 
@@ -181,3 +185,99 @@ def test_the_measurement_s_duration_counts_every_period_run():
     assert measurement.kept_periods == list(range(1, 64, 2))
     assert TUNING_MEASUREMENT.samples(params.loop_rate_multiple) == 64 * 4096 // 8
     assert measurement.travel == pytest.approx(20.0 * 2 * 0.512)
+
+
+# --- pinned against hand-built plants and records (mutation testing, issue 27) -------------
+
+def _rigid_measurement(inertia=2.5e-5, bins=60, dt=1.25e-4):
+    """A measured plant that is exactly a rigid body with the sampling's one-step delay."""
+    frequency = np.geomspace(40.0, 3000.0, bins)
+    w = 2.0 * np.pi * frequency
+    velocity = np.exp(-1j * w * dt) / (1j * w * inertia)
+    plant = PlantResponse(frequency_hz=frequency, motor_velocity=velocity,
+                          position_feedback=velocity * dt / (1.0 - np.exp(-1j * w * dt)),
+                          drive_period=dt)
+    return plant, frequency
+
+
+def test_below_the_coherent_band_the_rigid_body_is_extended_exactly():
+    inertia, dt = 2.5e-5, 1.25e-4
+    plant, frequency = _rigid_measurement(inertia, dt=dt)
+    band = coherent_band(plant, {'motor_velocity': np.ones(frequency.size)})
+    below = band.frequency_hz < frequency[0]
+    extension = band.frequency_hz[below]
+    np.testing.assert_allclose(extension, np.geomspace(1.0, frequency[0], extension.size + 1)[:-1])
+    w = 2.0 * np.pi * extension
+    np.testing.assert_allclose(band.motor_velocity[below],
+                               np.exp(-1j * w * dt) / (1j * w * inertia), rtol=1e-9)
+    np.testing.assert_array_equal(band.frequency_hz[~below], frequency)
+
+
+def test_the_rigid_fit_needs_its_bins_of_coherent_data_and_says_so():
+    plant, frequency = _rigid_measurement()
+    coherence = np.zeros(frequency.size)
+    coherence[:RIGID_FIT_BINS] = 0.95          # exactly as many as the fit takes: enough
+    assert coherent_band(plant, {'motor_velocity': coherence}).frequency_hz[-1] == \
+        frequency[RIGID_FIT_BINS - 1]
+    coherence[RIGID_FIT_BINS - 1] = 0.5
+    with pytest.raises(ValueError, match=f'fewer than {RIGID_FIT_BINS} frequencies with a '
+                                         'coherence of 0.9 or more'):
+        coherent_band(plant, {'motor_velocity': coherence})
+
+
+def test_the_estimate_leaves_out_the_first_period_by_default_and_may_keep_it():
+    params = without_nonlinear_friction(LIGHT.x)
+    measurement = DriveMeasurement(AxisSimulator(params), 0.0, amplitude=1.0, periods=3,
+                                   rng=np.random.default_rng(1))
+    assert measurement.tripped is False
+    while not measurement.done:
+        measurement.step()
+    assert measurement.tripped is False
+    record, r = measurement.record(), measurement.excitation
+    args = (record, r, measurement.period_samples, measurement.f_min, measurement.f_max)
+    default, _ = estimate_plant_response(*args)
+    later, _ = estimate_plant_response(*args, kept_periods=[1, 2, 3])
+    every, _ = estimate_plant_response(*args, kept_periods=[0, 1, 2, 3])
+    np.testing.assert_array_equal(default.motor_velocity, later.motor_velocity)
+    assert not np.allclose(every.motor_velocity, later.motor_velocity, rtol=1e-9)
+
+
+def test_a_measurement_refuses_no_periods_and_a_zero_amplitude():
+    for amplitude, periods in ((1.0, 0), (0.0, 4)):
+        with pytest.raises(ValueError, match='amplitude must be positive and periods'):
+            DriveMeasurement(AxisSimulator(LIGHT.x), 0.0, amplitude=amplitude,
+                             periods=periods, rng=np.random.default_rng(0))
+
+
+def test_the_simulated_measurement_takes_its_defaults_period_and_noise():
+    params = without_nonlinear_friction(LIGHT.x)
+    measured = simulate_measurement(params, amplitude=1.0, rng=np.random.default_rng(2))
+    # 16 periods kept by default, and one more run first (the transient from rest).
+    assert measured.record.applied_output.shape[1] == 17 * 4096
+    slow = simulate_measurement(params, amplitude=1.0, periods=2, sample_period=2e-3,
+                                rng=np.random.default_rng(2))
+    assert slow.plant.drive_period == 2e-3 / params.loop_rate_multiple
+    noisy = dataclasses.replace(params, measurement_noise=1e-6)
+    assert simulate_measurement(noisy, amplitude=1.0, periods=2,
+                                rng=np.random.default_rng(2)).plant.frequency_hz.size
+
+
+def test_passes_in_motion_go_forth_by_one_travel_and_back():
+    params = without_nonlinear_friction(LIGHT.x)
+    simulator = AxisSimulator(params)
+    measurement = DriveMeasurement(simulator, 0.0, amplitude=0.5, periods=2,
+                                   velocity_offset=20.0, pass_periods=2,
+                                   rng=np.random.default_rng(4))
+    measurement.step()
+    measurement.step()    # the end of the first pass: one travel forth
+    assert measurement.travel == pytest.approx(20.0 * 2 * 0.512)
+    assert simulator.table_position[0] == pytest.approx(measurement.travel, abs=0.05)
+    measurement.step()    # into the second pass: back again
+    assert simulator.table_position[0] < measurement.travel - 5.0
+    # Ended mid-pass: brought back to where it began, at rest.
+    measurement.return_to_start()
+    assert simulator.table_position[0] == pytest.approx(0.0, abs=0.01)
+    trace = simulator.run(np.zeros(50), np.zeros(50), np.zeros(50))
+    # At rest: the encoder's velocity moves by at most one count per drive cycle.
+    assert np.abs(trace.velocity).max() <= 1.01 * params.screw_lead \
+        / params.motor_encoder_counts / (1e-3 / params.loop_rate_multiple)
