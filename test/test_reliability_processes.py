@@ -65,6 +65,17 @@ def _children(pid):
     return children
 
 
+def _assert_last_gains_are_the_initial_ones(out, result):
+    """The last gains each axis node logged are the run's initial ones."""
+    for axis in ('x', 'y'):
+        log = (out / 'node_logs' / f'{axis}_axis_sim.log').read_text()
+        kpp, kvp, kvi = (float(v) for v in re.findall(
+            r'gains kpp=(\S+) kvp=(\S+) kvi=(\S+)', log)[-1])
+        initial = result['initial']['gains'][axis]
+        assert (kpp, kvp, kvi) == pytest.approx((initial['kpp'], initial['kvp'],
+                                                 initial['kvi']), rel=1e-5)
+
+
 def _start(arguments):
     return subprocess.Popen([str(XY_TUNE), 'online', '--processes', *arguments],
                             env=dict(os.environ), stdout=subprocess.PIPE,
@@ -134,13 +145,7 @@ def test_ctrl_c_of_xy_tune_cancels_and_leaves_the_initial_gains(quick_timeouts, 
     assert 'the initial gains restored' in result['message']
     # The last gains each axis was set to (and ran with, unless the stream stood still after
     # the restore) are the initial ones.
-    for axis in ('x', 'y'):
-        log = (out / 'node_logs' / f'{axis}_axis_sim.log').read_text()
-        kpp, kvp, kvi = (float(v) for v in re.findall(
-            r'gains kpp=(\S+) kvp=(\S+) kvi=(\S+)', log)[-1])
-        initial = result['initial']['gains'][axis]
-        assert (kpp, kvp, kvi) == pytest.approx((initial['kpp'], initial['kvp'],
-                                                 initial['kvi']), rel=1e-5)
+    _assert_last_gains_are_the_initial_ones(out, result)
 
 
 @pytest.mark.graph
@@ -168,10 +173,4 @@ def test_a_tuner_process_stopped_mid_tuning_restores_the_gains_and_finishes_its_
     tuner_log = (out / 'node_logs' / 'ipso_tuner.log').read_text()
     assert 'Traceback' not in tuner_log and 'context is invalid' not in tuner_log, tuner_log
     assert f'{stop.name}: stopping the tuning first' in tuner_log
-    for axis in ('x', 'y'):
-        log = (out / 'node_logs' / f'{axis}_axis_sim.log').read_text()
-        kpp, kvp, kvi = (float(v) for v in re.findall(
-            r'gains kpp=(\S+) kvp=(\S+) kvi=(\S+)', log)[-1])
-        initial = result['initial']['gains'][axis]
-        assert (kpp, kvp, kvi) == pytest.approx((initial['kpp'], initial['kvp'],
-                                                 initial['kvi']), rel=1e-5)
+    _assert_last_gains_are_the_initial_ones(out, result)

@@ -113,6 +113,17 @@ def test_a_second_node_of_the_same_name_refuses_to_start_and_the_first_runs_on(
             first.communicate()
 
 
+def _refused_start(executable, override):
+    """Start ``executable`` with ``-p override``; it must refuse in one line: its stderr."""
+    package, _, _, ros_args = NODES[executable]
+    command = [str(INSTALL / package / 'lib' / package / executable), '--ros-args', *ros_args,
+               '-p', override]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 1, result.stdout + result.stderr
+    assert 'Traceback' not in result.stderr, result.stderr
+    return result.stderr
+
+
 # Executable -> a parameter override outside its descriptor's range.
 OUT_OF_RANGE = {
     'trajectory': ('radius:=-1.0', 'radius'),
@@ -124,14 +135,9 @@ OUT_OF_RANGE = {
 
 @pytest.mark.parametrize('executable', list(NODES))
 def test_node_refuses_an_out_of_range_parameter_at_start_up_in_one_line(executable):
-    package, _, _, ros_args = NODES[executable]
     override, name = OUT_OF_RANGE[executable]
-    command = [str(INSTALL / package / 'lib' / package / executable), '--ros-args', *ros_args,
-               '-p', override]
-    result = subprocess.run(command, capture_output=True, text=True, timeout=60)
-    assert result.returncode == 1, result.stdout + result.stderr
-    assert 'Traceback' not in result.stderr, result.stderr
-    assert 'cannot start' in result.stderr and name in result.stderr, result.stderr
+    stderr = _refused_start(executable, override)
+    assert 'cannot start' in stderr and name in stderr, stderr
 
 
 # Executable -> a -p override with a typo in the name, and the declared name it meant.
@@ -145,16 +151,10 @@ TYPOS = {
 
 @pytest.mark.parametrize('executable', list(NODES))
 def test_node_refuses_an_undeclared_override_naming_the_closest_parameter(executable):
-    package, _, _, ros_args = NODES[executable]
     override, meant = TYPOS[executable]
-    command = [str(INSTALL / package / 'lib' / package / executable), '--ros-args', *ros_args,
-               '-p', override]
-    result = subprocess.run(command, capture_output=True, text=True, timeout=60)
-    assert result.returncode == 1, result.stdout + result.stderr
-    assert 'Traceback' not in result.stderr, result.stderr
+    stderr = _refused_start(executable, override)
     typo = override.split(':=')[0]
-    assert f'unknown parameter {typo}' in result.stderr, result.stderr
-    assert f'did you mean {meant}?' in result.stderr, result.stderr
+    assert f'unknown parameter {typo}' in stderr and f'did you mean {meant}?' in stderr, stderr
 
 
 def test_a_string_parameter_rcl_reads_as_a_boolean_gets_the_quoting_hint():

@@ -179,17 +179,22 @@ def declare_dataclass_parameters(node: Node, instance: Any, *, prefix: str = '')
             raise ValueError(reason)
 
 
-def params_files_in(args: Sequence[str]) -> list[str]:
-    """Return the ``--params-file`` paths of the ROS arguments in ``args``, in order."""
-    files, inside = [], False
+def _ros_argument_values(args: Sequence[str], flags: tuple[str, ...]) -> list[str]:
+    """Return the token after each of ``flags`` inside ``--ros-args ... [--]``, in order."""
+    values, inside = [], False
     for index, token in enumerate(args):
         if token == '--ros-args':
             inside = True
         elif token == '--':
             inside = False
-        elif inside and token == '--params-file' and index + 1 < len(args):
-            files.append(args[index + 1])
-    return files
+        elif inside and token in flags and index + 1 < len(args):
+            values.append(args[index + 1])
+    return values
+
+
+def params_files_in(args: Sequence[str]) -> list[str]:
+    """Return the ``--params-file`` paths of the ROS arguments in ``args``, in order."""
+    return _ros_argument_values(args, ('--params-file',))
 
 
 def unknown_start_up_parameters(node: Node, args: Sequence[str]) -> list[str]:
@@ -225,17 +230,9 @@ def unknown_start_up_parameters(node: Node, args: Sequence[str]) -> list[str]:
 
 def overrides_in(args: Sequence[str]) -> list[str]:
     """Return the parameter names of the ``-p`` / ``--param`` overrides in ``args``, in order."""
-    names, inside = [], False
-    for index, token in enumerate(args):
-        if token == '--ros-args':
-            inside = True
-        elif token == '--':
-            inside = False
-        elif inside and token in ('-p', '--param') and index + 1 < len(args):
-            assignment = args[index + 1]
-            if ':=' in assignment:
-                names.append(assignment.split(':=', 1)[0])
-    return names
+    return [assignment.split(':=', 1)[0]
+            for assignment in _ros_argument_values(args, ('-p', '--param'))
+            if ':=' in assignment]
 
 
 def _closest_hint(node: Node, name: str) -> str:
