@@ -12,15 +12,17 @@ Plain numpy + one numba kernel, no ROS. The model, its defaults and their source
 * velocity loop (parallel PI + acceleration feedforward, velocity from the motor encoder by
   backward difference): ``u = kvp (v_c - v_m) + kvi \int (v_c - v_m) dt + kaf a_s``, saturated
   at ``torque_limit / torque_constant`` with conditional integration (anti-windup);
+* torque-command filter: first-order low-pass of ``torque_filter_time_constant`` (0 = off);
 * current loop: first-order lag of ``current_loop_bandwidth``; motor torque
   ``T = torque_constant * i``;
 * mechanics (SI inside the kernel): motor + screw inertia ``J1`` and table mass ``m`` coupled
   by the screw/nut axial stiffness ``k`` and damping ``c`` through ``rg = lead / 2 pi``,
   ``J1 w' = T - rg F - Tf_m(w)``, ``m v' = F - Ff_t(v)``, ``F = k (rg theta - x) + c (rg w - v)``,
   or one rigid body ``J w' = T - Tf_m(w) - rg Ff_t(rg w)`` with ``J = J1 + m rg^2``;
-  friction ``T_f(w) = (T_c + (T_s - T_c) exp(-(w/w_s)^2)) tanh(w/w_0) + b w`` per side,
-  integrated with symplectic Euler (friction slope implicit) at ``MECHANICS_SUBSTEPS`` per
-  drive sub-step;
+  friction ``T_f(w) = (T_c + (T_s - T_c) exp(-(w/w_s)^2)) tanh(w/w_0) + b w`` per side;
+  the linear part (filter, current loop, mechanics with the viscous ``b w``) is stepped by
+  its exact zero-order-hold map (:func:`discrete_plant`), the Coulomb/Stribeck part is held
+  over each of the ``MECHANICS_STEPS`` steps per drive sub-step and taken implicitly;
 * measurement: motor encoder and linear scale quantized to their resolution; optional
   Gaussian noise (from the injected generator) on the position feedback.
 

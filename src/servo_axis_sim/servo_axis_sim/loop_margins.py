@@ -1,20 +1,17 @@
 r"""
-Linearized loops of one feed axis as the simulator implements them, and their margins.
+Linearized loops of one feed axis, on the physical plant, and their margins.
 
 Plain numpy + scipy, no ROS. Everything is evaluated at the drive rate: the drive output is
 held over each drive sub-step ``dt = Ts / loop_rate_multiple`` (125 us at the defaults), so the
 plant the controller sees is a discrete-time system in ``z = exp(j w dt)``.
 
-* Plant (:func:`model_plant_response`): the linear part of
-  :func:`servo_axis_sim.axis_model._step_kernel`: current-loop lag, two-mass (or rigid)
-  mechanics with viscous friction (Coulomb and Stribeck friction, quantization, saturation and
-  the monitors are left out). ``method='kernel'`` (default) composes the kernel's own
-  integrator (``MECHANICS_SUBSTEPS`` symplectic-Euler steps with the friction slope implicit,
-  the current lag updated first) into the exact linear map of one drive sub-step;
-  ``method='zoh'`` instead discretizes the continuous model with an exact zero-order hold
-  (the kernel's first-order integrator runs about one mechanics step, ~31 us, ahead of it:
-  ~4 deg more phase at 650 Hz, ~1 dB more gain margin). The result is a
-  :class:`PlantResponse`, which may as well come from a measurement.
+* Plant (:func:`model_plant_response`): the linear part of the axis, the map the simulator
+  steps with (:func:`servo_axis_sim.axis_model.discrete_plant`): torque-command filter,
+  current-loop lag, two-mass (or rigid) mechanics with viscous friction, discretized exactly
+  with the drive output held over each sub-step (Coulomb and Stribeck friction,
+  quantization, saturation and the monitors are left out): the physical plant's, not an
+  integrator's. The result is a :class:`PlantResponse`, which may as well come from a
+  measurement.
 * Controller (:func:`loop_responses`), per drive sub-step as in the kernel: velocity feedback
   ``(1 - z^-1) / dt`` of the sampled motor encoder (already in
   :attr:`PlantResponse.motor_velocity`), computation delay ``z^-1`` (when on), parallel PI
@@ -24,7 +21,8 @@ plant the controller sees is a discrete-time system in ``z = exp(j w dt)``.
   loop closed, so that its 0 dB gain margin is the stability limit of the whole cascade;
   ``velocity_loop_alone=True`` opens the position loop, the textbook velocity-loop margin),
   position loop broken at the position feedback with the velocity loop closed; gain margin,
-  phase margin, gain crossover and closed-loop -3 dB bandwidth of each (:class:`LoopMargins`).
+  phase margin, the crossover that sets it, every gain crossover, the sensitivity peak and
+  the closed-loop -3 dB bandwidth of each (:class:`LoopMargins`).
   :func:`velocity_loop_cliff` finds the ``kvp`` of a 0 dB gain margin.
 * Cross-checks for the modelled plant: :func:`closed_loop_state_space` steps like the
   simulator to rounding error, :func:`closed_loop_spectral_radius` gives its stability.
