@@ -103,6 +103,9 @@ class Core:
     keyword: str = ''
     sample: int = 0
     """Test a seeded random sample of this many of the core's mutants (0: all of them)."""
+    test_timeout: int = 0
+    """pytest-timeout's limit per test [s] (0: none): a mutant that makes a live-node test wait
+    for an answer that never comes fails there instead of hanging until mutmut's timeout."""
 
 
 CORES = {
@@ -151,7 +154,7 @@ CORES = {
                         sample=100),
     'tuned_params': Core('ipso_tuner', ('tuned_params.py', 'apply_run.py'),
                          ('test/test_tuned_params.py', 'test/test_apply_run.py',
-                          'test/test_apply_live.py'), sample=100),
+                          'test/test_apply_live.py'), sample=100, test_timeout=60),
 }
 TARGETS = {'optimizer': 0.9, 'session': 0.9, 'metrics': 0.9, 'assembler': 0.9,
            'axis_model': 0.8, 'axis_kernel': 0.8, 'loop_margins': 0.9,
@@ -719,6 +722,7 @@ def prepare(core: Core, core_dir: Path, source: str) -> str:
         'also_copy =\n    config\n    pytest.ini\n'
         f'pytest_add_cli_args_test_selection =\n{selection}\n'
         'pytest_add_cli_args =\n    -p\n    no:cacheprovider\n'
+        + (f'    --timeout\n    {core.test_timeout}\n' if core.test_timeout else '') +
         'use_git_change_detection = false\n')
     return copied
 
