@@ -722,7 +722,10 @@ def prepare(core: Core, core_dir: Path, source: str) -> str:
         'also_copy =\n    config\n    pytest.ini\n'
         f'pytest_add_cli_args_test_selection =\n{selection}\n'
         'pytest_add_cli_args =\n    -p\n    no:cacheprovider\n'
-        + (f'    --timeout\n    {core.test_timeout}\n' if core.test_timeout else '') +
+        # The thread method: a test blocked in rclpy's C++ wait never returns to Python for
+        # the signal method's exception; the thread dumps the stacks and exits the process.
+        + (f'    --timeout\n    {core.test_timeout}\n    --timeout-method\n    thread\n'
+           if core.test_timeout else '') +
         'use_git_change_detection = false\n')
     return copied
 
