@@ -41,7 +41,8 @@ from rclpy.task import Future
 
 from contour_eval.window_assembler import (AssemblerConfig, CircleGeometry, GainTriple,
                                            RequestRefused, WindowAssembler, WindowResult)
-from xy_tune_common.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, NodeStatus
+from xy_tune_common.diagnostics import (ERROR, OK, WARN, DiagnosticsPublisher, LastingProblem,
+                                        NodeStatus)
 from xy_tune_common.node_runner import spin_node
 from xy_tune_common.names import AXIS_NODES, DEMAND_TOPIC, SETPOINT_TOPIC
 from xy_tune_common.param_spec import from_mapping, spec
@@ -168,8 +169,8 @@ class ContourEvaluatorNode(Node):
         # When each stream last delivered a block, and since when each has had no publisher.
         self._last_block: dict[str, float | None] = {'setpoint': None, 'x': None, 'y': None}
         self._first_setpoint_at: float | None = None
-        self._unconnected_since: dict[str, float] = {}
-        self._health_warned = ''
+        self._unconnected = LastingProblem(self.get_logger())
+        self._silent = LastingProblem(self.get_logger())
         self._diagnostics = DiagnosticsPublisher(self, 'contour evaluator', self._status)
 
     def _status(self) -> NodeStatus:
@@ -198,30 +199,23 @@ class ContourEvaluatorNode(Node):
         (the axis does not get them: a node-by-node start without its setpoint remap). Said
         as an ERROR on ``/diagnostics`` and once in a WARN line, with the resolved topic.
         """
-        trouble = ''
-        for stream, subscription in zip(('setpoint', *AXIS_NODES), self._subscriptions):
-            if subscription.get_publisher_count() > 0:
-                self._unconnected_since.pop(stream, None)
-                continue
-            since = self._unconnected_since.setdefault(stream, now)
-            if now - since >= STREAM_GRACE_S:
-                trouble = (f'no publisher on {subscription.topic_name} for more than '
-                           f'{STREAM_GRACE_S:g} s')
-                break
+        unconnected = next((f'no publisher on {subscription.topic_name} for more than '
+                            f'{STREAM_GRACE_S:g} s' for subscription in self._subscriptions
+                            if subscription.get_publisher_count() == 0), '')
+        trouble = self._unconnected.report(now, unconnected, STREAM_GRACE_S)
+        silent = ''
         setpoints = self._last_block['setpoint']
         if not trouble and setpoints is not None and now - setpoints < STREAM_GRACE_S:
             for axis, subscription in zip(AXIS_NODES, self._subscriptions[1:]):
                 # Silent since its last block, or since the setpoints began.
                 last = self._last_block[axis] or self._first_setpoint_at
                 if setpoints - last >= STREAM_GRACE_S:
-                    trouble = (f'setpoints arrive, but nothing on {subscription.topic_name} '
-                               f'for more than {STREAM_GRACE_S:g} s: does the {axis} axis get '
-                               f'them (its -r path_setpoint:=<table>/path_setpoint remap)?')
+                    silent = (f'setpoints arrive, but nothing on {subscription.topic_name} '
+                              f'for more than {STREAM_GRACE_S:g} s: does the {axis} axis get '
+                              f'them (its -r path_setpoint:=<table>/path_setpoint remap)?')
                     break
-        if trouble and trouble != self._health_warned:
-            self.get_logger().warning(trouble)
-        self._health_warned = trouble
-        return trouble
+        # Timed by the blocks' arrival above: said at once, logged once.
+        return trouble or self._silent.report(now, silent, 0.0)
 
     @property
     def assembler(self) -> WindowAssembler:

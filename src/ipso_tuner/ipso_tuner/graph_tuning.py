@@ -147,8 +147,8 @@ class GraphTuning:
         # reset after the final gains are set.
         self._interrupted = False
         self.cancel_reason = 'canceled'
-        self._lossy_windows = 0
         """What a stop of the run is called in its record (a node being shut down says so)."""
+        self._lossy_windows = 0  # windows in a row that lost samples
         # A run of an older version has no limits in its checkpoint: unconstrained.
         self.limits = MarginLimits(**session.state.get('margin_limits', {}))
         self.screen: MarginScreen | None = None

@@ -67,7 +67,8 @@ from xy_tune_common.gains import GainBounds, bounds_reason, gains_to_dict
 from xy_tune_common.names import AXES
 from ipso_tuner.swarm import VARIANTS, SwarmOptions
 from ipso_tuner.tuner_config import TunerSettings
-from xy_tune_common.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, NodeStatus
+from xy_tune_common.diagnostics import (ERROR, OK, WARN, DiagnosticsPublisher, LastingProblem,
+                                        NodeStatus)
 from xy_tune_common.node_runner import spin_node
 from xy_tune_common.param_spec import field_specs
 from xy_tune_common.ros_parameters import (check_parameters, declare_dataclass_parameters,
@@ -83,19 +84,19 @@ OUTCOME_CODES = {'succeeded': Tune.Result.OUTCOME_SUCCEEDED,
                  'aborted': Tune.Result.OUTCOME_ABORTED}
 """A tuning's outcome (``GraphTuning.run``) as the Tune result's code."""
 GOAL_LIMITED_FIELDS = ('generations', 'particles')
+"""Tune goal fields that must lie within the range of the node parameter of the same name."""
+GOAL_START_TIMEOUT_S = 10.0
+"""An accepted goal whose execution has not started after this long never will (rclpy drops
+it when its handle or the goal response fails, e.g. the client went away): its reservation is
+given up when the next goal arrives [s]."""
 
 TUNING_RUNNING_REFUSAL = ('a tuning is running and keeps the settings it started with; set it '
                           'again after the tuning ends (it then applies to the next one)')
 """Why a tuner parameter (bounds, swarm options, tuner settings) is refused during a tuning."""
-"""Tune goal fields that must lie within the range of the node parameter of the same name."""
-GOAL_START_TIMEOUT_S = 10.0
 
 CONNECTION_GRACE_S = 5.0
 """Time the axes' parameter services or the evaluator's action may be missing before the
 tuner says so on /diagnostics and in its log [s]."""
-"""An accepted goal whose execution has not started after this long never will (rclpy drops
-it when its handle or the goal response fails, e.g. the client went away): its reservation is
-given up when the next goal arrives [s]."""
 
 
 def tune_goal_refusal(goal: Tune.Goal, highs: Mapping[str, int]) -> str:
@@ -154,8 +155,7 @@ class IpsoTunerNode(Node):
                                                        DATA_QOS)
         self._tuning: GraphTuning | None = None
         self._stopping = ''
-        self._missing_since: float | None = time.monotonic()
-        self._missing_warned = ''
+        self._connection_problem = LastingProblem(self.get_logger())
         self._reservation = GoalReservation(GOAL_START_TIMEOUT_S)
         self._action_server = ActionServer(
             self, Tune, '~/tune', execute_callback=self._execute,
@@ -304,18 +304,12 @@ class IpsoTunerNode(Node):
         """Return the tuning's progress for /diagnostics (idle: the last run's summary)."""
         run = self._tuning
         missing = self._objective.missing_connections()
-        now = time.monotonic()
-        if not missing:
-            self._missing_since, self._missing_warned = None, ''
-        elif self._missing_since is None:
-            self._missing_since = now
-        elif now - self._missing_since >= CONNECTION_GRACE_S:
-            message = (f'waiting for {", ".join(missing)} for more than {CONNECTION_GRACE_S:g} '
-                       f's (is the graph started in the namespace {self.get_namespace()}?)')
-            if message != self._missing_warned:
-                self.get_logger().warning(message)
-                self._missing_warned = message
-            return NodeStatus(ERROR, message, {'missing': ', '.join(missing)})
+        problem = self._connection_problem.report(
+            time.monotonic(), f'waiting for {", ".join(missing)} for more than '
+            f'{CONNECTION_GRACE_S:g} s (is the graph started in the namespace '
+            f'{self.get_namespace()}?)' if missing else '', CONNECTION_GRACE_S)
+        if problem:
+            return NodeStatus(ERROR, problem, {'missing': ', '.join(missing)})
         if run is None:
             level, summary, values = self._last_run
             return NodeStatus(level, f'idle; {summary}', values)
@@ -357,7 +351,7 @@ class IpsoTunerNode(Node):
         try:
             run = start_tuning(settings, self._bounds(), self._options(), self._objective,
                                self.get_logger(),
-                               lambda: goal_handle.is_cancel_requested or self._stopping,
+                               lambda: goal_handle.is_cancel_requested or bool(self._stopping),
                                lambda tuning, evaluation: self._publish(goal_handle, tuning,
                                                                         evaluation))
         except (OSError, ValueError) as error:

@@ -430,7 +430,7 @@ def conclude(out: Path, results: list[dict[str, Any]], params_file: Path, *,
         print(f'--compare: {TUNED_PARAMS_FILE} carries the {result["algorithm"].upper()} '
               f'run\'s gains ({result["best"]["fitness_mm"] * 1e3:.4g} um against '
               f'{other["algorithm"].upper()}\'s {other["best"]["fitness_mm"] * 1e3:.4g} um); '
-              f'Table 2 and the figures show both runs')
+              f'Table 2 is the {results[0]["algorithm"].upper()} run\'s, Fig. 3 shows both')
     try:
         write_tuned_params(out / TUNED_PARAMS_FILE, params_file, final_gains(result),
                            result.get('namespace', '/'),

@@ -57,7 +57,8 @@ from std_srvs.srv import Trigger
 from servo_axis_sim.axis_model import AxisParameters, AxisSimulator, AxisTrace
 from servo_axis_sim.frequency_response import DriveMeasurement
 from rclpy.task import Future
-from xy_tune_common.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, NodeStatus
+from xy_tune_common.diagnostics import (ERROR, OK, WARN, DiagnosticsPublisher, LastingProblem,
+                                        NodeStatus)
 from xy_tune_common.names import GAIN_NAMES
 from xy_tune_common.node_runner import spin_node
 from servo_axis_sim.node_settings import MOVING_PATH_REFUSAL, AxisNodeSettings
@@ -123,8 +124,7 @@ class AxisSimNode(Node):
         # stream does not start while this node cannot take it yet).
         self._setpoints = self.create_subscription(PathSetpoint, SETPOINT_TOPIC,
                                                    self._on_setpoint, DATA_QOS)
-        self._unconnected_since: float | None = time.monotonic()
-        self._unconnected_warned = False
+        self._setpoint_problem = LastingProblem(self.get_logger())
         # Load the compiled stepping kernel now, not on the first setpoint block: a fresh
         # process takes about 2 s for it, during which a real-time stream would be lost.
         AxisSimulator(self._params).run(np.zeros(1), np.zeros(1), np.zeros(1))
@@ -164,25 +164,16 @@ class AxisSimNode(Node):
 
         Checked with every diagnostics report (once a second). After
         :data:`SETPOINT_GRACE_S` without a publisher it is an ERROR on ``/diagnostics`` and
-        a WARN line in the log (once, and again after each reconnect), naming the resolved
-        topic and the remap a node-by-node start is likely missing.
+        a WARN line in the log (:class:`xy_tune_common.diagnostics.LastingProblem`), naming
+        the resolved topic and the remap a node-by-node start is likely missing.
         """
-        if self._setpoints.get_publisher_count() > 0:
-            self._unconnected_since, self._unconnected_warned = None, False
-            return ''
-        if self._unconnected_since is None:
-            self._unconnected_since = now
-        if now - self._unconnected_since < SETPOINT_GRACE_S:
-            return ''
-        topic = self._setpoints.topic_name
-        table = self.get_namespace().rsplit('/', 1)[0] or ''
-        message = (f'no publisher on {topic} for more than {SETPOINT_GRACE_S:g} s: this axis '
-                   f'gets no setpoints (started in {self.get_namespace()} without '
-                   f'-r path_setpoint:={table}/path_setpoint?)')
-        if not self._unconnected_warned:
-            self.get_logger().warning(message)
-            self._unconnected_warned = True
-        return message
+        problem = ''
+        if self._setpoints.get_publisher_count() == 0:
+            table = self.get_namespace().rsplit('/', 1)[0] or ''
+            problem = (f'no publisher on {self._setpoints.topic_name} for more than '
+                       f'{SETPOINT_GRACE_S:g} s: this axis gets no setpoints (started in '
+                       f'{self.get_namespace()} without -r path_setpoint:={table}/path_setpoint?)')
+        return self._setpoint_problem.report(now, problem, SETPOINT_GRACE_S)
 
     def _status(self) -> NodeStatus:
         """Return the axis's state for /diagnostics: trip, I2t, lost setpoints, feedback rate."""

@@ -86,3 +86,51 @@ class DiagnosticsPublisher:
             message=status.message, hardware_id=self._hardware_id,
             values=[KeyValue(key=key, value=str(value)) for key, value in status.values.items()])]
         self._publisher.publish(message)
+
+
+class LastingProblem:
+    """
+    A connection problem a node reports only once it has lasted, and logs once per episode.
+
+    A node checks what it needs (a publisher on its input topic, the services it calls) with
+    each diagnostics report. A gap shorter than the grace is start-up or a restart and is not
+    said; a longer one is an ERROR on ``/diagnostics`` and one WARN line, again only when the
+    problem's text changes or after it was gone.
+
+    Parameters
+    ----------
+    logger : rclpy logger
+        Where the WARN line goes.
+
+    """
+
+    def __init__(self, logger: Any) -> None:
+        self._logger = logger
+        self._since: float | None = None
+        self._warned = ''
+
+    def report(self, now: float, problem: str, grace_s: float) -> str:
+        """
+        Return ``problem`` once it has lasted ``grace_s``, else '' (also when it is '').
+
+        Parameters
+        ----------
+        now : float
+            Steady time of the check [s].
+        problem : str
+            What is missing now ('' when nothing is).
+        grace_s : float
+            How long it must last before it is said [s].
+
+        """
+        if not problem:
+            self._since, self._warned = None, ''
+            return ''
+        if self._since is None:
+            self._since = now
+        if now - self._since < grace_s:
+            return ''
+        if problem != self._warned:
+            self._logger.warning(problem)
+            self._warned = problem
+        return problem

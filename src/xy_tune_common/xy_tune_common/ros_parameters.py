@@ -12,6 +12,7 @@ An integer given for a double parameter is taken as that double, both at start-u
 
 from __future__ import annotations
 
+import difflib
 import math
 import weakref
 from collections.abc import Iterable, Sequence
@@ -237,9 +238,8 @@ def overrides_in(args: Sequence[str]) -> list[str]:
 
 def _closest_hint(node: Node, name: str) -> str:
     """Return ``'; did you mean kpp?'`` for the declared name closest to ``name``, or ''."""
-    import difflib
-
-    close = difflib.get_close_matches(name, list(node._parameters), n=1, cutoff=0.6)
+    declared = list(node.get_parameters_by_prefix(''))
+    close = difflib.get_close_matches(name, declared, n=1, cutoff=0.6)
     return f'; did you mean {close[0]}?' if close else ''
 
 
