@@ -154,7 +154,7 @@ CORES = {
                         sample=100),
     'tuned_params': Core('ipso_tuner', ('tuned_params.py', 'apply_run.py'),
                          ('test/test_tuned_params.py', 'test/test_apply_run.py',
-                          'test/test_apply_live.py'), sample=100, test_timeout=60),
+                          'test/test_apply_live.py'), sample=100, test_timeout=15),
 }
 TARGETS = {'optimizer': 0.9, 'session': 0.9, 'metrics': 0.9, 'assembler': 0.9,
            'axis_model': 0.8, 'axis_kernel': 0.8, 'loop_margins': 0.9,

@@ -24,6 +24,7 @@ from servo_axis_sim.axis_sim_node import AxisSimNode
 from servo_axis_sim.trajectory_node import TrajectoryNode
 from xy_tune_common.qos import DATA_QOS
 from test_xy_tune import small_circle  # noqa: F401 - the module-scoped fixture
+from ipso_tuner.run_log import read_result
 
 ROOT = Path(__file__).resolve().parents[1]
 XY_TUNE = ROOT / 'install' / 'ipso_tuner' / 'lib' / 'ipso_tuner' / 'xy_tune'
@@ -83,13 +84,13 @@ def test_two_tables_tune_side_by_side_and_a_second_graph_in_a_namespace_in_use_i
         for process in (long_run, short_run):
             if process is not None:
                 _stop(process)
-    short = json.loads((short_out / 'result.json').read_text())
+    short = read_result(short_out)
     assert short['namespace'] == '/machine2' and short['warnings'] == []
     records = _records(short_out)
     assert [r['evaluation'] for r in records] == list(range(1, 8))
     assert all(r['status'] == 'ok' for r in records), records
     # The first table, canceled after the others: every evaluation it ran is in its own run.
-    long = json.loads((long_out / 'result.json').read_text())
+    long = read_result(long_out)
     assert long['namespace'] == '/machine1' and long['outcome'] == 'canceled'
     records = _records(long_out)
     assert [r['evaluation'] for r in records] == list(range(1, len(records) + 1))

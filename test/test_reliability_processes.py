@@ -17,6 +17,7 @@ import pytest
 
 from test_reliability_resume import checkpoint_evaluations
 from test_xy_tune import small_circle  # noqa: F401 - the module-scoped fixture
+from ipso_tuner.run_log import read_result
 
 ROOT = Path(__file__).resolve().parents[1]
 XY_TUNE = ROOT / 'install' / 'ipso_tuner' / 'lib' / 'ipso_tuner' / 'xy_tune'
@@ -105,7 +106,7 @@ def test_an_axis_process_killed_mid_tuning_comes_back_and_nothing_is_lost(quick_
     finally:
         _stop(process)
     assert process.returncode == 0, output
-    result = json.loads((out / 'result.json').read_text())
+    result = read_result(out)
     records = [json.loads(line) for line in (out / 'evaluations.jsonl').read_text().splitlines()]
     total = 1 + generations * particles
     assert result['outcome'] == 'succeeded' and result['evaluations'] == total
@@ -135,7 +136,7 @@ def test_ctrl_c_of_xy_tune_cancels_and_leaves_the_initial_gains(quick_timeouts, 
     finally:
         _stop(process)
     assert process.returncode == 130, output
-    result = json.loads((out / 'result.json').read_text())
+    result = read_result(out)
     records = (out / 'evaluations.jsonl').read_text().splitlines()
     assert result['outcome'] == 'canceled'
     # xy_tune completes a canceled run's result.json as a finished one's.
@@ -165,7 +166,7 @@ def test_a_tuner_process_stopped_mid_tuning_restores_the_gains_and_finishes_its_
         _stop(process)
     # xy_tune says the tuning did not finish; the tuner's own record is complete.
     assert process.returncode != 0, output
-    result = json.loads((out / 'result.json').read_text())
+    result = read_result(out)
     assert result['outcome'] == 'canceled', result['message']
     assert f'the tuner node was stopped ({stop.name})' in result['message']
     assert 'the initial gains restored' in result['message']

@@ -6,15 +6,16 @@ stability cliff: the screen must keep every candidate that runs, and the final g
 the limits, and cost the unsafe ones no circle.
 """
 
-import json
 
 import numpy as np
 import pytest
 
-from ipso_tuner import offline_run, outputs, xy_tune
-from ipso_tuner.margin_screen import MarginLimits, measurement_seed
+from ipso_tuner import outputs, xy_tune
+from ipso_tuner.margin_screen import measurement_seed
 from ipso_tuner.tuner_config import hard_limit_bounds_section, load_tuner_config
-from ipso_tuner.twin import table_margins
+from ipso_tuner.tuning_run import run_to_end
+from ipso_tuner.twin import TwinObjective, TwinTuningObjective, table_margins
+from ipso_tuner.run_log import read_result
 from servo_axis_sim import frequency_response
 from servo_axis_sim.axis_model import AxisSimulator
 from servo_axis_sim.table_config import load_table_config
@@ -81,7 +82,7 @@ def test_unsafe_candidates_never_run_and_every_run_one_and_the_best_meet_the_lim
         gains = [record['gains'][axis][g] for axis in 'xy' for g in ('kpp', 'kvp', 'kvi')]
         modelled = table_margins(load_table_config(hard_box), gains)
         assert _meets(modelled), (gains, modelled)
-    result = json.loads((tmp_path / 'safe' / 'result.json').read_text())
+    result = read_result(tmp_path / 'safe')
     assert result['margin_limits'] == {'min_gain_margin_db': 6.0, 'min_phase_margin_deg': 30.0,
                                        'margin_guard_db': 0.5, 'margin_guard_deg': 2.0}
     assert _meets(result['best']['predicted_margins'], 6.5, 32.0)
@@ -89,7 +90,7 @@ def test_unsafe_candidates_never_run_and_every_run_one_and_the_best_meet_the_lim
     assert check['holds'] is True
     assert check['phase_margin_slack_deg'] >= 0.0 and check['gain_margin_slack_db'] >= 0.0
     # Without the screen this box's best is on the cliff: below the limits.
-    free = json.loads((tmp_path / 'free' / 'result.json').read_text())
+    free = read_result(tmp_path / 'free')
     assert not _meets({axis: free['best']['margins'][axis] for axis in 'xy'})
     assert all(r['predicted_margins'] is None for r in _records(tmp_path / 'free'))
     # Machine time: both axes' measurement, then one circle per candidate that ran.
@@ -199,7 +200,7 @@ def test_online_no_unsafe_candidate_s_gains_ever_reach_an_axis(hard_box, tmp_pat
     assert [(e, s) for e, s, _ in published if s == 3] == \
         [(r['evaluation'], 3) for r in unsafe]
     assert all(w == 0 for _, s, w in published if s == 3)
-    result = json.loads((out / 'result.json').read_text())
+    result = read_result(out)
     assert result['margin_limits'] == {'min_gain_margin_db': 6.0, 'min_phase_margin_deg': 30.0,
                                        'margin_guard_db': 0.5, 'margin_guard_deg': 2.0}
     assert _meets(result['best']['predicted_margins'], 6.5, 32.0)
@@ -219,7 +220,7 @@ def test_online_axes_whose_gains_are_below_the_limits_end_the_run_with_the_reaso
     assert "the axes' gains are below the margin limits on the measured plants (x velocity " \
            'loop' in error
     assert '--resume' not in error  # nothing was evaluated: nothing to continue
-    result = json.loads((out / 'result.json').read_text())
+    result = read_result(out)
     assert result['outcome'] == 'aborted' and result['evaluations'] == 0
     # The axes were measured (their machine time counted: 2 x 64 periods of 0.512 s) and
     # keep their own gains.
@@ -246,7 +247,7 @@ def test_online_a_measurement_whose_goal_answer_is_lost_still_gives_its_result(
                          '--min-phase-margin', '60']) == 1
     error = capfd.readouterr().err.strip().splitlines()[-1]
     assert "the axes' gains are below the margin limits on the measured plants" in error
-    result = json.loads((out / 'result.json').read_text())
+    result = read_result(out)
     assert result['simulated_time_s'] == pytest.approx(2 * TUNING_MEASUREMENT.samples(8) * 1e-3)
 
 
@@ -261,7 +262,7 @@ def test_offline_measures_each_axis_with_the_test_signal_the_online_goal_asks_fo
             excitations.append(self.excitation)
     monkeypatch.setattr(frequency_response, 'DriveMeasurement', Recording)
     table = load_table_config()
-    offline_run.measure_for_screen(table, MarginLimits(6.0, 30.0), seed=5)
+    run_to_end(TwinTuningObjective(TwinObjective(table)).measure_axes(5))
     monkeypatch.undo()
     for axis, offline in zip(('x', 'y'), excitations, strict=True):
         params = getattr(table, axis)

@@ -21,13 +21,15 @@ import pytest
 from ipso_tuner import offline_run
 from ipso_tuner import session as session_module
 from ipso_tuner.offline_run import objective_fingerprint, tune
-from ipso_tuner.run_log import (CHECKPOINT_FORMAT, Evaluation, RunLog, read_checkpoint,
+from ipso_tuner.run_log import (CHECKPOINT_FORMAT, Evaluation, Outcome, RunLog, read_checkpoint,
                                 resume_header, write_checkpoint)
 from xy_tune_common.gains import (GainBounds, bounds_matrix, bounds_reason, bounds_to_dict,
                                   gains_to_dict, gains_to_vector)
 from ipso_tuner.session import TuningSession
 from ipso_tuner.swarm import SwarmOptimizer, SwarmOptions
 from ipso_tuner.tuner_config import load_tuner_config
+from ipso_tuner.tuning_run import run_to_end
+from ipso_tuner.twin import TwinTuningObjective
 from servo_axis_sim.table_config import load_table_config
 from servo_axis_sim.trajectory import CircleTrajectory
 
@@ -331,11 +333,18 @@ def test_each_evaluation_of_a_batch_is_recorded_with_its_status_and_particle():
     log = _log()
     solver = SwarmOptimizer(bounds_matrix(BOUNDS), variant='pso', generations=2, particles=2,
                             rng=np.random.default_rng(0))
-    evaluation = SimpleNamespace(
+    batch = SimpleNamespace(
         fitness=np.array([0.5, np.nan]), feasible=np.array([True, False]),
         gains=np.arange(12.0).reshape(2, 6), reasons=['', 'x axis tripped'],
         metrics=SimpleNamespace(contour_error_max=np.array([1.5, np.nan])))
-    offline_run._record(TuningSession(solver, log), evaluation, 3, [1, 0])
+    twin = TwinTuningObjective(SimpleNamespace(simulated_samples=0, evaluate=lambda _: batch))
+    outcomes = run_to_end(twin.evaluate(batch.gains))
+    assert outcomes[0] == Outcome('ok', 0.5, 1.5, '')
+    assert (outcomes[1].status, outcomes[1].reason) == ('infeasible', 'x axis tripped')
+    assert math.isnan(outcomes[1].fitness_mm) and math.isnan(outcomes[1].contour_error_max_mm)
+    session = TuningSession(solver, log)
+    for particle, row in ((1, 0), (0, 1)):
+        session.record_outcome(3, particle, gains_to_dict(batch.gains[row]), outcomes[row])
     first, second = log.evaluations_of(3)
     assert (first.evaluation, first.particle, first.status, first.fitness_mm,
             first.contour_error_max_mm, first.reason) == (1, 1, 'ok', 0.5, 1.5, '')
@@ -398,14 +407,14 @@ def test_a_new_session_asks_the_whole_generation_and_counts_the_run(tmp_path):
 
 def test_a_generation_is_told_only_when_complete_and_infeasible_as_nan(tmp_path):
     session = _session(tmp_path / 'run')
-    session.record(_evaluation(0, 0, 1.0))
+    session.log.add(_evaluation(0, 0, 1.0))
     for particle in (2, 0):
-        session.record(_candidate_evaluation(particle + 1, 1, particle))
+        session.log.add(_candidate_evaluation(particle + 1, 1, particle))
     with pytest.raises(RuntimeError, match=r'^generation 1 is not complete: particles '
                                            r'\[0, 2\] evaluated$'):
         session.tell()
     assert [(g, p) for g, p, _ in session.pending()] == [(1, 1)]
-    session.record(_candidate_evaluation(2, 1, 1, status='infeasible'))
+    session.log.add(_candidate_evaluation(2, 1, 1, status='infeasible'))
     record = session.tell()
     np.testing.assert_array_equal(record.fitness, [0.1 * 1, math.nan, 0.1 * 3])
     assert record.generation == 1 and session.solver.generation == 1
@@ -418,8 +427,8 @@ def test_the_checkpoint_carries_the_session_and_a_resume_continues_it(tmp_path, 
     monkeypatch.setattr(session_module, 'time', SimpleNamespace(monotonic=lambda: clock.now))
     out = tmp_path / 'run'
     session = _session(out, state={'fingerprint': 'abc'})
-    session.record(_evaluation(0, 0, 1.0))
-    session.record(_candidate_evaluation(1, 1, 0))
+    session.log.add(_evaluation(0, 0, 1.0))
+    session.log.add(_candidate_evaluation(1, 1, 0))
     session.simulated_samples += 500
     clock.now += 2.5
     assert session.checkpoint() == out / 'checkpoint.json'

@@ -21,6 +21,7 @@ from ipso_tuner import xy_tune
 from ipso_tuner.outputs import FAST_SAMPLES_PER_MESSAGE
 from ipso_tuner.tuner_config import TunerSettings
 from ipso_tuner.tuned_params import with_entry_values
+from ipso_tuner.run_log import read_result
 from xy_tune_common.names import GAIN_NAMES
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -47,7 +48,7 @@ def soft_start(small_circle, tmp_path_factory) -> Path:
 
 
 def _check_run_directory(out: Path, generations: int = 3, particles: int = 3) -> dict:
-    result = json.loads((out / 'result.json').read_text())
+    result = read_result(out)
     lines = (out / 'evaluations.jsonl').read_text().splitlines()
     records = [json.loads(line) for line in lines]
     # One evaluation of the initial gains (generation 0), then N x L candidates.
@@ -101,7 +102,7 @@ def test_real_time_as_processes_holds_the_stream(small_circle, tmp_path):
     assert xy_tune.main(['online', '--generations', '1', '--particles', '2', '--seed', '4',
                          '--real-time-factor', '1', '--processes', '--no-figures',
                          '--params-file', str(small_circle), '--out', str(out)]) == 0
-    result = json.loads((out / 'result.json').read_text())
+    result = read_result(out)
     records = [json.loads(line) for line in (out / 'evaluations.jsonl').read_text().splitlines()]
     assert result['outcome'] == 'succeeded' and result['graph'] == 'processes'
     assert len(records) == result['evaluations'] == 3
@@ -116,7 +117,7 @@ def test_a_lost_answer_to_the_tune_goal_is_recovered_from_the_goal_s_feedback(
     assert xy_tune.main(['online', '--fast', '--generations', '1', '--particles', '2',
                          '--seed', '4', '--no-figures', '--params-file', str(small_circle),
                          '--out', str(out)]) == 0
-    result = json.loads((out / 'result.json').read_text())
+    result = read_result(out)
     assert result['outcome'] == 'succeeded' and result['evaluations'] == 3
     assert any('answer to the Tune goal was lost' in line for line in result['warnings'])
 
@@ -171,7 +172,7 @@ def _replay(out, params_file):
     from ipso_tuner.swarm import SwarmOptimizer
     from ipso_tuner.tuner_config import load_tuner_config
 
-    result = json.loads((out / 'result.json').read_text())
+    result = read_result(out)
     bounds = {axis: GainBounds(**{gain: tuple(pair) for gain, pair in gains.items()})
               for axis, gains in result['bounds'].items()}
     solver = SwarmOptimizer(bounds_matrix(bounds), variant=result['algorithm'],
@@ -205,7 +206,7 @@ def test_online_tuning_with_one_process_per_node(small_circle, online_in_process
     # Fast mode paces the stream by the evaluator's demand, so the simulated table stands still
     # whenever the tuner works: the same run in one process has the very same samples, so the
     # same windows, fitness values and simulated time, whatever the processes' latencies.
-    in_process = json.loads((online_in_process / 'result.json').read_text())
+    in_process = read_result(online_in_process)
     keys = ('gains', 'status', 'fitness_mm', 'contour_error_max_mm', 'window_id')
     assert [{key: json.loads(line)[key] for key in keys}
             for line in (out / 'evaluations.jsonl').read_text().splitlines()] == \

@@ -10,7 +10,6 @@ plant and drive parameter of both live axes is compared with the run's table (it
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import sys
 import time
@@ -26,6 +25,7 @@ from rclpy.parameter_client import AsyncParameterClient
 
 from ipso_tuner.graph import release_context
 from ipso_tuner.outputs import final_gains
+from ipso_tuner.run_log import read_result
 from ipso_tuner.tuned_params import TUNED_PARAMS_FILE
 from xy_tune_common.names import GAIN_NAMES
 from servo_axis_sim.axis_model import AxisParameters
@@ -75,7 +75,7 @@ def apply(run_dir: Path, namespace: str = '/') -> int:
         When ``run_dir`` holds no finished run (no result.json or tuned_params.yaml).
 
     """
-    result = json.loads((run_dir / 'result.json').read_text())
+    result = read_result(run_dir)
     if not result.get('best'):
         raise ValueError(f'{run_dir}: the run found no feasible gains; nothing to apply')
     gains = final_gains(result)

@@ -33,6 +33,7 @@ from std_srvs.srv import Trigger
 from unique_identifier_msgs.msg import UUID
 
 from ipso_tuner.tuner_config import TunerSettings
+from ipso_tuner.tuning_run import RunAborted, RunCanceled
 from servo_axis_sim.frequency_response import MeasurementSettings
 from xy_tune_common.gains import Gains
 from xy_tune_common.names import GAIN_NAMES
@@ -55,14 +56,6 @@ are awaited before the path may continue [s]."""
 NO_WINDOW = (EvaluateWindow.Result.STATUS_TIMEOUT, EvaluateWindow.Result.STATUS_REFUSED,
              EvaluateWindow.Result.STATUS_CANCELED)
 """Goal endings without an evaluated window: the graph is slow or the evaluator restarted."""
-
-
-class TuningAborted(Exception):
-    """A tuning cannot go on (the graph is missing, the bounds are inadmissible)."""
-
-
-class TuningCanceled(Exception):
-    """The goal's cancel was requested while the tuning waited; the tuning stops there."""
 
 
 def axis_gains_message(gains: dict[str, float]) -> AxisGains:
@@ -160,7 +153,7 @@ class GraphObjective:
 
         Raises
         ------
-        TuningCanceled
+        RunCanceled
             When ``stop()`` is true before, or becomes true while, the future is awaited
             (checked every GRAPH_POLL_PERIOD).
 
@@ -186,7 +179,7 @@ class GraphObjective:
                 self._node.destroy_timer(timer)
         if stop is not None and stop():
             future.cancel()
-            raise TuningCanceled
+            raise RunCanceled
         if not future.done():
             future.cancel()
             return None
@@ -228,8 +221,8 @@ class GraphObjective:
             response = await self.wait(client.describe_parameters(list(GAIN_NAMES)),
                                        timeout_s, stop)
             if response is None:
-                raise TuningAborted(f'no answer from {self.axis_nodes[axis]} '
-                                    f'describe_parameters within {timeout_s} s')
+                raise RunAborted(f'no answer from {self.axis_nodes[axis]} '
+                                 f'describe_parameters within {timeout_s} s')
             limits[axis] = {}
             for gain, descriptor in zip(GAIN_NAMES, response.descriptors):
                 ranges = descriptor.floating_point_range
@@ -309,19 +302,19 @@ class GraphObjective:
 
         Raises
         ------
-        TuningAborted
+        RunAborted
             When the trajectory does not answer within ``timeout_s`` or refuses.
 
         """
         if not await self.wait_until(self._trajectory_client.services_are_ready, timeout_s,
                                      stop):
-            raise TuningAborted(f'the trajectory node {self.trajectory_node} is not available '
-                                f'after {timeout_s} s (the axes are measured at its hold)')
+            raise RunAborted(f'the trajectory node {self.trajectory_node} is not available '
+                             f'after {timeout_s} s (the axes are measured at its hold)')
         response = await self.wait(self._trajectory_client.set_parameters(
             [Parameter('hold', Parameter.Type.BOOL, hold)]), timeout_s, stop)
         if response is None or not response.results[0].successful:
             why = 'no answer' if response is None else response.results[0].reason
-            raise TuningAborted(f'{self.trajectory_node} did not set hold {hold}: {why}')
+            raise RunAborted(f'{self.trajectory_node} did not set hold {hold}: {why}')
 
     async def read_axis_parameters(self, axis: str, names: list[str], timeout_s: float,
                                    stop: Callable[[], bool] | None = None) -> dict[str, Any]:
@@ -329,8 +322,8 @@ class GraphObjective:
         response = await self.wait(self._parameter_clients[axis].get_parameters(names),
                                    timeout_s, stop)
         if response is None:
-            raise TuningAborted(f'no answer from {self.axis_nodes[axis]} get_parameters '
-                                f'within {timeout_s} s')
+            raise RunAborted(f'no answer from {self.axis_nodes[axis]} get_parameters '
+                             f'within {timeout_s} s')
         return {name: parameter_value_to_python(value)
                 for name, value in zip(names, response.values)}
 
@@ -348,7 +341,7 @@ class GraphObjective:
 
         Raises
         ------
-        TuningAborted
+        RunAborted
             When the axis refuses until ``timeout_s``, aborts, or does not answer.
 
         """
@@ -373,7 +366,7 @@ class GraphObjective:
             if result.status != MeasureFrequencyResponse.Result.STATUS_MOVING:
                 break
             await self.wait(Future(), GRAPH_POLL_PERIOD, stop)
-        raise TuningAborted(why)
+        raise RunAborted(why)
 
     async def _measurement_goal(self, client: ActionClient, goal: Any, deadline: float,
                                 stop: Callable[[], bool] | None
@@ -434,7 +427,7 @@ class GraphObjective:
 
         Raises
         ------
-        TuningCanceled
+        RunCanceled
             When ``stop()`` becomes true while waiting.
 
         """
@@ -541,7 +534,7 @@ class GraphObjective:
 
         Raises
         ------
-        TuningCanceled
+        RunCanceled
             When ``stop()`` becomes true in any of the waits.
 
         """

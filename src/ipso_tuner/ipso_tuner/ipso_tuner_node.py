@@ -59,14 +59,14 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from ipso_tuner.goal_reservation import GoalReservation
-from ipso_tuner.graph_objective import (GRAPH_POLL_PERIOD, GraphObjective, TuningAborted,
-                                        axis_gains_message)
+from ipso_tuner.graph_objective import GRAPH_POLL_PERIOD, GraphObjective, axis_gains_message
 from ipso_tuner.graph_tuning import GraphTuning, start_tuning
 from ipso_tuner.run_log import Evaluation
 from xy_tune_common.gains import GainBounds, bounds_reason, gains_to_dict
 from xy_tune_common.names import AXES
 from ipso_tuner.swarm import VARIANTS, SwarmOptions
 from ipso_tuner.tuner_config import TunerSettings
+from ipso_tuner.tuning_run import RunAborted
 from xy_tune_common.diagnostics import (ERROR, OK, WARN, DiagnosticsPublisher, LastingProblem,
                                         NodeStatus)
 from xy_tune_common.node_runner import spin_node
@@ -262,7 +262,7 @@ class IpsoTunerNode(Node):
         self._limits_timer.cancel()
         try:
             await self._objective.read_axis_limits(self._settings().service_timeout)
-        except TuningAborted as error:
+        except RunAborted as error:
             self.get_logger().warning(f'{error}; bounds are checked at the next tuning')
 
     def _on_goal(self, goal: Tune.Goal) -> GoalResponse:
@@ -353,7 +353,8 @@ class IpsoTunerNode(Node):
                                self.get_logger(),
                                lambda: goal_handle.is_cancel_requested or bool(self._stopping),
                                lambda tuning, evaluation: self._publish(goal_handle, tuning,
-                                                                        evaluation))
+                                                                        evaluation),
+                               namespace=self.get_namespace())
         except (OSError, ValueError) as error:
             message = f'the tuning could not start: {error}'
             self.get_logger().error(message)
@@ -368,7 +369,8 @@ class IpsoTunerNode(Node):
         self._diagnostics.publish()
         outcome, message = 'aborted', 'the tuning ended without an outcome'
         try:
-            outcome, message, _ = await run.run()
+            end = await run.run()
+            outcome, message = end.outcome, end.message
         finally:
             # Set before the tuning counts as over, so that the diagnostics published at its
             # end already say how it ended.

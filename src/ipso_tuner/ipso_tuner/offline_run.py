@@ -13,26 +13,21 @@ import dataclasses
 import hashlib
 import json
 import math
-import time
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-from numpy.typing import NDArray
 
 from ipso_tuner import outputs
-from ipso_tuner.margin_screen import (MarginLimits, MarginScreen, margins_to_dict,
-                                      measurement_seed)
-from ipso_tuner.run_log import Evaluation, resume_header
+from ipso_tuner.margin_screen import MarginLimits
+from ipso_tuner.run_log import resume_header
 from ipso_tuner.session import TuningSession
+from ipso_tuner.swarm import GenerationRecord
 from ipso_tuner.tuner_config import TunerConfig, check_bounds_against_axes, load_tuner_config
-from ipso_tuner.twin import GainEvaluation, TwinObjective, evaluate_gains
-from servo_axis_sim.frequency_response import TUNING_MEASUREMENT, simulate_measurement
-from servo_axis_sim.loop_margins import LoopMargins
+from ipso_tuner.tuning_run import (RunAborted, RunPolicy, TuningRun, build_screen, check_start,
+                                   run_to_end)
+from ipso_tuner.twin import TwinObjective, TwinTuningObjective, evaluate_gains
 from servo_axis_sim.table_config import TableConfig, default_config_path, load_table_config
-from xy_tune_common.gains import gains_to_dict
-from xy_tune_common.names import AXES, GAIN_NAMES
 
 MODE = 'offline'
 CHECKPOINT_INTERVAL_S = 1.0
@@ -115,81 +110,6 @@ def _check_resumable(checkpoint: Mapping[str, Any], fingerprint: Mapping[str, An
                      f'own params file')
 
 
-def _evaluation(session: TuningSession, evaluation: GainEvaluation, row: int, generation: int,
-                particle: int, predicted: dict[str, LoopMargins] | None = None) -> Evaluation:
-    """Return row ``row`` of a batch as the run's next evaluation."""
-    feasible = bool(evaluation.feasible[row])
-    return Evaluation(
-        evaluation=session.log.evaluations + 1, generation=generation, particle=particle,
-        gains=gains_to_dict(evaluation.gains[row]), status='ok' if feasible else 'infeasible',
-        fitness_mm=float(evaluation.fitness[row]),
-        contour_error_max_mm=float(evaluation.metrics.contour_error_max[row]),
-        reason=evaluation.reasons[row], wall_time_s=session.wall_time_s,
-        predicted_margins=None if predicted is None else margins_to_dict(predicted))
-
-
-def _record(session: TuningSession, evaluation: GainEvaluation, generation: int,
-            particles: list[int]) -> None:
-    """Record a batch's evaluations, row ``i`` as particle ``particles[i]``."""
-    for row, particle in enumerate(particles):
-        session.record(_evaluation(session, evaluation, row, generation, particle))
-
-
-def _record_screened(session: TuningSession, objective: TwinObjective, screen: MarginScreen,
-                     generation: int, particles: list[int], gains: NDArray[np.float64]) -> None:
-    """
-    Screen a batch by its predicted margins, run the safe rows, record every row in order.
-
-    The safe rows run as one batch; the evaluations are numbered in particle order, as a
-    tuning through the graph numbers them.
-    """
-    screened = screen.screen(gains)
-    safe = [row for row in range(len(particles)) if screened.safe[row]]
-    ran = objective.evaluate(gains[safe]) if safe else None
-    for row, particle in enumerate(particles):
-        if screened.safe[row]:
-            session.record(_evaluation(session, ran, safe.index(row), generation, particle,
-                                       screened.margins[row]))
-        else:
-            session.record(Evaluation(
-                evaluation=session.log.evaluations + 1, generation=generation,
-                particle=particle, gains=gains_to_dict(gains[row]), status='unsafe',
-                reason=f'predicted margins below the limits: {screened.reasons[row]}',
-                wall_time_s=session.wall_time_s,
-                predicted_margins=margins_to_dict(screened.margins[row])))
-
-
-def measure_for_screen(table: TableConfig, limits: MarginLimits, seed: int) -> MarginScreen:
-    """
-    Measure both axes of the twin as the graph measures them and build the margin screen.
-
-    Each axis is measured with :data:`servo_axis_sim.frequency_response.TUNING_MEASUREMENT`
-    (the same code as the axis node's measurement), its test signal's phases from
-    ``default_rng(measurement_seed(seed, axis))``, as the online tuner's measurement.
-
-    Raises
-    ------
-    ValueError
-        When the axes' own gains are below the limits (the run would start from unsafe
-        gains), with a one-line reason.
-
-    """
-    plants, delays = {}, {}
-    for axis in AXES:
-        params = getattr(table, axis)
-        measured = simulate_measurement(params, **TUNING_MEASUREMENT.as_kwargs(params),
-                                        sample_period=table.trajectory.sample_period,
-                                        rng=np.random.default_rng(measurement_seed(seed, axis)))
-        plants[axis] = measured.coherent_plant()
-        delays[axis] = params.computation_delay
-    screen = MarginScreen(plants, delays, limits)
-    refusal = screen.start_refusal([getattr(getattr(table, axis), gain) for axis in AXES
-                                    for gain in GAIN_NAMES])
-    if refusal:
-        raise ValueError(refusal)
-    return screen
-
-
 def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int, seed: int,
          params_file: Path | None, out: Path | None,
          progress: outputs.ProgressBar | None = None, resume: bool = False,
@@ -239,94 +159,58 @@ def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int
 
     """
     config = load_tuner_config(params_file, namespace)
-    objective = TwinObjective(table, settle_time=config.settle_time(table.trajectory),
-                              objective=config.settings.objective, seed=seed)
+    twin = TwinObjective(table, settle_time=config.settle_time(table.trajectory),
+                         objective=config.settings.objective, seed=seed)
     fingerprint = objective_fingerprint(table, config)
     checkpoint = TuningSession.read(out) if resume else None
     if checkpoint is not None:
         _check_resumable(checkpoint, fingerprint, out)
         limits = MarginLimits(**checkpoint.get('margin_limits', {}))
         seed = checkpoint['log']['header']['seed']
-    screen = measure_for_screen(table, limits, seed) if limits.active else None
+        twin.seed = seed
+    objective = TwinTuningObjective(twin)
+    screen, measured = None, 0
+    if limits.active:
+        # Before anything is written: a start below the limits leaves ``out`` untouched.
+        screen, measured = run_to_end(build_screen(objective, limits, seed))
+        try:
+            check_start(screen, run_to_end(objective.start_gains(None)))
+        except RunAborted as refusal:
+            raise ValueError(str(refusal)) from None
     if checkpoint is not None:
         session = TuningSession.resume(checkpoint, out)
-        objective.simulated_samples = session.simulated_samples
         # The count of circles run decides each one's measurement noise (TwinObjective).
-        objective.nfev = session.log.circles_run
-        objective.seed = seed
+        twin.nfev = session.log.circles_run
     else:
         session = TuningSession.new(mode=MODE, algorithm=algorithm, seed=seed,
                                     generations=generations, particles=particles,
                                     bounds=config.bounds, options=config.options,
                                     output_dir=out, state={'objective': fingerprint,
                                                            'margin_limits': limits.to_dict()})
-        if screen is not None:
-            # The machine time of the measurement of both axes.
-            objective.simulated_samples = sum(
-                TUNING_MEASUREMENT.samples(getattr(table, axis).loop_rate_multiple)
-                for axis in AXES)
+        # The machine time of the measurement of both axes (a resumed run has it already).
+        session.simulated_samples = measured
 
-    def evaluate(generation: int, particles: list[int], gains: Any) -> None:
-        rows = np.atleast_2d(np.asarray(gains, dtype=np.float64))
-        if screen is None:
-            _record(session, objective.evaluate(rows), generation, particles)
-        else:
-            _record_screened(session, objective, screen, generation, particles, rows)
-        session.simulated_samples = objective.simulated_samples
-
-    last_checkpoint = -math.inf
-
-    def advance() -> None:
-        nonlocal last_checkpoint
-        written = session.done or time.monotonic() - last_checkpoint >= CHECKPOINT_INTERVAL_S
-        if written:
-            session.checkpoint()
-            last_checkpoint = time.monotonic()
+    async def report(_record: GenerationRecord | None) -> None:
         if progress is not None:
             best = session.log.best.fitness_mm if session.log.best is not None else math.nan
-            try:
-                progress.update(session.log.evaluations, best)
-            except BaseException:
-                # A stop (a signal noted by the progress bar, Ctrl-C) ends the run here,
-                # between two generations: every generation told so far is kept.
-                if not written:
-                    session.checkpoint()
-                raise
-    try:
-        outcome = 'succeeded'
-        try:
-            if session.log.initial is None:
-                evaluate(0, [0], [getattr(axis, name) for axis in (table.x, table.y)
-                                  for name in ('kpp', 'kvp', 'kvi')])
-                advance()
-            while not session.done:
-                pending = session.pending()
-                evaluate(pending[0][0], [particle for _, particle, _ in pending],
-                         np.array([candidate for _, _, candidate in pending]))
-                session.tell()
-                advance()
-        except KeyboardInterrupt:
-            # The run so far stays readable (result.json, canceled) and resumable (checkpoint).
-            outcome = 'canceled'
-            raise
-        except BaseException:
-            outcome = 'aborted'  # as the online tuner calls a run that failed
-            raise
-        finally:
-            result = session.result(
-                sample_period=table.trajectory.sample_period, outcome=outcome,
-                message='' if outcome == 'succeeded' else
-                f'{"interrupted" if outcome == "canceled" else "aborted"} after '
-                f'{session.log.evaluations} evaluations; continue it with --resume {out}')
-            result['objective'] = config.settings.objective
-            result['namespace'] = namespace
+            progress.update(session.log.evaluations, best)
 
-            outputs.add_margins(result, table)
-            if out is not None:
-                outputs.write_json(out / 'result.json', result)
-        return result
-    finally:
-        session.close()
+    def ending(outcome: str, _reason: str, _summary: str) -> str:
+        if outcome == 'succeeded':
+            return ''
+        verb = 'interrupted' if outcome == 'canceled' else 'aborted'
+        return (f'{verb} after {session.log.evaluations} evaluations; continue it with '
+                f'--resume {out}')
+
+    def annotate(result: dict[str, Any]) -> None:
+        result['objective'] = config.settings.objective
+        result['namespace'] = namespace
+        outputs.add_margins(result, table)
+
+    policy = RunPolicy(checkpoint_interval_s=CHECKPOINT_INTERVAL_S, on_generation=report,
+                       ending_message=ending, annotate=annotate, raise_errors=True)
+    return run_to_end(TuningRun(session, objective, policy, screen=screen,
+                                leaves_gains=False).run()).result
 
 
 def run(args: argparse.Namespace) -> int:

@@ -37,7 +37,8 @@ from ipso_tuner.graph import InProcessGraph, ProcessGraph, release_context
 from ipso_tuner.graph_objective import GOAL_ANSWER_GRACE_S, goal_handle_by_id
 from ipso_tuner.graph_description import graph_nodes
 from xy_tune_common.names import AXIS_NODES, TRAJECTORY_NODE, TUNER_NODE
-from ipso_tuner.run_log import read_checkpoint, resume_header
+from ipso_tuner.run_log import (LAUNCH_NAME, RESULT_NAME, read_checkpoint, read_result,
+                                resume_header)
 from ipso_tuner.tuner_config import check_bounds_against_axes, load_tuner_config
 from xy_tune_common.diagnostics import DIAGNOSTICS_TOPIC
 from xy_tune_common.params_file import join_name
@@ -315,13 +316,13 @@ def _tune_in_graph(args: argparse.Namespace, out: Path, params_file: Path,
         # where and how it ran (apply and report read the namespace from it).
         if action_result is not None and (out / 'result.json').exists():
             try:
-                result = _complete_result(out, args, overrides, params_file,
-                                          time.monotonic() - start, client.warnings)
+                result = _write_launch_record(out, args, overrides, params_file,
+                                              time.monotonic() - start, client.warnings)
             except (OSError, ValueError) as error:
                 if action_result.outcome == Tune.Result.OUTCOME_SUCCEEDED:
                     raise
                 # Never instead of why the run ended (the interrupt, the timeout, the abort).
-                print(f'xy_tune online: warning: result.json not completed: {error}',
+                print(f'xy_tune online: warning: {LAUNCH_NAME} not written: {error}',
                       file=sys.stderr)
     if action_result.outcome != Tune.Result.OUTCOME_SUCCEEDED:
         raise RuntimeError(f'the tuning did not succeed: {action_result.message}')
@@ -330,22 +331,27 @@ def _tune_in_graph(args: argparse.Namespace, out: Path, params_file: Path,
     return result
 
 
-def _complete_result(out: Path, args: argparse.Namespace, overrides: dict[str, dict[str, Any]],
-                     params_file: Path, wall: float, warnings: list[str]) -> dict[str, Any]:
-    """Add what the tuner does not know (mode, graph, wall time, margins) to result.json."""
+def _write_launch_record(out: Path, args: argparse.Namespace,
+                         overrides: dict[str, dict[str, Any]], params_file: Path, wall: float,
+                         warnings: list[str]) -> dict[str, Any]:
+    """
+    Write ``launch.json``, what the tuner does not know; return the run's whole record.
+
+    The graph (processes or in-process), the real-time factor, this command's wall time
+    (graph start-up included), its warnings and the model margins of the run's gains on the
+    simulated table (:func:`ipso_tuner.run_log.read_result` merges them with ``result.json``,
+    which stays as the tuner wrote it).
+    """
     namespace = args.namespace
-    result = json.loads((out / 'result.json').read_text())
-    # The simulated time is the tuner's own count (first to last evaluated window, summed
-    # over resumed sessions).
-    result.update(mode='online', wall_time_s=wall,
-                  graph='processes' if args.processes else 'in-process',
-                  real_time_factor=overrides[join_name(namespace, TRAJECTORY_NODE)][
-                      'real_time_factor'],
-                  objective=load_tuner_config(params_file, namespace).settings.objective,
-                  namespace=namespace, warnings=warnings)
-    outputs.add_margins(result, outputs.check_params_file(params_file, namespace))
-    outputs.write_json(out / 'result.json', result)
-    return result
+    table = outputs.check_params_file(params_file, namespace)
+    launch = {'graph': 'processes' if args.processes else 'in-process',
+              'real_time_factor': overrides[join_name(namespace, TRAJECTORY_NODE)][
+                  'real_time_factor'],
+              'command_wall_time_s': wall, 'warnings': warnings,
+              'model_margins': outputs.model_margins(json.loads(
+                  (out / RESULT_NAME).read_text(encoding='utf-8')), table)}
+    outputs.write_json(out / LAUNCH_NAME, launch)
+    return read_result(out)
 
 
 def _cancel_wait_s(params_file: Path, namespace: str) -> float:

@@ -22,7 +22,7 @@ import numpy as np
 
 from xy_tune_common.gains import gains_to_vector
 from xy_tune_common.names import AXES, GAIN_NAMES
-from ipso_tuner.run_log import _write_atomically
+from ipso_tuner.run_log import default_run_dir, read_result, write_json  # noqa: F401 - the CLI's
 from ipso_tuner.tuned_params import TUNED_PARAMS_FILE, write_tuned_params
 from servo_axis_sim.table_config import TableConfig, load_table_config
 
@@ -39,20 +39,6 @@ TIMED_SAMPLES_PER_MESSAGE = 100
 """Setpoint samples per message faster than real time (``real_time_factor`` > 1)."""
 EVALUATION_RADIUS_MM = 25.0
 EVALUATION_FEED_MM_MIN = 600.0
-
-
-def default_run_dir() -> Path:
-    """
-    Return a new ``runs/<timestamp>`` below the current directory.
-
-    A second run started within the same second gets ``runs/<timestamp>-2`` (and so on), so
-    the default never names a directory that already exists.
-    """
-    base = Path('runs') / time.strftime('%Y%m%d-%H%M%S')
-    candidate, suffix = base, 2
-    while candidate.exists():
-        candidate, suffix = base.with_name(f'{base.name}-{suffix}'), suffix + 1
-    return candidate
 
 
 def check_new_run_dir(path: Path, option: str = '--out') -> None:
@@ -112,30 +98,6 @@ def check_params_file(path: Path, namespace: str = '/') -> TableConfig:
 
     """
     return load_table_config(path, namespace)
-
-
-def _clean(value: Any) -> Any:
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {str(k): _clean(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_clean(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _clean(value.tolist())
-    if isinstance(value, np.generic):
-        return _clean(value.item())
-    return value
-
-
-def write_json(path: Path, data: dict[str, Any]) -> None:
-    """
-    Write ``data`` as indented, strict JSON; NaN and inf become null (JSON has neither).
-
-    Through the run log's one atomic writer (a temporary file, fsync, rename): a crash leaves
-    the old file or the new one, whole, whichever of the run's files it is.
-    """
-    _write_atomically(path, json.dumps(_clean(data), indent=2, allow_nan=False) + '\n')
 
 
 class Interrupted(KeyboardInterrupt):
@@ -263,26 +225,37 @@ def write_samples_csv(path: Path, *columns: np.ndarray) -> None:
         writer.writerows(np.column_stack(columns).tolist())
 
 
-def add_margins(result: dict[str, Any], table: TableConfig) -> dict[str, Any]:
+def model_margins(result: dict[str, Any], table: TableConfig) -> dict[str, dict[str, Any]]:
     """
-    Add the stability margins of the initial and the best gains to a ``result.json`` dict.
+    Return the model's stability margins of a run's initial and best gains.
 
-    Each of ``initial`` and ``best`` (where present) gets ``margins``: both loops of both axes
-    of the linearized model (:func:`ipso_tuner.twin.table_margins`); with margin limits,
-    ``best`` also gets ``margin_check``, how far its model margins hold the limits
-    (:meth:`ipso_tuner.margin_screen.MarginLimits.slack`). Returns ``result``.
+    Returns
+    -------
+    dict
+        ``{'initial': {'margins': ...}, 'best': {'margins': ..., 'margin_check': ...}}`` for
+        those of the two the run has: both loops of both axes of the linearized model
+        (:func:`ipso_tuner.twin.table_margins`); with margin limits, ``margin_check`` says how
+        far the best gains' model margins hold them
+        (:meth:`ipso_tuner.margin_screen.MarginLimits.slack`).
+
     """
     from ipso_tuner.margin_screen import MarginLimits
     from ipso_tuner.twin import table_margins
 
-    for key in ('initial', 'best'):
-        if result.get(key):
-            result[key]['margins'] = table_margins(table, gains_to_vector(result[key]['gains']))
+    margins = {key: {'margins': table_margins(table, gains_to_vector(result[key]['gains']))}
+               for key in ('initial', 'best') if result.get(key)}
     limits = MarginLimits(**result.get('margin_limits') or {})
-    if limits.active and result.get('best'):
+    if limits.active and 'best' in margins:
         # The screen judged the candidates on the measured plants with a guard band; the
         # final gains are checked here on the model of the physical plant, without it.
-        result['best']['margin_check'] = limits.slack(result['best']['margins'])
+        margins['best']['margin_check'] = limits.slack(margins['best']['margins'])
+    return margins
+
+
+def add_margins(result: dict[str, Any], table: TableConfig) -> dict[str, Any]:
+    """Add :func:`model_margins` to ``result``'s ``initial`` and ``best``; return it."""
+    for key, margins in model_margins(result, table).items():
+        result[key].update(margins)
     return result
 
 
@@ -370,14 +343,14 @@ def report_command(source: Path, out: Path | None) -> int:
             target, result=report_bag.run_from_bag(messages),
             evaluations=report_bag.evaluations_from_bag(messages)))
     elif (source / 'result.json').is_file():
-        result = json.loads((source / 'result.json').read_text())
+        result = read_result(source)
         samples = [source / f'samples_{name}.csv' for name in ('before', 'after')]
         before, after = ((report_samples.read_samples_csv(path) if path.is_file() else None)
                          for path in samples)
         compare = sorted(source.glob('compare_*/result.json'))
         written = report.write_report(
             out or source, result, before, after,
-            compare_result=json.loads(compare[0].read_text()) if compare else None)
+            compare_result=read_result(compare[0].parent) if compare else None)
         written.append(report_page.write_report_page(source, out or source))
     else:
         raise FileNotFoundError(f'{source} is neither a run directory (no result.json) nor a '

@@ -36,6 +36,7 @@ from pathlib import Path
 from typing import Any
 
 from ipso_tuner import report, report_tables
+from ipso_tuner.run_log import read_result
 from xy_tune_common.names import AXES, GAIN_NAMES
 
 REPORT_FILE = 'report.html'
@@ -559,7 +560,8 @@ def write_report_page(run_dir: Path | str, out_dir: Path | str | None = None, *,
     run = Path(run_dir)
     if not run.is_dir():
         raise FileNotFoundError(f'{run} is not a directory')
-    result = result if result is not None else _read_json(run / RESULT_FILE)
+    if result is None and (run / RESULT_FILE).is_file():
+        result = read_result(run)
     evaluation = _read_json(run / EVALUATION_FILE)
     if result is None and evaluation is None:
         raise FileNotFoundError(f'{run} has neither {RESULT_FILE} nor {EVALUATION_FILE}')

@@ -26,9 +26,12 @@ import dataclasses
 import json
 import math
 import os
+import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, TextIO
+
+import numpy as np
 
 from ipso_tuner.swarm import GenerationRecord
 from xy_tune_common.gains import Gains, GainBounds, bounds_to_dict
@@ -37,9 +40,52 @@ from xy_tune_common.names import AXES, GAIN_NAMES
 STATUSES = ('ok', 'infeasible', 'failed', 'unsafe')
 CHECKPOINT_NAME = 'checkpoint.json'
 RESULT_NAME = 'result.json'
+LAUNCH_NAME = 'launch.json'
+"""What the command that launched the graph (``xy_tune online``) knows of a run and its tuner
+node does not: how the graph ran, the command's wall time, its warnings and the model margins
+of the run's gains on the simulated table. Its own file: ``result.json`` has one owner, the
+tuning driver."""
 RUN_FILES = ('evaluations.jsonl', RESULT_NAME, CHECKPOINT_NAME)
 """Files whose presence means a directory holds a run (a new run refuses to start there)."""
 CHECKPOINT_FORMAT = 'xy-servo-tune-checkpoint-1'
+
+
+def default_run_dir() -> Path:
+    """
+    Return a new ``runs/<timestamp>`` below the current directory.
+
+    A second run started within the same second gets ``runs/<timestamp>-2`` (and so on), so
+    the default never names a directory that already exists.
+    """
+    base = Path('runs') / time.strftime('%Y%m%d-%H%M%S')
+    candidate, suffix = base, 2
+    while candidate.exists():
+        candidate, suffix = base.with_name(f'{base.name}-{suffix}'), suffix + 1
+    return candidate
+
+
+def read_result(run_dir: Path) -> dict[str, Any]:
+    """
+    Return a run's record: its ``result.json`` with its ``launch.json``, when there is one.
+
+    ``launch.json`` adds its top-level entries and, from ``model_margins``, the ``margins``
+    (and ``margin_check``) of ``initial`` and ``best``; neither file is changed.
+
+    Raises
+    ------
+    OSError, ValueError
+        When ``result.json`` is missing or not JSON.
+
+    """
+    result = json.loads((run_dir / RESULT_NAME).read_text(encoding='utf-8'))
+    launch_path = run_dir / LAUNCH_NAME
+    if launch_path.is_file():
+        launch = json.loads(launch_path.read_text(encoding='utf-8'))
+        for key, margins in launch.pop('model_margins', {}).items():
+            if result.get(key):
+                result[key].update(margins)
+        result.update(launch)
+    return result
 
 
 def _json_number(value: float) -> float | None:
@@ -64,6 +110,33 @@ def _margin_from_json(value: Any) -> Any:
     if isinstance(value, list):
         return [_margin_from_json(v) for v in value]
     return math.nan if value is None else float(value)
+
+
+@dataclasses.dataclass(frozen=True)
+class Outcome:
+    """
+    What evaluating one candidate gave, before the run numbers it as an :class:`Evaluation`.
+
+    Attributes
+    ----------
+    status : {'ok', 'infeasible', 'failed', 'unsafe'}
+        As :attr:`Evaluation.status`.
+    fitness_mm : float
+        The run's objective (eq. 11 as RMS tracking error) [mm]; NaN unless ``ok``.
+    contour_error_max_mm : float
+        Max |contour error| of the evaluated period [mm]; NaN unless ``ok``.
+    reason : str
+        Why the status is not ``ok``; empty otherwise.
+    window_id : int
+        The evaluator's window id (0: no window evaluated, or the twin).
+
+    """
+
+    status: str
+    fitness_mm: float = math.nan
+    contour_error_max_mm: float = math.nan
+    reason: str = ''
+    window_id: int = 0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -152,6 +225,32 @@ class Evaluation:
                                      for name, value in values.items()}
                               for loop, values in loops.items()}
                        for axis, loops in data['predicted_margins'].items()})
+
+
+def _strict(value: Any) -> Any:
+    """Return ``value`` as strict JSON data: NaN and inf as None, numpy values as Python's."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, Mapping):
+        return {str(k): _strict(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_strict(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _strict(value.tolist())
+    if isinstance(value, np.generic):
+        return _strict(value.item())
+    return value
+
+
+def write_json(path: Path, data: Mapping[str, Any]) -> None:
+    """
+    Write ``data`` as indented, strict JSON, atomically: the one writer of a run's documents.
+
+    NaN and inf become null (JSON has neither); a temporary file, fsync and a rename mean a
+    crash leaves the old file or the new one, whole (``result.json``, ``metrics.json``,
+    ``frf.json``, ...).
+    """
+    _write_atomically(path, json.dumps(_strict(data), indent=2, allow_nan=False) + '\n')
 
 
 def _write_atomically(path: Path, text: str) -> None:
@@ -438,7 +537,7 @@ class RunLog:
         if self._output_dir is None:
             return None
         path = self._output_dir / RESULT_NAME
-        _write_atomically(path, json.dumps(document, indent=2, allow_nan=False) + '\n')
+        write_json(path, document)
         return path
 
     def close(self) -> None:

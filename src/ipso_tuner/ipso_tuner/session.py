@@ -1,10 +1,10 @@
 """
-One tuning loop: the optimizer, the run log and the checkpoint of a run (no ROS import).
+The state of one tuning run: the optimizer, the run log and the checkpoint (no ROS import).
 
-:class:`TuningSession` is what the offline twin (``offline_run.tune``: a whole generation per
-batched call) and the tuner node (``ipso_tuner_node``: one candidate at a time through the
-graph) share: the generation's candidates still to evaluate (:meth:`pending`, which a resumed
-run fills from the checkpoint's evaluations), the evaluations as they come (:meth:`record`),
+:class:`TuningSession` is what the one tuning driver (:class:`ipso_tuner.tuning_run.TuningRun`)
+steps, on the twin and through the graph alike: the generation's candidates still to evaluate
+(:meth:`pending`, which a resumed run fills from the checkpoint's evaluations), the
+evaluations as they come (:meth:`record_outcome`, which numbers them),
 the generation told to the optimizer once complete (:meth:`tell`), one checkpoint schema
 (:meth:`checkpoint`, :meth:`resume`) and the ``result.json`` document (:meth:`result`).
 
@@ -26,10 +26,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ipso_tuner.run_log import Evaluation, RunLog, read_checkpoint, write_checkpoint
+from ipso_tuner.run_log import Evaluation, Outcome, RunLog, read_checkpoint, write_checkpoint
 from ipso_tuner.swarm import GenerationRecord, SwarmOptimizer, SwarmOptions
 from ipso_tuner.swarm_state import solver_from_json, solver_to_json
-from xy_tune_common.gains import GainBounds, bounds_matrix
+from xy_tune_common.gains import GainBounds, Gains, bounds_matrix
 
 
 class TuningSession:
@@ -143,9 +143,39 @@ class TuningSession:
                 for particle, candidate in enumerate(self.solver.ask())
                 if particle not in evaluated]
 
-    def record(self, evaluation: Evaluation) -> None:
-        """Add one evaluation (of the initial gains, generation 0, or of a candidate)."""
+    def record_outcome(self, generation: int, particle: int, gains: Gains, outcome: Outcome,
+                       predicted_margins: Mapping[str, Any] | None = None) -> Evaluation:
+        """
+        Record one evaluated (or screened-out) candidate as the run's next evaluation.
+
+        The only place where an :class:`~ipso_tuner.run_log.Evaluation` of a run is made: it
+        is numbered here, in the order of the calls, and stamped with the run's wall time.
+
+        Parameters
+        ----------
+        generation, particle : int
+            Generation (0: the initial gains) and particle (0-based).
+        gains : Gains
+            The candidate [kpp 1/s, kvp V*s/mm, kvi V/mm per axis].
+        outcome : Outcome
+            What evaluating it gave.
+        predicted_margins : mapping, optional
+            The screen's prediction (``margins_to_dict``), when the run screens.
+
+        Returns
+        -------
+        Evaluation
+            The recorded evaluation.
+
+        """
+        evaluation = Evaluation(
+            evaluation=self.log.evaluations + 1, generation=generation, particle=particle,
+            gains=gains, status=outcome.status, fitness_mm=outcome.fitness_mm,
+            contour_error_max_mm=outcome.contour_error_max_mm, reason=outcome.reason,
+            window_id=outcome.window_id, wall_time_s=self.wall_time_s,
+            predicted_margins=predicted_margins)
         self.log.add(evaluation)
+        return evaluation
 
     def tell(self) -> GenerationRecord:
         """

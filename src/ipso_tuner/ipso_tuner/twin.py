@@ -18,11 +18,16 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from contour_eval.metrics import ContourMetrics, evaluate_contour
-from xy_tune_common.gains import gains_to_dict
+from ipso_tuner.margin_screen import measurement_seed
+from ipso_tuner.run_log import Outcome
 from ipso_tuner.tuner_config import OBJECTIVES
+from ipso_tuner.tuning_run import AxisMeasurement
+from servo_axis_sim.frequency_response import TUNING_MEASUREMENT, simulate_measurement
 from servo_axis_sim.loop_margins import axis_margins, closed_loop_spectral_radius
 from servo_axis_sim.table_config import TableConfig
 from servo_axis_sim.xy_table import CircleRun, simulate_circle
+from xy_tune_common.gains import Gains, gains_to_dict
+from xy_tune_common.names import AXES, GAIN_NAMES
 
 FloatArray = NDArray[np.float64]
 
@@ -276,3 +281,73 @@ class TwinObjective:
     def __call__(self, gains: ArrayLike) -> FloatArray:
         """Return the fitness (shape (B,), NaN = infeasible) of a batch of gain sets."""
         return self.evaluate(gains).fitness
+
+
+class TwinTuningObjective:
+    """
+    The twin as the tuning driver's objective (:class:`ipso_tuner.tuning_run.TuningObjective`).
+
+    A whole generation is one batched simulation; the measurement for the margin screen is
+    the axis node's own code (:func:`servo_axis_sim.frequency_response.simulate_measurement`
+    with :data:`~servo_axis_sim.frequency_response.TUNING_MEASUREMENT`), its test signal's
+    phases from ``default_rng(measurement_seed(seed, axis))`` as the graph's. There are no
+    axes to bring back or leave gains on.
+
+    Parameters
+    ----------
+    objective : TwinObjective
+        The batched objective (its counts restored for a resumed run).
+
+    """
+
+    batch_size = None
+
+    def __init__(self, objective: TwinObjective) -> None:
+        self.objective = objective
+        self._counted_before = objective.simulated_samples
+
+    @property
+    def simulated_samples(self) -> int:
+        """Motion of the circles simulated by this session [command samples]."""
+        return self.objective.simulated_samples - self._counted_before
+
+    @property
+    def sample_period(self) -> float:
+        """The table's command sample period Ts [s]."""
+        return self.objective.table.trajectory.sample_period
+
+    async def start_gains(self, resumed: Gains | None) -> Gains:
+        """Return the table's own gains (the twin holds no other)."""
+        table = self.objective.table
+        return {axis: {gain: float(getattr(getattr(table, axis), gain)) for gain in GAIN_NAMES}
+                for axis in AXES}
+
+    async def measure_axes(self, seed: int) -> dict[str, AxisMeasurement]:
+        """Measure both simulated axes as the graph's tuner measures the axis nodes."""
+        table, measured = self.objective.table, {}
+        for axis in AXES:
+            params = getattr(table, axis)
+            result = simulate_measurement(
+                params, **TUNING_MEASUREMENT.as_kwargs(params),
+                sample_period=table.trajectory.sample_period,
+                rng=np.random.default_rng(measurement_seed(seed, axis)))
+            measured[axis] = AxisMeasurement(
+                result.coherent_plant(), params.computation_delay,
+                TUNING_MEASUREMENT.samples(params.loop_rate_multiple))
+        return measured
+
+    async def evaluate(self, candidates: NDArray[np.float64]) -> list[Outcome]:
+        """Simulate the candidates in one batch."""
+        evaluation = self.objective.evaluate(candidates)
+        return [Outcome('ok' if evaluation.feasible[row] else 'infeasible',
+                        fitness_mm=float(evaluation.fitness[row]),
+                        contour_error_max_mm=float(evaluation.metrics.contour_error_max[row]),
+                        reason=evaluation.reasons[row])
+                for row in range(len(evaluation.fitness))]
+
+    async def after_fault(self, safe_gains: Gains) -> None:
+        """Nothing: each simulated circle starts from rest."""
+
+    async def leave(self, gains: Gains, interrupted: bool) -> str:
+        """Nothing to set: the twin's gains go to a run directory, not to axes."""
+        return ''
