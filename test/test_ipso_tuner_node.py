@@ -20,7 +20,7 @@ from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
 from rclpy.task import Future  # noqa: E402
 
 from contour_eval.contour_evaluator_node import ContourEvaluatorNode  # noqa: E402
-from ipso_tuner import graph_objective  # noqa: E402
+from xy_tune_common import goals  # noqa: E402
 from ipso_tuner.goal_reservation import GoalReservation  # noqa: E402
 from ipso_tuner.ipso_tuner_node import (  # noqa: E402
     GOAL_START_TIMEOUT_S, IpsoTunerNode, tune_goal_refusal)
@@ -594,7 +594,7 @@ def _measure_losing_the_answer(graph, monkeypatch, service_timeout, evaluator_de
     result (or None) and the reason of ``GraphObjective.measure``.
     """
     g = graph(parts=('answering stand-in evaluator',), evaluator_delay=evaluator_delay)
-    monkeypatch.setattr(graph_objective, 'GOAL_ANSWER_GRACE_S', 0.2)
+    monkeypatch.setattr(goals, 'GOAL_ANSWER_GRACE_S', 0.2)
     lose_goal_answers(monkeypatch, EvaluateWindow.Goal, **losing)
     g.spin_until(g.tuner.graph_objective._window_client.server_is_ready)
     measured, reason = g.run(g.tuner.graph_objective.measure(

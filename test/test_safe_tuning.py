@@ -235,9 +235,9 @@ def test_online_a_measurement_whose_goal_answer_is_lost_still_gives_its_result(
     # it runs, and the result is asked for by the goal's id.
     from interfaces_msgs.action import MeasureFrequencyResponse
     from graph_client import lose_goal_answers
-    from ipso_tuner import graph_objective
+    from xy_tune_common import goals
 
-    monkeypatch.setattr(graph_objective, 'GOAL_ANSWER_GRACE_S', 0.2)
+    monkeypatch.setattr(goals, 'GOAL_ANSWER_GRACE_S', 0.2)
     lose_goal_answers(monkeypatch, MeasureFrequencyResponse.Goal)
     out = tmp_path / 'run'
     # The run of the test above: it ends on the measured margins, which it cannot have without

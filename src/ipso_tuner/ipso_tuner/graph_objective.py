@@ -18,7 +18,6 @@ import uuid
 from collections.abc import Callable
 from typing import Any
 
-from action_msgs.msg import GoalStatus
 from interfaces_msgs.action import EvaluateWindow, MeasureFrequencyResponse
 from interfaces_msgs.msg import AxisGains, ContourResult
 from rclpy.action import ActionClient
@@ -36,20 +35,17 @@ from ipso_tuner.tuner_config import TunerSettings
 from ipso_tuner.tuning_run import RunAborted, RunCanceled
 from servo_axis_sim.frequency_response import MeasurementSettings
 from xy_tune_common.gains import Gains
+from xy_tune_common.goals import POLL_PERIOD_S, Waiter
 from xy_tune_common.names import GAIN_NAMES
 from xy_tune_common.params_file import join_name
 
-GRAPH_POLL_PERIOD = 0.1
+GRAPH_POLL_PERIOD = POLL_PERIOD_S
 """How often the waits look at the graph, the deadline and the goal's cancel [s]."""
 
 MEASURED_AGAIN = (EvaluateWindow.Result.STATUS_SAMPLES_MISSING,
                   EvaluateWindow.Result.STATUS_GAINS_MISMATCH)
 """Window statuses that are the data's fault, not the candidate's: the candidate is measured
 again (up to ``retries`` times)."""
-GOAL_ANSWER_GRACE_S = 2.0
-"""How long a goal's answer is awaited after its first feedback before the result is asked for
-by the goal's id, and how often it is asked for by the id while there is no answer
-(:meth:`GraphObjective.send_goal`; ``xy_tune online`` uses the first) [s]."""
 MEASUREMENT_CANCEL_WAIT_S = 5.0
 """How long an interrupted measurement's cancel and its end (the axis back at its start)
 are awaited before the path may continue [s]."""
@@ -61,29 +57,6 @@ NO_WINDOW = (EvaluateWindow.Result.STATUS_TIMEOUT, EvaluateWindow.Result.STATUS_
 def axis_gains_message(gains: dict[str, float]) -> AxisGains:
     """Return one axis's ``{kpp, kvp, kvi}`` as an ``AxisGains`` message."""
     return AxisGains(**{name: float(gains[name]) for name in GAIN_NAMES})
-
-
-def goal_handle_by_id(client: ActionClient, action_type: Any, goal_id: UUID) -> ClientGoalHandle:
-    """
-    Return a handle of the accepted goal ``goal_id`` of ``client``, made without its answer.
-
-    For a goal the server runs although its answer was lost: its result and cancel go by the
-    goal's id alone. ``action_type`` is the client's action (e.g. ``EvaluateWindow``).
-    """
-    return ClientGoalHandle(client, goal_id,
-                            action_type.Impl.SendGoalService.Response(accepted=True))
-
-
-def _first_of(*futures: Future) -> Future:
-    """Return a future done as soon as one of ``futures`` is (canceling it leaves them)."""
-    first = Future()
-
-    def done(_: Future) -> None:
-        if not first.done():
-            first.set_result(None)
-    for future in futures:
-        future.add_done_callback(done)
-    return first
 
 
 class GraphObjective:
@@ -114,8 +87,7 @@ class GraphObjective:
     def __init__(self, node: Node, settings: TunerSettings, group: CallbackGroup,
                  steady_clock: Clock) -> None:
         self._node = node
-        self._group = group
-        self._steady_clock = steady_clock
+        self._waiter = Waiter(node, group, steady_clock, stopped=RunCanceled)
         # Resolved in the node's namespace: a tuner in /machine1 tunes /machine1/x/axis_sim.
         self.axis_nodes = {axis: join_name(node.get_namespace(), name) for axis, name in
                            (('x', settings.x_axis_node), ('y', settings.y_axis_node))}
@@ -145,55 +117,13 @@ class GraphObjective:
 
     async def wait(self, future: Future, timeout_s: float,
                    stop: Callable[[], bool] | None = None) -> Any:
-        """
-        Await ``future`` for at most ``timeout_s`` of wall-clock time; None on timeout.
-
-        A future that is not done by then is canceled: a service client drops the request from
-        its pending requests (its own done callback), so an unanswered request leaks nothing.
-
-        Raises
-        ------
-        RunCanceled
-            When ``stop()`` is true before, or becomes true while, the future is awaited
-            (checked every GRAPH_POLL_PERIOD).
-
-        """
-        deadline = time.monotonic() + timeout_s
-        if not future.done() and not (stop is not None and stop()):
-            woken = Future()
-
-            def wake(*_: Any) -> None:
-                if not woken.done():
-                    woken.set_result(None)
-
-            def poll() -> None:
-                if time.monotonic() >= deadline or (stop is not None and stop()):
-                    wake()
-            period = timeout_s if stop is None else min(timeout_s, GRAPH_POLL_PERIOD)
-            timer = self._node.create_timer(period, poll, callback_group=self._group,
-                                            clock=self._steady_clock)
-            future.add_done_callback(wake)
-            try:
-                await woken
-            finally:
-                self._node.destroy_timer(timer)
-        if stop is not None and stop():
-            future.cancel()
-            raise RunCanceled
-        if not future.done():
-            future.cancel()
-            return None
-        return future.result()
+        """:meth:`xy_tune_common.goals.Waiter.wait`; a stop raises RunCanceled."""
+        return await self._waiter.wait(future, timeout_s, stop)
 
     async def wait_until(self, condition: Callable[[], bool], timeout_s: float,
                          stop: Callable[[], bool] | None = None) -> bool:
-        """Poll ``condition`` every GRAPH_POLL_PERIOD until true or ``timeout_s`` passed."""
-        deadline = time.monotonic() + timeout_s
-        while not condition():
-            if time.monotonic() >= deadline:
-                return False
-            await self.wait(Future(), GRAPH_POLL_PERIOD, stop)
-        return True
+        """:meth:`xy_tune_common.goals.Waiter.wait_until`; a stop raises RunCanceled."""
+        return await self._waiter.wait_until(condition, timeout_s, stop)
 
     def axes_ready(self) -> bool:
         """Return whether both axis nodes' parameter services answer."""
@@ -382,7 +312,7 @@ class GraphObjective:
         goal_id = UUID(uuid=list(uuid.uuid4().bytes))
         result_future = None
         try:
-            handle, result_future = await self.send_goal(
+            handle, result_future = await self._waiter.send_goal(
                 client, MeasureFrequencyResponse, goal, goal_id,
                 max(deadline - time.monotonic(), GRAPH_POLL_PERIOD), stop)
             if handle is None or not handle.accepted:
@@ -398,83 +328,6 @@ class GraphObjective:
                 await self.wait(cancel, MEASUREMENT_CANCEL_WAIT_S)
                 if result_future is not None:
                     await self.wait(result_future, MEASUREMENT_CANCEL_WAIT_S)
-
-    async def send_goal(self, client: ActionClient, action_type: Any, goal: Any, goal_id: UUID,
-                        timeout_s: float, stop: Callable[[], bool] | None = None
-                        ) -> tuple[ClientGoalHandle | None, Future | None]:
-        """
-        Send ``goal`` with the id ``goal_id``; return its handle and its result's future.
-
-        Fast DDS can lose a service's first reply (the server has not yet matched the client's
-        reply reader; ``server_is_ready`` does not cover that). Without the answer, two things
-        show that the server runs the goal:
-
-        - feedback for the goal's id, which reaches the client without the answer (the
-          evaluator and the axis nodes send it from the start and then at least once a
-          second); GOAL_ANSWER_GRACE_S after it the result is asked for by the goal's id;
-        - its result asked for by the goal's id, every GOAL_ANSWER_GRACE_S while there is no
-          answer: an action server answers that with the result once the goal has ended (a
-          short goal can end before its feedback is matched), and at once with
-          STATUS_UNKNOWN for a goal it does not hold (yet), which is asked again.
-
-        Either is reported in one warning line.
-
-        Returns
-        -------
-        (ClientGoalHandle or None, Future or None)
-            The handle (None: neither answer, feedback nor result within ``timeout_s``) and,
-            for an accepted goal, the future of its result (``GetResultService.Response``).
-
-        Raises
-        ------
-        RunCanceled
-            When ``stop()`` becomes true while waiting.
-
-        """
-        deadline = time.monotonic() + timeout_s
-        heard = Future()
-
-        def on_feedback(_feedback: Any) -> None:
-            if not heard.done():
-                heard.set_result(None)
-        answer = client.send_goal_async(goal, feedback_callback=on_feedback, goal_uuid=goal_id)
-        # The handle the goal has if it runs although its answer was lost.
-        recovered = goal_handle_by_id(client, action_type, goal_id)
-        by_id: Future | None = None
-        lost = f'the answer to the {action_type.__name__} goal was lost; '
-        try:
-            while not answer.done():
-                remaining = deadline - time.monotonic()
-                if remaining <= 0.0:
-                    return None, None
-                # The waits are on proxies: a wait that times out cancels its future.
-                waiting = (answer, heard) if by_id is None else (answer, heard, by_id)
-                await self.wait(_first_of(*waiting), min(GOAL_ANSWER_GRACE_S, remaining), stop)
-                if answer.done():
-                    break
-                if heard.done():
-                    await self.wait(_first_of(answer), GOAL_ANSWER_GRACE_S, stop)
-                    if answer.done():
-                        break
-                    self._node.get_logger().warning(
-                        lost + 'its feedback shows the server runs it: its result is asked '
-                        'for by the goal\'s id')
-                    return recovered, recovered.get_result_async()
-                if by_id is not None and by_id.done():
-                    if by_id.result().status != GoalStatus.STATUS_UNKNOWN:
-                        self._node.get_logger().warning(
-                            lost + 'the server ran it (its result came by the goal\'s id)')
-                        return recovered, by_id
-                    by_id = None  # not held (yet): asked again
-                if by_id is None and client.server_is_ready():
-                    by_id = recovered.get_result_async()
-            handle = answer.result()
-        finally:
-            # Unanswered requests leave the client's pending ones.
-            for future in (answer, by_id):
-                if future is not None and not future.done():
-                    future.cancel()
-        return handle, handle.get_result_async() if handle.accepted else None
 
     # Evaluator ---------------------------------------------------------------------------------
 
@@ -499,7 +352,7 @@ class GraphObjective:
         goal_id = UUID(uuid=list(uuid.uuid4().bytes))
         response = None
         try:
-            handle, result_future = await self.send_goal(
+            handle, result_future = await self._waiter.send_goal(
                 self._window_client, EvaluateWindow, goal, goal_id, settings.service_timeout,
                 stop)
             if handle is None:

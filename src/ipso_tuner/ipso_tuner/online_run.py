@@ -34,13 +34,13 @@ from unique_identifier_msgs.msg import UUID
 from ipso_tuner import outputs
 from ipso_tuner.margin_screen import MarginLimits
 from ipso_tuner.graph import InProcessGraph, ProcessGraph, release_context
-from ipso_tuner.graph_objective import GOAL_ANSWER_GRACE_S, goal_handle_by_id
 from ipso_tuner.graph_description import graph_nodes
 from xy_tune_common.names import AXIS_NODES, TRAJECTORY_NODE, TUNER_NODE
 from ipso_tuner.run_log import (LAUNCH_NAME, RESULT_NAME, read_checkpoint, read_result,
                                 resume_header)
 from ipso_tuner.tuner_config import check_bounds_against_axes, load_tuner_config
 from xy_tune_common.diagnostics import DIAGNOSTICS_TOPIC
+from xy_tune_common.goals import GOAL_ANSWER_GRACE_S, Waiter
 from xy_tune_common.params_file import join_name
 from servo_axis_sim.table_config import default_config_path
 
@@ -74,7 +74,6 @@ class TuneClientNode(Node):
         self.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, 10)
         self._reported: dict[str, tuple[int, str]] = {}
         self.warnings: list[str] = []
-        self.feedback_received = False
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         for status in msg.status:
@@ -100,7 +99,6 @@ class TuneClientNode(Node):
 
     def on_feedback(self, feedback_msg: Any) -> None:
         """Advance the progress bar with one evaluation's feedback."""
-        self.feedback_received = True
         feedback = feedback_msg.feedback
         if self.progress is None:
             self.progress = outputs.ProgressBar(feedback.evaluations_total)
@@ -254,29 +252,20 @@ def _tune_in_graph(args: argparse.Namespace, out: Path, params_file: Path,
                          particles=args.particles or 0)
         if args.seed is not None:
             goal.seed = args.seed
-        goal_id = UUID(uuid=list(uuid.uuid4().bytes))
-        goal_future = client.action_client.send_goal_async(
-            goal, feedback_callback=client.on_feedback, goal_uuid=goal_id)
-        graph.spin_until(goal_future, timeout_sec=SERVER_WAIT_S,
-                         stop=lambda: stop() or client.feedback_received)
-        if client.feedback_received and not stop():
-            graph.spin_until(goal_future, timeout_sec=GOAL_ANSWER_GRACE_S, stop=stop)
+        # The tuner's answer can be lost (a service's first reply can be, on Fast DDS, while
+        # the server has not yet matched the client's reply reader): the shared waits
+        # recover the goal by its id from its feedback or its result.
+        sending = graph.executor.create_task(Waiter(client, warn=client.warn).send_goal(
+            client.action_client, Tune, goal, UUID(uuid=list(uuid.uuid4().bytes)),
+            SERVER_WAIT_S, stop, feedback_callback=client.on_feedback))
+        graph.spin_until(sending, timeout_sec=SERVER_WAIT_S + GOAL_ANSWER_GRACE_S, stop=stop)
         if stop():
             raise stop.interrupted()
-        if goal_future.done():
-            handle = goal_future.result()
-        elif client.feedback_received:
-            # Feedback for this goal's id means the tuner accepted it and runs it; its answer
-            # was lost (a service's first reply can be, on Fast DDS, while the server has not yet
-            # matched the client's reply reader). The result is asked for by the goal's id.
-            client.warn('the tuner\'s answer to the Tune goal was lost; its feedback shows it '
-                        'runs the goal: waiting for its result')
-            handle = goal_handle_by_id(client.action_client, Tune, goal_id)
-        else:
+        handle, result_future = sending.result() if sending.done() else (None, None)
+        if handle is None:
             raise RuntimeError(f'the tuner did not answer the Tune goal within {SERVER_WAIT_S} s')
-        if handle is None or not handle.accepted:
+        if not handle.accepted:
             raise RuntimeError('the tuner refused the Tune goal (is a tuning already running?)')
-        result_future = handle.get_result_async()
 
         def stop_or_report_respawns() -> bool:
             nonlocal respawns
