@@ -22,7 +22,7 @@ export NUMBA_CACHE_DIR="${NUMBA_CACHE_DIR:-$_xy_root/.cache/numba}"
 # DDS must never leave this machine.
 export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
 # The node executables (what `ros2 run <pkg> <exe>` would start), e.g. `xy_tune --help`.
-for _xy_pkg in servo_axis_sim contour_eval ipso_tuner; do
+for _xy_pkg in servo_axis_sim contour_eval ipso_tuner xy_tune; do
   case ":$PATH:" in
     *":$_xy_root/install/$_xy_pkg/lib/$_xy_pkg:"*) ;;
     *) PATH="$_xy_root/install/$_xy_pkg/lib/$_xy_pkg:$PATH" ;;

@@ -3,7 +3,7 @@
 Measured performance of the node graph (issue 6, "Performance"); writes ``docs/performance.md``.
 
 1. Real time (``real_time_factor: 1``, one sample per message): the graph as OS processes
-   (:class:`ipso_tuner.graph.ProcessGraph`, the installed executables with
+   (:class:`xy_tune.graph.ProcessGraph`, the installed executables with
    ``--ros-args --params-file config/table.yaml``) for ``--realtime-seconds``; a monitor node in
    this process subscribes to ``/path_setpoint`` and both ``/x|y/axis_feedback`` with the
    evaluator's QoS and takes the DDS reception time of every message. Reported: setpoint
@@ -14,7 +14,7 @@ Measured performance of the node graph (issue 6, "Performance"); writes ``docs/p
    real-time factor, CPU time.
 3. The offline twin (``xy_tune offline --no-figures``): wall and CPU time.
 4. What it buys: the max contour error on the R = 25 mm, 600 mm/min circle with each run's
-   initial and best gains (:func:`ipso_tuner.twin.evaluate_gains`).
+   initial and best gains (:func:`xy_tune.twin.evaluate_gains`).
 
 The tunings run as ``xy_tune`` child processes, so their CPU time (node processes included) is
 the children's rusage. Every DDS process runs with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``.
@@ -214,8 +214,8 @@ def measure_real_time(seconds: float, params_file: Path, work: Path,
     from rclpy.node import Node
 
     from interfaces_msgs.msg import AxisFeedback, PathSetpoint
-    from ipso_tuner import outputs
-    from ipso_tuner.graph import ProcessGraph
+    from xy_tune import outputs
+    from xy_tune.graph import ProcessGraph
     from xy_tune_common.qos import DATA_QOS
 
     from servo_axis_sim.table_config import load_table_config
@@ -342,7 +342,7 @@ def run_xy_tune(arguments: Sequence[str], log: Path) -> dict[str, Any]:
 
 def contour_before_after(result: dict[str, Any], params_file: Path) -> dict[str, float]:
     """Return the max contour error [mm] of a run's initial and best gains on R = 25 mm."""
-    from ipso_tuner import outputs, twin
+    from xy_tune import outputs, twin
     from xy_tune_common.gains import gains_to_vector
     from servo_axis_sim.table_config import load_table_config
 

@@ -18,7 +18,7 @@ import statistics
 import time
 from pathlib import Path
 
-from servo_axis_sim import loop_margins
+from servo_axis_sim import model_margins
 from servo_axis_sim.table_config import load_table_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -31,12 +31,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument('--repeat', type=int, default=5, help='uncached evaluations (default 5)')
     args = parser.parse_args(argv)
     params = load_table_config(args.params_file).x
-    loop_margins.axis_margins(params)  # imports, first-call set-up, the cache of this plant
+    model_margins.axis_margins(params)  # imports, first-call set-up, the cache of this plant
     times = []
     for index in range(max(args.repeat, 1)):
         uncached = dataclasses.replace(params, table_mass=params.table_mass + 1.0 + index)
         start = time.perf_counter()
-        loop_margins.axis_margins(uncached)
+        model_margins.axis_margins(uncached)
         times.append(time.perf_counter() - start)
     print(f'one uncached axis_margins evaluation ({args.params_file.name}, X axis): '
           f'best {min(times) * 1e3:.1f} ms, median {statistics.median(times) * 1e3:.1f} ms '

@@ -18,10 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from servo_axis_sim.frequency_response import (MARGIN_COHERENCE, TUNING_MEASUREMENT,
-                                               simulate_measurement)
-from servo_axis_sim.loop_margins import (loop_margins_batch, model_plant_response,
-                                         without_nonlinear_friction)
+from servo_axis_sim.frequency_response import simulate_measurement
+from servo_model.measurement import MARGIN_COHERENCE, TUNING_MEASUREMENT
+from servo_axis_sim.model_margins import model_plant_response, without_nonlinear_friction
+from servo_model.loop_margins import loop_margins_batch
 from servo_axis_sim.table_config import load_table_config
 
 ROOT = Path(__file__).resolve().parents[1]

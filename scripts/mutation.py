@@ -107,23 +107,28 @@ class Core:
     """pytest-timeout's limit per test [s] (0: none): a mutant that makes a live-node test wait
     for an answer that never comes fails there instead of hanging until mutmut's timeout."""
 
+    def path(self, name: str) -> str:
+        """Return a file of the core relative to the copy: ``package/file`` names its package."""
+        return f'src/{name}' if '/' in name else f'src/{self.package}/{name}'
+
 
 CORES = {
     'optimizer': Core('ipso_tuner', ('swarm.py', 'swarm_state.py'),
                       ('test/test_swarm.py', 'test/test_swarm_update.py',
                        'test/test_swarm_mutants.py')),
-    # The session: TuningSession, the run log and the loop of the offline twin (tune() and
-    # the helpers only it calls), not the command-line glue (run, evaluate).
-    'session': Core('ipso_tuner', ('session.py', 'run_log.py', 'offline_run.py'),
+    # The session: TuningSession, the run log, the one tuning driver and the offline twin's
+    # use of it (tune() and the helpers only it calls), not the command-line glue (run,
+    # evaluate).
+    'session': Core('ipso_tuner', ('session.py', 'run_log.py', 'tuning_run.py',
+                                   'xy_tune/offline_run.py'),
                     ('test/test_session_mutants.py', 'test/test_twin.py',
                      'test/test_run_directory.py', 'test/test_reliability_resume.py',
                      'test/test_safe_tuning.py'),
                     patterns=('ipso_tuner.session.*', 'ipso_tuner.run_log.*',
-                              'ipso_tuner.offline_run.x_tune__*',
-                              'ipso_tuner.offline_run.x__record__*',
-                              'ipso_tuner.offline_run.x__check_resumable__*',
-                              'ipso_tuner.offline_run.x_objective_fingerprint__*',
-                              'ipso_tuner.offline_run.x__flat__*'),
+                              'ipso_tuner.tuning_run.*', 'xy_tune.offline_run.x_tune__*',
+                              'xy_tune.offline_run.x__check_resumable__*',
+                              'xy_tune.offline_run.x_objective_fingerprint__*',
+                              'xy_tune.offline_run.x__flat__*'),
                     # No subprocess runs of the installed xy_tune (they import the repository's
                     # src/, not the mutants) and never a ROS node.
                     keyword=('not online and not sigkill and not killed_mid_generation'
@@ -140,19 +145,20 @@ CORES = {
     # selection, the drive's measurement, the margin screen, the params-file rules, the tuned
     # params and `xy_tune apply` (against live axis nodes in the test's own rclpy context).
     # Their tests simulate and measure (seconds per mutant): a seeded sample of each.
-    'loop_margins': Core('servo_axis_sim', ('loop_margins.py',),
+    'loop_margins': Core('servo_model', ('loop_margins.py', 'servo_axis_sim/model_margins.py'),
                          ('test/test_loop_margins.py', 'test/test_plant_discretization.py',
                           'test/test_margin_screen.py'), sample=150),
     # The measurement's own tests: a mutant that lengthens the measurement times out in the
     # slower node and twin tests (a third of them did), which only costs time.
-    'frequency_response': Core('servo_axis_sim', ('frequency_response.py',),
+    'frequency_response': Core('servo_model',
+                               ('measurement.py', 'servo_axis_sim/frequency_response.py'),
                                ('test/test_frequency_response.py',), sample=80),
     'margin_screen': Core('ipso_tuner', ('margin_screen.py',), ('test/test_margin_screen.py',),
                           sample=100),
     'params_file': Core('xy_tune_common', ('params_file.py',),
                         ('test/test_params_file.py', 'test/test_params_file_live.py'),
                         sample=100),
-    'tuned_params': Core('ipso_tuner', ('tuned_params.py', 'apply_run.py'),
+    'tuned_params': Core('xy_tune', ('tuned_params.py', 'apply_run.py'),
                          ('test/test_tuned_params.py', 'test/test_apply_run.py',
                           'test/test_apply_live.py'), sample=100, test_timeout=15),
 }
@@ -186,7 +192,8 @@ def _equivalent(file: str, function: str, pairs: Sequence[tuple[str, str]], why:
         EQUIVALENT[(file, function, before, after)] = why
 
 
-_LOOPS = 'servo_axis_sim/loop_margins.py'
+_LOOPS = 'servo_model/loop_margins.py'
+_MODEL_LOOPS = 'servo_axis_sim/model_margins.py'
 _FLOAT_INPUT = ('the gains and frequencies come in as floats, or as ints that numpy promotes to '
                 'float64 in the first arithmetic with the complex and float arrays: the same '
                 'values.')
@@ -196,10 +203,10 @@ _equivalent(_LOOPS, 'loop_margins_batch', [
 _equivalent(_LOOPS, 'loop_responses', [
     ('values = np.asarray(gains, dtype=np.float64)', 'values = np.asarray(gains, )')],
     _FLOAT_INPUT)
-_equivalent(_LOOPS, 'model_plant_response', [
+_equivalent(_MODEL_LOOPS, 'model_plant_response', [
     ('else np.asarray(frequency_hz, dtype=np.float64)',
      'else np.asarray(frequency_hz, dtype=None)')], _FLOAT_INPUT)
-_equivalent(_LOOPS, 'closed_loop_state_space', [
+_equivalent(_MODEL_LOOPS, 'closed_loop_state_space', [
     ('integral_next[integ] += 1.0', 'integral_next[integ] = 1.0')],
     'the velocity error does not depend on the integral state: `error[integ]` is 0, so the '
     'entry is 1.0 either way.')
@@ -240,7 +247,7 @@ _equivalent(_SCREEN, 'chosen', [
      'reason = check_value(name, specs[name][1], value, None)')],
     '`check_value` looks at its `expected` argument only to pick the checks of a bool, a '
     'string or an array parameter; with 0.0 or None both limits get the numeric range check.')
-_MEASURE = 'servo_axis_sim/frequency_response.py'
+_MEASURE = 'servo_model/measurement.py'
 _equivalent(_MEASURE, 'estimate_plant_response', [
     ('r = np.asarray(excitation, dtype=np.float64)', 'r = np.asarray(excitation, )')],
     _FLOAT_INPUT)
@@ -388,7 +395,7 @@ _equivalent(_RUN_LOG, 'restore', [
     ("_write_atomically(path, ''.join(json.dumps(e.to_dict(), allow_nan=False) + '\\n'",
      "_write_atomically(path, ''.join(json.dumps(e.to_dict(), allow_nan=True) + '\\n'")],
     _NO_NAN)
-_equivalent('ipso_tuner/offline_run.py', 'objective_fingerprint', [
+_equivalent('xy_tune/offline_run.py', 'objective_fingerprint', [
     ("text = json.dumps(settings, sort_keys=True, separators=(',', ':'), allow_nan=False)",
      "text = json.dumps(settings, sort_keys=True, separators=(',', ':'), allow_nan=None)"),
     ("text = json.dumps(settings, sort_keys=True, separators=(',', ':'), allow_nan=False)",
@@ -396,11 +403,11 @@ _equivalent('ipso_tuner/offline_run.py', 'objective_fingerprint', [
     ("text = json.dumps(settings, sort_keys=True, separators=(',', ':'), allow_nan=False)",
      "text = json.dumps(settings, sort_keys=True, separators=(',', ':'), allow_nan=True)")],
     _NO_NAN)
-_equivalent('ipso_tuner/offline_run.py', 'objective_fingerprint', [
+_equivalent('xy_tune/offline_run.py', 'objective_fingerprint', [
     ("return {'sha256': hashlib.sha256(text.encode('utf-8')).hexdigest(), 'settings': settings}",
      "return {'sha256': hashlib.sha256(text.encode('UTF-8')).hexdigest(), 'settings': settings}")],
     _CASE)
-_equivalent('ipso_tuner/offline_run.py', 'objective_fingerprint', [
+_equivalent('xy_tune/offline_run.py', 'objective_fingerprint', [
     ("settings = {**_flat('', dataclasses.asdict(table)),",
      "settings = {**_flat(None, dataclasses.asdict(table)),")],
     '`_flat` only tests the prefix for truth at the top, where `dataclasses.asdict` gives a '
@@ -713,7 +720,7 @@ def prepare(core: Core, core_dir: Path, source: str) -> str:
                    'files this work extends')
     shutil.copytree(ROOT / 'config', core_dir / 'config')
     shutil.copy2(ROOT / 'pytest.ini', core_dir / 'pytest.ini')
-    only = '\n'.join(f'    src/{core.package}/{name}' for name in core.files)
+    only = '\n'.join(f'    {core.path(name)}' for name in core.files)
     selection = '\n'.join(f'    {arg}' for arg in _pytest_selection(core))
     (core_dir / 'setup.cfg').write_text(
         '[mutmut]\n'
@@ -751,7 +758,7 @@ def mutant_names(core: Core, core_dir: Path) -> list[str]:
 
     names = []
     for name in core.files:
-        path = Path(f'src/{core.package}/{name}')
+        path = Path(core.path(name))
         mutated = mutate_file_contents(str(path), (core_dir / path).read_text())
         names += [get_mutant_name(path, m) for m in mutated.mutant_names]
     return [n for n in names
@@ -855,7 +862,7 @@ def collect(core: Core, core_dir: Path,
     mutants, modules = [], {}
     with _cwd(core_dir):
         for name in core.files:
-            path = f'src/{core.package}/{name}'
+            path = core.path(name)
             meta = json.loads(Path(f'mutants/{path}.meta').read_text())
             for key, code in sorted(meta['exit_code_by_key'].items()):
                 if core.patterns and not any(fnmatch.fnmatch(key, p) for p in core.patterns):
@@ -1212,7 +1219,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                               args.workdir / f'{name}.log', names)
             (core_dir / 'wall_time_s.txt').write_text(repr(wall))
         mutants = collect(core, core_dir, set(names))
-        entry = {'files': ', '.join(f'`{core.package}/{f}`' for f in core.files),
+        entry = {'files': ', '.join(f'`{core.path(f)[len("src/"):]}`' for f in core.files),
                  'selection': _pytest_selection(core), 'wall_time_s': wall, 'mutants': mutants,
                  'source': results['source']}
         if names:
@@ -1224,9 +1231,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             with _cwd(core_dir):
                 for mutant in mutants:
                     if mutant['status'] in STATUS_KILLED:
-                        described = _describe(core_dir, f'src/{core.package}/'
-                                              f'{mutant["name"].split(".")[1]}.py',
-                                              mutant['name'], modules)
+                        described = _describe(core_dir, 'src/{}/{}.py'.format(
+                            *mutant['name'].split('.')[:2]), mutant['name'], modules)
                         if _identity({**mutant, **described}) in before:
                             entry['newly_killed'].append(
                                 {**mutant, **described,

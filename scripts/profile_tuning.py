@@ -27,7 +27,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from ipso_tuner import xy_tune
+from xy_tune import cli
 
 REPO = Path(__file__).resolve().parents[1]
 SECTION_START = '<!-- where-the-time-goes:start -->'
@@ -66,7 +66,7 @@ def _profile(arguments: list[str]) -> tuple[dict[str, float], float, dict]:
     profiler = cProfile.Profile(time.process_time)
     before = resource.getrusage(resource.RUSAGE_SELF)
     with contextlib.redirect_stdout(io.StringIO()):
-        code = profiler.runcall(xy_tune.main, arguments)
+        code = profiler.runcall(cli.main, arguments)
     after = resource.getrusage(resource.RUSAGE_SELF)
     if code != 0:
         raise SystemExit(f'xy_tune {" ".join(arguments)} failed with exit code {code}')

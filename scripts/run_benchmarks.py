@@ -397,11 +397,12 @@ TEST_DIMENSIONS = 6
 def twin_objective() -> Any:
     """Return the objective of ``xy_tune offline`` on the default table (one per process)."""
     from ipso_tuner.tuner_config import load_tuner_config
-    from ipso_tuner.twin import TwinObjective
+    from xy_tune.twin import TwinObjective
     from servo_axis_sim.table_config import load_table_config
     table = load_table_config()
     # The tuner's own settle time after a gain switch, so the problem is exactly the tuning's.
-    return TwinObjective(table, settle_time=load_tuner_config(None).settle_time(table.trajectory))
+    return TwinObjective(table, settle_time=load_tuner_config(None).settle_time(
+        table.trajectory.sample_period))
 
 
 @functools.cache
@@ -761,8 +762,8 @@ METRIC_COLUMNS = (('fitness', 'fitness [um]'), ('contour_error_max', 'contour ma
 def gains_section(gain_sets: Sequence[tuple[str, FloatArray]],
                   out: Path) -> tuple[str, list[Path]]:
     """Evaluate gain sets on the circles and perturbed plants; return markdown and figures."""
-    from ipso_tuner.outputs import EVALUATION_FEED_MM_MIN, EVALUATION_RADIUS_MM
-    from ipso_tuner.twin import evaluate_gains
+    from xy_tune.outputs import EVALUATION_FEED_MM_MIN, EVALUATION_RADIUS_MM
+    from xy_tune.twin import evaluate_gains
     from servo_axis_sim.table_config import load_table_config
 
     tuning = load_table_config().trajectory
@@ -1238,7 +1239,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         + f'). 1-minute load average {load_before:.2f} at the start, {load_after:.2f} at the '
         f'end (other processes on the machine slow the timings of section 5 down).',
         '',
-        f'Fitness is the twin\'s eq. 11 as an RMS tracking error (`ipso_tuner.twin.'
+        f'Fitness is the twin\'s eq. 11 as an RMS tracking error (`xy_tune.twin.'
         f'TwinObjective`: default table `config/table.yaml`, tuning circle R = '
         f'{fmt(tuning.radius)} mm at {fmt(tuning.feed)} mm/min, search box of Table 1), '
         f'given in micrometres (um). Lower is better.',

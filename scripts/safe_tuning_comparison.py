@@ -20,8 +20,8 @@ import sys
 import tempfile
 from pathlib import Path
 
-from ipso_tuner import xy_tune
-from ipso_tuner.tuned_params import with_entry_values
+from xy_tune import cli
+from xy_tune.tuned_params import with_entry_values
 from ipso_tuner.tuner_config import hard_limit_bounds_section
 from servo_axis_sim.table_config import load_table_config
 
@@ -71,9 +71,9 @@ def main() -> int:
             for limits in (False, True):
                 out = directory / f'{mode}_{"safe" if limits else "free"}'
                 with contextlib.redirect_stdout(io.StringIO()):  # the runs' own summaries
-                    code = xy_tune.main([mode, *sizes, '--seed', '0', '--params-file',
-                                         str(files[mode]), '--out', str(out),
-                                         *(LIMITS if limits else [])])
+                    code = cli.main([mode, *sizes, '--seed', '0', '--params-file',
+                                     str(files[mode]), '--out', str(out),
+                                     *(LIMITS if limits else [])])
                 if code != 0:
                     print(f'{mode} tuning failed with exit code {code}', file=sys.stderr)
                     return code

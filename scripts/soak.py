@@ -33,8 +33,8 @@ from pathlib import Path
 
 from interfaces_msgs.action import Tune
 from interfaces_msgs.msg import AxisFeedback, ContourResult, PathSetpoint
-from ipso_tuner import outputs
-from ipso_tuner.graph import ProcessGraph
+from xy_tune import outputs
+from xy_tune.graph import ProcessGraph
 from rclpy.action import ActionClient
 from rclpy.node import Node
 from servo_axis_sim.table_config import default_config_path

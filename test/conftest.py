@@ -45,7 +45,7 @@ def ros_context():
     import rclpy
     from rclpy.context import Context
 
-    from ipso_tuner.graph import release_context
+    from xy_tune.graph import release_context
 
     context = Context()
     rclpy.init(context=context)

@@ -13,7 +13,7 @@ from xy_tune_common.names import GAIN_NAMES
 
 AXIS_SETPOINT_REMAP = ['--ros-args', '-r', 'path_setpoint:=/path_setpoint']
 """What the graph gives an axis node of a root-namespace table: its relative ``path_setpoint``
-is the table's ``/path_setpoint`` (ipso_tuner.graph_description)."""
+is the table's ``/path_setpoint`` (xy_tune.graph_description)."""
 
 SPIN_DEADLINE_S = 300.0
 """Bounds every spin loop, so a broken graph fails the test instead of hanging it [s].

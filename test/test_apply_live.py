@@ -18,7 +18,7 @@ from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.task import Future
 
-from ipso_tuner import apply_run, xy_tune
+from xy_tune import apply_run, cli
 from servo_axis_sim.axis_sim_node import AxisSimNode
 from servo_axis_sim.table_config import load_table_config
 
@@ -95,7 +95,7 @@ def test_apply_in_a_namespace_sets_that_table_only(tmp_path, axes, capsys):
     other = start('/', DECOY)
     spin()
     run = write_run(tmp_path / 'run', namespace='/m1')
-    assert xy_tune.main(['apply', str(run), '--namespace', '/m1']) == 0
+    assert cli.main(['apply', str(run), '--namespace', '/m1']) == 0
     assert held(table) == BEST
     assert held(other) == DECOY
     out = capsys.readouterr().out
@@ -110,7 +110,7 @@ def test_apply_of_a_canceled_run_sets_the_gains_it_left_not_its_best(tmp_path, a
     spin()
     run = write_run(tmp_path / 'run', outcome='canceled', final={
         'source': 'initial', 'gains': _gains(INITIAL)})
-    assert xy_tune.main(['apply', str(run)]) == 0
+    assert cli.main(['apply', str(run)]) == 0
     assert held(table) == INITIAL
 
 
@@ -121,7 +121,7 @@ def test_a_refused_second_axis_sets_the_first_back_to_its_prior_gains(tmp_path, 
     spin()
     best = {'x': BEST['x'], 'y': (TOO_HIGH_KPP, *BEST['y'][1:])}
     run = write_run(tmp_path / 'run', best=best)
-    assert xy_tune.main(['apply', str(run)]) == 1
+    assert cli.main(['apply', str(run)]) == 1
     assert held(table) == PRIOR
     error = capsys.readouterr().err
     assert '/y/axis_sim refused the gains' in error and 'the other axis was set back' in error
@@ -133,7 +133,7 @@ def test_a_refused_first_axis_sets_nothing(tmp_path, axes, capsys):
     table = start('/', PRIOR)
     spin()
     run = write_run(tmp_path / 'run', best={'x': (TOO_HIGH_KPP, *BEST['x'][1:]), 'y': BEST['y']})
-    assert xy_tune.main(['apply', str(run)]) == 1
+    assert cli.main(['apply', str(run)]) == 1
     error = capsys.readouterr().err
     assert '/x/axis_sim refused the gains' in error and 'nothing was set' in error
     assert held(table) == PRIOR
@@ -153,7 +153,7 @@ def test_another_plant_on_either_axis_is_refused_and_nothing_set(
     table = start('/', PRIOR, **{axis: {parameter: value}})
     spin()
     run = write_run(tmp_path / 'run')
-    assert xy_tune.main(['apply', str(run)]) == 1
+    assert cli.main(['apply', str(run)]) == 1
     error = capsys.readouterr().err
     assert f'{axis}.{parameter} (run ' in error and f'axis {value!r})' in error
     assert 'not the run\'s plant' in error and 'nothing was set' in error
@@ -168,7 +168,7 @@ def test_a_missing_axis_is_refused_and_the_other_left_alone(tmp_path, axes, caps
     table = start('/m1', PRIOR, only=('x',))
     spin()
     run = write_run(tmp_path / 'run', namespace='/m1')
-    assert xy_tune.main(['apply', str(run), '--namespace', '/m1']) == 1
+    assert cli.main(['apply', str(run), '--namespace', '/m1']) == 1
     assert 'no axis node /m1/y/axis_sim answers' in capsys.readouterr().err
     assert held(table) == {'x': PRIOR['x']}
 
@@ -190,7 +190,7 @@ def test_an_axis_that_does_not_answer_get_parameters_is_refused_and_nothing_set(
     table = start('/', PRIOR)
     spin()
     run = write_run(tmp_path / 'run')
-    assert xy_tune.main(['apply', str(run)]) == 1
+    assert cli.main(['apply', str(run)]) == 1
     name = '/x/axis_sim' if unanswered % 2 else '/y/axis_sim'
     assert f'{name} did not answer get_parameters' in capsys.readouterr().err
     assert held(table) == PRIOR
@@ -206,7 +206,7 @@ def test_a_run_without_feasible_gains_is_refused_before_any_axis_is_touched(
     # Its final gains are the initial ones restored: without the refusal they would be set.
     run = write_run(tmp_path / 'run', best=None,
                     final={'source': 'initial', 'gains': _gains(INITIAL)})
-    assert xy_tune.main(['apply', str(run)]) == 2
+    assert cli.main(['apply', str(run)]) == 2
     assert 'the run found no feasible gains; nothing to apply' in capsys.readouterr().err
     assert held(table) == PRIOR
 
@@ -219,6 +219,6 @@ def test_a_directory_without_a_finished_run_is_refused(tmp_path, axes, capsys, m
     spin()
     run = write_run(tmp_path / 'run')
     (run / missing).unlink()
-    assert xy_tune.main(['apply', str(run)]) == 2
+    assert cli.main(['apply', str(run)]) == 2
     assert missing in capsys.readouterr().err
     assert held(table) == PRIOR

@@ -8,7 +8,7 @@ import pytest
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
-from ipso_tuner import xy_tune
+from xy_tune import cli
 from servo_axis_sim.axis_sim_node import AxisSimNode
 
 TABLE = Path(__file__).resolve().parents[1] / 'config' / 'table.yaml'
@@ -25,9 +25,9 @@ def soft_table(tmp_path_factory):
 @pytest.fixture(scope='module')
 def finished_run(tmp_path_factory, soft_table):
     out = tmp_path_factory.mktemp('apply') / 'run'
-    assert xy_tune.main(['offline', '--generations', '2', '--particles', '3', '--seed', '4',
-                         '--params-file', str(soft_table), '--no-figures', '--out',
-                         str(out)]) == 0
+    assert cli.main(['offline', '--generations', '2', '--particles', '3', '--seed', '4',
+                     '--params-file', str(soft_table), '--no-figures', '--out',
+                     str(out)]) == 0
     return out
 
 
@@ -68,7 +68,7 @@ def test_the_final_gains_go_onto_the_axes(finished_run, live_axes, capsys):
     result = json.loads((finished_run / 'result.json').read_text())
     assert result['best']['evaluation'] > 1, 'the initial gains stayed best: nothing to show'
     assert _gains(axes['x']) == result['initial']['gains']['x']
-    assert xy_tune.main(['apply', str(finished_run)]) == 0
+    assert cli.main(['apply', str(finished_run)]) == 0
     for axis in ('x', 'y'):
         assert _gains(axes[axis]) == result['best']['gains'][axis]
     assert '/x/axis_sim: kpp' in capsys.readouterr().out
@@ -78,7 +78,7 @@ def test_the_final_gains_go_onto_the_axes(finished_run, live_axes, capsys):
 def test_another_plant_is_refused_with_the_differences(finished_run, live_axes, capsys):
     axes = live_axes(x={'table_mass': 35.0})
     before = {axis: _gains(node) for axis, node in axes.items()}
-    assert xy_tune.main(['apply', str(finished_run)]) == 1
+    assert cli.main(['apply', str(finished_run)]) == 1
     error = capsys.readouterr().err
     assert 'x.table_mass (run 30.0, axis 35.0)' in error and 'nothing was set' in error
     assert {axis: _gains(node) for axis, node in axes.items()} == before

@@ -8,9 +8,8 @@ import numpy as np
 import pytest
 import scipy.optimize
 
-from servo_axis_sim.axis_model import (
-    _C_BM, _C_BT, _C_FCT, _C_FST, _C_TCM, _C_TSM, _C_V0T, _C_VST, _C_W0M, _C_WSM, _friction,
-    AxisParameters, AxisSimulator)
+from servo_axis_sim.axis_model import (AxisParameters, AxisSimulator, _C_BM, _C_BT, _C_FCT, _C_FST,
+                                       _C_TCM, _C_TSM, _C_V0T, _C_VST, _C_W0M, _C_WSM, _friction)
 from servo_axis_sim.table_config import default_config_path, load_table_config
 from servo_axis_sim.trajectory import CircleTrajectory
 

@@ -16,8 +16,8 @@ import test_trajectory_node
 from test_trajectory_node import (TABLE_YAML, assert_contiguous_and_exact, make_trajectory,
                                   spin_until)
 
-from ipso_tuner.graph import ros_arguments
-from ipso_tuner.graph_description import graph_nodes
+from xy_tune.graph import ros_arguments
+from xy_tune.graph_description import graph_nodes
 from servo_axis_sim.axis_model import AxisParameters
 from servo_axis_sim.axis_sim_node import AxisSimNode
 from servo_axis_sim.trajectory import CircleTrajectory

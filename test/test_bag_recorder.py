@@ -16,7 +16,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from rosbags.rosbag2 import Reader  # noqa: E402
 import yaml  # noqa: E402
 
-from ipso_tuner.bag_recorder import BagRecorder, read_bag, RECORDED_TOPICS  # noqa: E402
+from xy_tune.bag_recorder import BagRecorder, read_bag, RECORDED_TOPICS  # noqa: E402
 
 MESSAGES_PER_TOPIC = 3
 # The recorder and the publishers in a test namespace, as a table's graph: a graph left

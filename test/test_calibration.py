@@ -19,9 +19,9 @@ import pytest
 from scipy import signal
 
 from contour_eval.metrics import evaluate_contour, radial_error
-from ipso_tuner.offline_run import tune
+from xy_tune.offline_run import tune
 from servo_axis_sim.axis_model import AxisParameters, AxisSimulator
-from servo_axis_sim.loop_margins import axis_margins
+from servo_axis_sim.model_margins import axis_margins
 from servo_axis_sim.table_config import TableConfig, load_table_config
 from servo_axis_sim.trajectory import CircleTrajectory
 from servo_axis_sim.xy_table import simulate_circle

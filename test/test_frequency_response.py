@@ -7,12 +7,11 @@ import numpy as np
 import pytest
 
 from servo_axis_sim.axis_model import AxisSimulator
-from servo_axis_sim.frequency_response import (RIGID_FIT_BINS, TUNING_MEASUREMENT,
-                                               DriveMeasurement, coherent_band,
-                                               estimate_plant_response, excited_bins,
-                                               multisine, simulate_measurement)
-from servo_axis_sim.loop_margins import (PlantResponse, loop_margins_batch,
-                                         model_plant_response, without_nonlinear_friction)
+from servo_axis_sim.frequency_response import DriveMeasurement, simulate_measurement
+from servo_model.measurement import (RIGID_FIT_BINS, TUNING_MEASUREMENT, coherent_band,
+                                     estimate_plant_response, excited_bins, multisine)
+from servo_axis_sim.model_margins import model_plant_response, without_nonlinear_friction
+from servo_model.loop_margins import PlantResponse, loop_margins_batch
 from servo_axis_sim.table_config import load_table_config
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -9,7 +9,7 @@ import pytest
 
 pytest.importorskip('rclpy')
 
-from ipso_tuner import xy_tune  # noqa: E402
+from xy_tune import cli  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -31,8 +31,8 @@ def frictionless_table(tmp_path):
 
 def test_the_measurement_through_the_axis_node_is_the_model_without_friction(tmp_path):
     out = tmp_path / 'frf'
-    code = xy_tune.main(['frf', '--axis', 'y', '--periods', '16', '--seed', '2',
-                         '--params-file', str(frictionless_table(tmp_path)), '--out', str(out)])
+    code = cli.main(['frf', '--axis', 'y', '--periods', '16', '--seed', '2',
+                     '--params-file', str(frictionless_table(tmp_path)), '--out', str(out)])
     assert code == 0
     frf = json.loads((out / 'frf.json').read_text())
     frequency = np.array(frf['frequency_hz'])
@@ -58,7 +58,7 @@ def test_an_out_directory_holding_something_is_refused_and_left_untouched(tmp_pa
     out.mkdir()
     (out / 'frf.json').write_text('{"earlier": true}\n')
     before = hashlib.sha256((out / 'frf.json').read_bytes()).hexdigest()
-    assert xy_tune.main(['frf', '--axis', 'x', '--out', str(out)]) == 2
+    assert cli.main(['frf', '--axis', 'x', '--out', str(out)]) == 2
     assert 'not empty' in capsys.readouterr().err
     assert hashlib.sha256((out / 'frf.json').read_bytes()).hexdigest() == before
     assert sorted(p.name for p in out.iterdir()) == ['frf.json']
@@ -71,7 +71,7 @@ def test_beside_a_running_axis_of_the_namespace_frf_refuses_and_starts_no_second
     running = AxisSimNode(context=ros_context, namespace='/m1/x')
     try:
         out = tmp_path / 'frf'
-        assert xy_tune.main(['frf', '--axis', 'x', '--namespace', '/m1', '--out', str(out)]) == 2
+        assert cli.main(['frf', '--axis', 'x', '--namespace', '/m1', '--out', str(out)]) == 2
         error = capsys.readouterr().err
         assert 'graph runs already in namespace /m1 (/m1/x/axis_sim)' in error, error
         assert 'Traceback' not in error and not out.exists()

@@ -14,11 +14,11 @@ from pathlib import Path
 
 import pytest
 
-from ipso_tuner.graph import ros_arguments
-from ipso_tuner.graph_description import LAUNCH_ARGUMENTS, graph_nodes
-from ipso_tuner.outputs import install_base
+from xy_tune.graph import ros_arguments
+from xy_tune.graph_description import LAUNCH_ARGUMENTS, graph_nodes
+from xy_tune.outputs import install_base
 
-LAUNCH_FILE = Path(__file__).resolve().parents[1] / 'src' / 'ipso_tuner' / 'launch' / \
+LAUNCH_FILE = Path(__file__).resolve().parents[1] / 'src' / 'xy_tune' / 'launch' / \
     'xy_tune.launch.py'
 
 
@@ -109,6 +109,6 @@ def test_the_launch_file_starts_the_process_graph(launch_module, namespace, tmp_
 
 
 def test_the_launch_file_is_installed():
-    installed = install_base() / 'ipso_tuner' / 'share' / 'ipso_tuner' / 'launch' / \
+    installed = install_base() / 'xy_tune' / 'share' / 'xy_tune' / 'launch' / \
         LAUNCH_FILE.name
     assert installed.resolve().read_text() == LAUNCH_FILE.read_text()

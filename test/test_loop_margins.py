@@ -7,7 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from servo_axis_sim import loop_margins as lm
+from servo_axis_sim import model_margins as mm
+
+from servo_model import loop_margins as lm
 from servo_axis_sim.axis_model import AxisSimulator
 from servo_axis_sim.table_config import load_table_config
 
@@ -59,16 +61,16 @@ def simulated_cliff(params, kpp, kvi, kvps):
 def test_predicted_cliff_is_within_10_percent_of_the_simulated_one(name):
     params = dataclasses.replace(AXES[name], **LINEAR)
     kpp, kvi = params.kpp, params.kvi
-    predicted_own = lm.axis_velocity_loop_cliff(params, kpp, kvi)
+    predicted_own = mm.axis_velocity_loop_cliff(params, kpp, kvi)
     scale = LIGHT_SCALE if name.startswith('light') else 1.0
     if scale != 1.0:
         # The light table's cliff is above the hard limit: the whole kvp range is stable.
         assert predicted_own > 0.1
-        assert lm.axis_margins(params, (kpp, 0.1, kvi)).velocity_loop.gain_margin_db > 0.0
+        assert mm.axis_margins(params, (kpp, 0.1, kvi)).velocity_loop.gain_margin_db > 0.0
         assert not simulated_instability(params, kpp, np.array([0.1]), kvi)[0]
         params = dataclasses.replace(params, torque_constant=params.torque_constant * scale)
         kvi = kvi / scale
-    predicted = lm.axis_velocity_loop_cliff(params, kpp, kvi)
+    predicted = mm.axis_velocity_loop_cliff(params, kpp, kvi)
     assert predicted * scale == pytest.approx(predicted_own, rel=1e-4)
     low, high = simulated_cliff(params, kpp, kvi, np.geomspace(0.02, 0.1, 161))
     simulated = 0.5 * (low + high)
@@ -78,9 +80,9 @@ def test_predicted_cliff_is_within_10_percent_of_the_simulated_one(name):
 @pytest.mark.parametrize('name', ['heavy x', 'heavy y'])
 def test_cliff_is_where_the_closed_loop_eigenvalues_leave_the_unit_circle(name):
     params = AXES[name]
-    cliff = lm.axis_velocity_loop_cliff(params)
-    below = lm.closed_loop_spectral_radius(params, (params.kpp, 0.995 * cliff, params.kvi))
-    above = lm.closed_loop_spectral_radius(params, (params.kpp, 1.005 * cliff, params.kvi))
+    cliff = mm.axis_velocity_loop_cliff(params)
+    below = mm.closed_loop_spectral_radius(params, (params.kpp, 0.995 * cliff, params.kvi))
+    above = mm.closed_loop_spectral_radius(params, (params.kpp, 1.005 * cliff, params.kvi))
     assert below < 1.0 < above
 
 
@@ -89,7 +91,7 @@ def test_linear_model_steps_exactly_like_the_simulator():
                   dict(computation_delay=False, current_loop_bandwidth=0.0),
                   dict(position_feedback='linear_scale', kpp=50.0)):
         params = dataclasses.replace(HEAVY.y, **LINEAR, **extra)
-        a, b, c = lm.closed_loop_state_space(params)
+        a, b, c = mm.closed_loop_state_space(params)
         samples, step, substeps = 120, 1e-3, params.loop_rate_multiple
         sim = AxisSimulator(params)
         sim.reset(0.0)
@@ -112,9 +114,9 @@ def test_frequency_responses_match_the_closed_loop_state_space():
     params = HEAVY.x
     gains = (params.kpp, params.kvp, params.kvi)
     frequency = np.geomspace(2.0, 3000.0, 40)
-    plant = lm.model_plant_response(params, frequency)
+    plant = mm.model_plant_response(params, frequency)
     loops = lm.loop_responses(plant, gains, computation_delay=True)
-    a, b, c = lm.closed_loop_state_space(params, gains)
+    a, b, c = mm.closed_loop_state_space(params, gains)
     z = np.exp(2j * np.pi * frequency * plant.drive_period)
     states = np.linalg.solve(z[:, None, None] * np.eye(a.shape[0]) - a,
                              np.broadcast_to(b[:, None], (z.size, a.shape[0], 1)))[..., 0]
@@ -126,14 +128,14 @@ def test_rigid_velocity_loop_crosses_over_at_kvp_over_e(kvp):
     params = HEAVY.x.ideal()     # rigid, no friction, current-loop lag or computation delay
     expected = kvp / rigid_plant_constant(params) / (2.0 * math.pi)
     for alone in (True, False):
-        margins = lm.axis_margins(params, (1.0, kvp, 0.0), velocity_loop_alone=alone)
+        margins = mm.axis_margins(params, (1.0, kvp, 0.0), velocity_loop_alone=alone)
         assert margins.velocity_loop.crossover_hz == pytest.approx(expected, rel=2e-3)
 
 
 @pytest.mark.parametrize('kpp', [20.0, 50.0])
 def test_position_loop_crosses_over_at_kpp_with_a_fast_velocity_loop(kpp):
     params = HEAVY.x.ideal()
-    margins = lm.axis_margins(params, (kpp, 0.05, 0.0))
+    margins = mm.axis_margins(params, (kpp, 0.05, 0.0))
     assert margins.position_loop.crossover_hz == pytest.approx(kpp / (2.0 * math.pi), rel=1e-3)
     assert margins.position_loop.phase_margin_deg == pytest.approx(90.0, abs=1.0)
 
@@ -143,30 +145,30 @@ def test_margins_drop_as_kvp_rises(name):
     params = AXES[name]
     kvps = np.linspace(0.01, 0.1, 19)
     gains = np.column_stack([np.full(kvps.size, params.kpp), kvps, np.full(kvps.size, params.kvi)])
-    batch = lm.axis_margins_batch(params, gains)
+    batch = mm.axis_margins_batch(params, gains)
     gain_margin = np.array([m.velocity_loop.gain_margin_db for m in batch])
     phase_margin = np.array([m.velocity_loop.phase_margin_deg for m in batch])
     assert np.all(np.diff(gain_margin) < 0.0)
     assert np.all(np.diff(phase_margin[kvps >= 0.04]) < 0.0)
     for row, margins in zip(gains, batch):
-        assert lm.axis_margins(params, row) == margins
+        assert mm.axis_margins(params, row) == margins
 
 
 def test_a_measured_plant_response_gives_the_same_margins():
     for params in AXES.values():
-        model = lm.model_plant_response(params)
+        model = mm.model_plant_response(params)
         measured = lm.PlantResponse(
             frequency_hz=model.frequency_hz.tolist(),
             motor_velocity=np.array(model.motor_velocity),
             position_feedback=np.array(model.position_feedback),
             drive_period=1e-3 / params.loop_rate_multiple)
         for gains in ((460.0, 0.03, 0.6), (500.0, 0.06, 1.0)):
-            expected = lm.axis_margins(params, gains)
+            expected = mm.axis_margins(params, gains)
             assert lm.loop_margins(model, gains) == expected
             assert lm.loop_margins(measured, gains,
                                    computation_delay=params.computation_delay) == expected
             assert lm.velocity_loop_cliff(measured, gains[0], gains[2]) \
-                == lm.axis_velocity_loop_cliff(params, gains[0], gains[2])
+                == mm.axis_velocity_loop_cliff(params, gains[0], gains[2])
 
 
 def test_no_crossover_gives_infinite_margins_and_plain_floats():
@@ -182,7 +184,7 @@ def test_no_crossover_gives_infinite_margins_and_plain_floats():
     assert math.isnan(margins.position_loop.bandwidth_hz)   # no position feedback at all
     assert margins.position_loop.gain_margin_db == math.inf
     assert margins.velocity_loop.gain_crossovers_hz == ()
-    result = lm.axis_margins(HEAVY.x).to_dict()
+    result = mm.axis_margins(HEAVY.x).to_dict()
     assert set(result) == {'velocity_loop', 'position_loop'}
     for loop in result.values():
         crossovers = loop.pop('gain_crossovers_hz')
@@ -202,7 +204,7 @@ def test_plant_response_refuses_bad_arrays():
         lm.PlantResponse(frequency_hz=frequency * 2.0, motor_velocity=ones,
                          position_feedback=ones)
     with pytest.raises(ValueError, match='gains'):
-        lm.axis_margins(HEAVY.x, (1.0, 2.0))
+        mm.axis_margins(HEAVY.x, (1.0, 2.0))
 
 
 # --- pinned against closed forms and hand-built loops (mutation testing, issue 27) ----------
@@ -225,7 +227,7 @@ def test_the_rigid_velocity_loop_closes_at_kvp_over_e():
     params = HEAVY.x.ideal()
     kvp = 0.005
     expected = kvp / rigid_plant_constant(params) / (2.0 * math.pi)
-    margins = lm.axis_margins(params, (1.0, kvp, 0.0), velocity_loop_alone=True)
+    margins = mm.axis_margins(params, (1.0, kvp, 0.0), velocity_loop_alone=True)
     assert expected < margins.velocity_loop.bandwidth_hz < 1.06 * expected
 
 
@@ -243,7 +245,7 @@ def test_a_one_cycle_delay_crosses_minus_180_deg_at_nyquist():
 def test_the_velocity_loop_alone_is_the_inner_loop_without_the_position_feedback():
     params = HEAVY.x
     gains = (params.kpp, params.kvp, params.kvi)
-    plant = lm.axis_plant_response(params)
+    plant = mm.axis_plant_response(params)
     alone = lm.loop_margins(plant, gains, velocity_loop_alone=True).velocity_loop
     cascade = lm.loop_margins(plant, gains).velocity_loop
     # Built here: D C_v G_v with D = z^-1, C_v = kvp + kvi dt / (1 - z^-1).
@@ -256,7 +258,7 @@ def test_the_velocity_loop_alone_is_the_inner_loop_without_the_position_feedback
 
 
 def test_loop_responses_apply_the_computation_delay_by_default():
-    plant = lm.axis_plant_response(HEAVY.x)
+    plant = mm.axis_plant_response(HEAVY.x)
     gains = (HEAVY.x.kpp, HEAVY.x.kvp, HEAVY.x.kvi)
     default = lm.loop_responses(plant, gains)
     delayed = lm.loop_responses(plant, gains, computation_delay=True)
@@ -267,15 +269,15 @@ def test_loop_responses_apply_the_computation_delay_by_default():
 
 def test_the_model_runs_at_the_drive_rate_of_the_given_command_period():
     params = HEAVY.x
-    plant = lm.model_plant_response(params, None, 2e-3)
+    plant = mm.model_plant_response(params, None, 2e-3)
     assert plant.drive_period == 2e-3 / params.loop_rate_multiple
     assert plant.frequency_hz[-1] == 0.5 / plant.drive_period
 
 
 def test_the_cliff_of_an_axis_without_computation_delay_is_its_zero_gain_margin():
     params = dataclasses.replace(HEAVY.y, computation_delay=False)
-    cliff = lm.axis_velocity_loop_cliff(params)
-    at = lm.axis_margins(params, (params.kpp, cliff, params.kvi)).velocity_loop
+    cliff = mm.axis_velocity_loop_cliff(params)
+    at = mm.axis_margins(params, (params.kpp, cliff, params.kvi)).velocity_loop
     assert at.gain_margin_db == pytest.approx(0.0, abs=0.02)
     # With the delay the same axis tips over at a lower kvp.
-    assert lm.axis_velocity_loop_cliff(HEAVY.y) < 0.9 * cliff
+    assert mm.axis_velocity_loop_cliff(HEAVY.y) < 0.9 * cliff

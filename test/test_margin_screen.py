@@ -7,8 +7,8 @@ import pytest
 
 from ipso_tuner.margin_screen import MarginLimits, MarginScreen, measurement_seed
 from ipso_tuner.tuner_config import TunerSettings
-from servo_axis_sim.loop_margins import LoopMargin, LoopMargins, axis_margins, \
-    axis_plant_response, loop_margins
+from servo_axis_sim.model_margins import axis_margins, axis_plant_response
+from servo_model.loop_margins import LoopMargin, LoopMargins, loop_margins
 from servo_axis_sim.table_config import load_table_config
 
 TABLE = load_table_config()

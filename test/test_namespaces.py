@@ -1,7 +1,7 @@
 """
 One table per namespace: relative names, remapping, two tunings side by side in one domain.
 
-The graph's names are all relative (ipso_tuner.graph_description), so a namespace moves a whole
+The graph's names are all relative (xy_tune.graph_description), so a namespace moves a whole
 table and a remap moves any topic, the trajectory's start-up check included.
 """
 
@@ -27,7 +27,7 @@ from test_xy_tune import small_circle  # noqa: F401 - the module-scoped fixture
 from ipso_tuner.run_log import read_result
 
 ROOT = Path(__file__).resolve().parents[1]
-XY_TUNE = ROOT / 'install' / 'ipso_tuner' / 'lib' / 'ipso_tuner' / 'xy_tune'
+XY_TUNE = ROOT / 'install' / 'xy_tune' / 'lib' / 'xy_tune' / 'xy_tune'
 SHORT = ['--generations', '2', '--particles', '3', '--seed', '5', '--no-figures']
 MAX_SPINS = 20000
 RUN_TIMEOUT_S = 300

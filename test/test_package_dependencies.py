@@ -8,7 +8,8 @@ from pathlib import Path
 import pytest
 
 SRC = Path(__file__).resolve().parents[1] / 'src'
-PYTHON_PACKAGES = ('xy_tune_common', 'servo_axis_sim', 'contour_eval', 'ipso_tuner')
+PYTHON_PACKAGES = ('xy_tune_common', 'servo_model', 'servo_axis_sim', 'contour_eval', 'ipso_tuner',
+                   'xy_tune')
 ROSDEP_KEYS = {'numpy': 'python3-numpy', 'scipy': 'python3-scipy', 'numba': 'python3-numba',
                'yaml': 'python3-yaml', 'matplotlib': 'python3-matplotlib',
                'rosbags': 'python3-rosbags-pip'}

@@ -16,7 +16,7 @@ from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from ipso_tuner.graph import release_context
+from xy_tune.graph import release_context
 from xy_tune_common.params_file import (matching_entries, merge_entries, node_parameters,
                                         read_params_file)
 

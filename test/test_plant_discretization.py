@@ -20,7 +20,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from servo_axis_sim import loop_margins as lm
+from servo_axis_sim import model_margins as mm
+
+from servo_model import loop_margins as lm
 from servo_axis_sim.axis_model import AxisSimulator
 from servo_axis_sim.table_config import load_table_config
 
@@ -133,7 +135,8 @@ def test_the_measured_level_is_the_rigid_body_line_on_the_lowest_coherent_bins(a
     # linear), on its coherent band: its lowest bins lie on the rigid body's line
     # -20 log10(E w), E = J / (rg Kt) from the masses here, -90 deg, times the two-mass
     # factor of the axial mode, all written here.
-    from servo_axis_sim.frequency_response import TUNING_MEASUREMENT, simulate_measurement
+    from servo_axis_sim.frequency_response import simulate_measurement
+    from servo_model.measurement import TUNING_MEASUREMENT
     params = getattr(LIGHT, axis)
     rg_mm = params.screw_lead / (2.0 * math.pi)
     inertia = params.motor_inertia + params.screw_inertia \
@@ -170,7 +173,7 @@ def test_refining_the_mechanics_step_changes_no_contour_error_by_a_count():
     # The linear plant is exact at any step; only the friction's once-per-step linearization
     # depends on it. The tuning circle with friction and quantization, 1 and 8 mechanics steps
     # per drive cycle: the same fitness to 0.05 counts, the same maximum to a count.
-    from ipso_tuner.twin import evaluate_gains
+    from xy_tune.twin import evaluate_gains
     from servo_axis_sim import axis_model
     gains = np.array([[*BEFORE['x'], *BEFORE['y']], [*CORNER, *CORNER]])
     count = LIGHT.x.screw_lead / LIGHT.x.motor_encoder_counts
@@ -226,7 +229,7 @@ def test_margins_of_the_shipped_plant_agree_with_python_control(axis, gains):
     params = getattr(LIGHT, axis)
     chosen = BEFORE[axis] if gains == 'before' else CORNER
     frequency = np.geomspace(1.0, 3999.0, 3000)
-    margins = lm.axis_margins(params, chosen)
+    margins = mm.axis_margins(params, chosen)
     for loop, ours in zip(reference_loops(params, chosen, frequency),
                           (margins.velocity_loop, margins.position_loop)):
         gm, pm, crossover, crossovers = reference_margins(loop, frequency)
@@ -240,7 +243,7 @@ def test_the_velocity_loop_crosses_over_three_times_and_the_worst_is_the_last():
     # Lab X, before gains: 0 dB at ~135, ~226 and ~303 Hz around the axial mode; the phase
     # margin is the one of the last (41 deg; 44 deg at the first, python-control agrees in
     # the test above), not the first.
-    margins = lm.axis_margins(LIGHT.x, BEFORE['x']).velocity_loop
+    margins = mm.axis_margins(LIGHT.x, BEFORE['x']).velocity_loop
     assert len(margins.gain_crossovers_hz) == 3
     assert margins.crossover_hz == margins.gain_crossovers_hz[-1]
 

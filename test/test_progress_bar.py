@@ -3,7 +3,7 @@
 import io
 import re
 
-from ipso_tuner.outputs import ProgressBar
+from xy_tune.outputs import ProgressBar
 
 
 class Terminal(io.StringIO):
@@ -29,7 +29,7 @@ def _screen(text: str) -> list[str]:
 
 def test_the_bar_counts_like_result_json_and_shows_um_and_the_time_left(monkeypatch):
     clock = iter([100.0, 110.0, 130.0])
-    monkeypatch.setattr('ipso_tuner.outputs.time.monotonic', lambda: next(clock))
+    monkeypatch.setattr('xy_tune.outputs.time.monotonic', lambda: next(clock))
     stream = Terminal()
     bar = ProgressBar(301, stream)
     bar.update(1, 6.157e-4)

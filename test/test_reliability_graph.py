@@ -1,7 +1,7 @@
 """
 Reliability of a tuning in the whole in-process graph: unstable gains, lost data, end states.
 
-The graph is :class:`ipso_tuner.graph.InProcessGraph` built from the small fast circle's params
+The graph is :class:`xy_tune.graph.InProcessGraph` built from the small fast circle's params
 file (as ``xy_tune online`` builds it), plus a client node on the same executor.
 """
 
@@ -20,7 +20,7 @@ from rclpy.action import ActionClient  # noqa: E402
 from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
 
 from graph_client import closing_each, SpinningClient  # noqa: E402
-from ipso_tuner.graph import InProcessGraph  # noqa: E402
+from xy_tune.graph import InProcessGraph  # noqa: E402
 from xy_tune_common.names import GAIN_NAMES  # noqa: E402
 from xy_tune_common.qos import DATA_QOS  # noqa: E402
 from test_xy_tune import small_circle  # noqa: E402, F401 - the module-scoped fixture

@@ -24,8 +24,8 @@ from rclpy.parameter import Parameter, parameter_value_to_python  # noqa: E402
 from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
 
 from contour_eval.contour_evaluator_node import ContourEvaluatorNode  # noqa: E402
-from ipso_tuner import xy_tune  # noqa: E402
-from ipso_tuner.graph import release_context  # noqa: E402
+from xy_tune import cli  # noqa: E402
+from xy_tune.graph import release_context  # noqa: E402
 from ipso_tuner.ipso_tuner_node import IpsoTunerNode  # noqa: E402
 from servo_axis_sim.axis_sim_node import AxisSimNode  # noqa: E402
 from servo_axis_sim.trajectory_node import TrajectoryNode  # noqa: E402
@@ -230,8 +230,8 @@ def test_a_bad_value_in_the_params_file_fails_at_start_naming_it(
             return
         path = tmp_path / 'bad.yaml'
         path.write_text(text[:line.start(3)] + bad + text[line.end(3):])
-        code = xy_tune.main([command, '--params-file', str(path), '--generations', '1',
-                             '--particles', '1', '--no-figures', '--out', str(tmp_path / 'o')])
+        code = cli.main([command, '--params-file', str(path), '--generations', '1',
+                         '--particles', '1', '--no-figures', '--out', str(tmp_path / 'o')])
         error = capsys.readouterr().err
         if code == 0:
             pytest.fail(f'{name}: {bad} was accepted')
@@ -244,8 +244,8 @@ def test_a_bad_value_in_the_params_file_fails_at_start_naming_it(
 def test_a_malformed_params_file_fails_with_a_clear_error(tmp_path, capsys, content):
     path = tmp_path / 'broken.yaml'
     path.write_text(content)
-    assert xy_tune.main(['offline', '--params-file', str(path), '--out',
-                         str(tmp_path / 'o')]) == 2
+    assert cli.main(['offline', '--params-file', str(path), '--out',
+                     str(tmp_path / 'o')]) == 2
     error = capsys.readouterr().err
     assert str(path) in error and 'Traceback' not in error
 
@@ -262,14 +262,14 @@ def test_a_malformed_params_file_fails_with_a_clear_error(tmp_path, capsys, cont
 ])
 def test_bad_arguments_are_usage_errors(argv, capsys):
     with pytest.raises(SystemExit) as exit_info:
-        xy_tune.main(argv)
+        cli.main(argv)
     assert exit_info.value.code == 2
     assert 'error' in capsys.readouterr().err
 
 
 def test_real_time_in_one_process_is_refused_before_anything_starts(tmp_path, capsys):
     out = tmp_path / 'run'
-    assert xy_tune.main(['online', '--real-time-factor', '1', '--out', str(out)]) == 2
+    assert cli.main(['online', '--real-time-factor', '1', '--out', str(out)]) == 2
     error = capsys.readouterr().err
     assert 'add --processes' in error and len(error.strip().splitlines()) == 1
     assert not out.exists()

@@ -20,7 +20,7 @@ from test_xy_tune import small_circle  # noqa: F401 - the module-scoped fixture
 from ipso_tuner.run_log import read_result
 
 ROOT = Path(__file__).resolve().parents[1]
-XY_TUNE = ROOT / 'install' / 'ipso_tuner' / 'lib' / 'ipso_tuner' / 'xy_tune'
+XY_TUNE = ROOT / 'install' / 'xy_tune' / 'lib' / 'xy_tune' / 'xy_tune'
 POLL_S = 0.02
 MAX_POLLS = 15000
 TUNER_SECTION = """

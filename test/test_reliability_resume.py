@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ipso_tuner import offline_run, outputs, xy_tune
+from xy_tune import cli, offline_run, outputs
 from ipso_tuner.run_log import read_checkpoint
 from xy_tune_common.gains import bounds_matrix, gains_to_vector
 from ipso_tuner.swarm import SwarmOptimizer
@@ -30,7 +30,7 @@ from ipso_tuner.tuner_config import TunerSettings, load_tuner_config
 from test_xy_tune import small_circle  # noqa: F401 - the module-scoped fixture
 
 ROOT = Path(__file__).resolve().parents[1]
-XY_TUNE = ROOT / 'install' / 'ipso_tuner' / 'lib' / 'ipso_tuner' / 'xy_tune'
+XY_TUNE = ROOT / 'install' / 'xy_tune' / 'lib' / 'xy_tune' / 'xy_tune'
 POLL_S = 0.01
 MAX_POLLS = 30000
 
@@ -107,10 +107,10 @@ def test_offline_resume_gives_exactly_the_uninterrupted_result(
     arguments = ['--generations', '4', '--particles', '3', '--seed', '11', '--no-figures',
                  '--params-file', str(small_circle)]
     whole, resumed = tmp_path / 'whole', tmp_path / 'resumed'
-    assert xy_tune.main(['offline', *arguments, '--out', str(whole)]) == 0
+    assert cli.main(['offline', *arguments, '--out', str(whole)]) == 0
 
     monkeypatch.setattr(outputs, 'ProgressBar', lambda total: StopAfter(total, stop_after))
-    assert xy_tune.main(['offline', *arguments, '--out', str(resumed)]) == 130
+    assert cli.main(['offline', *arguments, '--out', str(resumed)]) == 130
     monkeypatch.undo()
     # Checkpoints are written at most once a second (offline_run.CHECKPOINT_INTERVAL_S), and
     # when a stop ends the run: then the last generation told is in it.
@@ -119,8 +119,8 @@ def test_offline_resume_gives_exactly_the_uninterrupted_result(
     with open(resumed / 'evaluations.jsonl', 'a') as stream:
         stream.write('{"evaluation": 99, "generation": 9}\n{"evaluat')
 
-    assert xy_tune.main(['offline', '--resume', str(resumed), '--no-figures',
-                         '--params-file', str(small_circle)]) == 0
+    assert cli.main(['offline', '--resume', str(resumed), '--no-figures',
+                     '--params-file', str(small_circle)]) == 0
     assert _records(resumed) == _records(whole)
     # Everything but the wall clock, simulated_time_s too, bit for bit; and the resume count.
     assert _comparable(resumed) == {**_comparable(whole), 'resumed': 1}
@@ -141,9 +141,9 @@ def test_offline_run_killed_by_sigkill_resumes_to_the_same_result(
                       and checkpoint_evaluations(killed) >= 1), \
         'the run finished before it could be killed'
     assert not (killed / 'result.json').exists()
-    assert xy_tune.main(['offline', *arguments, '--out', str(whole)]) == 0
-    assert xy_tune.main(['offline', '--resume', str(killed), '--no-figures',
-                         '--params-file', str(small_circle)]) == 0
+    assert cli.main(['offline', *arguments, '--out', str(whole)]) == 0
+    assert cli.main(['offline', '--resume', str(killed), '--no-figures',
+                     '--params-file', str(small_circle)]) == 0
     assert _records(killed) == _records(whole)
     assert _comparable(killed) == {**_comparable(whole), 'resumed': 1}
 
@@ -151,9 +151,9 @@ def test_offline_run_killed_by_sigkill_resumes_to_the_same_result(
 def _interrupted_run(params_file, out, monkeypatch):
     """Start an offline run in ``out`` and interrupt it after generation 1."""
     monkeypatch.setattr(outputs, 'ProgressBar', lambda total: StopAfter(total, 1))
-    assert xy_tune.main(['offline', '--generations', '3', '--particles', '2', '--seed', '3',
-                         '--no-figures', '--params-file', str(params_file), '--out',
-                         str(out)]) == 130
+    assert cli.main(['offline', '--generations', '3', '--particles', '2', '--seed', '3',
+                     '--no-figures', '--params-file', str(params_file), '--out',
+                     str(out)]) == 130
     monkeypatch.undo()
 
 
@@ -177,13 +177,13 @@ def test_offline_resume_with_another_plant_or_settle_time_is_refused(
     other.write_text(edit(small_circle.read_text()))
     before = _files(out)
     capsys.readouterr()
-    assert xy_tune.main(['offline', '--resume', str(out), '--no-figures',
-                         '--params-file', str(other)]) == 2
+    assert cli.main(['offline', '--resume', str(out), '--no-figures',
+                     '--params-file', str(other)]) == 2
     error = capsys.readouterr().err
     assert named in error and 'Traceback' not in error and len(error.splitlines()) == 1
     assert _files(out) == before
-    assert xy_tune.main(['offline', '--resume', str(out), '--no-figures',
-                         '--params-file', str(small_circle)]) == 0
+    assert cli.main(['offline', '--resume', str(out), '--no-figures',
+                     '--params-file', str(small_circle)]) == 0
 
 
 def test_offline_resume_of_an_online_checkpoint_is_refused(
@@ -198,8 +198,8 @@ def test_offline_resume_of_an_online_checkpoint_is_refused(
     (out / 'checkpoint.json').write_text(json.dumps(checkpoint))
     before = _files(out)
     capsys.readouterr()
-    assert xy_tune.main(['offline', '--resume', str(out), '--no-figures',
-                         '--params-file', str(small_circle)]) == 2
+    assert cli.main(['offline', '--resume', str(out), '--no-figures',
+                     '--params-file', str(small_circle)]) == 2
     error = capsys.readouterr().err
     assert "a run in mode 'online', not 'offline'" in error and 'Traceback' not in error
     assert _files(out) == before
@@ -210,15 +210,15 @@ def test_resume_of_a_finished_run_is_refused_and_leaves_it_as_it_was(
         small_circle, tmp_path, monkeypatch, capsys, mode):  # noqa: F811
     out = tmp_path / 'run'
     _interrupted_run(small_circle, out, monkeypatch)
-    assert xy_tune.main(['offline', '--resume', str(out), '--no-figures',
-                         '--params-file', str(small_circle)]) == 0
+    assert cli.main(['offline', '--resume', str(out), '--no-figures',
+                     '--params-file', str(small_circle)]) == 0
     finished = json.loads((out / 'result.json').read_text())
     assert finished['outcome'] == 'succeeded' and finished['simulated_time_s'] > 0.0
     before = _files(out)
     capsys.readouterr()
     # Checked before any graph starts: online refuses it too, with the same line.
-    assert xy_tune.main([mode, '--resume', str(out), '--no-figures', '--generations', '5',
-                         '--params-file', str(small_circle)]) == 2
+    assert cli.main([mode, '--resume', str(out), '--no-figures', '--generations', '5',
+                     '--params-file', str(small_circle)]) == 2
     error = capsys.readouterr().err
     assert 'that run finished' in error and 'start a new run with --out' in error
     assert 'Traceback' not in error and len(error.splitlines()) == 1
@@ -226,7 +226,7 @@ def test_resume_of_a_finished_run_is_refused_and_leaves_it_as_it_was(
 
 
 def test_resume_without_a_checkpoint_is_a_usage_error(tmp_path, capsys):
-    assert xy_tune.main(['offline', '--resume', str(tmp_path)]) == 2
+    assert cli.main(['offline', '--resume', str(tmp_path)]) == 2
     error = capsys.readouterr().err
     assert 'no checkpoint.json' in error and 'Traceback' not in error
 
@@ -269,8 +269,8 @@ def test_online_tuner_killed_mid_generation_resumes_and_records_every_evaluation
     before = read_checkpoint(out)
     assert not (out / 'result.json').exists()
 
-    assert xy_tune.main(['online', '--resume', str(out), '--no-figures',
-                         '--params-file', str(small_circle)]) == 0
+    assert cli.main(['online', '--resume', str(out), '--no-figures',
+                     '--params-file', str(small_circle)]) == 0
     result = json.loads((out / 'result.json').read_text())
     records = [json.loads(line) for line in (out / 'evaluations.jsonl').read_text().splitlines()]
     total = 1 + generations * particles
@@ -305,12 +305,12 @@ def test_offline_resume_with_measurement_noise_gives_exactly_the_uninterrupted_r
     arguments = ['--generations', '3', '--particles', '3', '--seed', '5', '--no-figures',
                  '--params-file', str(noisy)]
     whole, resumed = tmp_path / 'whole', tmp_path / 'resumed'
-    assert xy_tune.main(['offline', *arguments, '--out', str(whole)]) == 0
+    assert cli.main(['offline', *arguments, '--out', str(whole)]) == 0
     monkeypatch.setattr(outputs, 'ProgressBar', lambda total: StopAfter(total, 2))
-    assert xy_tune.main(['offline', *arguments, '--out', str(resumed)]) == 130
+    assert cli.main(['offline', *arguments, '--out', str(resumed)]) == 130
     monkeypatch.undo()
-    assert xy_tune.main(['offline', '--resume', str(resumed), '--no-figures',
-                         '--params-file', str(noisy)]) == 0
+    assert cli.main(['offline', '--resume', str(resumed), '--no-figures',
+                     '--params-file', str(noisy)]) == 0
     assert _records(resumed) == _records(whole)
     assert _comparable(resumed) == {**_comparable(whole), 'resumed': 1}
 
@@ -330,7 +330,7 @@ def test_offline_checkpoints_its_first_evaluation_then_at_most_once_per_interval
             super().update(done, best_fitness)
     monkeypatch.setattr(offline_run, 'CHECKPOINT_INTERVAL_S', interval)
     monkeypatch.setattr(outputs, 'ProgressBar', Watching)
-    assert xy_tune.main(['offline', '--generations', '3', '--particles', '2', '--seed', '3',
-                         '--no-figures', '--params-file', str(small_circle), '--out',
-                         str(out)]) == 0
+    assert cli.main(['offline', '--generations', '3', '--particles', '2', '--seed', '3',
+                     '--no-figures', '--params-file', str(small_circle), '--out',
+                     str(out)]) == 0
     assert seen == expected

@@ -6,7 +6,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from ipso_tuner import report, report_bag, report_figures, report_samples
+from xy_tune import report, report_bag, report_figures, report_samples
 
 PNG_MAGIC = b'\x89PNG\r\n\x1a\n'
 BEFORE_GAINS = {'x': {'kpp': 460.0, 'kvp': 0.03, 'kvi': 0.6},

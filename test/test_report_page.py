@@ -11,7 +11,7 @@ import tempfile
 import numpy as np
 import pytest
 
-from ipso_tuner import report_page, xy_tune
+from xy_tune import cli, report_page
 
 ROOT = Path(__file__).resolve().parents[1]
 DEMO = ROOT / 'docs' / 'demo'
@@ -25,8 +25,8 @@ IMG_SRC = re.compile(r'<img [^>]*src="([^"]*)"')
 def run_dir(tmp_path_factory) -> Path:
     """Return the directory of a real 2-generation x 3-particle offline run, with its page."""
     out = tmp_path_factory.mktemp('page') / 'run'
-    assert xy_tune.main(['offline', '--generations', '2', '--particles', '3',
-                         '--out', str(out)]) == 0
+    assert cli.main(['offline', '--generations', '2', '--particles', '3',
+                     '--out', str(out)]) == 0
     report_page.write_report_page(out)
     return out
 

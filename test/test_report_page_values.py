@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from ipso_tuner import report_page
+from xy_tune import report_page
 
 GAINS_BEFORE = {'x': {'kpp': 460.0, 'kvp': 0.03, 'kvi': 0.6},
                 'y': {'kpp': 460.0, 'kvp': 0.04, 'kvi': 0.56}}

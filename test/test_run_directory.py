@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from ipso_tuner import outputs, xy_tune
+from xy_tune import cli, outputs
 from ipso_tuner.run_log import RunLog
 from xy_tune_common.gains import GainBounds
 
@@ -23,7 +23,7 @@ def _snapshot(directory: Path) -> dict[str, str]:
 @pytest.fixture(scope='module')
 def finished_run(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp('runs') / 'finished'
-    assert xy_tune.main(['offline', *TINY, '--out', str(out)]) == 0
+    assert cli.main(['offline', *TINY, '--out', str(out)]) == 0
     assert (out / 'result.json').is_file() and (out / 'evaluations.jsonl').is_file()
     return out
 
@@ -34,7 +34,7 @@ def finished_run(tmp_path_factory) -> Path:
 def test_an_out_directory_holding_a_run_is_refused_and_left_untouched(
         finished_run, command, capsys):
     before = _snapshot(finished_run)
-    assert xy_tune.main([*command, '--out', str(finished_run)]) == 2
+    assert cli.main([*command, '--out', str(finished_run)]) == 2
     error = capsys.readouterr().err
     assert f'--out {finished_run}' in error and 'not empty' in error
     assert 'Traceback' not in error
@@ -43,13 +43,13 @@ def test_an_out_directory_holding_a_run_is_refused_and_left_untouched(
 
 def test_any_non_empty_out_directory_is_refused(tmp_path, capsys):
     (tmp_path / 'notes.txt').write_text('somebody else\'s file\n')
-    assert xy_tune.main(['offline', *TINY, '--out', str(tmp_path)]) == 2
+    assert cli.main(['offline', *TINY, '--out', str(tmp_path)]) == 2
     assert 'not empty' in capsys.readouterr().err
     assert sorted(p.name for p in tmp_path.iterdir()) == ['notes.txt']
 
 
 def test_an_empty_out_directory_is_used(tmp_path):
-    assert xy_tune.main(['offline', *TINY, '--out', str(tmp_path)]) == 0
+    assert cli.main(['offline', *TINY, '--out', str(tmp_path)]) == 0
     assert (tmp_path / 'result.json').is_file()
 
 
@@ -57,7 +57,7 @@ def test_an_existing_bag_path_is_refused_before_anything_starts(tmp_path, capsys
     bag = tmp_path / 'bag'
     bag.mkdir()
     out = tmp_path / 'run'
-    assert xy_tune.main(['online', *TINY, '--record', str(bag), '--out', str(out)]) == 2
+    assert cli.main(['online', *TINY, '--record', str(bag), '--out', str(out)]) == 2
     error = capsys.readouterr().err
     assert f'--record {bag}' in error and 'exists already' in error
     assert not out.exists() and list(bag.iterdir()) == []
@@ -67,8 +67,8 @@ def test_the_compare_run_s_bag_path_is_checked_too(tmp_path, capsys):
     bag = tmp_path / 'bag'
     (tmp_path / 'bag_pso').mkdir()
     out = tmp_path / 'run'
-    assert xy_tune.main(['online', *TINY, '--compare', '--record', str(bag),
-                         '--out', str(out)]) == 2
+    assert cli.main(['online', *TINY, '--compare', '--record', str(bag),
+                     '--out', str(out)]) == 2
     assert f'--record {tmp_path / "bag_pso"}' in capsys.readouterr().err
     assert not out.exists() and not bag.exists()
 
@@ -76,8 +76,8 @@ def test_the_compare_run_s_bag_path_is_checked_too(tmp_path, capsys):
 def test_refused_gains_create_no_evaluate_directory(tmp_path, capsys):
     out = tmp_path / 'evaluation'
     # 2000 1/s is above the axis node's hard limit of kpp.
-    assert xy_tune.main(['evaluate', '--gains', '2000', '0.03', '0.6', '460', '0.04', '0.56',
-                         '--out', str(out)]) == 2
+    assert cli.main(['evaluate', '--gains', '2000', '0.03', '0.6', '460', '0.04', '0.56',
+                     '--out', str(out)]) == 2
     assert 'kpp' in capsys.readouterr().err
     assert not out.exists()
 
@@ -108,12 +108,12 @@ def test_a_terminated_offline_run_exits_143_and_leaves_a_canceled_result(tmp_pat
     import sys
     import time
 
-    from ipso_tuner import report_tables
+    from xy_tune import report_tables
     from ipso_tuner.run_log import read_checkpoint
 
     out = tmp_path / 'run'
     process = subprocess.Popen(
-        [sys.executable, str(ROOT / 'install' / 'ipso_tuner' / 'lib' / 'ipso_tuner' / 'xy_tune'),
+        [sys.executable, str(ROOT / 'install' / 'xy_tune' / 'lib' / 'xy_tune' / 'xy_tune'),
          'offline', '--generations', '50', '--particles', '6', '--no-figures', '--out', str(out)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -141,7 +141,7 @@ def test_a_terminated_offline_run_exits_143_and_leaves_a_canceled_result(tmp_pat
 
 def test_a_bad_seed_is_refused_naming_the_option(capsys):
     with pytest.raises(SystemExit) as exit_info:
-        xy_tune.main(['offline', '--seed', '-1'])
+        cli.main(['offline', '--seed', '-1'])
     assert exit_info.value.code == 2
     assert 'argument --seed: must be an integer from 0 to 2**31-1, got -1' in \
         capsys.readouterr().err
@@ -154,7 +154,7 @@ def test_bounds_outside_the_axis_limits_are_refused_before_anything_starts(
     params.write_text((ROOT / 'config' / 'table.yaml').read_text()
                       + '\n/ipso_tuner:\n  ros__parameters:\n    bounds.y.kvp: [0.01, 0.5]\n')
     out = tmp_path / 'run'
-    assert xy_tune.main([command, *TINY, '--params-file', str(params), '--out', str(out)]) == 2
+    assert cli.main([command, *TINY, '--params-file', str(params), '--out', str(out)]) == 2
     error = capsys.readouterr().err
     assert 'bounds.y.kvp = [0.01, 0.5] is outside the range the axis node admits' in error
     assert not out.exists()
@@ -164,8 +164,8 @@ def test_compare_exports_the_better_run_s_gains_and_says_which(tmp_path, capsys)
     import yaml
 
     out = tmp_path / 'run'
-    assert xy_tune.main(['offline', '--generations', '2', '--particles', '3', '--seed', '5',
-                         '--no-figures', '--compare', '--out', str(out)]) == 0
+    assert cli.main(['offline', '--generations', '2', '--particles', '3', '--seed', '5',
+                     '--no-figures', '--compare', '--out', str(out)]) == 0
     printed = capsys.readouterr().out
     runs = [json.loads((out / 'result.json').read_text()),
             json.loads((out / 'compare_pso' / 'result.json').read_text())]

@@ -8,7 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from ipso_tuner import outputs, run_log, tuned_params, xy_tune
+from ipso_tuner import run_log
+from xy_tune import cli, outputs, tuned_params
 from ipso_tuner.run_log import RunLog, read_checkpoint, resume_header, write_checkpoint
 from xy_tune_common.gains import GainBounds
 
@@ -75,7 +76,7 @@ def test_an_out_path_that_is_a_file_is_refused_and_kept(tmp_path, capsys, comman
     path.write_text('somebody else\'s file\n')
     arguments = [*TINY, '--params-file', str(TABLE)] if command == 'offline' else [
         '--gains', '460', '0.03', '0.6', '460', '0.04', '0.56', '--plant', str(TABLE)]
-    assert xy_tune.main([command, *arguments, '--out', str(path)]) == 2
+    assert cli.main([command, *arguments, '--out', str(path)]) == 2
     assert 'is a file, not a run directory' in capsys.readouterr().err
     assert path.read_text() == 'somebody else\'s file\n'
 
@@ -125,8 +126,8 @@ def test_resuming_a_directory_without_a_checkpoint_is_refused(tmp_path, capsys, 
     before = snapshot(tmp_path)
     with pytest.raises(ValueError, match=r'--resume .*: no checkpoint.json there'):
         resume_header(tmp_path)
-    assert xy_tune.main([command, '--no-figures', '--params-file', str(TABLE),
-                         '--resume', str(tmp_path)]) == 2
+    assert cli.main([command, '--no-figures', '--params-file', str(TABLE),
+                     '--resume', str(tmp_path)]) == 2
     assert 'no checkpoint.json there (nothing to resume)' in capsys.readouterr().err
     assert snapshot(tmp_path) == before
 

@@ -10,16 +10,16 @@ the limits, and cost the unsafe ones no circle.
 import numpy as np
 import pytest
 
-from ipso_tuner import outputs, xy_tune
+from xy_tune import cli, outputs
 from ipso_tuner.margin_screen import measurement_seed
 from ipso_tuner.tuner_config import hard_limit_bounds_section, load_tuner_config
 from ipso_tuner.tuning_run import run_to_end
-from ipso_tuner.twin import TwinObjective, TwinTuningObjective, table_margins
+from xy_tune.twin import TwinObjective, TwinTuningObjective, table_margins
 from ipso_tuner.run_log import read_result
 from servo_axis_sim import frequency_response
 from servo_axis_sim.axis_model import AxisSimulator
 from servo_axis_sim.table_config import load_table_config
-from servo_axis_sim.frequency_response import TUNING_MEASUREMENT
+from servo_model.measurement import TUNING_MEASUREMENT
 from test_reliability_resume import StopAfter, _comparable, _records
 from test_xy_tune import small_circle  # noqa: F401 - the module-scoped fixture
 
@@ -45,9 +45,9 @@ def test_the_hard_box_is_every_gain_the_axis_nodes_admit(hard_box):
 
 
 def _run(params_file, out, *extra, generations=4, particles=5):
-    return xy_tune.main(['offline', '--generations', str(generations), '--particles',
-                         str(particles), '--seed', '2', '--no-figures', '--params-file',
-                         str(params_file), '--out', str(out), *extra])
+    return cli.main(['offline', '--generations', str(generations), '--particles',
+                     str(particles), '--seed', '2', '--no-figures', '--params-file',
+                     str(params_file), '--out', str(out), *extra])
 
 
 def _margin(value):
@@ -122,8 +122,8 @@ def test_a_constrained_run_resumes_bit_for_bit(hard_box, tmp_path, monkeypatch, 
     monkeypatch.setattr(outputs, 'ProgressBar', lambda total: StopAfter(total, stop_after))
     assert _run(hard_box, resumed, *LIMITS) == 130
     monkeypatch.undo()
-    assert xy_tune.main(['offline', '--resume', str(resumed), '--no-figures',
-                         '--params-file', str(hard_box)]) == 0
+    assert cli.main(['offline', '--resume', str(resumed), '--no-figures',
+                     '--params-file', str(hard_box)]) == 0
     assert _records(resumed) == _records(whole)
     assert _comparable(resumed) == {**_comparable(whole), 'resumed': 1}
 
@@ -148,8 +148,8 @@ def test_axes_whose_own_gains_are_below_the_limits_are_refused_before_anything_i
 def test_limits_out_of_the_tuner_s_range_are_refused_in_one_line_before_anything_starts(
         small_circle, tmp_path, capsys, mode, arguments, message):  # noqa: F811
     try:
-        code = xy_tune.main([mode, '--params-file', str(small_circle), '--out',
-                             str(tmp_path / 'run'), *arguments])
+        code = cli.main([mode, '--params-file', str(small_circle), '--out',
+                         str(tmp_path / 'run'), *arguments])
     except SystemExit as exit_:  # argparse's refusal of the value
         code = exit_.code
     assert code == 2
@@ -160,7 +160,7 @@ def test_limits_out_of_the_tuner_s_range_are_refused_in_one_line_before_anything
 
 def test_resume_keeps_the_run_s_limits(tmp_path, capsys):
     with pytest.raises(SystemExit) as refusal:
-        xy_tune.main(['offline', '--resume', str(tmp_path), *LIMITS])
+        cli.main(['offline', '--resume', str(tmp_path), *LIMITS])
     assert refusal.value.code == 2
     assert 'keeps the run\'s margin limits' in capsys.readouterr().err
 
@@ -171,12 +171,12 @@ def _axis_gains(message):
 
 @pytest.mark.graph
 def test_online_no_unsafe_candidate_s_gains_ever_reach_an_axis(hard_box, tmp_path):
-    from ipso_tuner.bag_recorder import read_bag
+    from xy_tune.bag_recorder import read_bag
 
     out, bag = tmp_path / 'run', tmp_path / 'bag'
-    assert xy_tune.main(['online', '--fast', '--generations', '3', '--particles', '4',
-                         '--seed', '2', '--no-figures', '--params-file', str(hard_box),
-                         '--out', str(out), '--record', str(bag), *LIMITS]) == 0
+    assert cli.main(['online', '--fast', '--generations', '3', '--particles', '4',
+                     '--seed', '2', '--no-figures', '--params-file', str(hard_box),
+                     '--out', str(out), '--record', str(bag), *LIMITS]) == 0
     records = _records(out)
     unsafe = [r for r in records if r['status'] == 'unsafe']
     assert unsafe and any(r['status'] == 'ok' for r in records)
@@ -213,9 +213,9 @@ def test_online_no_unsafe_candidate_s_gains_ever_reach_an_axis(hard_box, tmp_pat
 def test_online_axes_whose_gains_are_below_the_limits_end_the_run_with_the_reason(
         small_circle, tmp_path, capfd):  # noqa: F811
     out = tmp_path / 'run'
-    assert xy_tune.main(['online', '--fast', '--generations', '2', '--particles', '2',
-                         '--no-figures', '--params-file', str(small_circle), '--out', str(out),
-                         '--min-phase-margin', '60']) == 1
+    assert cli.main(['online', '--fast', '--generations', '2', '--particles', '2',
+                     '--no-figures', '--params-file', str(small_circle), '--out', str(out),
+                     '--min-phase-margin', '60']) == 1
     error = capfd.readouterr().err.strip().splitlines()[-1]
     assert "the axes' gains are below the margin limits on the measured plants (x velocity " \
            'loop' in error
@@ -242,9 +242,9 @@ def test_online_a_measurement_whose_goal_answer_is_lost_still_gives_its_result(
     out = tmp_path / 'run'
     # The run of the test above: it ends on the measured margins, which it cannot have without
     # both measurements' results.
-    assert xy_tune.main(['online', '--fast', '--generations', '2', '--particles', '2',
-                         '--no-figures', '--params-file', str(small_circle), '--out', str(out),
-                         '--min-phase-margin', '60']) == 1
+    assert cli.main(['online', '--fast', '--generations', '2', '--particles', '2',
+                     '--no-figures', '--params-file', str(small_circle), '--out', str(out),
+                     '--min-phase-margin', '60']) == 1
     error = capfd.readouterr().err.strip().splitlines()[-1]
     assert "the axes' gains are below the margin limits on the measured plants" in error
     result = read_result(out)

@@ -18,9 +18,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from ipso_tuner import offline_run
+from xy_tune import offline_run
 from ipso_tuner import session as session_module
-from ipso_tuner.offline_run import objective_fingerprint, tune
+from xy_tune.offline_run import objective_fingerprint, tune
 from ipso_tuner.run_log import (CHECKPOINT_FORMAT, Evaluation, Outcome, RunLog, read_checkpoint,
                                 resume_header, write_checkpoint)
 from xy_tune_common.gains import (GainBounds, bounds_matrix, bounds_reason, bounds_to_dict,
@@ -29,7 +29,7 @@ from ipso_tuner.session import TuningSession
 from ipso_tuner.swarm import SwarmOptimizer, SwarmOptions
 from ipso_tuner.tuner_config import load_tuner_config
 from ipso_tuner.tuning_run import run_to_end
-from ipso_tuner.twin import TwinTuningObjective
+from xy_tune.twin import TwinTuningObjective
 from servo_axis_sim.table_config import load_table_config
 from servo_axis_sim.trajectory import CircleTrajectory
 

@@ -5,9 +5,9 @@ from pathlib import Path
 
 import pytest
 
-from ipso_tuner import xy_tune
-from ipso_tuner.tuned_params import (TUNED_PARAMS_FILE, tuned_params_text, with_entry_values,
-                                     write_tuned_params)
+from xy_tune import cli
+from xy_tune.tuned_params import (TUNED_PARAMS_FILE, tuned_params_text, with_entry_values,
+                                  write_tuned_params)
 from servo_axis_sim.table_config import load_table_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -56,17 +56,17 @@ def test_gains_from_a_wildcard_or_nested_entry_are_overridden_by_an_appended_one
 
 def test_every_run_writes_it_and_it_runs(tmp_path):
     out = tmp_path / 'run'
-    assert xy_tune.main(['offline', '--generations', '2', '--particles', '3', '--seed', '1',
-                         '--no-figures', '--out', str(out)]) == 0
+    assert cli.main(['offline', '--generations', '2', '--particles', '3', '--seed', '1',
+                     '--no-figures', '--out', str(out)]) == 0
     result = json.loads((out / 'result.json').read_text())
     tuned = load_table_config(out / TUNED_PARAMS_FILE)
     assert _gains(tuned, 'x') == result['best']['gains']['x']
     assert _gains(tuned, 'y') == result['best']['gains']['y']
     # The tuned file is a params file for the next run: its initial gains are the tuned ones.
     again = tmp_path / 'again'
-    assert xy_tune.main(['offline', '--generations', '1', '--particles', '2', '--no-figures',
-                         '--params-file', str(out / TUNED_PARAMS_FILE), '--out',
-                         str(again)]) == 0
+    assert cli.main(['offline', '--generations', '1', '--particles', '2', '--no-figures',
+                     '--params-file', str(out / TUNED_PARAMS_FILE), '--out',
+                     str(again)]) == 0
     assert json.loads((again / 'result.json').read_text())['initial']['gains'] == \
         result['best']['gains']
 

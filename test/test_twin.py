@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from contour_eval.metrics import evaluate_contour
-from ipso_tuner.offline_run import tune
-from ipso_tuner.twin import TwinObjective, evaluate_gains
+from xy_tune.offline_run import tune
+from xy_tune.twin import TwinObjective, evaluate_gains
 from servo_axis_sim.table_config import load_table_config
 from servo_axis_sim.trajectory import CircleTrajectory
 

@@ -11,7 +11,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 INSTALL = ROOT / 'install'
-PACKAGES = ['interfaces_msgs', 'servo_axis_sim', 'contour_eval', 'ipso_tuner']
+PACKAGES = ['interfaces_msgs', 'xy_tune_common', 'servo_model', 'servo_axis_sim', 'contour_eval',
+            'ipso_tuner', 'xy_tune']
 # Executable -> (package, node name, namespace, extra ROS arguments).
 NODES = {
     'trajectory': ('servo_axis_sim', 'trajectory', '/', []),
@@ -34,7 +35,7 @@ def test_package_is_in_the_ament_index(package):
 
 @pytest.mark.parametrize('executable', [*NODES, 'xy_tune'])
 def test_executable_is_installed_where_ros2_run_looks(executable):
-    package = NODES[executable][0] if executable in NODES else 'ipso_tuner'
+    package = NODES[executable][0] if executable in NODES else 'xy_tune'
     path = INSTALL / package / 'lib' / package / executable
     assert path.is_file() and os.access(path, os.X_OK)
 

@@ -17,10 +17,10 @@ import yaml
 from graph_client import lose_goal_answers
 from interfaces_msgs.action import Tune
 from interfaces_msgs.msg import AxisFeedback, EvaluationRecord
-from ipso_tuner import xy_tune
-from ipso_tuner.outputs import FAST_SAMPLES_PER_MESSAGE
+from xy_tune import cli
+from xy_tune.outputs import FAST_SAMPLES_PER_MESSAGE
 from ipso_tuner.tuner_config import TunerSettings
-from ipso_tuner.tuned_params import with_entry_values
+from xy_tune.tuned_params import with_entry_values
 from ipso_tuner.run_log import read_result
 from xy_tune_common.names import GAIN_NAMES
 
@@ -72,8 +72,8 @@ def _check_run_directory(out: Path, generations: int = 3, particles: int = 3) ->
 
 def test_offline_tuning_writes_a_consistent_run_directory(small_circle, tmp_path):
     out = tmp_path / 'offline'
-    assert xy_tune.main(['offline', *SHORT, '--params-file', str(small_circle),
-                         '--out', str(out)]) == 0
+    assert cli.main(['offline', *SHORT, '--params-file', str(small_circle),
+                     '--out', str(out)]) == 0
     result = _check_run_directory(out)
     assert result['mode'] == 'offline'
     assert result['algorithm'] == 'ipso'
@@ -84,8 +84,8 @@ def test_an_offline_run_without_figures_never_imports_matplotlib(small_circle, t
     # (matplotlib's import and the figure: 1.1-1.5 s of a 4.9-5.4 s offline run).
     out = tmp_path / 'run'
     arguments = ['offline', *SHORT, '--params-file', str(small_circle), '--out', str(out)]
-    script = ('import sys; from ipso_tuner import xy_tune; '
-              f'code = xy_tune.main({arguments!r}); '
+    script = ('import sys; from xy_tune import cli; '
+              f'code = cli.main({arguments!r}); '
               'print("matplotlib" in sys.modules); sys.exit(code)')
     completed = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True,
                                timeout=300, check=False)
@@ -99,9 +99,9 @@ def test_real_time_as_processes_holds_the_stream(small_circle, tmp_path):
     # 10 samples per message at 1 kHz, each node its own process (in one process real time
     # is refused, test_reliability_inputs.py): every evaluation is ok.
     out = tmp_path / 'real_time'
-    assert xy_tune.main(['online', '--generations', '1', '--particles', '2', '--seed', '4',
-                         '--real-time-factor', '1', '--processes', '--no-figures',
-                         '--params-file', str(small_circle), '--out', str(out)]) == 0
+    assert cli.main(['online', '--generations', '1', '--particles', '2', '--seed', '4',
+                     '--real-time-factor', '1', '--processes', '--no-figures',
+                     '--params-file', str(small_circle), '--out', str(out)]) == 0
     result = read_result(out)
     records = [json.loads(line) for line in (out / 'evaluations.jsonl').read_text().splitlines()]
     assert result['outcome'] == 'succeeded' and result['graph'] == 'processes'
@@ -114,9 +114,9 @@ def test_a_lost_answer_to_the_tune_goal_is_recovered_from_the_goal_s_feedback(
     # The tuner runs the goal, its feedback arrives, its answer never does.
     lose_goal_answers(monkeypatch, Tune.Goal)
     out = tmp_path / 'run'
-    assert xy_tune.main(['online', '--fast', '--generations', '1', '--particles', '2',
-                         '--seed', '4', '--no-figures', '--params-file', str(small_circle),
-                         '--out', str(out)]) == 0
+    assert cli.main(['online', '--fast', '--generations', '1', '--particles', '2',
+                     '--seed', '4', '--no-figures', '--params-file', str(small_circle),
+                     '--out', str(out)]) == 0
     result = read_result(out)
     assert result['outcome'] == 'succeeded' and result['evaluations'] == 3
     assert any('answer to the Tune goal was lost' in line for line in result['warnings'])
@@ -126,16 +126,16 @@ def test_a_lost_answer_to_the_tune_goal_is_recovered_from_the_goal_s_feedback(
 def online_in_process(small_circle, tmp_path_factory) -> Path:
     """The run directory of a short online tuning in one process, in fast mode."""
     out = tmp_path_factory.mktemp('online') / 'run'
-    assert xy_tune.main(['online', *SHORT, '--params-file', str(small_circle),
-                         '--out', str(out)]) == 0
+    assert cli.main(['online', *SHORT, '--params-file', str(small_circle),
+                     '--out', str(out)]) == 0
     return out
 
 
 def test_online_tuning_in_process_matches_the_offline_schedule(
         small_circle, online_in_process, tmp_path):
     online, offline = online_in_process, tmp_path / 'offline'
-    assert xy_tune.main(['offline', *SHORT, '--params-file', str(small_circle),
-                         '--out', str(offline)]) == 0
+    assert cli.main(['offline', *SHORT, '--params-file', str(small_circle),
+                     '--out', str(offline)]) == 0
     online_result = _check_run_directory(online)
     offline_result = _check_run_directory(offline)
     assert online_result['mode'] == 'online'
@@ -192,7 +192,7 @@ def _replay(out, params_file):
 @pytest.mark.graph
 def test_online_tuning_with_one_process_per_node(small_circle, online_in_process, tmp_path):
     out = tmp_path / 'processes'
-    command = [str(ROOT / 'install' / 'ipso_tuner' / 'lib' / 'ipso_tuner' / 'xy_tune'),
+    command = [str(ROOT / 'install' / 'xy_tune' / 'lib' / 'xy_tune' / 'xy_tune'),
                'online', '--processes', *SHORT, '--params-file', str(small_circle),
                '--out', str(out)]
     completed = subprocess.run(command, capture_output=True, text=True, timeout=300,
@@ -223,8 +223,8 @@ def test_online_tuning_with_one_process_per_node(small_circle, online_in_process
 def test_evaluate_writes_metrics_and_samples(tmp_path):
     out = tmp_path / 'evaluate'
     gains = ['460', '0.03', '0.6', '460', '0.04', '0.56']
-    assert xy_tune.main(['evaluate', '--gains', *gains, '--radius', '5', '--feed', '1200',
-                         '--out', str(out)]) == 0
+    assert cli.main(['evaluate', '--gains', *gains, '--radius', '5', '--feed', '1200',
+                     '--out', str(out)]) == 0
     metrics = json.loads((out / 'metrics.json').read_text())
     for key in ('fitness_mm', 'contour_error_max_mm', 'contour_error_rms_mm'):
         assert math.isfinite(metrics[key]) and metrics[key] > 0
@@ -252,8 +252,8 @@ def test_evaluate_writes_metrics_and_samples(tmp_path):
 def test_a_malformed_params_file_fails_with_one_line(tmp_path, capsys):
     bad = tmp_path / 'bad.yaml'
     bad.write_text('/x/axis_sim:\n  ros__parameters:\n    kpp: -5.0\n')
-    assert xy_tune.main(['offline', *SHORT, '--params-file', str(bad),
-                         '--out', str(tmp_path / 'out')]) == 2
+    assert cli.main(['offline', *SHORT, '--params-file', str(bad),
+                     '--out', str(tmp_path / 'out')]) == 2
     error = capsys.readouterr().err
     assert 'kpp' in error and 'Traceback' not in error
 
@@ -266,9 +266,9 @@ def test_evaluate_on_the_ideal_plant_matches_the_paper_transfer_function(tmp_pat
 
     out = tmp_path / 'ideal'
     gains = [460.0, 0.03, 0.6, 460.0, 0.04, 0.56]
-    assert xy_tune.main(['evaluate', '--gains', *map(str, gains), '--plant', 'ideal',
-                         '--feedforward', 'off', '--radius', '5', '--feed', '1200',
-                         '--out', str(out)]) == 0
+    assert cli.main(['evaluate', '--gains', *map(str, gains), '--plant', 'ideal',
+                     '--feedforward', 'off', '--radius', '5', '--feed', '1200',
+                     '--out', str(out)]) == 0
     samples = np.loadtxt(out / 'samples.csv', delimiter=',', skiprows=1)
     table = load_table_config()
     circle = CircleTrajectory(radius=5.0, feed=1200.0)
@@ -429,13 +429,13 @@ def _check_streams(messages: dict, records: list, sample_period: float = 0.001) 
 
 
 def test_a_recorded_bag_holds_every_stream_and_redraws_the_report(soft_start, tmp_path):
-    from ipso_tuner import report, report_bag
-    from ipso_tuner.bag_recorder import read_bag
+    from xy_tune import report, report_bag
+    from xy_tune.bag_recorder import read_bag
 
     out, bag = tmp_path / 'run', tmp_path / 'bag'
     started_ns = time.time_ns()
-    assert xy_tune.main(['online', *SHORT, '--params-file', str(soft_start), '--out', str(out),
-                         '--record', str(bag)]) == 0
+    assert cli.main(['online', *SHORT, '--params-file', str(soft_start), '--out', str(out),
+                     '--record', str(bag)]) == 0
     ended_ns = time.time_ns()
     records = [json.loads(line) for line in (out / 'evaluations.jsonl').read_text().splitlines()]
     result = _check_run_directory(out)
@@ -463,7 +463,7 @@ def test_a_recorded_bag_holds_every_stream_and_redraws_the_report(soft_start, tm
     assert [h['best_fitness_mm'] for h in rebuilt['history']] == \
         [h['best_fitness_mm'] for h in result['history']]
     drawn = tmp_path / 'report'
-    assert xy_tune.main(['report', str(bag), '--out', str(drawn)]) == 0
+    assert cli.main(['report', str(bag), '--out', str(drawn)]) == 0
     for name in (report.FIG3_FILE, report.FIG4A_FILE, report.FIG4B_FILE, report.FIG4C_FILE):
         data = (drawn / name).read_bytes()
         assert data.startswith(b'\x89PNG\r\n\x1a\n') and len(data) > 10_000, name

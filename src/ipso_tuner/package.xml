@@ -3,32 +3,18 @@
 <package format="3">
   <name>ipso_tuner</name>
   <version>0.1.0</version>
-  <description>Improved particle swarm optimizer (IPSO) and standard PSO that tune the X-Y servo gains online, the tuner node, and the xy_tune command.</description>
+  <description>Improved particle swarm optimizer (IPSO) and standard PSO, the one tuning driver, the margin screen and the tuner node that tunes the X-Y servo gains through any axis nodes that implement the interfaces (it imports no simulator and no command-line code).</description>
   <maintainer email="dev@xy-servo-tune.invalid">xy-servo-tune developers</maintainer>
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
-  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>interfaces_msgs</exec_depend>
-  <exec_depend>servo_axis_sim</exec_depend>
-  <exec_depend>contour_eval</exec_depend>
+  <exec_depend>servo_model</exec_depend>
   <exec_depend>xy_tune_common</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>unique_identifier_msgs</exec_depend>
-  <exec_depend>action_msgs</exec_depend>
-  <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-matplotlib</exec_depend>
-  <exec_depend>python3-yaml</exec_depend>
-  <!-- rosdep has only a pip key for rosbags (the bag writer and reader) -->
-  <exec_depend>python3-rosbags-pip</exec_depend>
-  <!-- Also imported: rosbags (the bag writer and reader). It has no rosdep key, so it is
-       installed from PyPI with requirements.txt, not declared here. -->
-
-  <!-- launch/xy_tune.launch.py -->
-  <exec_depend>launch</exec_depend>
-  <exec_depend>launch_ros</exec_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

@@ -33,7 +33,7 @@ from unique_identifier_msgs.msg import UUID
 
 from ipso_tuner.tuner_config import TunerSettings
 from ipso_tuner.tuning_run import RunAborted, RunCanceled
-from servo_axis_sim.frequency_response import MeasurementSettings
+from servo_model.measurement import MeasurementSettings
 from xy_tune_common.gains import Gains
 from xy_tune_common.goals import POLL_PERIOD_S, Waiter
 from xy_tune_common.names import GAIN_NAMES

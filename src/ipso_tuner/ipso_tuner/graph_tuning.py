@@ -10,7 +10,7 @@ steps onto the graph through a :class:`ipso_tuner.graph_objective.GraphObjective
 2. ``measure_axes`` (with margin limits, ``min_gain_margin_db`` / ``min_phase_margin_deg``; a
    resumed run's are its checkpoint's): hold the trajectory, measure both axes through their
    ``~/measure_frequency_response`` actions (the twin's measurement,
-   :data:`servo_axis_sim.frequency_response.TUNING_MEASUREMENT`), continue the path.
+   :data:`servo_model.measurement.TUNING_MEASUREMENT`), continue the path.
 3. ``evaluate``: one candidate at a time, set and measured (``measure_reliably``); the
    initial gains are generation 0 (the evaluator places no window before circle period 1).
    After an evaluation that is not ok, ``after_fault`` restores the last safe gains and resets
@@ -45,7 +45,7 @@ from ipso_tuner.swarm import GenerationRecord, SwarmOptimizer, SwarmOptions
 from ipso_tuner.tuner_config import TunerSettings
 from ipso_tuner.tuning_run import (AxisMeasurement, RunAborted, RunEnd, RunPolicy, TuningRun,
                                    _um)
-from servo_axis_sim.frequency_response import TUNING_MEASUREMENT, coherent_band
+from servo_model.measurement import TUNING_MEASUREMENT, coherent_band
 from xy_tune_common.gains import GainBounds, Gains, bounds_reason, gains_to_dict
 from xy_tune_common.names import AXES
 

@@ -2,10 +2,10 @@
 Stability margins as constraints of the search: candidates screened before they run (no ROS).
 
 A :class:`MarginScreen` holds each axis' measured plant (a drive measurement,
-:mod:`servo_axis_sim.frequency_response`, read on its coherent band) and the least margins a
+:mod:`servo_model.measurement`, read on its coherent band) and the least margins a
 candidate must keep. :meth:`MarginScreen.screen` predicts the margins of both loops of both
 axes for a batch of candidates with the same code as the model-based margins
-(:func:`servo_axis_sim.loop_margins.loop_margins_batch`) and says which candidates fall below
+(:func:`servo_model.loop_margins.loop_margins_batch`) and says which candidates fall below
 the limits: those are ``unsafe``, never set on an axis, cost no circle and are told to the
 optimizer as infeasible. The optimizer knows nothing of it; the tuning session records what
 it says.
@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ipso_tuner.tuner_config import TunerSettings
-from servo_axis_sim.loop_margins import LoopMargins, PlantResponse, loop_margins_batch
+from servo_model.loop_margins import LoopMargins, PlantResponse, loop_margins_batch
 from xy_tune_common.names import AXES
 from xy_tune_common.param_spec import check_value, field_specs
 

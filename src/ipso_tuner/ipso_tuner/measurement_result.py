@@ -3,7 +3,7 @@ The plant estimated from a ``MeasureFrequencyResponse`` result (no rclpy import)
 
 ``xy_tune frf`` and the margin-constrained tuning through the graph both take the axis
 node's drive-rate records and estimate the plant again with the node's own code
-(:func:`servo_axis_sim.frequency_response.estimate_plant_response`), over the periods the
+(:func:`servo_model.measurement.estimate_plant_response`), over the periods the
 node kept.
 """
 
@@ -13,9 +13,9 @@ from typing import Any
 
 import numpy as np
 
-from servo_axis_sim.axis_model import DriveRateRecord
-from servo_axis_sim.frequency_response import estimate_plant_response
-from servo_axis_sim.loop_margins import PlantResponse
+from servo_model.measurement import DriveRateRecord
+from servo_model.measurement import estimate_plant_response
+from servo_model.loop_margins import PlantResponse
 
 
 def plant_from_result(result: Any) -> tuple[PlantResponse, dict[str, np.ndarray]]:
@@ -33,7 +33,7 @@ def plant_from_result(result: Any) -> tuple[PlantResponse, dict[str, np.ndarray]
     -------
     (PlantResponse, dict of str to ndarray)
         The plant on the excited bins and the coherence of each output, as
-        :func:`~servo_axis_sim.frequency_response.estimate_plant_response`.
+        :func:`~servo_model.measurement.estimate_plant_response`.
 
     """
     record = DriveRateRecord(*(np.asarray(getattr(result, name))[None, :] for name in (

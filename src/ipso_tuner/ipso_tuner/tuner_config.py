@@ -15,8 +15,6 @@ from pathlib import Path
 from typing import Any
 
 from ipso_tuner.swarm import VARIANTS, SwarmOptions
-from servo_axis_sim.axis_model import AxisParameters
-from servo_axis_sim.trajectory import CircleTrajectory
 from xy_tune_common.gains import GainBounds, bounds_reason
 from xy_tune_common.names import AXES, GAIN_NAMES
 from xy_tune_common.param_spec import field_specs, from_mapping, spec
@@ -133,18 +131,19 @@ class TunerConfig:
     bounds: dict[str, GainBounds] = dataclasses.field(
         default_factory=lambda: {axis: GainBounds() for axis in AXES})
 
-    def settle_time(self, trajectory: CircleTrajectory) -> float:
-        """Return the settle time after a gain switch [s] (``settle_samples`` samples)."""
-        return self.settings.settle_samples * trajectory.sample_period
+    def settle_time(self, sample_period: float) -> float:
+        """Return the settle time after a gain switch [s] (``settle_samples`` samples of Ts)."""
+        return self.settings.settle_samples * sample_period
 
 
-def check_bounds_against_axes(config: TunerConfig, axes: Mapping[str, AxisParameters]) -> None:
+def check_bounds_against_axes(config: TunerConfig, axes: Mapping[str, Any]) -> None:
     """
     Refuse search bounds that leave an axis's hard gain limits (before any node starts).
 
     The axis nodes refuse gains outside their limits (the ranges of ``kpp``, ``kvp``, ``kvi``
-    in :class:`~servo_axis_sim.axis_model.AxisParameters`), and the tuner refuses bounds
-    outside them when a tuning starts; ``xy_tune`` checks the same before it starts a graph.
+    of each axis's ``gain_limits``, shape (3, 2), e.g.
+    :class:`servo_axis_sim.axis_model.AxisParameters`), and the tuner refuses bounds outside
+    them when a tuning starts; ``xy_tune`` checks the same before it starts a graph.
 
     Raises
     ------
@@ -161,7 +160,7 @@ def check_bounds_against_axes(config: TunerConfig, axes: Mapping[str, AxisParame
                 raise ValueError(reason)
 
 
-def hard_limit_bounds_section(axes: Mapping[str, AxisParameters]) -> str:
+def hard_limit_bounds_section(axes: Mapping[str, Any]) -> str:
     """
     Return a tuner params-file section whose search box is every axis node's hard limits.
 

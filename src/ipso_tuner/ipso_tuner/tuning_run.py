@@ -6,7 +6,7 @@ generation, then sets its final gains and writes ``result.json`` (no ROS import)
 :class:`ipso_tuner.session.TuningSession` (the optimizer, the run log and the checkpoint) over
 an objective that follows :class:`TuningObjective`:
 
-- the twin (``xy_tune.twin_objective.TwinTuningObjective``) evaluates a whole generation in
+- the twin (``xy_tune.twin.TwinTuningObjective``) evaluates a whole generation in
   one batched simulation and has no axes to leave gains on;
 - the graph (``ipso_tuner.graph_objective.GraphTuningObjective``) evaluates one candidate at a
   time over the axes' parameter services and the evaluator's ``EvaluateWindow`` action.
@@ -34,7 +34,7 @@ from ipso_tuner.margin_screen import MarginLimits, MarginScreen, margins_to_dict
 from ipso_tuner.run_log import Evaluation, Outcome
 from ipso_tuner.session import TuningSession
 from ipso_tuner.swarm import GenerationRecord
-from servo_axis_sim.loop_margins import PlantResponse
+from servo_model.loop_margins import PlantResponse
 from xy_tune_common.gains import Gains, gains_to_dict, gains_to_vector
 from xy_tune_common.names import AXES
 

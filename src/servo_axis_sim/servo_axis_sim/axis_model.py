@@ -47,6 +47,7 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from servo_model.measurement import DriveRateRecord
 from xy_tune_common.names import GAIN_NAMES
 from xy_tune_common.param_spec import check_value, field_specs, spec, validate_fields
 
@@ -343,41 +344,6 @@ class AxisTrace:
     tripped: NDArray[np.bool_]
     trip_reason: list[str]
     drive_rate: DriveRateRecord | None = None
-
-
-@dataclass(frozen=True)
-class DriveRateRecord:
-    """
-    What the drive saw at every drive sub-step of :meth:`AxisSimulator.run` (``record=True``).
-
-    Sub-step ``i = k * M + j`` is the ``j``-th of the ``M = loop_rate_multiple`` sub-steps of
-    command sample ``k``. These are the signals a drive's built-in measurement function
-    records: the input and outputs of the plant as
-    :class:`servo_axis_sim.loop_margins.PlantResponse` defines them. NaN from the sub-step after
-    an axis tripped on (it takes no more sub-steps).
-
-    Attributes
-    ----------
-    applied_output : ndarray, shape (B, N * M)
-        Drive output held from the end of the sub-step on (the one the mechanics get during
-        the next sub-step, after the computation delay when it is on), the excitation
-        included [V].
-    velocity_feedback : ndarray, shape (B, N * M)
-        Motor-encoder velocity feedback at the end of the sub-step, as table speed [mm/s].
-    position_feedback : ndarray, shape (B, N * M)
-        Position-loop feedback at the end of the sub-step [mm].
-    table_position : ndarray, shape (B, N * M)
-        True table position at the end of the sub-step [mm].
-    drive_period : float
-        Sub-step ``dt = Ts / M`` [s].
-
-    """
-
-    applied_output: FloatArray
-    velocity_feedback: FloatArray
-    position_feedback: FloatArray
-    table_position: FloatArray
-    drive_period: float
 
 
 PLANT_STATES = ('theta', 'omega', 'table_x', 'table_v', 'current', 'torque_filter')

@@ -7,7 +7,7 @@ namespace's ``x`` or ``y`` with the parameter ``axis``. It steps a
 it with one ``axis_feedback`` message carrying the same ``first_seq``. Its names are relative:
 the setpoint stream of the table (one namespace up) comes by a remapping,
 ``-r path_setpoint:=<table namespace>/path_setpoint``, which the launch file and ``xy_tune``
-give (``ipso_tuner.graph_description``). Its parameters are the
+give (``xy_tune.graph_description``). Its parameters are the
 fields of :class:`servo_axis_sim.axis_model.AxisParameters` and of :class:`AxisNodeSettings`.
 See ``docs/servo_axis_sim_nodes.md``.
 

@@ -7,7 +7,7 @@ Plain numpy + matplotlib (Agg backend), no ROS. Inputs are plain data:
   gains as ``{x,y} -> {kpp,kvp,kvi}``; fitness in mm);
 - circle traces as :class:`TraceSamples` (the columns of ``xy_tune evaluate``'s
   ``samples.csv``: ``t_s, x_ref_mm, y_ref_mm, x_mm, y_mm``, plus the commanded circle);
-- a bag's messages as :func:`ipso_tuner.bag_recorder.read_bag` returns them (topic ->
+- a bag's messages as :func:`xy_tune.bag_recorder.read_bag` returns them (topic ->
   ``[(timestamp_ns, message)]``), for :func:`run_from_bag` and :func:`samples_from_bag`.
 
 Figures (paper numbering): Fig. 3 best fitness per generation (PSO and IPSO on one axes with a
@@ -22,9 +22,9 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from ipso_tuner.report_bag import BagMessages, evaluation_samples, run_from_bag
-from ipso_tuner.report_samples import TraceSamples
-from ipso_tuner.report_tables import gains_table_markdown
+from xy_tune.report_bag import BagMessages, evaluation_samples, run_from_bag
+from xy_tune.report_samples import TraceSamples
+from xy_tune.report_tables import gains_table_markdown
 
 #: Output file names of :func:`write_report`.
 FIG3_FILE = 'fig3_best_fitness.png'
@@ -60,8 +60,8 @@ def write_report(out_dir: Path | str, result: Mapping[str, Any],
     """
     # matplotlib only where a figure is drawn: its import is 1.2 s of CPU, and a run with
     # --no-figures (report_page without figures) never needs it.
-    from ipso_tuner.report_figures import (plot_best_fitness, plot_contour_polar,
-                                           plot_following_error)
+    from xy_tune.report_figures import (plot_best_fitness, plot_contour_polar,
+                                        plot_following_error)
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -93,7 +93,7 @@ def write_report_from_bag(out_dir: Path | str, messages: BagMessages) -> list[Pa
     out_dir : pathlib.Path or str
         Directory (created if needed).
     messages : mapping
-        Topic -> ``[(timestamp_ns, message)]`` (:func:`ipso_tuner.bag_recorder.read_bag`).
+        Topic -> ``[(timestamp_ns, message)]`` (:func:`xy_tune.bag_recorder.read_bag`).
 
     Returns
     -------

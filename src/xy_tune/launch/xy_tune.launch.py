@@ -1,11 +1,11 @@
 """
 Launch one table's tuning graph: trajectory, X and Y axis, contour evaluator, tuner.
 
-``ros2 launch ipso_tuner xy_tune.launch.py namespace:=/machine1 real_time_factor:=0.0
+``ros2 launch xy_tune xy_tune.launch.py namespace:=/machine1 real_time_factor:=0.0
 samples_per_message:=1000 pace_by_demand:=true autostart:=true`` starts what
 ``xy_tune online --processes --namespace /machine1`` starts: the nodes, namespaces, role
 parameters, remappings and respawn settings come from the one description both use,
-:func:`ipso_tuner.graph_description.graph_nodes` (``test/test_launch_file.py`` compares them).
+:func:`xy_tune.graph_description.graph_nodes` (``test/test_launch_file.py`` compares them).
 Not run on the development machines (no ``launch`` there: the PyPI ROS wheels lack it).
 """
 
@@ -15,8 +15,8 @@ from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from ipso_tuner.graph_description import (LAUNCH_ARGUMENTS, graph_nodes, launch_parameters,
-                                          role_arguments)
+from xy_tune.graph_description import (LAUNCH_ARGUMENTS, graph_nodes, launch_parameters,
+                                       role_arguments)
 
 RESPAWN_DELAY_S = 1.0
 """Wait before a respawned node starts again [s]."""

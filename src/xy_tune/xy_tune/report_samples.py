@@ -3,8 +3,8 @@ Circle-test traces for the report: commanded and actual positions, sample by sam
 
 Plain numpy, no ROS, no matplotlib: :class:`TraceSamples` (the columns of ``xy_tune
 evaluate``'s ``samples.csv``) and :func:`read_samples_csv`. The figures
-(:mod:`ipso_tuner.report_figures`), Table 2 (:mod:`ipso_tuner.report_tables`) and the bag
-extraction (:mod:`ipso_tuner.report_bag`) take them.
+(:mod:`xy_tune.report_figures`), Table 2 (:mod:`xy_tune.report_tables`) and the bag
+extraction (:mod:`xy_tune.report_bag`) take them.
 """
 
 from __future__ import annotations

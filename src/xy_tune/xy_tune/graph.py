@@ -2,7 +2,7 @@
 Bring up the whole node graph, in one process or as one OS process per node.
 
 What the launch file ``launch/xy_tune.launch.py`` does in a real ROS install, from the same
-description (:func:`ipso_tuner.graph_description.graph_nodes`): the trajectory, both axis
+description (:func:`xy_tune.graph_description.graph_nodes`): the trajectory, both axis
 simulators, the contour evaluator and the tuner of one table's namespace, each given the same
 ``--ros-args`` (namespace, role parameters, remappings, params file, parameter overrides) as
 ``ros2 run`` would. :class:`InProcessGraph` constructs the node classes in one ``Context`` on
@@ -30,7 +30,7 @@ from rclpy.executors import Executor, SingleThreadedExecutor
 from rclpy.logging import LoggingSeverity
 from rclpy.node import Node
 
-from ipso_tuner.graph_description import NodeLaunch, graph_nodes, role_arguments
+from xy_tune.graph_description import NodeLaunch, graph_nodes, role_arguments
 from xy_tune_common.names import TUNER_NODE
 
 PR_SET_PDEATHSIG = 1  # prctl option, <linux/prctl.h>

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 
-from ipso_tuner import outputs
+from xy_tune import outputs
 from ipso_tuner.margin_screen import MarginLimits
 from ipso_tuner.run_log import resume_header
 from ipso_tuner.session import TuningSession
@@ -26,7 +26,7 @@ from ipso_tuner.swarm import GenerationRecord
 from ipso_tuner.tuner_config import TunerConfig, check_bounds_against_axes, load_tuner_config
 from ipso_tuner.tuning_run import (RunAborted, RunPolicy, TuningRun, build_screen, check_start,
                                    run_to_end)
-from ipso_tuner.twin import TwinObjective, TwinTuningObjective, evaluate_gains
+from xy_tune.twin import TwinObjective, TwinTuningObjective, evaluate_gains
 from servo_axis_sim.table_config import TableConfig, default_config_path, load_table_config
 
 MODE = 'offline'
@@ -159,7 +159,7 @@ def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int
 
     """
     config = load_tuner_config(params_file, namespace)
-    twin = TwinObjective(table, settle_time=config.settle_time(table.trajectory),
+    twin = TwinObjective(table, settle_time=config.settle_time(table.trajectory.sample_period),
                          objective=config.settings.objective, seed=seed)
     fingerprint = objective_fingerprint(table, config)
     checkpoint = TuningSession.read(out) if resume else None

@@ -2,7 +2,7 @@
 Table 2 of the paper (gains before and after tuning, with margins and circle-test errors).
 
 Plain Python, no matplotlib: :func:`gains_table_markdown` from a run's ``result.json`` dict and,
-optionally, the circle tests before and after (:class:`ipso_tuner.report_samples.TraceSamples`).
+optionally, the circle tests before and after (:class:`xy_tune.report_samples.TraceSamples`).
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from collections.abc import Mapping
 import math
 from typing import Any
 
-from ipso_tuner.report_samples import TraceSamples
+from xy_tune.report_samples import TraceSamples
 from xy_tune_common.names import AXES, GAIN_NAMES
 
 #: Table 2 row labels with units (docs/architecture.md, "Units used everywhere").

@@ -22,8 +22,9 @@ from ipso_tuner.margin_screen import measurement_seed
 from ipso_tuner.run_log import Outcome
 from ipso_tuner.tuner_config import OBJECTIVES
 from ipso_tuner.tuning_run import AxisMeasurement
-from servo_axis_sim.frequency_response import TUNING_MEASUREMENT, simulate_measurement
-from servo_axis_sim.loop_margins import axis_margins, closed_loop_spectral_radius
+from servo_axis_sim.frequency_response import simulate_measurement
+from servo_model.measurement import TUNING_MEASUREMENT
+from servo_axis_sim.model_margins import axis_margins, closed_loop_spectral_radius
 from servo_axis_sim.table_config import TableConfig
 from servo_axis_sim.xy_table import CircleRun, simulate_circle
 from xy_tune_common.gains import Gains, gains_to_dict
@@ -145,7 +146,7 @@ def table_margins(table: TableConfig, gains: ArrayLike) -> dict[str, Any]:
     -------
     dict
         ``{'x': {...}, 'y': {...}}``, each :meth:`LoopMargins.to_dict` of the axis's linearized
-        velocity and position loops (:mod:`servo_axis_sim.loop_margins`) and ``stable``: the
+        velocity and position loops (:mod:`servo_axis_sim.model_margins`) and ``stable``: the
         linearized closed loop's eigenvalues all inside the unit circle.
 
     """
@@ -289,7 +290,7 @@ class TwinTuningObjective:
 
     A whole generation is one batched simulation; the measurement for the margin screen is
     the axis node's own code (:func:`servo_axis_sim.frequency_response.simulate_measurement`
-    with :data:`~servo_axis_sim.frequency_response.TUNING_MEASUREMENT`), its test signal's
+    with :data:`~servo_model.measurement.TUNING_MEASUREMENT`), its test signal's
     phases from ``default_rng(measurement_seed(seed, axis))`` as the graph's. There are no
     axes to bring back or leave gains on.
 

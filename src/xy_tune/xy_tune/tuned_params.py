@@ -20,7 +20,7 @@ import re
 from collections.abc import Mapping
 from pathlib import Path
 
-from ipso_tuner.graph_description import graph_nodes
+from xy_tune.graph_description import graph_nodes
 from xy_tune_common.names import AXIS_NODES, GAIN_NAMES
 from xy_tune_common.params_file import (join_name, node_name_matches, node_parameters,
                                         read_params_file)

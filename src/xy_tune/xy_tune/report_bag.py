@@ -3,7 +3,7 @@ The report's inputs rebuilt from a recorded bag.
 
 The run (evaluations, best, history) and the circle-test samples of evaluation windows.
 
-Plain numpy, no ROS: the messages are as :func:`ipso_tuner.bag_recorder.read_bag` returns them
+Plain numpy, no ROS: the messages are as :func:`xy_tune.bag_recorder.read_bag` returns them
 (topic -> ``[(timestamp_ns, message)]``).
 """
 
@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ipso_tuner.report_samples import FloatArray, TraceSamples
+from xy_tune.report_samples import FloatArray, TraceSamples
 from xy_tune_common.names import AXES, GAIN_NAMES
 
 BagMessages = Mapping[str, Sequence[tuple[int, Any]]]
@@ -102,7 +102,7 @@ def run_from_bag(messages: BagMessages) -> dict[str, Any]:
     Parameters
     ----------
     messages : mapping
-        Topic -> ``[(timestamp_ns, message)]`` (:func:`ipso_tuner.bag_recorder.read_bag`).
+        Topic -> ``[(timestamp_ns, message)]`` (:func:`xy_tune.bag_recorder.read_bag`).
 
     Returns
     -------

@@ -31,10 +31,10 @@ from rclpy.node import Node
 
 from interfaces_msgs.action import Tune
 from unique_identifier_msgs.msg import UUID
-from ipso_tuner import outputs
+from xy_tune import outputs
 from ipso_tuner.margin_screen import MarginLimits
-from ipso_tuner.graph import InProcessGraph, ProcessGraph, release_context
-from ipso_tuner.graph_description import graph_nodes
+from xy_tune.graph import InProcessGraph, ProcessGraph, release_context
+from xy_tune.graph_description import graph_nodes
 from xy_tune_common.names import AXIS_NODES, TRAJECTORY_NODE, TUNER_NODE
 from ipso_tuner.run_log import (LAUNCH_NAME, RESULT_NAME, read_checkpoint, read_result,
                                 resume_header)
@@ -238,7 +238,7 @@ def _tune_in_graph(args: argparse.Namespace, out: Path, params_file: Path,
     try:
         graph.add_node(client)
         if args.record is not None:
-            from ipso_tuner.bag_recorder import BagRecorder
+            from xy_tune.bag_recorder import BagRecorder
             recorder_node = Node(RECORDER_NODE, namespace=namespace, context=graph.context)
             recorder = BagRecorder(recorder_node, args.record)
             graph.add_node(recorder_node)

@@ -5,7 +5,7 @@ The axis node of the table (its params file, its namespace) is brought up alone,
 stands still, and its ``~/measure_frequency_response`` action runs the drive's measurement
 (docs/plant.md, section 7a). From the drive-rate records in the result the plant is estimated
 again with the same code the node uses (:mod:`servo_axis_sim.frequency_response`), and beside
-it the linearized model of the same axis (:mod:`servo_axis_sim.loop_margins`). Written into
+it the linearized model of the same axis (:mod:`servo_axis_sim.model_margins`). Written into
 a new or empty ``--out``: ``frf.json`` (``frequency_hz``, ``magnitude_db``, ``phase_deg``,
 ``coherence`` of drive output -> motor velocity, the model's magnitude and phase, and the
 velocity- and position-loop margins of the configured gains on the measured and on the
@@ -26,13 +26,13 @@ import rclpy
 from interfaces_msgs.action import MeasureFrequencyResponse
 from rclpy.action import ActionClient
 
-from ipso_tuner import outputs
-from ipso_tuner.graph import InProcessGraph
+from xy_tune import outputs
+from xy_tune.graph import InProcessGraph
 from ipso_tuner.measurement_result import plant_from_result
 from servo_axis_sim.axis_model import AxisParameters
-from servo_axis_sim.frequency_response import MARGIN_COHERENCE, coherent_band
-from servo_axis_sim.loop_margins import (LoopMargins, PlantResponse, loop_margins,
-                                         model_plant_response)
+from servo_model.measurement import MARGIN_COHERENCE, coherent_band
+from servo_axis_sim.model_margins import model_plant_response
+from servo_model.loop_margins import LoopMargins, PlantResponse, loop_margins
 from servo_axis_sim.table_config import default_config_path
 from xy_tune_common.names import AXIS_NODES
 from xy_tune_common.params_file import join_name
@@ -78,7 +78,7 @@ def _measure(params_file: Path, namespace: str, axis: str,
 
 def _bode(path: Path, axis: str, measured: PlantResponse, coherence: np.ndarray,
           model: PlantResponse, margins: dict[str, Any]) -> None:
-    from ipso_tuner.report_figures import figure_png  # matplotlib only when drawing
+    from xy_tune.report_figures import figure_png  # matplotlib only when drawing
 
     import matplotlib.pyplot as plt
 
@@ -125,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
     outputs.check_new_run_dir(out)
     # frf brings up an axis node of its own: beside a running table it would be a second node
     # of the same name, and would measure its own default gains, not the running axis's.
-    from ipso_tuner.online_run import running_graph
+    from xy_tune.online_run import running_graph
     running = running_graph(args.namespace)
     if running:
         raise ValueError(f'a table\'s graph runs already in namespace {args.namespace} ('

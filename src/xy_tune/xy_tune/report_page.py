@@ -15,8 +15,8 @@ the rebuilt result):
   particles, which carry no reason);
 - ``evaluation.json``: the evaluation circle's errors before/after, at the loop feedback and
   at the table;
-- the figure PNGs of :mod:`ipso_tuner.report` (Fig. 3, Fig. 4a-c, drawn by
-  :mod:`ipso_tuner.report_figures`).
+- the figure PNGs of :mod:`xy_tune.report` (Fig. 3, Fig. 4a-c, drawn by
+  :mod:`xy_tune.report_figures`).
 
 Every image is embedded as a base64 ``data:`` URI and the style sheet is inline: the page loads
 nothing from anywhere. A tiny inline script counts the images that decoded and writes the count
@@ -35,7 +35,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from ipso_tuner import report, report_tables
+from xy_tune import report, report_tables
 from ipso_tuner.run_log import read_result
 from xy_tune_common.names import AXES, GAIN_NAMES
 
@@ -412,7 +412,7 @@ def _figures(run_dir: Path, result: Mapping[str, Any] | None, draw: bool) -> str
         if path.is_file():
             blocks.append(_image(path.read_bytes(), name, caption, css_class))
         elif draw and name == report.FIG3_FILE and result and result.get('history'):
-            from ipso_tuner import report_figures
+            from xy_tune import report_figures
             png = report_figures.figure_png(report_figures.best_fitness_figure([result]))
             blocks.append(_image(png, name, caption + f' (drawn from {RESULT_FILE})',
                                  css_class))
@@ -497,7 +497,7 @@ def render_page(run_dir: Path, result: Mapping[str, Any] | None,
         search = ('<p class="missing">Not drawn: the run had --no-figures; '
                   '<code>xy_tune report DIR</code> draws it.</p>')
     elif candidates:
-        from ipso_tuner import report_figures
+        from xy_tune import report_figures
         figure = report_figures.search_space_figure(
             candidates, (result or {}).get('bounds'), (result or {}).get('initial'),
             (result or {}).get('best'))
@@ -517,7 +517,7 @@ def render_page(run_dir: Path, result: Mapping[str, Any] | None,
         '<h2>Figures</h2>', _figures(run_dir, result, figures),
         '<h2>Where the swarm searched</h2>', search,
         '<h2>Candidates that were not feasible</h2>', _candidates_table(candidates, source),
-        f'<footer>Written {stamp} by ipso_tuner.report_page from {html.escape(str(run_dir))}.'
+        f'<footer>Written {stamp} by xy_tune.report_page from {html.escape(str(run_dir))}.'
         '</footer>',
         f'<script>{SCRIPT}</script>', '</body>', '</html>', ''])
 
@@ -538,10 +538,10 @@ def write_report_page(run_dir: Path | str, out_dir: Path | str | None = None, *,
         Where ``report.html`` goes (created if needed); ``run_dir`` by default.
     result : mapping, optional
         The run's result instead of ``run_dir/result.json`` (e.g.
-        :func:`ipso_tuner.report_bag.run_from_bag` for a report rebuilt from a bag).
+        :func:`xy_tune.report_bag.run_from_bag` for a report rebuilt from a bag).
     evaluations : sequence of mapping, optional
         The evaluations instead of ``run_dir/evaluations.jsonl`` (e.g.
-        :func:`ipso_tuner.report_bag.evaluations_from_bag`).
+        :func:`xy_tune.report_bag.evaluations_from_bag`).
     figures : bool
         Draw the figures the run directory lacks (see :func:`render_page`).
 

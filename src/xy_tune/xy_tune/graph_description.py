@@ -2,8 +2,8 @@
 The node graph of one table, described once (no ROS import).
 
 Both ways of bringing a table's graph up derive from :func:`graph_nodes`: ``xy_tune``'s
-:class:`~ipso_tuner.graph.InProcessGraph` and :class:`~ipso_tuner.graph.ProcessGraph` (through
-:func:`ipso_tuner.graph.ros_arguments`) and the launch file ``launch/xy_tune.launch.py`` of a
+:class:`~xy_tune.graph.InProcessGraph` and :class:`~xy_tune.graph.ProcessGraph` (through
+:func:`xy_tune.graph.ros_arguments`) and the launch file ``launch/xy_tune.launch.py`` of a
 real ROS 2 install (through :func:`launch_parameters`). Every name the nodes use is relative,
 so one namespace moves a whole table: the trajectory, the evaluator and the tuner run in the
 table's namespace, the axis nodes in its ``x`` and ``y`` sub-namespaces, each subscribing to

@@ -23,7 +23,7 @@ import numpy as np
 from xy_tune_common.gains import gains_to_vector
 from xy_tune_common.names import AXES, GAIN_NAMES
 from ipso_tuner.run_log import default_run_dir, read_result, write_json  # noqa: F401 - the CLI's
-from ipso_tuner.tuned_params import TUNED_PARAMS_FILE, write_tuned_params
+from xy_tune.tuned_params import TUNED_PARAMS_FILE, write_tuned_params
 from servo_axis_sim.table_config import TableConfig, load_table_config
 
 FAST_SAMPLES_PER_MESSAGE = 1000
@@ -217,7 +217,7 @@ class ProgressBar:
 
 def write_samples_csv(path: Path, *columns: np.ndarray) -> None:
     """Write rows of the ``twin.SAMPLES_CSV_COLUMNS`` (each array shape (N,), in that order)."""
-    from ipso_tuner.twin import SAMPLES_CSV_COLUMNS
+    from xy_tune.twin import SAMPLES_CSV_COLUMNS
 
     with open(path, 'w', newline='') as stream:
         writer = csv.writer(stream)
@@ -234,13 +234,13 @@ def model_margins(result: dict[str, Any], table: TableConfig) -> dict[str, dict[
     dict
         ``{'initial': {'margins': ...}, 'best': {'margins': ..., 'margin_check': ...}}`` for
         those of the two the run has: both loops of both axes of the linearized model
-        (:func:`ipso_tuner.twin.table_margins`); with margin limits, ``margin_check`` says how
+        (:func:`xy_tune.twin.table_margins`); with margin limits, ``margin_check`` says how
         far the best gains' model margins hold them
         (:meth:`ipso_tuner.margin_screen.MarginLimits.slack`).
 
     """
     from ipso_tuner.margin_screen import MarginLimits
-    from ipso_tuner.twin import table_margins
+    from xy_tune.twin import table_margins
 
     margins = {key: {'margins': table_margins(table, gains_to_vector(result[key]['gains']))}
                for key in ('initial', 'best') if result.get(key)}
@@ -289,7 +289,7 @@ def finish_run(out: Path, result: dict[str, Any], params_file: Path,
         The files written.
 
     """
-    from ipso_tuner import report, report_samples, twin
+    from xy_tune import report, report_samples, twin
 
     table = evaluation_circle(load_table_config(params_file, result.get('namespace', '/')))
     before = twin.evaluate_gains(table, gains_to_vector(result['initial']['gains']))
@@ -331,10 +331,10 @@ def report_command(source: Path, out: Path | None) -> int:
         The exit code.
 
     """
-    from ipso_tuner import report, report_bag, report_page, report_samples
+    from xy_tune import report, report_bag, report_page, report_samples
 
     if (source / 'metadata.yaml').is_file():
-        from ipso_tuner.bag_recorder import read_bag
+        from xy_tune.bag_recorder import read_bag
 
         messages = report_bag.table_messages(read_bag(source))
         target = out or source.with_name(source.name + '_report')
@@ -416,7 +416,7 @@ def conclude(out: Path, results: list[dict[str, Any]], params_file: Path, *,
     if figures:
         finish_run(out, results[0], params_file,
                    compare=results[1] if len(results) > 1 else None)
-    from ipso_tuner import report_page
+    from xy_tune import report_page
     report_page.write_report_page(out, figures=figures)
     print_summary(out, results[0])
     return 0

@@ -19,8 +19,8 @@ from typing import Any
 import matplotlib
 import numpy as np
 
-from ipso_tuner.report_samples import FloatArray, TraceSamples
-from ipso_tuner.report_tables import GAIN_LABELS, algorithm_label, float_or_nan
+from xy_tune.report_samples import FloatArray, TraceSamples
+from xy_tune.report_tables import GAIN_LABELS, algorithm_label, float_or_nan
 from xy_tune_common.names import AXES, GAIN_NAMES
 
 matplotlib.use('Agg')

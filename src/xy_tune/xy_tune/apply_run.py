@@ -23,10 +23,10 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
 
-from ipso_tuner.graph import release_context
-from ipso_tuner.outputs import final_gains
+from xy_tune.graph import release_context
+from xy_tune.outputs import final_gains
 from ipso_tuner.run_log import read_result
-from ipso_tuner.tuned_params import TUNED_PARAMS_FILE
+from xy_tune.tuned_params import TUNED_PARAMS_FILE
 from xy_tune_common.names import GAIN_NAMES
 from servo_axis_sim.axis_model import AxisParameters
 from xy_tune_common.names import AXIS_NODES

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import yaml
 
-from ipso_tuner.outputs import EVALUATION_FEED_MM_MIN, EVALUATION_RADIUS_MM
+from xy_tune.outputs import EVALUATION_FEED_MM_MIN, EVALUATION_RADIUS_MM
 
 
 def _positive_int(text: str) -> int:
@@ -207,20 +207,20 @@ def main(argv: Sequence[str] | None = None) -> int:
                          'and --min-phase-margin')
     try:
         if args.command == 'online':
-            from ipso_tuner import online_run
+            from xy_tune import online_run
             return online_run.run(args)
-        from ipso_tuner import offline_run
+        from xy_tune import offline_run
         if args.command == 'offline':
             return offline_run.run(args)
         if args.command == 'evaluate':
             return offline_run.evaluate(args)
         if args.command == 'apply':
-            from ipso_tuner import apply_run
+            from xy_tune import apply_run
             return apply_run.apply(args.run_dir, args.namespace)
         if args.command == 'frf':
-            from ipso_tuner import frf_run
+            from xy_tune import frf_run
             return frf_run.run(args)
-        from ipso_tuner import outputs
+        from xy_tune import outputs
         return outputs.report_command(args.source, args.out)
     except (ValueError, OSError, yaml.YAMLError) as error:
         # A bad argument or input file (also one that is no file, or not YAML): one line.
