@@ -79,7 +79,7 @@ def _find_packages(source: str) -> list[str]:
 # measurement function) are exercised there.
 AXIS_TESTS = ('test/test_axis_model.py', 'test/test_physics_reference.py',
               'test/test_calibration.py', 'test/test_frequency_response.py',
-              'test/test_axis_model_mutants.py')
+              'test/test_plant_discretization.py', 'test/test_axis_model_mutants.py')
 # test_5 is a whole offline tuning (8 s); the other calibration targets take 0.1 s each.
 AXIS_DESELECT = ('test/test_calibration.py::'
                  'test_5_a_full_offline_tuning_cuts_the_contour_error_at_feedback_and_table',)
@@ -229,6 +229,15 @@ _equivalent(_LOOPS, 'velocity_loop_cliff', [
      'return float(optimize.brentq(lambda k: float(margins(k)[0, 1]), float(scan[high - 1]),')],
     'at the stability limit the gain and the phase crossover coincide (L = -1): the gain and '
     'the phase margin change sign at the same kvp, and Brent\'s method finds it on either.')
+_KERNEL = 'servo_axis_sim/axis_model.py'
+_equivalent(_KERNEL, '_step_kernel', [('trip[b] = -1', 'trip[b] = -2')],
+            'a negative trip code only marks an axis tripped in an earlier sample: every later '
+            'test of it is `== 0`, `!= 0`, `>= 0` or `> 0`, the same for -1 and -2.')
+_equivalent(_KERNEL, '_step_kernel', [
+    ('elif abs(state[b, _OMEGA]) * rg_mm > const[_C_MAX_V]:',
+     'elif abs(state[b, _OMEGA]) * rg_mm >= const[_C_MAX_V]:')],
+    'differs only where the speed equals the overspeed limit to the last bit, which a '
+    'simulated float speed does not hit.')
 _SCREEN = 'ipso_tuner/margin_screen.py'
 _equivalent(_SCREEN, 'predict', [
     ('rows = np.atleast_2d(np.asarray(candidates, dtype=np.float64))',

@@ -55,3 +55,20 @@ def ros_context():
         # Frees the DDS participant now: leaked participants exhaust the localhost
         # discovery range for the processes later tests start.
         release_context(context)
+
+
+@pytest.fixture(autouse=True)
+def fresh_plant_caches():
+    """
+    Start every test with the simulator's plant caches empty.
+
+    The hold map of a plant and the modelled plant's response are cached per plant within a
+    process. Emptied before each test, every test computes what it uses itself: its result
+    does not depend on what an earlier test left (and a mutation run, which forks each
+    mutant's tests from a process that ran the whole subset once, sees the mutated code run).
+    """
+    from servo_axis_sim import axis_model, model_margins
+
+    axis_model._cached_plant_map.cache_clear()
+    model_margins._cached_plant.cache_clear()
+    yield
