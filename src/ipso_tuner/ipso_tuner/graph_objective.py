@@ -12,6 +12,7 @@ on the node's executor, bounded in wall time and stopped by the goal's cancel.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 import uuid
@@ -52,6 +53,63 @@ are awaited before the path may continue [s]."""
 NO_WINDOW = (EvaluateWindow.Result.STATUS_TIMEOUT, EvaluateWindow.Result.STATUS_REFUSED,
              EvaluateWindow.Result.STATUS_CANCELED)
 """Goal endings without an evaluated window: the graph is slow or the evaluator restarted."""
+
+
+@dataclasses.dataclass(frozen=True)
+class GainsSetting:
+    """
+    What both axes answered to a gain setting.
+
+    Attributes
+    ----------
+    refused : str
+        Why an axis refused the gains ('' when none did).
+    silent : str
+        Which axis did not answer in time ('' when both did).
+
+    """
+
+    refused: str = ''
+    silent: str = ''
+
+    @property
+    def accepted(self) -> bool:
+        """Whether both axes took the gains."""
+        return not self.refused and not self.silent
+
+
+@dataclasses.dataclass(frozen=True)
+class WindowMeasurement:
+    """
+    One candidate measured through the graph, after the retries.
+
+    Attributes
+    ----------
+    status : {'ok', 'infeasible', 'failed'}
+        ``infeasible``: refused, tripped or invalid windows only; ``failed``: no answer.
+    reason : str
+        Why the status is not ``ok``.
+    window_id : int
+        The last evaluated window's id (0: none).
+    window : ContourResult or None
+        The last evaluated window (None: none was).
+    window_status : int
+        ``EvaluateWindow.Result`` status of the last evaluated window (``STATUS_OK`` 0 while
+        none was).
+
+    """
+
+    status: str
+    reason: str = ''
+    window_id: int = 0
+    window: ContourResult | None = None
+    window_status: int = EvaluateWindow.Result.STATUS_OK
+
+    @property
+    def lost_samples(self) -> bool:
+        """Whether it ended on a window whose samples did not all arrive."""
+        return (self.status != 'ok'
+                and self.window_status == EvaluateWindow.Result.STATUS_SAMPLES_MISSING)
 
 
 def axis_gains_message(gains: dict[str, float]) -> AxisGains:
@@ -169,17 +227,8 @@ class GraphObjective:
         return gains
 
     async def set_gains(self, gains: Gains, timeout_s: float,
-                        stop: Callable[[], bool] | None = None) -> tuple[str, str]:
-        """
-        Set the gains on both axes at once.
-
-        Returns
-        -------
-        (str, str)
-            Why an axis refused the gains, and which axis did not answer; both empty when
-            both axes accepted.
-
-        """
+                        stop: Callable[[], bool] | None = None) -> GainsSetting:
+        """Set the gains on both axes at once; return what each axis answered."""
         futures = {axis: client.set_parameters_atomically(
             [Parameter(gain, Parameter.Type.DOUBLE, float(gains[axis][gain]))
              for gain in GAIN_NAMES]) for axis, client in self._parameter_clients.items()}
@@ -197,21 +246,21 @@ class GraphObjective:
             # After a cancel the other axis's request is not awaited: drop it (no-op if done).
             for future in futures.values():
                 future.cancel()
-        return '; '.join(refusals), '; '.join(silent)
+        return GainsSetting('; '.join(refusals), '; '.join(silent))
 
     async def set_gains_reliably(self, gains: Gains, settings: TunerSettings,
                                  stop: Callable[[], bool] | None = None) -> str:
         """Set ``gains``, waiting for vanished axes up to reconnect_timeout; why not, or ''."""
         deadline = time.monotonic() + settings.reconnect_timeout
         while True:
-            refusal, silent = await self.set_gains(gains, settings.service_timeout, stop)
-            if refusal or not silent:
-                return refusal
+            setting = await self.set_gains(gains, settings.service_timeout, stop)
+            if setting.refused or not setting.silent:
+                return setting.refused
             remaining = deadline - time.monotonic()
             if remaining <= 0.0:
-                return silent
-            self._node.get_logger().warning(f'{silent}; waiting for the axis nodes to set the '
-                                            'gains again')
+                return setting.silent
+            self._node.get_logger().warning(f'{setting.silent}; waiting for the axis nodes to '
+                                            f'set the gains again')
             await self.wait_until(self.graph_ready, remaining, stop)
 
     async def reset_trips(self, timeout_s: float,
@@ -374,16 +423,9 @@ class GraphObjective:
         return response.result, ''
 
     async def measure_reliably(self, gains: Gains, settings: TunerSettings,
-                               stop: Callable[[], bool] | None = None
-                               ) -> tuple[str, str, int, ContourResult | None]:
+                               stop: Callable[[], bool] | None = None) -> WindowMeasurement:
         """
         Set ``gains`` and measure one valid window, retrying what is not the gains' fault.
-
-        Returns
-        -------
-        (str, str, int, ContourResult or None)
-            Status (ok / infeasible / failed), reason, window id, the last window evaluated
-            (None when none was).
 
         Raises
         ------
@@ -392,37 +434,41 @@ class GraphObjective:
 
         """
         invalid_windows, silent_attempts, deadline = 0, 0, None
-        result, window_id = None, 0
+        last = WindowMeasurement('failed')
         while True:
-            refusal, reason = await self.set_gains(gains, settings.service_timeout, stop)
-            if refusal:
-                return 'infeasible', refusal, window_id, result
-            if not reason:
+            setting = await self.set_gains(gains, settings.service_timeout, stop)
+            if setting.refused:
+                return dataclasses.replace(last, status='infeasible', reason=setting.refused)
+            reason = setting.silent
+            if setting.accepted:
                 measured, reason = await self.measure(gains, settings, stop)
                 if measured is not None and measured.status in NO_WINDOW:
                     reason = f'{self.evaluator_action}: {measured.reason}'
                 elif measured is not None:
-                    result, window_id = measured.window, measured.window.window_id
+                    last = WindowMeasurement('ok', '', measured.window.window_id,
+                                             measured.window, measured.status)
                     if measured.status == EvaluateWindow.Result.STATUS_OK:
-                        return 'ok', '', window_id, result
-                    reason = measured.reason
+                        return last
                     if measured.status == EvaluateWindow.Result.STATUS_TRIPPED:
-                        return 'infeasible', reason, window_id, result
+                        return dataclasses.replace(last, status='infeasible',
+                                                   reason=measured.reason)
                     # Incomplete data is nobody's fitness: measure the candidate again.
                     invalid_windows += 1
                     if invalid_windows > settings.retries:
-                        return 'infeasible', f'{reason} (in {invalid_windows} windows)', \
-                            window_id, result
-                    self._node.get_logger().warning(f'window {window_id} invalid ({reason}); '
-                                                    'measuring the candidate again')
+                        return dataclasses.replace(
+                            last, status='infeasible',
+                            reason=f'{measured.reason} (in {invalid_windows} windows)')
+                    self._node.get_logger().warning(
+                        f'window {last.window_id} invalid ({measured.reason}); measuring the '
+                        f'candidate again')
                     continue
             # No answer: a node died or is slow. Wait for the graph, then set and measure again.
             silent_attempts += 1
             now = time.monotonic()
             deadline = deadline or now + settings.reconnect_timeout
             if silent_attempts > settings.retries and now >= deadline:
-                return 'failed', f'{reason} (after {silent_attempts} attempts)', window_id, \
-                    result
+                return dataclasses.replace(
+                    last, status='failed', reason=f'{reason} (after {silent_attempts} attempts)')
             self._node.get_logger().warning(f'{reason}; waiting for the graph and evaluating the '
                                             'candidate again')
             await self.wait_until(self.graph_ready, max(deadline - now, GRAPH_POLL_PERIOD),

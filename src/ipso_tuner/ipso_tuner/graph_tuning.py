@@ -44,13 +44,10 @@ from ipso_tuner.session import TuningSession
 from ipso_tuner.swarm import GenerationRecord, SwarmOptimizer, SwarmOptions
 from ipso_tuner.tuner_config import TunerSettings
 from ipso_tuner.tuning_run import (AxisMeasurement, RunAborted, RunEnd, RunPolicy, TuningRun,
-                                   _um)
+                                   fitness_text)
 from servo_model.measurement import TUNING_MEASUREMENT, coherent_band
 from xy_tune_common.gains import GainBounds, Gains, bounds_reason, gains_to_dict
 from xy_tune_common.names import AXES
-
-LOST_SAMPLES_REASON = 'samples missing'
-"""How the evaluator's reason for a window with lost samples begins."""
 
 
 def _stamp_seconds(message: ContourResult) -> float:
@@ -90,6 +87,8 @@ class GraphTuningObjective:
         self._first_result: ContourResult | None = None
         self._last_result: ContourResult | None = None
         self._measured_sample_period = math.nan
+        self.lossy_windows = 0
+        """Evaluations in a row that ended on a window with lost samples."""
 
     @property
     def simulated_samples(self) -> int:
@@ -177,20 +176,22 @@ class GraphTuningObjective:
         return [await self._evaluate_one(gains_to_dict(row)) for row in candidates]
 
     async def _evaluate_one(self, gains: Gains) -> Outcome:
-        status, reason, window_id, result = await self._objective.measure_reliably(
-            gains, self._settings, self._stop)
-        if result is not None:
-            self._first_result = self._first_result or result
-            self._last_result = result
-        if status != 'ok':
-            return Outcome(status, reason=reason, window_id=window_id)
-        fitness = result.fitness if self._settings.objective == 'feedback' \
-            else result.table_fitness
+        measured = await self._objective.measure_reliably(gains, self._settings, self._stop)
+        window = measured.window
+        if window is not None:
+            self._first_result = self._first_result or window
+            self._last_result = window
+        self.lossy_windows = self.lossy_windows + 1 if measured.lost_samples else 0
+        if measured.status != 'ok':
+            return Outcome(measured.status, reason=measured.reason,
+                           window_id=measured.window_id)
+        fitness = window.fitness if self._settings.objective == 'feedback' \
+            else window.table_fitness
         if not math.isfinite(fitness):
             return Outcome('infeasible', reason=f'no {self._settings.objective} fitness in the '
                                                 f'window (the axes report no table position)',
-                           window_id=window_id)
-        return Outcome('ok', fitness, result.contour_error_max, window_id=window_id)
+                           window_id=measured.window_id)
+        return Outcome('ok', fitness, window.contour_error_max, window_id=measured.window_id)
 
     async def after_fault(self, safe_gains: Gains) -> None:
         """Set the last safe gains, then reset the trips."""
@@ -228,7 +229,7 @@ class GraphTuning:
         self._logger = logger
         self._on_evaluation = on_evaluation
         self._namespace = namespace
-        self._lossy_windows = 0  # windows in a row that lost samples
+        self._objective = objective
         policy = RunPolicy(checkpoint_interval_s=0.0,
                            restore_on_cancel=settings.restore_on_cancel, stop=stop,
                            on_evaluation=self._evaluated, on_generation=self._told,
@@ -275,13 +276,12 @@ class GraphTuning:
 
     async def _evaluated(self, evaluation: Evaluation) -> None:
         self._on_evaluation(self, evaluation)
-        lost = evaluation.reason.startswith(LOST_SAMPLES_REASON)
-        self._lossy_windows = self._lossy_windows + 1 if lost else 0
-        if 0 < self.settings.max_lossy_windows <= self._lossy_windows:
+        lossy = self._objective.lossy_windows
+        if 0 < self.settings.max_lossy_windows <= lossy:
             # The graph does not keep up with a timed stream: every later window would lose
             # samples too, and the run would end "none feasible" after the whole budget.
             raise RunAborted(
-                f'{self._lossy_windows} windows in a row lost samples ({evaluation.reason}): '
+                f'{lossy} windows in a row lost samples ({evaluation.reason}): '
                 f'the graph does not keep up with the stream in real time; run it as '
                 f'processes (xy_tune online --processes), slower, or with more samples per '
                 f'message')
@@ -295,12 +295,12 @@ class GraphTuning:
         if record is None:  # the initial gains' evaluation
             return
         feasible = np.isfinite(record.fitness)
-        generation_best = _um(np.min(record.fitness[feasible])) if feasible.any() else '-'
+        generation_best = fitness_text(np.min(record.fitness[feasible])) if feasible.any() else '-'
         best = self.log.best
         self._logger.info(
             f'generation {record.generation}/{self.solver.generations}: run best '
-            f'{_um(best.fitness_mm if best else math.nan)}, swarm best '
-            f'{_um(record.best_fitness)}, this generation\'s best {generation_best}, '
+            f'{fitness_text(best.fitness_mm if best else math.nan)}, swarm best '
+            f'{fitness_text(record.best_fitness)}, this generation\'s best {generation_best}, '
             f'{int(feasible.sum())}/{feasible.size} feasible, w={record.w:.4f} '
             f'c1={record.c1:.4f} c2={record.c2:.4f} vmax_scale={record.vmax_scale:.4f}')
 

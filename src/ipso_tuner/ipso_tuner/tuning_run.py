@@ -229,7 +229,7 @@ class RunEnd:
     result: dict[str, Any]
 
 
-def _um(fitness_mm: float) -> str:
+def fitness_text(fitness_mm: float) -> str:
     """Return a fitness for people: ``'0.335 um'`` (``'n/a'`` when NaN)."""
     return f'{fitness_mm * 1e3:.4g} um' if math.isfinite(fitness_mm) else 'n/a'
 
@@ -424,8 +424,8 @@ class TuningRun:
             final = {'source': source, 'gains': gains}
         best, initial = self.log.best, self.log.initial
         summary = (f'{self.log.evaluations} evaluations; initial fitness '
-                   f'{_um(initial.fitness_mm if initial else math.nan)}, best '
-                   f'{_um(best.fitness_mm if best else math.nan)}'
+                   f'{fitness_text(initial.fitness_mm if initial else math.nan)}, best '
+                   f'{fitness_text(best.fitness_mm if best else math.nan)}'
                    + (f'; {what}' if what else ''))
         if self.policy.ending_message is not None:
             message = self.policy.ending_message(outcome, reason, summary)
