@@ -74,6 +74,8 @@ class TuneClientNode(Node):
         self.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, 10)
         self._reported: dict[str, tuple[int, str]] = {}
         self.warnings: list[str] = []
+        self.result: Tune.Result | None = None
+        """The ``Tune`` goal's result, once it came."""
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         for status in msg.status:
@@ -212,112 +214,132 @@ def _tune_once(args: argparse.Namespace, out: Path, params_file: Path) -> dict[s
         return _tune_in_graph(args, out, params_file, stop)
 
 
+def _start_graph(args: argparse.Namespace, out: Path, params_file: Path,
+                 overrides: dict[str, dict[str, Any]]) -> InProcessGraph | ProcessGraph:
+    """Start the table's graph: as processes, or in this process on one executor."""
+    if args.processes:
+        return ProcessGraph(params_file, overrides, install_base=outputs.install_base(),
+                            log_dir=out / 'node_logs', namespace=args.namespace)
+    # rclpy's C++ EventsExecutor, as the data-plane nodes spin in their own processes: in one
+    # process the Python executor's wait-set work per spin was most of the run's time
+    # (README, "Performance").
+    return InProcessGraph(params_file, overrides, quiet=not args.verbose,
+                          quiet_tuner=sys.stderr.isatty(), namespace=args.namespace,
+                          executor_class=EventsExecutor)
+
+
+def _send_tune_goal(graph: InProcessGraph | ProcessGraph, client: TuneClientNode,
+                    args: argparse.Namespace, stop: outputs.StopRequest) -> tuple[Any, Any]:
+    """Send the ``Tune`` goal once the tuner serves it; return its handle and result future."""
+    wait = client.action_client.wait_for_server
+    if not _spin_until(graph, lambda: wait(timeout_sec=0.0) or stop(), SERVER_WAIT_S):
+        raise RuntimeError(f'the {join_name(args.namespace, TUNER_NODE)}/tune action server '
+                           f'did not come up')
+    if stop():
+        raise stop.interrupted()
+    goal = Tune.Goal(algorithm=args.algorithm or '', generations=args.generations or 0,
+                     particles=args.particles or 0)
+    if args.seed is not None:
+        goal.seed = args.seed
+    # The tuner's answer can be lost (a service's first reply can be, on Fast DDS, while the
+    # server has not yet matched the client's reply reader): the shared waits recover the
+    # goal by its id from its feedback or its result.
+    sending = graph.executor.create_task(Waiter(client, warn=client.warn).send_goal(
+        client.action_client, Tune, goal, UUID(uuid=list(uuid.uuid4().bytes)),
+        SERVER_WAIT_S, stop, feedback_callback=client.on_feedback))
+    graph.spin_until(sending, timeout_sec=SERVER_WAIT_S + GOAL_ANSWER_GRACE_S, stop=stop)
+    if stop():
+        raise stop.interrupted()
+    handle, result_future = sending.result() if sending.done() else (None, None)
+    if handle is None:
+        raise RuntimeError(f'the tuner did not answer the Tune goal within {SERVER_WAIT_S} s')
+    if not handle.accepted:
+        raise RuntimeError('the tuner refused the Tune goal (is a tuning already running?)')
+    return handle, result_future
+
+
+def _await_tuning(graph: InProcessGraph | ProcessGraph, client: TuneClientNode, handle: Any,
+                  result_future: Any, args: argparse.Namespace, stop: outputs.StopRequest,
+                  cancel_wait: float) -> None:
+    """
+    Spin until the goal's result is in ``client.result``; cancel it on Ctrl-C or the timeout.
+
+    A canceled goal's result (the tuner leaves safe gains first) is awaited up to
+    ``cancel_wait`` and kept too; then the interrupt or the timeout is raised.
+    """
+    respawns = 0
+
+    def stop_or_report_respawns() -> bool:
+        nonlocal respawns
+        total = sum(getattr(graph, 'respawns', {}).values())
+        if total > respawns:
+            respawns = total
+            client.warn(f'node processes respawned {total} time(s) in all: '
+                        f'{getattr(graph, "respawns", {})}')
+        return stop()
+    try:
+        graph.spin_until(result_future, timeout_sec=args.timeout or None,
+                         stop=stop_or_report_respawns)
+        if stop():
+            raise stop.interrupted()
+        if not result_future.done():
+            raise TimeoutError(f'the tuning did not finish within {args.timeout} s')
+    except (KeyboardInterrupt, TimeoutError):
+        # Cancel so the tuner leaves safe gains on the axes, then report what happened.
+        graph.spin_until(handle.cancel_goal_async(), timeout_sec=cancel_wait)
+        graph.spin_until(result_future, timeout_sec=cancel_wait)
+        if result_future.done():
+            client.result = result_future.result().result
+            print(f'xy_tune online: {client.result.message}')
+        raise
+    finally:
+        if client.progress is not None:
+            client.progress.close()
+    client.result = result_future.result().result
+
+
 def _tune_in_graph(args: argparse.Namespace, out: Path, params_file: Path,
                    stop: outputs.StopRequest) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     overrides = _overrides(args, out)
     cancel_wait = _cancel_wait_s(params_file, args.namespace)
     start = time.monotonic()
-    namespace = args.namespace
-    if args.processes:
-        graph: InProcessGraph | ProcessGraph = ProcessGraph(
-            params_file, overrides, install_base=outputs.install_base(),
-            log_dir=out / 'node_logs', namespace=namespace)
-    else:
-        # rclpy's C++ EventsExecutor, as the data-plane nodes spin in their own processes: in
-        # one process the Python executor's wait-set work per spin was most of the run's time
-        # (README, "Performance").
-        graph = InProcessGraph(params_file, overrides, quiet=not args.verbose,
-                               quiet_tuner=sys.stderr.isatty(),
-                               namespace=namespace, executor_class=EventsExecutor)
+    graph = _start_graph(args, out, params_file, overrides)
     recorder = None
-    client = TuneClientNode(context=graph.context, namespace=namespace)
-    respawns = 0
-    action_result = None
-    result = None
+    client = TuneClientNode(context=graph.context, namespace=args.namespace)
+    record = None
     try:
         graph.add_node(client)
         if args.record is not None:
             from xy_tune.bag_recorder import BagRecorder
-            recorder_node = Node(RECORDER_NODE, namespace=namespace, context=graph.context)
+            recorder_node = Node(RECORDER_NODE, namespace=args.namespace, context=graph.context)
             recorder = BagRecorder(recorder_node, args.record)
             graph.add_node(recorder_node)
-        wait = client.action_client.wait_for_server
-        if not _spin_until(graph, lambda: wait(timeout_sec=0.0) or stop(), SERVER_WAIT_S):
-            raise RuntimeError(f'the {join_name(namespace, TUNER_NODE)}/tune action server did '
-                               f'not come up')
-        if stop():
-            raise stop.interrupted()
-        goal = Tune.Goal(algorithm=args.algorithm or '', generations=args.generations or 0,
-                         particles=args.particles or 0)
-        if args.seed is not None:
-            goal.seed = args.seed
-        # The tuner's answer can be lost (a service's first reply can be, on Fast DDS, while
-        # the server has not yet matched the client's reply reader): the shared waits
-        # recover the goal by its id from its feedback or its result.
-        sending = graph.executor.create_task(Waiter(client, warn=client.warn).send_goal(
-            client.action_client, Tune, goal, UUID(uuid=list(uuid.uuid4().bytes)),
-            SERVER_WAIT_S, stop, feedback_callback=client.on_feedback))
-        graph.spin_until(sending, timeout_sec=SERVER_WAIT_S + GOAL_ANSWER_GRACE_S, stop=stop)
-        if stop():
-            raise stop.interrupted()
-        handle, result_future = sending.result() if sending.done() else (None, None)
-        if handle is None:
-            raise RuntimeError(f'the tuner did not answer the Tune goal within {SERVER_WAIT_S} s')
-        if not handle.accepted:
-            raise RuntimeError('the tuner refused the Tune goal (is a tuning already running?)')
-
-        def stop_or_report_respawns() -> bool:
-            nonlocal respawns
-            total = sum(getattr(graph, 'respawns', {}).values())
-            if total > respawns:
-                respawns = total
-                client.warn(f'node processes respawned {total} time(s) in all: '
-                            f'{getattr(graph, "respawns", {})}')
-            return stop()
-        try:
-            graph.spin_until(result_future, timeout_sec=args.timeout or None,
-                             stop=stop_or_report_respawns)
-            if stop():
-                raise stop.interrupted()
-            if not result_future.done():
-                raise TimeoutError(f'the tuning did not finish within {args.timeout} s')
-        except (KeyboardInterrupt, TimeoutError):
-            # Cancel so the tuner leaves safe gains on the axes, then report what happened.
-            cancel = handle.cancel_goal_async()
-            graph.spin_until(cancel, timeout_sec=cancel_wait)
-            graph.spin_until(result_future, timeout_sec=cancel_wait)
-            if result_future.done():
-                action_result = result_future.result().result
-                print(f'xy_tune online: {action_result.message}')
-            raise
-        finally:
-            if client.progress is not None:
-                client.progress.close()
-        action_result = result_future.result().result
+        handle, result_future = _send_tune_goal(graph, client, args, stop)
+        _await_tuning(graph, client, handle, result_future, args, stop, cancel_wait)
     finally:
         if recorder is not None:
             recorder.close()
             recorder_node.destroy_node()
         client.destroy_node()
         graph.shutdown()
-        # Also for a run canceled by Ctrl-C or its timeout, or aborted: its result.json says
+        # Also for a run canceled by Ctrl-C or its timeout, or aborted: the run's record says
         # where and how it ran (apply and report read the namespace from it).
-        if action_result is not None and (out / 'result.json').exists():
+        if client.result is not None and (out / RESULT_NAME).exists():
             try:
-                result = _write_launch_record(out, args, overrides, params_file,
+                record = _write_launch_record(out, args, overrides, params_file,
                                               time.monotonic() - start, client.warnings)
             except (OSError, ValueError) as error:
-                if action_result.outcome == Tune.Result.OUTCOME_SUCCEEDED:
+                if client.result.outcome == Tune.Result.OUTCOME_SUCCEEDED:
                     raise
                 # Never instead of why the run ended (the interrupt, the timeout, the abort).
                 print(f'xy_tune online: warning: {LAUNCH_NAME} not written: {error}',
                       file=sys.stderr)
-    if action_result.outcome != Tune.Result.OUTCOME_SUCCEEDED:
-        raise RuntimeError(f'the tuning did not succeed: {action_result.message}')
-    if result is None:
-        raise RuntimeError(f'the tuner ended without a result.json in {out}')
-    return result
+    if client.result.outcome != Tune.Result.OUTCOME_SUCCEEDED:
+        raise RuntimeError(f'the tuning did not succeed: {client.result.message}')
+    if record is None:
+        raise RuntimeError(f'the tuner ended without a {RESULT_NAME} in {out}')
+    return record
 
 
 def _write_launch_record(out: Path, args: argparse.Namespace,
