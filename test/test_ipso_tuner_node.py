@@ -581,7 +581,7 @@ def test_an_unanswered_window_goal_gives_no_result_and_says_why(graph):
     g = graph(parts=())
     settings = TunerSettings(service_timeout=0.05)
     for _ in range(3):
-        measured, reason = g.run(g.tuner.graph_objective.measure(_some_gains(), settings))
+        measured, reason = g.run(g.tuner.graph_objective.evaluate_window(_some_gains(), settings))
         assert measured is None
         assert reason == 'no answer from /contour_evaluator/evaluate_window within 0.05 s'
 
@@ -591,13 +591,13 @@ def _measure_losing_the_answer(graph, monkeypatch, service_timeout, evaluator_de
     """Measure one window of ``_some_gains()`` with the window goal's answer lost.
 
     ``losing``: :func:`graph_client.lose_goal_answers`'s options. Returns the graph, the
-    result (or None) and the reason of ``GraphObjective.measure``.
+    result (or None) and the reason of ``GraphObjective.evaluate_window``.
     """
     g = graph(parts=('answering stand-in evaluator',), evaluator_delay=evaluator_delay)
     monkeypatch.setattr(goals, 'GOAL_ANSWER_GRACE_S', 0.2)
     lose_goal_answers(monkeypatch, EvaluateWindow.Goal, **losing)
     g.spin_until(g.tuner.graph_objective._window_client.server_is_ready)
-    measured, reason = g.run(g.tuner.graph_objective.measure(
+    measured, reason = g.run(g.tuner.graph_objective.evaluate_window(
         _some_gains(), TunerSettings(service_timeout=service_timeout)))
     return g, measured, reason
 

@@ -380,7 +380,7 @@ class GraphObjective:
 
     # Evaluator ---------------------------------------------------------------------------------
 
-    async def measure(self, gains: Gains, settings: TunerSettings,
+    async def evaluate_window(self, gains: Gains, settings: TunerSettings,
                       stop: Callable[[], bool] | None = None
                       ) -> tuple[EvaluateWindow.Result | None, str]:
         """
@@ -422,7 +422,7 @@ class GraphObjective:
                          f'{settings.result_timeout + settings.service_timeout} s'
         return response.result, ''
 
-    async def measure_reliably(self, gains: Gains, settings: TunerSettings,
+    async def evaluate_candidate(self, gains: Gains, settings: TunerSettings,
                                stop: Callable[[], bool] | None = None) -> WindowMeasurement:
         """
         Set ``gains`` and measure one valid window, retrying what is not the gains' fault.
@@ -441,7 +441,7 @@ class GraphObjective:
                 return dataclasses.replace(last, status='infeasible', reason=setting.refused)
             reason = setting.silent
             if setting.accepted:
-                measured, reason = await self.measure(gains, settings, stop)
+                measured, reason = await self.evaluate_window(gains, settings, stop)
                 if measured is not None and measured.status in NO_WINDOW:
                     reason = f'{self.evaluator_action}: {measured.reason}'
                 elif measured is not None:

@@ -11,7 +11,7 @@ steps onto the graph through a :class:`ipso_tuner.graph_objective.GraphObjective
    resumed run's are its checkpoint's): hold the trajectory, measure both axes through their
    ``~/measure_frequency_response`` actions (the twin's measurement,
    :data:`servo_model.measurement.TUNING_MEASUREMENT`), continue the path.
-3. ``evaluate``: one candidate at a time, set and measured (``measure_reliably``); the
+3. ``evaluate``: one candidate at a time, set and measured (``evaluate_candidate``); the
    initial gains are generation 0 (the evaluator places no window before circle period 1).
    After an evaluation that is not ok, ``after_fault`` restores the last safe gains and resets
    the axes' trips.
@@ -176,7 +176,7 @@ class GraphTuningObjective:
         return [await self._evaluate_one(gains_to_dict(row)) for row in candidates]
 
     async def _evaluate_one(self, gains: Gains) -> Outcome:
-        measured = await self._objective.measure_reliably(gains, self._settings, self._stop)
+        measured = await self._objective.evaluate_candidate(gains, self._settings, self._stop)
         window = measured.window
         if window is not None:
             self._first_result = self._first_result or window

@@ -1,28 +1,11 @@
 r"""
-The plant's frequency response measured as a drive's built-in measurement function does it.
+The simulated drive's built-in measurement of its plant's frequency response.
 
-Plain numpy + scipy, no ROS. At standstill, with the position and velocity loops closed, a
-broadband test signal is added to the drive output (the torque command) of every drive
-sub-step, and the drive output applied, the motor-encoder velocity, the position feedback and
-the table position are recorded at the drive rate (:class:`servo_axis_sim.axis_model.
-DriveRateRecord`). From these records :func:`estimate_plant_response` estimates the plant as
-:class:`servo_model.loop_margins.PlantResponse` defines it (from the applied drive output),
-so :func:`servo_model.loop_margins.loop_margins` gives the margins of any gains on the
-measured plant with the same code as on the modelled one.
-
-Test signal (:func:`multisine`): random-phase multisines of one period of ``period_samples``
-drive sub-steps each, flat amplitude on every DFT bin from ``f_min`` to ``f_max``, a new
-random phase realization per period. Periodic excitation analysed with a rectangular window of
-exactly one period has no leakage; new phases every period turn the response to the nonlinear
-parts of the plant (Coulomb and Stribeck friction, quantization) into noise that averages out,
-so the estimate converges to the best linear approximation of the plant.
-
-Estimator: the loops are closed, so the drive output ``u`` contains the controller's answer to
-the response ``y`` and to its disturbances; the plain H1 estimate ``S_uy / S_uu`` would be
-biased by them. The excitation ``r`` is uncorrelated with the disturbances, so the ratio of
-cross-spectra ``G = S_ry / S_ru`` (Welch averages, :func:`scipy.signal.csd`) is not (the
-indirect, or joint input-output, closed-loop estimate). The coherence of ``u`` and ``y``
-(:func:`scipy.signal.coherence`) says where the estimate can be trusted.
+Plain numpy + scipy, no ROS. :class:`DriveMeasurement` runs the measurement protocol of
+:mod:`servo_model.measurement` (test signal, drive-rate records, estimator) on an
+:class:`servo_axis_sim.axis_model.AxisSimulator` at standstill, the axis node's
+``~/measure_frequency_response`` action step by step; :func:`simulate_measurement` runs it at
+once on the twin and returns a :class:`FrequencyResponseMeasurement`.
 """
 
 from __future__ import annotations

@@ -10,20 +10,10 @@ plant the controller sees is a discrete-time system in ``z = exp(j w dt)``.
   current-loop lag, two-mass (or rigid) mechanics with viscous friction, discretized exactly
   with the drive output held over each sub-step (Coulomb and Stribeck friction,
   quantization, saturation and the monitors are left out): the physical plant's, not an
-  integrator's. The result is a :class:`PlantResponse`, which may as well come from a
-  measurement.
-* Controller (:func:`loop_responses`), per drive sub-step as in the kernel: velocity feedback
-  ``(1 - z^-1) / dt`` of the sampled motor encoder (already in
-  :attr:`PlantResponse.motor_velocity`), computation delay ``z^-1`` (when on), parallel PI
-  ``kvp + kvi dt / (1 - z^-1)`` (the integral includes the current error), position loop P
-  ``kpp``. Feedforward does not enter the loops.
-* Margins (:func:`loop_margins`): velocity loop broken at the drive output (with the position
-  loop closed, so that its 0 dB gain margin is the stability limit of the whole cascade;
-  ``velocity_loop_alone=True`` opens the position loop, the textbook velocity-loop margin),
-  position loop broken at the position feedback with the velocity loop closed; gain margin,
-  phase margin, the crossover that sets it, every gain crossover, the sensitivity peak and
-  the closed-loop -3 dB bandwidth of each (:class:`LoopMargins`).
-  :func:`velocity_loop_cliff` finds the ``kvp`` of a 0 dB gain margin.
+  integrator's. The result is a :class:`servo_model.loop_margins.PlantResponse`, as a
+  measurement's.
+* Controller and margins: :mod:`servo_model.loop_margins`, the same code as on a measured
+  plant; :func:`axis_margins` closes it on the modelled plant.
 * Cross-checks for the modelled plant: :func:`closed_loop_state_space` steps like the
   simulator to rounding error, :func:`closed_loop_spectral_radius` gives its stability.
 

@@ -140,8 +140,8 @@ def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int
         The table's namespace: the ``params_file`` entries of the tuner there apply.
     limits : MarginLimits
         Least stability margins. When set, both axes are measured first
-        (:func:`measure_for_screen`, the measurement's motion counted in the simulated
-        time) and every candidate is screened by its predicted margins before it runs
+        (:func:`ipso_tuner.tuning_run.build_screen`, the measurements' motion counted in the
+        simulated time) and every candidate is screened by its predicted margins before it runs
         (``unsafe`` ones never run). A resumed run takes the checkpoint's limits.
 
     Returns
