@@ -381,8 +381,8 @@ class GraphObjective:
     # Evaluator ---------------------------------------------------------------------------------
 
     async def evaluate_window(self, gains: Gains, settings: TunerSettings,
-                      stop: Callable[[], bool] | None = None
-                      ) -> tuple[EvaluateWindow.Result | None, str]:
+                              stop: Callable[[], bool] | None = None
+                              ) -> tuple[EvaluateWindow.Result | None, str]:
         """
         Evaluate one window with ``gains`` (an ``EvaluateWindow`` goal) and await its result.
 
@@ -423,7 +423,7 @@ class GraphObjective:
         return response.result, ''
 
     async def evaluate_candidate(self, gains: Gains, settings: TunerSettings,
-                               stop: Callable[[], bool] | None = None) -> WindowMeasurement:
+                                 stop: Callable[[], bool] | None = None) -> WindowMeasurement:
         """
         Set ``gains`` and measure one valid window, retrying what is not the gains' fault.
 
