@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 import pytest
+import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -68,9 +69,16 @@ def test_the_readme_node_by_node_commands_run_a_tuning_as_written(tmp_path):
                 cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                 start_new_session=True))
         for _ in range(6000):
-            if (out / 'result.json').exists() or any(p.poll() is not None for p in processes):
+            # The node's run directory is complete with its tuned_params.yaml, the last file.
+            if (out / 'tuned_params.yaml').exists() or any(p.poll() is not None
+                                                           for p in processes):
                 break
             time.sleep(0.05)
+        # The node's run applies to the running table as xy_tune's runs do.
+        applied = subprocess.run(
+            [str(ROOT / 'install' / 'xy_tune' / 'lib' / 'xy_tune' / 'xy_tune'), 'apply',
+             str(out), '--namespace', '/readme_table'], cwd=ROOT, capture_output=True,
+            text=True, timeout=120, check=False)
     finally:
         for process in processes:
             if process.poll() is None:
@@ -79,3 +87,17 @@ def test_the_readme_node_by_node_commands_run_a_tuning_as_written(tmp_path):
     assert [p.returncode for p in processes] == [0] * 5, outputs
     result = json.loads((out / 'result.json').read_text())
     assert result['outcome'] == 'succeeded' and result['evaluations'] == 1 + 2 * 2, result
+    assert result['namespace'] == '/readme_table'
+    # What the node wrote is the axes' whole parameter set with the final gains, by their
+    # names in the table's namespace, and what apply sets is those gains.
+    tuned = yaml.safe_load((out / 'tuned_params.yaml').read_text())
+    assert set(tuned) == {'/readme_table/x/axis_sim', '/readme_table/y/axis_sim',
+                          '/readme_table/trajectory'}
+    for axis in 'xy':
+        held = tuned[f'/readme_table/{axis}/axis_sim']['ros__parameters']
+        assert {gain: held[gain] for gain in ('kpp', 'kvp', 'kvi')} == \
+            result['final']['gains'][axis]
+        assert held['axis'] == axis and 'screw_lead' in held and 'use_sim_time' not in held
+    assert applied.returncode == 0, applied.stdout + applied.stderr
+    final = result['final']['gains']
+    assert f"/readme_table/x/axis_sim: kpp {final['x']['kpp']:.6g}" in applied.stdout

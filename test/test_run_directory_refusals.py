@@ -10,7 +10,8 @@ import pytest
 
 from ipso_tuner import run_log
 from xy_tune import cli, outputs, tuned_params
-from ipso_tuner.run_log import RunLog, read_checkpoint, resume_header, write_checkpoint
+from ipso_tuner.run_log import (TUNED_PARAMS_FILE, RunLog, read_checkpoint, resume_header,
+                                write_checkpoint)
 from xy_tune_common.gains import GainBounds
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -135,7 +136,7 @@ def test_resuming_a_directory_without_a_checkpoint_is_refused(tmp_path, capsys, 
 def test_tuned_params_that_do_not_read_back_are_refused_and_not_left(tmp_path, monkeypatch):
     gains = {'x': {'kpp': 480.0, 'kvp': 0.055, 'kvi': 0.95},
              'y': {'kpp': 490.0, 'kvp': 0.058, 'kvi': 0.97}}
-    path = tmp_path / tuned_params.TUNED_PARAMS_FILE
+    path = tmp_path / TUNED_PARAMS_FILE
     written = tuned_params.write_tuned_params(path, TABLE, gains)
     assert written == path and path.is_file()
     path.unlink()

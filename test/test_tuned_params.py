@@ -6,7 +6,8 @@ from pathlib import Path
 import pytest
 
 from xy_tune import cli
-from xy_tune.tuned_params import (TUNED_PARAMS_FILE, tuned_params_text, with_entry_values,
+from ipso_tuner.run_log import TUNED_PARAMS_FILE
+from xy_tune.tuned_params import (tuned_params_text, with_entry_values,
                                   write_tuned_params)
 from servo_axis_sim.table_config import load_table_config
 

@@ -38,7 +38,7 @@ from servo_model.measurement import MeasurementSettings
 from xy_tune_common.gains import Gains
 from xy_tune_common.goals import POLL_PERIOD_S, Waiter
 from xy_tune_common.names import GAIN_NAMES
-from xy_tune_common.params_file import join_name
+from xy_tune_common.params_file import is_ros_own_parameter, join_name
 
 GRAPH_POLL_PERIOD = POLL_PERIOD_S
 """How often the waits look at the graph, the deadline and the goal's cancel [s]."""
@@ -305,6 +305,33 @@ class GraphObjective:
                              f'within {timeout_s} s')
         return {name: parameter_value_to_python(value)
                 for name, value in zip(names, response.values)}
+
+    async def read_table_parameters(self, timeout_s: float) -> dict[str, dict[str, Any]]:
+        """
+        Return every parameter the axis nodes and the trajectory declare, by node name.
+
+        ROS's own parameters (``use_sim_time``, ...) are left out; values are Python's.
+
+        Raises
+        ------
+        RunAborted
+            When a node does not answer ``list_parameters`` or ``get_parameters``.
+
+        """
+        clients = {**{self.axis_nodes[axis]: client
+                      for axis, client in self._parameter_clients.items()},
+                   self.trajectory_node: self._trajectory_client}
+        table = {}
+        for name, client in clients.items():
+            listed = await self.wait(client.list_parameters(), timeout_s)
+            if listed is None:
+                raise RunAborted(f'no answer from {name} list_parameters within {timeout_s} s')
+            names = sorted(n for n in listed.result.names if not is_ros_own_parameter(n))
+            values = await self.wait(client.get_parameters(names), timeout_s)
+            if values is None:
+                raise RunAborted(f'no answer from {name} get_parameters within {timeout_s} s')
+            table[name] = {n: parameter_value_to_python(v) for n, v in zip(names, values.values)}
+        return table
 
     async def measure_axis(self, axis: str, measurement: MeasurementSettings,
                            amplitude: float, seed: int, timeout_s: float,

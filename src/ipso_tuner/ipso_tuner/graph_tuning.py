@@ -39,7 +39,8 @@ from rclpy.impl.rcutils_logger import RcutilsLogger
 from ipso_tuner.graph_objective import GraphObjective
 from ipso_tuner.margin_screen import MarginLimits, measurement_seed
 from ipso_tuner.measurement_result import plant_from_result
-from ipso_tuner.run_log import Evaluation, Outcome, RunLog, default_run_dir, read_checkpoint
+from ipso_tuner.run_log import (TUNED_PARAMS_FILE, Evaluation, Outcome, RunLog, default_run_dir,
+                                read_checkpoint, write_params_file)
 from ipso_tuner.session import TuningSession
 from ipso_tuner.swarm import GenerationRecord, SwarmOptimizer, SwarmOptions
 from ipso_tuner.tuner_config import TunerSettings
@@ -80,6 +81,8 @@ class GraphTuningObjective:
                  bounds: Mapping[str, Mapping[str, Any]], logger: RcutilsLogger,
                  stop: Callable[[], bool]) -> None:
         self._objective = objective
+        self.graph = objective
+        """The clients of the tuner node (also for what the run writes at its end)."""
         self._settings = settings
         self._bounds = bounds
         self._logger = logger
@@ -272,7 +275,35 @@ class GraphTuning:
         # not only in the goal's result.
         {'succeeded': self._logger.info, 'canceled': self._logger.warning}.get(
             end.outcome, self._logger.error)(f'tuning {end.outcome}: {end.message}')
+        if self.settings.write_tuned_params and end.final is not None \
+                and end.final['source'] in ('best', 'initial'):
+            await self._write_tuned_params()
         return end
+
+    async def _write_tuned_params(self) -> None:
+        """
+        Write ``tuned_params.yaml``: the table's nodes' parameters as they are after the run.
+
+        Every parameter both axis nodes and the trajectory declare, read from the nodes once
+        the final gains are set, under their fully qualified names: a params file for this
+        table's nodes, and what ``xy_tune apply`` holds live axes against. A failure is
+        logged: the run's record is written already.
+        """
+        output_dir = self.log.output_dir
+        try:
+            table = await self._objective.graph.read_table_parameters(
+                self.settings.service_timeout)
+            path = write_params_file(
+                output_dir / TUNED_PARAMS_FILE,
+                {name: {'ros__parameters': values} for name, values in table.items()},
+                header=f'The parameters of the table\'s nodes after the run in {output_dir} '
+                       f'(read from the nodes by the tuner), the final gains among them.')
+        except (RunAborted, OSError) as failure:
+            self._logger.warning(f'{TUNED_PARAMS_FILE} not written: {failure}')
+            return
+        self._logger.info(f'{path} written: apply it with xy_tune apply {output_dir} '
+                          f'--namespace {self._namespace}; its report: xy_tune report '
+                          f'{output_dir}')
 
     async def _evaluated(self, evaluation: Evaluation) -> None:
         self._on_evaluation(self, evaluation)

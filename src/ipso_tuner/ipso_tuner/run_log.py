@@ -26,12 +26,14 @@ import dataclasses
 import json
 import math
 import os
+import textwrap
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, TextIO
 
 import numpy as np
+import yaml
 
 from ipso_tuner.swarm import GenerationRecord
 from xy_tune_common.gains import Gains, GainBounds, bounds_to_dict
@@ -45,6 +47,9 @@ LAUNCH_NAME = 'launch.json'
 node does not: how the graph ran, the command's wall time, its warnings and the model margins
 of the run's gains on the simulated table. Its own file: ``result.json`` has one owner, the
 tuning driver."""
+TUNED_PARAMS_FILE = 'tuned_params.yaml'
+"""A run's final gains as a params file (``xy_tune``: its params file with them; the node:
+the axis nodes' parameters after the run)."""
 RUN_FILES = ('evaluations.jsonl', RESULT_NAME, CHECKPOINT_NAME)
 """Files whose presence means a directory holds a run (a new run refuses to start there)."""
 CHECKPOINT_FORMAT = 'xy-servo-tune-checkpoint-1'
@@ -251,6 +256,27 @@ def write_json(path: Path, data: Mapping[str, Any]) -> None:
     ``frf.json``, ...).
     """
     _write_atomically(path, json.dumps(_strict(data), indent=2, allow_nan=False) + '\n')
+
+
+def write_params_file(path: Path, sections: Mapping[str, Mapping[str, Any]], *,
+                      header: str = '') -> Path:
+    """
+    Write a ROS 2 params file (``{node: {'ros__parameters': {...}}}``) atomically.
+
+    ``header`` becomes its leading comment lines. Returns ``path``.
+    """
+    comment = ''.join(f'# {line}\n' for line in textwrap.wrap(header, 96)) if header else ''
+    _write_atomically(path, comment + yaml.dump(_strict(dict(sections)), Dumper=_QuotingDumper,
+                                                sort_keys=False, default_flow_style=None))
+    return path
+
+
+class _QuotingDumper(yaml.SafeDumper):
+    """Quotes every string: rcl reads a bare ``y`` (an axis's name) as a boolean."""
+
+
+_QuotingDumper.add_representer(
+    str, lambda dumper, text: dumper.represent_scalar('tag:yaml.org,2002:str', text, style="'"))
 
 
 def _write_atomically(path: Path, text: str) -> None:

@@ -72,6 +72,12 @@ class TunerSettings:
     autostart: bool = dataclasses.field(default=False, metadata=spec(
         'Start one tuning with the node\'s parameters as soon as the action server is up', '',
         read_only=True))
+    write_tuned_params: bool = dataclasses.field(default=True, metadata=spec(
+        'At the end of a run that set its final gains, write output_dir/tuned_params.yaml: '
+        'every parameter of both axis nodes and the trajectory as they are then (xy_tune '
+        'apply reads it); '
+        'false where the caller writes its own (xy_tune online: its params file with the '
+        'final gains)', ''))
     resume: bool = dataclasses.field(default=False, metadata=spec(
         'A Tune goal continues the run recorded in output_dir/checkpoint.json (optimizer '
         'state, evaluations done) instead of starting a new one; without a checkpoint there '

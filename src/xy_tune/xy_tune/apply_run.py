@@ -26,7 +26,7 @@ from rclpy.parameter_client import AsyncParameterClient
 from xy_tune.graph import release_context
 from xy_tune.outputs import final_gains
 from ipso_tuner.run_log import read_result
-from xy_tune.tuned_params import TUNED_PARAMS_FILE
+from ipso_tuner.run_log import TUNED_PARAMS_FILE
 from xy_tune_common.names import GAIN_NAMES
 from servo_axis_sim.axis_model import AxisParameters
 from xy_tune_common.names import AXIS_NODES

@@ -191,7 +191,8 @@ def _overrides(args: argparse.Namespace, out: Path) -> dict[str, dict[str, Any]]
     if args.record is not None:
         # The stream starts only once the recorder listens too: the bag holds it from sample 0.
         trajectory['axis_nodes'] = [*AXIS_NODES.values(), RECORDER_NODE]
-    tuner: dict[str, Any] = {'output_dir': str(out.resolve())}
+    # xy_tune writes tuned_params.yaml itself, from the params file (outputs.conclude).
+    tuner: dict[str, Any] = {'output_dir': str(out.resolve()), 'write_tuned_params': False}
     if rtf > 0.0:
         # In wall-clock time a graph that falls behind loses samples in every window.
         tuner['max_lossy_windows'] = REAL_TIME_LOSSY_WINDOWS

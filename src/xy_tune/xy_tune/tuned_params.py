@@ -26,7 +26,6 @@ from xy_tune_common.params_file import (join_name, node_name_matches, node_param
                                         read_params_file)
 from servo_axis_sim.table_config import load_table_config
 
-TUNED_PARAMS_FILE = 'tuned_params.yaml'
 
 Gains = Mapping[str, Mapping[str, float]]
 
