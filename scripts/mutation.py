@@ -147,7 +147,8 @@ CORES = {
     # Their tests simulate and measure (seconds per mutant): a seeded sample of each.
     'loop_margins': Core('servo_model', ('loop_margins.py', 'servo_axis_sim/model_margins.py'),
                          ('test/test_loop_margins.py', 'test/test_plant_discretization.py',
-                          'test/test_margin_screen.py'), sample=150),
+                          'test/test_margin_screen.py', 'test/test_loop_margin_selection.py'),
+                         sample=150),
     # The measurement's own tests: a mutant that lengthens the measurement times out in the
     # slower node and twin tests (a third of them did), which only costs time.
     'frequency_response': Core('servo_model',
@@ -200,6 +201,29 @@ _FLOAT_INPUT = ('the gains and frequencies come in as floats, or as ints that nu
 _equivalent(_LOOPS, 'loop_margins_batch', [
     ('rows = np.atleast_2d(np.asarray(gains, dtype=np.float64))',
      'rows = np.atleast_2d(np.asarray(gains, dtype=None))')], _FLOAT_INPUT)
+_equivalent(_LOOPS, 'loop_margins', [
+    ('values = np.asarray(gains, dtype=np.float64)', 'values = np.asarray(gains, dtype=None)')],
+    _FLOAT_INPUT)
+_equivalent(_LOOPS, 'velocity_loop_cliff', [
+    ('found = [open_loop_margin(plant.frequency_hz, row, row) for row in loops.velocity_open]',
+     'found = [open_loop_margin(plant.frequency_hz, row) for row in loops.velocity_open]'),
+    ('found = [open_loop_margin(plant.frequency_hz, row, row) for row in loops.velocity_open]',
+     'found = [open_loop_margin(plant.frequency_hz, row, ) for row in loops.velocity_open]')],
+    'the third argument is only the closed loop the bandwidth is read from; the cliff reads '
+    'the gain and phase margins alone.')
+_equivalent(_LOOPS, 'open_loop_margin', [
+    ('and not (index.size and index[-1] == open_loop.size - 2):',
+     'and not (index.size and index[-1] == open_loop.size + 2):')],
+    'the guard keeps a crossing found between the last two points from being counted again '
+    'at the last point; counted twice, the two candidates are the same crossing, whose '
+    'interpolated magnitude equals |L| at the last point to within the 1e-9 rad the phase '
+    'may miss -180 deg by there: the smallest is the same gain margin.')
+_equivalent(_LOOPS, 'velocity_loop_cliff', [
+    ('return float(optimize.brentq(lambda k: float(margins(k)[0, 0]), float(scan[high - 1]),',
+     'return float(optimize.brentq(lambda k: float(margins(k)[0, 0]), float(scan[high - 2]),')],
+    'a wider bracket one scan point lower holds the same single sign change (the margins are '
+    'positive from the first stable scan point up to it), which Brent\'s method refines to '
+    'the same root within `rtol`.')
 _equivalent(_LOOPS, 'loop_responses', [
     ('values = np.asarray(gains, dtype=np.float64)', 'values = np.asarray(gains, )')],
     _FLOAT_INPUT)

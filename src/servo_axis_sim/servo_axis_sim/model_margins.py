@@ -42,7 +42,7 @@ def drive_period(params: AxisParameters, sample_period: float = 1e-3) -> float:
 
 
 def plant_state_space(params: AxisParameters,
-                      sample_period: float = 1e-3) -> tuple[FloatArray, FloatArray, FloatArray]:
+                      sample_period: float) -> tuple[FloatArray, FloatArray, FloatArray]:
     """
     Return the discrete-time linear plant of one drive sub-step.
 
