@@ -284,6 +284,9 @@ _MEASURE = 'servo_model/measurement.py'
 _equivalent(_MEASURE, 'estimate_plant_response', [
     ('r = np.asarray(excitation, dtype=np.float64)', 'r = np.asarray(excitation, )')],
     _FLOAT_INPUT)
+_equivalent(_MEASURE, 'estimate_plant_response', [
+    ('else np.asarray(kept_periods, dtype=np.int64)', 'else np.asarray(kept_periods, )')],
+    _INT64_DEFAULT)
 _SWARM = 'ipso_tuner/swarm.py'
 _SWARM_STATE = 'ipso_tuner/swarm_state.py'
 _equivalent(_SWARM_STATE, '_array_to_json', [

@@ -280,3 +280,36 @@ def test_passes_in_motion_go_forth_by_one_travel_and_back():
     # At rest: the encoder's velocity moves by at most one count per drive cycle.
     assert np.abs(trace.velocity).max() <= 1.01 * params.screw_lead \
         / params.motor_encoder_counts / (1e-3 / params.loop_rate_multiple)
+
+
+def test_the_excited_bins_include_a_band_edge_on_a_bin_and_stop_below_nyquist():
+    # 100 sub-steps of 1 ms: 10 Hz bins, Nyquist at bin 50 (500 Hz), never excited.
+    from servo_model.measurement import excited_bins
+
+    np.testing.assert_array_equal(excited_bins(100, 1e-3, 20.0, 1e4), np.arange(2, 50))
+    np.testing.assert_array_equal(excited_bins(100, 1e-3, 15.0, 40.0), [2, 3, 4])
+
+
+def test_a_multisine_period_of_odd_length_excites_exactly_its_bins_at_the_peak_asked():
+    from servo_model.measurement import multisine
+
+    signal = multisine(3, 101, 1e-3, 20.0, 200.0, 0.7, np.random.default_rng(4))
+    assert signal.shape == (303,)
+    resolution = 1.0 / (101 * 1e-3)
+    for period in signal.reshape(3, 101):
+        assert np.max(np.abs(period)) == pytest.approx(0.7, rel=1e-12)
+        spectrum = np.abs(np.fft.rfft(period))
+        excited = np.flatnonzero(spectrum > 1e-9 * spectrum.max())
+        expected = np.arange(int(np.ceil(20.0 / resolution)), int(200.0 / resolution) + 1)
+        np.testing.assert_array_equal(excited, expected)
+        # A flat amplitude on every excited bin.
+        np.testing.assert_allclose(spectrum[excited], spectrum[excited][0], rtol=1e-9)
+
+
+def test_records_of_a_period_and_a_half_are_refused():
+    from servo_model.measurement import DriveRateRecord, estimate_plant_response
+
+    record = DriveRateRecord(*(np.zeros((1, 150)) for _ in range(4)), drive_period=1e-3)
+    with pytest.raises(ValueError, match='the records and the excitation must hold the same '
+                                         'whole periods'):
+        estimate_plant_response(record, np.ones(150), 100, 20.0, 200.0)
