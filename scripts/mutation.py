@@ -262,6 +262,21 @@ _equivalent(_KERNEL, '_step_kernel', [
      'elif abs(state[b, _OMEGA]) * rg_mm >= const[_C_MAX_V]:')],
     'differs only where the speed equals the overspeed limit to the last bit, which a '
     'simulated float speed does not hit.')
+_AXIS = 'servo_axis_sim/axis_model.py'
+_equivalent(_AXIS, 'discrete_plant', [
+    ('a[filtered], b[filtered], friction[filtered] = 0.0, 1.0, 0.0',
+     'a[filtered], b[filtered], friction[filtered] = 0.0, 2.0, 0.0'),
+    ('a[filtered], b[filtered], friction[filtered] = 0.0, 1.0, 0.0',
+     'a[filtered], b[filtered], friction[filtered] = 0.0, 1.0, 1.0')],
+    'with the torque filter off nothing reads its state: `continuous_plant` passes the input '
+    'straight on (the column of A of the filter state is zero, and with the current loop '
+    'off too the current state, a copy of it, is read by nothing either); the outputs are '
+    'the position, velocity and table states.')
+_equivalent(_AXIS, 'continuous_plant', [
+    ('friction[table_v] = rg * friction[omega]', 'friction[table_v] = rg / friction[omega]')],
+    'on the rigid axis the kernel sets the table state from the motor state after every '
+    'step (`table_x = rg theta`, `table_v = rg omega`) and its implicit friction solve reads '
+    'the motor row only: the table row of the friction input is never used.')
 _SCREEN = 'ipso_tuner/margin_screen.py'
 _equivalent(_SCREEN, 'predict', [
     ('rows = np.atleast_2d(np.asarray(candidates, dtype=np.float64))',

@@ -260,3 +260,11 @@ def test_the_kernel_gets_the_axial_stiffness_in_newtons_per_metre(axis):
     a = continuous_plant(axis).a
     row, column = PLANT_STATES.index('table_v'), PLANT_STATES.index('table_x')
     assert a[row, column] == pytest.approx(-50e6 / axis.table_mass, rel=1e-12)
+
+
+def test_the_mechanics_steps_are_1_to_64():
+    params = load_table_config().x
+    AxisSimulator(params, mechanics_steps=64)
+    for steps in (0, 65):
+        with pytest.raises(ValueError, match=f'^mechanics_steps must be 1 to 64, got {steps}$'):
+            AxisSimulator(params, mechanics_steps=steps)

@@ -110,3 +110,15 @@ def test_without_nonlinear_friction_keeps_the_viscous_and_every_other_value():
                if getattr(params, f.name) != getattr(linear, f.name)}
     assert changed <= {'motor_coulomb_friction', 'table_coulomb_friction', 'stribeck_ratio'}
     assert linear.motor_viscous_friction == params.motor_viscous_friction > 0.0
+
+
+def test_a_batch_of_model_margins_passes_its_options_on():
+    # The velocity loop with the position loop open has less low-frequency gain: another
+    # margin than the cascade's, as loop_margins gives it for the same option.
+    params = TABLE.x
+    gains = np.array([[params.kpp, params.kvp, params.kvi]])
+    alone = axis_margins_batch(params, gains, velocity_loop_alone=True)[0]
+    plant = axis_plant_response(params)
+    assert alone == loop_margins(plant, gains[0], computation_delay=params.computation_delay,
+                                 velocity_loop_alone=True)
+    assert alone != axis_margins_batch(params, gains)[0]
