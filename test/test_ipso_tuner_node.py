@@ -226,12 +226,13 @@ def test_a_short_tuning_records_everything_and_leaves_the_best_gains(graph, tmp_
     assert [r.evaluation for r in g.records] == list(range(1, total + 1))
     assert [f.evaluations_done for f in g.feedback] == list(range(1, total + 1))
     assert _gains_tuple(result.initial_gains_x) == INITIAL['x']
-    assert math.isfinite(result.initial_fitness)
-    assert result.initial_fitness == lines[0]['fitness_mm']
+    assert math.isfinite(result.initial_fitness_um)
+    # The action speaks um, the run's files mm.
+    assert result.initial_fitness_um == lines[0]['fitness_mm'] * 1e3
     # The best of every feasible evaluation, the initial one included, with its gains.
     best = min((line for line in lines if line['status'] == 'ok'),
                key=lambda line: line['fitness_mm'])
-    assert result.best_fitness == best['fitness_mm']
+    assert result.best_fitness_um == best['fitness_mm'] * 1e3
     assert _gains_messages(best['gains']) == (result.best_gains_x, result.best_gains_y)
     assert g.axis_gains() == {'x': _gains_tuple(result.best_gains_x),
                               'y': _gains_tuple(result.best_gains_y)}
@@ -244,10 +245,10 @@ def test_a_short_tuning_records_everything_and_leaves_the_best_gains(graph, tmp_
     assert status.level == DiagnosticStatus.OK
     assert status.message.startswith('idle; last run succeeded: 13 evaluations')
     assert status.values['outcome'] == 'succeeded' and status.values['evaluations'] == '13'
-    assert status.values['best_fitness_um'] == f'{result.best_fitness * 1e3:.4g}'
+    assert status.values['best_fitness_um'] == f'{result.best_fitness_um:.4g}'
     assert ' um' in status.message and ' mm' not in status.message
     assert all(len(h['particles']) == 4 for h in document['history'])
-    assert document['best']['fitness_mm'] == result.best_fitness
+    assert document['best']['fitness_mm'] * 1e3 == result.best_fitness_um
 
 
 @pytest.mark.graph
@@ -351,9 +352,9 @@ def test_invalid_windows_are_infeasible_and_the_tuning_goes_on(graph, tmp_path):
                               for line in infeasible)
     feasible = [line['fitness_mm'] for line in lines if line['status'] == 'ok']
     if feasible:
-        assert result.best_fitness == min(feasible)
+        assert result.best_fitness_um == min(feasible) * 1e3
     else:
-        assert math.isnan(result.best_fitness)
+        assert math.isnan(result.best_fitness_um)
 
 
 @pytest.mark.graph
@@ -484,13 +485,14 @@ def test_the_fitness_is_the_objectives_and_the_contour_error_is_recorded_beside_
     g.spin_until(lambda: len(g.records) == 7)
     assert [(r.fitness, r.contour_error_max) for r in g.records] == \
         [(line['fitness_mm'], line['contour_error_max_mm']) for line in lines]
-    assert [f.last_fitness for f in g.feedback] == [line['fitness_mm'] for line in lines]
+    assert [f.last_fitness_um for f in g.feedback] == [
+        line['fitness_mm'] * 1e3 for line in lines]
     # The best is the lowest fitness of the objective, not of any other metric.
     best = min(lines, key=lambda line: line['fitness_mm'])
-    assert result.best_fitness == best['fitness_mm']
+    assert result.best_fitness_um == best['fitness_mm'] * 1e3
     assert _gains_messages(best['gains']) == (result.best_gains_x, result.best_gains_y)
-    assert [f.best_fitness for f in g.feedback] == [
-        min(line['fitness_mm'] for line in lines[:count]) for count in range(1, 8)]
+    assert [f.best_fitness_um for f in g.feedback] == [
+        min(line['fitness_mm'] for line in lines[:count]) * 1e3 for count in range(1, 8)]
     document = json.loads((tmp_path / 'result.json').read_text())
     assert document['best']['evaluation'] == best['evaluation']
     assert [[p['fitness_mm'] for p in h['particles']] for h in document['history']] == \
@@ -537,7 +539,7 @@ def test_an_axis_that_refuses_the_gains_makes_the_candidate_infeasible_and_the_t
         record = by_evaluation[line['evaluation']]
         assert record.status == EvaluationRecord.STATUS_INFEASIBLE
         assert record.reason == line['reason'] and math.isnan(record.fitness)
-    assert result.best_fitness == min(line['fitness_mm'] for line in accepted)
+    assert result.best_fitness_um == min(line['fitness_mm'] for line in accepted) * 1e3
     assert result.best_gains_y.kpp <= 470.0
     assert g.axis_gains() == {'x': _gains_tuple(result.best_gains_x),
                               'y': _gains_tuple(result.best_gains_y)}

@@ -315,7 +315,8 @@ class GraphObjective:
         Raises
         ------
         RunAborted
-            When a node does not answer ``list_parameters`` or ``get_parameters``.
+            When a node is not available or does not answer ``list_parameters`` or
+            ``get_parameters``.
 
         """
         clients = {**{self.axis_nodes[axis]: client
@@ -323,6 +324,9 @@ class GraphObjective:
                    self.trajectory_node: self._trajectory_client}
         table = {}
         for name, client in clients.items():
+            if not client.services_are_ready():
+                # Not discovered (a graph without it): no request that waits the timeout out.
+                raise RunAborted(f'{name} is not available')
             listed = await self.wait(client.list_parameters(), timeout_s)
             if listed is None:
                 raise RunAborted(f'no answer from {name} list_parameters within {timeout_s} s')

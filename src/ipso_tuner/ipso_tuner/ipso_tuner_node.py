@@ -83,6 +83,8 @@ OUTCOME_CODES = {'succeeded': Tune.Result.OUTCOME_SUCCEEDED,
                  'canceled': Tune.Result.OUTCOME_CANCELED,
                  'aborted': Tune.Result.OUTCOME_ABORTED}
 """A tuning's outcome (``GraphTuning.run``) as the Tune result's code."""
+UM_PER_MM = 1e3
+"""The Tune action speaks um, as every number for people; the run's record keeps mm."""
 GOAL_LIMITED_FIELDS = ('generations', 'particles')
 """Tune goal fields that must lie within the range of the node parameter of the same name."""
 GOAL_START_TIMEOUT_S = 10.0
@@ -361,7 +363,7 @@ class IpsoTunerNode(Node):
             self._last_run = (ERROR, f'last run aborted: {message}', {'outcome': 'aborted'})
             self._diagnostics.publish()
             goal_handle.abort()
-            return Tune.Result(initial_fitness=math.nan, best_fitness=math.nan,
+            return Tune.Result(initial_fitness_um=math.nan, best_fitness_um=math.nan,
                                outcome=Tune.Result.OUTCOME_ABORTED, message=message)
         self._tuning = run
         if self._stopping:
@@ -414,8 +416,8 @@ class IpsoTunerNode(Node):
         goal_handle.publish_feedback(Tune.Feedback(
             generation=evaluation.generation, particle=evaluation.particle,
             evaluations_done=run.log.evaluations, evaluations_total=run.total,
-            last_fitness=evaluation.fitness_mm,
-            best_fitness=best.fitness_mm if best is not None else math.nan,
+            last_fitness_um=evaluation.fitness_mm * UM_PER_MM,
+            best_fitness_um=best.fitness_mm * UM_PER_MM if best is not None else math.nan,
             best_gains_x=axis_gains_message(best_gains['x']),
             best_gains_y=axis_gains_message(best_gains['y'])))
 
@@ -427,10 +429,11 @@ class IpsoTunerNode(Node):
         return Tune.Result(
             initial_gains_x=axis_gains_message(initial['x']),
             initial_gains_y=axis_gains_message(initial['y']),
-            initial_fitness=run.log.initial.fitness_mm if run.log.initial else math.nan,
+            initial_fitness_um=run.log.initial.fitness_mm * UM_PER_MM if run.log.initial
+            else math.nan,
             best_gains_x=axis_gains_message(best_gains['x']),
             best_gains_y=axis_gains_message(best_gains['y']),
-            best_fitness=best.fitness_mm if best is not None else math.nan,
+            best_fitness_um=best.fitness_mm * UM_PER_MM if best is not None else math.nan,
             evaluations=run.log.evaluations, outcome=outcome,
             message=message, output_dir=str(run.log.output_dir.resolve()))
 

@@ -104,7 +104,7 @@ class TuneClientNode(Node):
         feedback = feedback_msg.feedback
         if self.progress is None:
             self.progress = outputs.ProgressBar(feedback.evaluations_total)
-        self.progress.update(feedback.evaluations_done, feedback.best_fitness)
+        self.progress.update(feedback.evaluations_done, feedback.best_fitness_um * 1e-3)
 
 
 def _graph_lock_path(namespace: str) -> Path:
