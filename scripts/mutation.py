@@ -224,6 +224,17 @@ _equivalent(_LOOPS, 'velocity_loop_cliff', [
     'a wider bracket one scan point lower holds the same single sign change (the margins are '
     'positive from the first stable scan point up to it), which Brent\'s method refines to '
     'the same root within `rtol`.')
+_equivalent(_LOOPS, 'velocity_loop_cliff', [
+    ('stable = np.flatnonzero((scanned[:, 0] > 0.0) & (scanned[:, 1] > 0.0))',
+     'stable = np.flatnonzero((scanned[:, 0] > 0.0) | (scanned[:, 1] > 0.0))'),
+    ('stable = np.flatnonzero((scanned[:, 0] > 0.0) & (scanned[:, 1] > 0.0))',
+     'stable = np.flatnonzero((scanned[:, 0] > 1.0) & (scanned[:, 1] > 0.0))')],
+    'the first stable scan point only starts the search for the upper sign change of the gain '
+    'margin: on the shipped loops the margins are both positive, by far more than 1 dB, from '
+    'the scan\'s lowest kvp up to the point before the cliff, so the same bracket is found '
+    '(an equivalent of these loops, like the scan points above, not of every loop).')
+_equivalent(_MODEL_LOOPS, '_transfer', [('n = a.shape[0]', 'n = a.shape[1]')],
+            'A is square (the plant states by the plant states).')
 _equivalent(_LOOPS, 'loop_responses', [
     ('values = np.asarray(gains, dtype=np.float64)', 'values = np.asarray(gains, )')],
     _FLOAT_INPUT)

@@ -122,3 +122,27 @@ def test_a_batch_of_model_margins_passes_its_options_on():
     assert alone == loop_margins(plant, gains[0], computation_delay=params.computation_delay,
                                  velocity_loop_alone=True)
     assert alone != axis_margins_batch(params, gains)[0]
+
+
+def test_the_model_margins_pass_the_sample_period_and_the_open_position_loop_on():
+    # A 2 ms command period halves the drive rate: one drive cycle of delay is twice as long,
+    # less phase margin than at 1 ms; and the velocity loop alone is another margin.
+    params = TABLE.x
+    gains = np.array([[params.kpp, params.kvp, params.kvi]])
+    slow = axis_margins_batch(params, gains, sample_period=2e-3)[0]
+    assert slow == axis_margins(params, sample_period=2e-3)
+    assert slow.velocity_loop.phase_margin_deg < \
+        axis_margins(params).velocity_loop.phase_margin_deg - 1.0
+    alone = axis_margins(params, velocity_loop_alone=True)
+    assert alone == loop_margins(axis_plant_response(params), gains[0],
+                                 computation_delay=params.computation_delay,
+                                 velocity_loop_alone=True)
+    assert alone != axis_margins(params)
+
+
+def test_the_modelled_table_of_a_rigid_axis_moves_with_the_motor_encoder():
+    # One body: the table is where the screw puts it, so from the drive output both read the
+    # same (the motor encoder is the position feedback).
+    params = dataclasses.replace(TABLE.x, compliant_screw=False, position_feedback='motor_encoder')
+    plant = axis_plant_response(params)
+    np.testing.assert_allclose(plant.table_position, plant.position_feedback, rtol=1e-9)
