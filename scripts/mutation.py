@@ -121,7 +121,8 @@ CORES = {
     # evaluate).
     'session': Core('ipso_tuner', ('session.py', 'run_log.py', 'tuning_run.py',
                                    'xy_tune/offline_run.py'),
-                    ('test/test_session_mutants.py', 'test/test_tuning_run.py', 'test/test_twin.py',
+                    ('test/test_session_mutants.py', 'test/test_tuning_run.py',
+                     'test/test_twin.py',
                      'test/test_run_directory.py', 'test/test_reliability_resume.py',
                      'test/test_safe_tuning.py'),
                     patterns=('ipso_tuner.session.*', 'ipso_tuner.run_log.*',
