@@ -122,7 +122,7 @@ CORES = {
     'session': Core('ipso_tuner', ('session.py', 'run_log.py', 'tuning_run.py',
                                    'xy_tune/offline_run.py'),
                     ('test/test_session_mutants.py', 'test/test_tuning_run.py',
-                     'test/test_twin.py',
+                     'test/test_run_record_files.py', 'test/test_twin.py',
                      'test/test_run_directory.py', 'test/test_reliability_resume.py',
                      'test/test_safe_tuning.py'),
                     patterns=('ipso_tuner.session.*', 'ipso_tuner.run_log.*',
@@ -421,6 +421,22 @@ _equivalent(_RUN_LOG, 'write_result', [
     ("_write_atomically(path, json.dumps(document, indent=2, allow_nan=False) + '\\n')",
      "_write_atomically(path, json.dumps(document, indent=2, allow_nan=None) + '\\n')")],
     _NAN_FALSY)
+_equivalent(_RUN_LOG, 'read_result', [
+    ("launch = json.loads(launch_path.read_text(encoding='utf-8'))",
+     "launch = json.loads(launch_path.read_text(encoding='UTF-8'))")], _CASE)
+_equivalent(_RUN_LOG, 'read_result', [
+    ("launch = json.loads(launch_path.read_text(encoding='utf-8'))",
+     "launch = json.loads(launch_path.read_text(encoding=None))")], _ASCII)
+_equivalent(_RUN_LOG, '_write_atomically', [
+    ("with open(tmp, 'w', encoding='utf-8') as stream:",
+     "with open(tmp, 'w', ) as stream:")], _ASCII)
+_equivalent(_RUN_LOG, 'write_json', [
+    ("_write_atomically(path, json.dumps(_strict(data), indent=2, allow_nan=False) + '\\n')",
+     "_write_atomically(path, json.dumps(_strict(data), indent=2, allow_nan=True) + '\\n')"),
+    ("_write_atomically(path, json.dumps(_strict(data), indent=2, allow_nan=False) + '\\n')",
+     "_write_atomically(path, json.dumps(_strict(data), indent=2, allow_nan=None) + '\\n')")],
+    '`_strict` has turned every NaN and inf into None before `json.dumps`: no non-finite '
+    'number is left for `allow_nan` to refuse.')
 _equivalent(_RUN_LOG, '_json_margin', [
     ("return 'inf' if value > 0 else '-inf'", "return 'inf' if value >= 0 else '-inf'"),
     ("return 'inf' if value > 0 else '-inf'", "return 'inf' if value > 1 else '-inf'")],

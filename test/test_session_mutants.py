@@ -21,6 +21,7 @@ import pytest
 from xy_tune import offline_run
 from ipso_tuner import session as session_module
 from xy_tune.offline_run import objective_fingerprint, tune
+from ipso_tuner.margin_screen import MarginLimits
 from ipso_tuner.run_log import (CHECKPOINT_FORMAT, Evaluation, Outcome, RunLog, read_checkpoint,
                                 resume_header, write_checkpoint)
 from xy_tune_common.gains import (GainBounds, bounds_matrix, bounds_reason, bounds_to_dict,
@@ -310,6 +311,8 @@ def test_a_tiny_offline_tuning_records_every_evaluation_in_order(tiny_table, tmp
                for name in ('kpp', 'kvp', 'kvi')]
     np.testing.assert_array_equal(gains_to_vector(records[0]['gains']), initial)
     assert json.loads((out / 'result.json').read_text()) == result
+    # The twin has no axes: no final gains in its record.
+    assert 'final' not in result
     assert (result['evaluations'], result['algorithm'], result['seed'], result['mode'],
             result['objective'], result['resumed'], result['outcome']) == (
         5, 'pso', 4, 'offline', 'feedback', 0, 'succeeded')
@@ -538,3 +541,17 @@ def test_a_tuning_without_a_feasible_evaluation_shows_no_best(tiny_table):
                   progress=SimpleNamespace(update=lambda done, best: calls.append((done, best))))
     assert result['best'] is None and result['outcome'] == 'succeeded'
     assert [done for done, _ in calls] == [1, 3] and all(math.isnan(b) for _, b in calls)
+
+
+def test_a_checkpoint_without_margin_limits_resumes_unconstrained(tiny_table, tmp_path):
+    # Written before the limits were kept in checkpoints: resumed as the unconstrained run.
+    out = tmp_path / 'run'
+    tune(tiny_table, algorithm='pso', generations=1, particles=2, seed=2, params_file=None,
+         out=out)
+    checkpoint = json.loads((out / 'checkpoint.json').read_text())
+    del checkpoint['margin_limits']
+    (out / 'checkpoint.json').write_text(json.dumps(checkpoint))
+    result = tune(tiny_table, algorithm='pso', generations=1, particles=2, seed=2,
+                  params_file=None, out=out, resume=True)
+    assert (result['resumed'], result['outcome'], result['evaluations']) == (1, 'succeeded', 3)
+    assert not MarginLimits(**result.get('margin_limits', {})).active

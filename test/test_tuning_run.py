@@ -172,8 +172,10 @@ def test_a_stop_before_a_candidate_cancels_with_the_initial_or_the_best_gains(tm
         assert (end.outcome, len(told)) == ('canceled', 2)
         best = _lines(out)[1]['gains']
         assert end.final == {'source': source, 'gains': START if restore == 'initial' else best}
-        assert end.message.startswith('stopped by the test: 2 evaluations; initial fitness '
-                                      '1000 um, best 400 um; ')
+        words = ('the initial gains restored' if restore == 'initial'
+                 else 'the best gains so far applied')
+        assert end.message == ('stopped by the test: 2 evaluations; initial fitness 1000 um, '
+                               'best 400 um; ' + words)
         # Stopped between two waits: nothing to reset.
         assert objective.left[0][1] is False
 
@@ -235,11 +237,12 @@ def test_a_twin_leaves_no_gains_and_its_record_says_no_final(tmp_path):
 
 
 def test_the_caller_s_message_and_annotations_go_into_the_record(tmp_path):
-    policy = RunPolicy(ending_message=lambda outcome, reason, summary: f'{outcome}|{summary}',
+    policy = RunPolicy(ending_message=lambda outcome, reason, summary:
+                       f'{outcome}|{reason}|{summary}',
                        annotate=lambda document: document.update(namespace='/m1'))
     end = _run(TuningRun(_session(tmp_path), Scripted([1.0], batch_size=1), policy))
     written = json.loads((tmp_path / 'result.json').read_text())
-    assert written['message'] == end.message == 'succeeded|' + (
+    assert written['message'] == end.message == 'succeeded||' + (
         '5 evaluations; initial fitness 1000 um, best 1000 um; no candidate beat the initial '
         'gains; they are kept')
     assert written['namespace'] == '/m1'
@@ -356,10 +359,23 @@ def test_a_coroutine_that_suspends_is_not_run_to_its_end():
 
     async def waits():
         await Suspends()
-    with pytest.raises(RuntimeError, match='its objective is not synchronous'):
+    with pytest.raises(RuntimeError, match='^the tuning suspended: its objective is not '
+                                           'synchronous$'):
         run_to_end(waits())
 
 
 def test_fitness_text_is_in_micrometres():
     assert (fitness_text(3.352e-4), fitness_text(math.nan)) == ('0.3352 um', 'n/a')
     assert gains_to_dict(np.arange(6.0))['y']['kvi'] == 5.0
+
+
+def test_a_run_that_ends_before_it_read_the_axes_leaves_them_unchanged(tmp_path):
+    class Unreachable(Scripted):
+        async def start_gains(self, resumed):
+            raise RunAborted('the axis nodes are not all available after 30 s')
+    objective = Unreachable([1.0])
+    end = _run(TuningRun(_session(tmp_path), objective))
+    assert end.outcome == 'aborted' and end.final == {'source': 'unchanged', 'gains': None}
+    assert end.message == ('the axis nodes are not all available after 30 s: 0 evaluations; '
+                           'initial fitness n/a, best n/a; the gains were not changed')
+    assert objective.left == [] and objective.calls == []

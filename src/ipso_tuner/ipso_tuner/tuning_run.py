@@ -377,9 +377,9 @@ class TuningRun:
             await self.objective.after_fault(self.safe_gains)
 
     async def _after_generation(self, record: GenerationRecord | None) -> None:
-        interval = self.policy.checkpoint_interval_s
-        written = interval == 0.0 or self.session.done or \
-            time.monotonic() - self._last_checkpoint >= interval
+        # An interval of 0 writes after every generation too (the time since is never < 0).
+        written = self.session.done or \
+            time.monotonic() - self._last_checkpoint >= self.policy.checkpoint_interval_s
         if written:
             self.session.checkpoint()
             self._last_checkpoint = time.monotonic()
