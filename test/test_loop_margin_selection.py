@@ -14,7 +14,7 @@ import math
 import numpy as np
 import pytest
 
-from servo_axis_sim.model_margins import (axis_margins, axis_margins_batch,
+from servo_axis_sim.model_margins import (axis_margins, axis_margins_batch, model_plant_response,
                                           axis_plant_response, without_nonlinear_friction)
 from servo_axis_sim.table_config import load_table_config
 from servo_model.loop_margins import loop_margins, open_loop_margin, velocity_loop_cliff
@@ -146,3 +146,16 @@ def test_the_modelled_table_of_a_rigid_axis_moves_with_the_motor_encoder():
     params = dataclasses.replace(TABLE.x, compliant_screw=False, position_feedback='motor_encoder')
     plant = axis_plant_response(params)
     np.testing.assert_allclose(plant.table_position, plant.position_feedback, rtol=1e-9)
+
+
+def test_the_modelled_plant_at_another_command_period_is_sampled_at_its_drive_rate():
+    # At Ts = 2 ms the drive holds its output for 2 ms / 8: the plant's response is the
+    # continuous one sampled with that hold (the alias sum of test_plant_discretization).
+    from test_plant_discretization import plant_polynomials, sampled_with_hold
+
+    params = TABLE.x
+    frequency = np.geomspace(5.0, 1500.0, 25)
+    plant = model_plant_response(params, frequency, sample_period=2e-3)
+    period = 2e-3 / params.loop_rate_multiple
+    expected = sampled_with_hold(*plant_polynomials(params, 'motor'), frequency, period)
+    np.testing.assert_allclose(plant.position_feedback, expected, rtol=1e-3)
