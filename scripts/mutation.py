@@ -289,6 +289,15 @@ _equivalent(_AXIS, 'continuous_plant', [
     'on the rigid axis the kernel sets the table state from the motor state after every '
     'step (`table_x = rg theta`, `table_v = rg omega`) and its implicit friction solve reads '
     'the motor row only: the table row of the friction input is never used.')
+_equivalent('ipso_tuner/tuning_run.py', '_after_generation', [
+    ('time.monotonic() - self._last_checkpoint >= self.policy.checkpoint_interval_s',
+     'time.monotonic() - self._last_checkpoint > self.policy.checkpoint_interval_s')],
+    'differs only where the time since the last checkpoint equals the interval to the '
+    'nanosecond of `time.monotonic`: with an interval of 0 two readings a generation apart '
+    'are never equal.')
+_equivalent('xy_tune/offline_run.py', 'tune', [
+    ('leaves_gains=False).run()).result', 'leaves_gains=None).run()).result')],
+    'the driver tests `leaves_gains` for truth only: None is False.')
 _SCREEN = 'ipso_tuner/margin_screen.py'
 _equivalent(_SCREEN, 'predict', [
     ('rows = np.atleast_2d(np.asarray(candidates, dtype=np.float64))',
@@ -437,6 +446,11 @@ _equivalent(_RUN_LOG, 'write_json', [
      "_write_atomically(path, json.dumps(_strict(data), indent=2, allow_nan=None) + '\\n')")],
     '`_strict` has turned every NaN and inf into None before `json.dumps`: no non-finite '
     'number is left for `allow_nan` to refuse.')
+_equivalent(_RUN_LOG, 'write_params_file', [
+    ("comment = ''.join(f'# {line}\\n' for line in textwrap.wrap(header, 96)) if header else ''",
+     "comment = ''.join(f'# {line}\\n' for line in textwrap.wrap(header, 96)) if (header) or "
+     "True else ''")],
+    'an empty header wraps to no line at all: the comment is empty either way.')
 _equivalent(_RUN_LOG, '_json_margin', [
     ("return 'inf' if value > 0 else '-inf'", "return 'inf' if value >= 0 else '-inf'"),
     ("return 'inf' if value > 0 else '-inf'", "return 'inf' if value > 1 else '-inf'")],

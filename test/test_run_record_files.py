@@ -77,9 +77,11 @@ def test_the_params_file_the_node_writes_reads_back_as_written(tmp_path):
         'axis': 'y', 'kpp': 480.0, 'compliant_screw': True, 'seed': 7,
         'position_feedback': 'motor_encoder'}
     assert node_parameters(entries, '/m1/trajectory')[0] == {'radius': 10.0, 'hold': False}
-    long = write_params_file(tmp_path / 'long.yaml', sections, header='word ' * 40)
+    # 60 words of 4 letters wrapped at 96: 19 words (94 characters) a line, so the comment
+    # lines are '# ' and 19, 19, 19 and 3 words.
+    long = write_params_file(tmp_path / 'long.yaml', sections, header='word ' * 60)
     comments = [line for line in long.read_text().splitlines() if line.startswith('#')]
-    assert len(comments) == 3 and all(len(line) <= 98 for line in comments)
+    assert [len(line) for line in comments] == [96, 96, 96, 16]
     bare = write_params_file(tmp_path / 'bare.yaml', sections)
     assert not bare.read_text().startswith('#')
 

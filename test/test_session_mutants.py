@@ -555,3 +555,13 @@ def test_a_checkpoint_without_margin_limits_resumes_unconstrained(tiny_table, tm
                   params_file=None, out=out, resume=True)
     assert (result['resumed'], result['outcome'], result['evaluations']) == (1, 'succeeded', 3)
     assert not MarginLimits(**result.get('margin_limits', {})).active
+
+
+def test_the_tuner_entries_of_the_table_s_namespace_decide_the_settle_time(tiny_table, tmp_path):
+    params = tmp_path / 'tuner.yaml'
+    params.write_text('/m1/ipso_tuner:\n  ros__parameters:\n    settle_samples: 123\n')
+    out = tmp_path / 'run'
+    tune(tiny_table, algorithm='pso', generations=1, particles=1, seed=1, params_file=params,
+         out=out, namespace='/m1')
+    settings = read_checkpoint(out)['objective']['settings']
+    assert settings['settle_samples'] == 123

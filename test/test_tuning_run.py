@@ -379,3 +379,18 @@ def test_a_run_that_ends_before_it_read_the_axes_leaves_them_unchanged(tmp_path)
     assert end.message == ('the axis nodes are not all available after 30 s: 0 evaluations; '
                            'initial fitness n/a, best n/a; the gains were not changed')
     assert objective.left == [] and objective.calls == []
+
+
+def test_a_record_that_cannot_be_written_says_so_in_the_ending(tmp_path, monkeypatch):
+    session = _session(tmp_path)
+
+    def refuse(document):
+        raise OSError('No space left on device')
+    monkeypatch.setattr(session.log, 'write_result', refuse)
+    end = _run(TuningRun(session, Scripted([1.0], batch_size=1)))
+    assert end.outcome == 'succeeded'
+    assert end.message.endswith('; result.json could not be written: No space left on device')
+    with pytest.raises(OSError, match='No space left'):
+        session = _session(tmp_path / 'twin')
+        monkeypatch.setattr(session.log, 'write_result', refuse)
+        _run(TuningRun(session, Scripted([1.0], batch_size=1), RunPolicy(raise_errors=True)))
