@@ -1,8 +1,11 @@
 #!/usr/bin/env bash
 # The README's node-by-node graph with the axes' path_setpoint remap left out (a miswired
-# table): prints the CPU seconds the evaluator and the trajectory spend over 20 s of wall time
-# once the tuner's first window goal waits. Run from the repository: bash scripts/bench_miswired.sh
+# table): prints the CPU seconds the evaluator, the trajectory and the tuner spend over 20 s of
+# wall time once the tuner's first window goal waits. With --wired the remap is in (the
+# README's graph as written, tuning). Run from the repository: bash scripts/bench_miswired.sh
 set -euo pipefail
+remap=()
+if [ "${1:-}" = "--wired" ]; then remap=(-r "path_setpoint:=/miswired/path_setpoint"); fi
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 # shellcheck disable=SC1091
 source env.sh
@@ -15,7 +18,7 @@ pids=()
   -p real_time_factor:=0.0 -p samples_per_message:=1000 -p pace_by_demand:=true >"$work/trajectory.log" 2>&1 &
 pids+=($!)
 for axis in x y; do
-  "$lib/servo_axis_sim/lib/servo_axis_sim/axis_sim" --ros-args -r __ns:=$ns/$axis --params-file config/table.yaml \
+  "$lib/servo_axis_sim/lib/servo_axis_sim/axis_sim" --ros-args -r __ns:=$ns/$axis "${remap[@]}" --params-file config/table.yaml \
     -p "axis:='$axis'" >"$work/$axis.log" 2>&1 &
   pids+=($!)
 done
