@@ -33,6 +33,7 @@ from pathlib import Path
 
 from interfaces_msgs.action import Tune
 from interfaces_msgs.msg import AxisFeedback, ContourResult, PathSetpoint
+from ipso_tuner.run_log import write_json
 from xy_tune import outputs
 from xy_tune.graph import ProcessGraph
 from rclpy.action import ActionClient
@@ -216,7 +217,7 @@ def main() -> int:
             'tuning_progress': {'evaluations_done': monitor.evaluations,
                                 'best_fitness_mm': monitor.best_fitness},
             'tuning_result': tuning, 'nodes': per_node}
-        outputs.write_json(args.out / 'soak.json', summary)
+        write_json(args.out / 'soak.json', summary)
         monitor.action.destroy()
         monitor.destroy_node()
         graph.shutdown()

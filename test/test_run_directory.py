@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from xy_tune import cli, outputs
-from ipso_tuner.run_log import RunLog
+from ipso_tuner.run_log import RunLog, default_run_dir
 from xy_tune_common.gains import GainBounds
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -93,12 +93,12 @@ def test_the_run_log_refuses_a_directory_that_holds_a_run(finished_run):
 
 def test_the_default_run_directory_is_always_new(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    first = outputs.default_run_dir()
+    first = default_run_dir()
     first.mkdir(parents=True)
-    second = outputs.default_run_dir()
+    second = default_run_dir()
     assert second != first and not second.exists()
     second.mkdir()
-    third = outputs.default_run_dir()
+    third = default_run_dir()
     assert third not in (first, second) and not third.exists()
 
 

@@ -10,8 +10,8 @@ import pytest
 
 from ipso_tuner import run_log
 from xy_tune import cli, outputs, tuned_params
-from ipso_tuner.run_log import (TUNED_PARAMS_FILE, RunLog, read_checkpoint, resume_header,
-                                write_checkpoint)
+from ipso_tuner.run_log import (TUNED_PARAMS_FILE, RunLog, default_run_dir, read_checkpoint,
+                                resume_header, write_checkpoint)
 from xy_tune_common.gains import GainBounds
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -95,10 +95,10 @@ def test_an_existing_output_path_is_refused_even_a_dangling_link(tmp_path):
 
 def test_the_default_run_directory_skips_every_existing_one(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    monkeypatch.setattr(outputs.time, 'strftime', lambda _format: '20261222-010203')
+    monkeypatch.setattr(run_log.time, 'strftime', lambda _format: '20261222-010203')
     made = []
     for _ in range(3):
-        path = outputs.default_run_dir()
+        path = default_run_dir()
         assert not path.exists()
         path.mkdir(parents=True)
         made.append(path.name)

@@ -403,8 +403,9 @@ def test_a_new_session_asks_the_whole_generation_and_counts_the_run(tmp_path):
     assert [(g, p) for g, p, _ in pending] == [(1, 0), (1, 1), (1, 2)]
     np.testing.assert_array_equal(np.stack([c for _, _, c in pending]), twin.ask())
     assert TuningSession.read(None) is None and TuningSession.read(tmp_path / 'run') is None
-    assert _session().checkpoint() is None and _session().write_result(sample_period=1e-3) \
-        is None
+    memory = _session()
+    assert memory.checkpoint() is None \
+        and memory.log.write_result(memory.result(sample_period=1e-3)) is None
     session.close()
 
 
@@ -455,8 +456,8 @@ def test_the_checkpoint_carries_the_session_and_a_resume_continues_it(tmp_path, 
     assert (result['message'], result['final'], result['evaluations']) \
         == ('stop', {'source': 'best'}, 2)
     assert result['wall_time_s'] == 101.5
-    path = again.write_result(sample_period=2e-3, outcome='aborted', message='m',
-                              final={'source': 'initial'})
+    path = again.log.write_result(again.result(sample_period=2e-3, outcome='aborted',
+                                               message='m', final={'source': 'initial'}))
     written = json.loads(path.read_text())
     assert path == out / 'result.json'
     assert (written['simulated_time_s'], written['resumed'], written['outcome'],
@@ -464,7 +465,7 @@ def test_the_checkpoint_carries_the_session_and_a_resume_continues_it(tmp_path, 
                                                       {'source': 'initial'})
     assert written['wall_time_s'] == 101.5
     again.close()
-    plain = again.write_result(sample_period=2e-3)
+    plain = again.log.write_result(again.result(sample_period=2e-3))
     written = json.loads(plain.read_text())
     assert (written['outcome'], written['message'], 'final' in written) == ('succeeded', '', False)
     default = again.result(sample_period=2e-3)

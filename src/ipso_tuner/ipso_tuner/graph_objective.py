@@ -40,9 +40,6 @@ from xy_tune_common.goals import POLL_PERIOD_S, Waiter
 from xy_tune_common.names import GAIN_NAMES
 from xy_tune_common.params_file import is_ros_own_parameter, join_name
 
-GRAPH_POLL_PERIOD = POLL_PERIOD_S
-"""How often the waits look at the graph, the deadline and the goal's cancel [s]."""
-
 MEASURED_AGAIN = (EvaluateWindow.Result.STATUS_SAMPLES_MISSING,
                   EvaluateWindow.Result.STATUS_GAINS_MISMATCH)
 """Window statuses that are the data's fault, not the candidate's: the candidate is measured
@@ -346,7 +343,7 @@ class GraphObjective:
 
         ``amplitude`` is the axis's peak test signal [V] (``measurement.amplitude``).
 
-        A refusal is asked again every GRAPH_POLL_PERIOD (the axis counts as at standstill
+        A refusal is asked again every POLL_PERIOD_S (the axis counts as at standstill
         only a while after the last setpoint block) until ``timeout_s``.
 
         Raises
@@ -364,7 +361,7 @@ class GraphObjective:
         why = f'{name}/measure_frequency_response is not available'
         while time.monotonic() < deadline:
             if not client.server_is_ready():
-                await self.wait(Future(), GRAPH_POLL_PERIOD, stop)
+                await self.wait(Future(), POLL_PERIOD_S, stop)
                 continue
             result = await self._measurement_goal(client, goal, deadline, stop)
             if result is None:
@@ -375,7 +372,7 @@ class GraphObjective:
             why = f'{name} refused or aborted the measurement: {result.message}'
             if result.status != MeasureFrequencyResponse.Result.STATUS_MOVING:
                 break
-            await self.wait(Future(), GRAPH_POLL_PERIOD, stop)
+            await self.wait(Future(), POLL_PERIOD_S, stop)
         raise RunAborted(why)
 
     async def _measurement_goal(self, client: ActionClient, goal: Any, deadline: float,
@@ -394,11 +391,11 @@ class GraphObjective:
         try:
             handle, result_future = await self._waiter.send_goal(
                 client, MeasureFrequencyResponse, goal, goal_id,
-                max(deadline - time.monotonic(), GRAPH_POLL_PERIOD), stop)
+                max(deadline - time.monotonic(), POLL_PERIOD_S), stop)
             if handle is None or not handle.accepted:
                 return None
             response = await self.wait(result_future,
-                                       max(deadline - time.monotonic(), GRAPH_POLL_PERIOD),
+                                       max(deadline - time.monotonic(), POLL_PERIOD_S),
                                        stop)
             return None if response is None else response.result
         finally:
@@ -502,5 +499,5 @@ class GraphObjective:
                     last, status='failed', reason=f'{reason} (after {silent_attempts} attempts)')
             self._node.get_logger().warning(f'{reason}; waiting for the graph and evaluating the '
                                             'candidate again')
-            await self.wait_until(self.graph_ready, max(deadline - now, GRAPH_POLL_PERIOD),
+            await self.wait_until(self.graph_ready, max(deadline - now, POLL_PERIOD_S),
                                   stop)

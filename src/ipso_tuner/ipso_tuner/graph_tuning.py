@@ -80,7 +80,6 @@ class GraphTuningObjective:
     def __init__(self, objective: GraphObjective, settings: TunerSettings,
                  bounds: Mapping[str, Mapping[str, Any]], logger: RcutilsLogger,
                  stop: Callable[[], bool]) -> None:
-        self._objective = objective
         self.graph = objective
         """The clients of the tuner node (also for what the run writes at its end)."""
         self._settings = settings
@@ -112,7 +111,7 @@ class GraphTuningObjective:
 
     async def start_gains(self, resumed: Gains | None) -> Gains:
         """Wait for the graph, check the bounds; set ``resumed`` or read the axes' gains."""
-        objective, timeout, startup = self._objective, self._settings.service_timeout, \
+        objective, timeout, startup = self.graph, self._settings.service_timeout, \
             self._settings.startup_timeout
         if not await objective.wait_until(objective.graph_ready, startup, self._stop):
             nodes = ', '.join(objective.axis_nodes.values())
@@ -138,7 +137,7 @@ class GraphTuningObjective:
 
     async def measure_axes(self, seed: int) -> dict[str, AxisMeasurement]:
         """Measure both axes at the trajectory's hold; the path goes on in every case."""
-        objective, settings, measured = self._objective, self._settings, {}
+        objective, settings, measured = self.graph, self._settings, {}
         released = False
         try:
             await objective.hold_path(True, settings.service_timeout, self._stop)
@@ -159,7 +158,7 @@ class GraphTuningObjective:
         return measured
 
     async def _measure_axis(self, axis: str, seed: int) -> AxisMeasurement:
-        objective, settings = self._objective, self._settings
+        objective, settings = self.graph, self._settings
         self._logger.info(f'measuring the {axis} axis\'s frequency response for the margin '
                           f'limits')
         drive = await objective.read_axis_parameters(
@@ -179,7 +178,7 @@ class GraphTuningObjective:
         return [await self._evaluate_one(gains_to_dict(row)) for row in candidates]
 
     async def _evaluate_one(self, gains: Gains) -> Outcome:
-        measured = await self._objective.evaluate_candidate(gains, self._settings, self._stop)
+        measured = await self.graph.evaluate_candidate(gains, self._settings, self._stop)
         window = measured.window
         if window is not None:
             self._first_result = self._first_result or window
@@ -199,17 +198,16 @@ class GraphTuningObjective:
     async def after_fault(self, safe_gains: Gains) -> None:
         """Set the last safe gains, then reset the trips."""
         # Safe gains first: a trip reset with unstable gains would trip again at once.
-        refusal = await self._objective.set_gains_reliably(safe_gains, self._settings,
-                                                           self._stop)
+        refusal = await self.graph.set_gains_reliably(safe_gains, self._settings, self._stop)
         if refusal:
             self._logger.error(f'restoring the last safe gains failed: {refusal}')
-        await self._objective.reset_trips(self._settings.service_timeout, self._stop)
+        await self.graph.reset_trips(self._settings.service_timeout, self._stop)
 
     async def leave(self, gains: Gains, interrupted: bool) -> str:
         """Set the final gains (not stoppable); after an interrupted wait reset the trips."""
-        refusal = await self._objective.set_gains_reliably(gains, self._settings)
+        refusal = await self.graph.set_gains_reliably(gains, self._settings)
         if not refusal and interrupted:
-            await self._objective.reset_trips(self._settings.service_timeout)
+            await self.graph.reset_trips(self._settings.service_timeout)
         return refusal
 
 

@@ -25,7 +25,7 @@ Node ``ipso_tuner`` (class :class:`IpsoTunerNode`). A ``Tune`` goal on ``~/tune`
    true`` a goal continues the run recorded there (same evaluations, not repeated).
 4. At the end the best gains (best of the initial gains and every feasible candidate) are
    applied; on cancel or abort the gains given by ``restore_on_cancel`` are. A cancel is
-   honoured within ``GRAPH_POLL_PERIOD`` also in the middle of an evaluation or of a wait for
+   honoured within ``POLL_PERIOD_S`` also in the middle of an evaluation or of a wait for
    the graph. ``result.json`` is written in every case and says in ``final`` which gains were
    left on the axes.
 
@@ -59,10 +59,11 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from ipso_tuner.goal_reservation import GoalReservation
-from ipso_tuner.graph_objective import GRAPH_POLL_PERIOD, GraphObjective, axis_gains_message
+from ipso_tuner.graph_objective import GraphObjective, axis_gains_message
 from ipso_tuner.graph_tuning import GraphTuning, start_tuning
 from ipso_tuner.run_log import Evaluation
 from xy_tune_common.gains import GainBounds, bounds_reason, gains_to_dict
+from xy_tune_common.goals import POLL_PERIOD_S
 from xy_tune_common.names import AXES
 from ipso_tuner.swarm import VARIANTS, SwarmOptions
 from ipso_tuner.tuner_config import TunerSettings
@@ -163,7 +164,7 @@ class IpsoTunerNode(Node):
             self, Tune, '~/tune', execute_callback=self._execute,
             goal_callback=self._on_goal, cancel_callback=lambda _: CancelResponse.ACCEPT,
             callback_group=self._group)
-        self._limits_timer = self.create_timer(GRAPH_POLL_PERIOD * 5, self._on_limits_timer,
+        self._limits_timer = self.create_timer(POLL_PERIOD_S * 5, self._on_limits_timer,
                                                callback_group=self._group,
                                                clock=self._steady_clock)
         self._last_run: tuple[bytes, str, dict[str, str]] = (OK, 'no tuning yet', {})
@@ -173,7 +174,7 @@ class IpsoTunerNode(Node):
             self._autostart_client = ActionClient(self, Tune, '~/tune',
                                                   callback_group=self._group)
             self._autostart_timer = self.create_timer(
-                GRAPH_POLL_PERIOD, self._on_autostart_timer, callback_group=self._group,
+                POLL_PERIOD_S, self._on_autostart_timer, callback_group=self._group,
                 clock=self._steady_clock)
 
     @property

@@ -85,12 +85,23 @@ def read_result(run_dir: Path) -> dict[str, Any]:
     result = json.loads((run_dir / RESULT_NAME).read_text(encoding='utf-8'))
     launch_path = run_dir / LAUNCH_NAME
     if launch_path.is_file():
-        launch = json.loads(launch_path.read_text(encoding='utf-8'))
-        for key, margins in launch.pop('model_margins', {}).items():
-            if result.get(key):
-                result[key].update(margins)
-        result.update(launch)
+        return with_launch(result, json.loads(launch_path.read_text(encoding='utf-8')))
     return result
+
+
+def with_launch(result: Mapping[str, Any], launch: Mapping[str, Any]) -> dict[str, Any]:
+    """
+    Return ``result`` with ``launch`` merged as :func:`read_result` merges ``launch.json``.
+
+    Neither argument is changed.
+    """
+    merged = json.loads(json.dumps(result))
+    extra = dict(launch)
+    for key, margins in extra.pop('model_margins', {}).items():
+        if merged.get(key):
+            merged[key].update(margins)
+    merged.update(extra)
+    return merged
 
 
 def _json_number(value: float) -> float | None:

@@ -222,13 +222,6 @@ class TuningSession:
             document['margin_limits'] = dict(self.state['margin_limits'])
         return document
 
-    def write_result(self, *, sample_period: float, outcome: str = 'succeeded',
-                     message: str = '', final: Mapping[str, Any] | None = None) -> Path | None:
-        """Write :meth:`result` as ``result.json`` atomically; return its path, or None."""
-        return self.log.write_result(self.result(sample_period=sample_period,
-                                                 outcome=outcome, message=message,
-                                                 final=final))
-
     def close(self) -> None:
         """Close the run log's file."""
         self.log.close()

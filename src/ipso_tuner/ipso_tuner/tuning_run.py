@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ipso_tuner.margin_screen import MarginLimits, MarginScreen, margins_to_dict
-from ipso_tuner.run_log import Evaluation, Outcome
+from ipso_tuner.run_log import Evaluation, Outcome, RunLog
 from ipso_tuner.session import TuningSession
 from ipso_tuner.swarm import GenerationRecord
 from servo_model.loop_margins import PlantResponse
@@ -271,7 +271,7 @@ class TuningRun:
         self._interrupted = False
 
     @property
-    def log(self) -> Any:
+    def log(self) -> RunLog:
         """The session's run log."""
         return self.session.log
 
@@ -323,9 +323,7 @@ class TuningRun:
                                                       self.session.log.header['seed'])
             # The machine time of the measurements (the windows count from the first one on).
             self._simulated_before += samples
-            self._count_motion()
             check_start(self.screen, self.safe_gains)
-        self._count_motion()
         if self.session.log.initial is None:
             await self._evaluate_chunk(0, [(0, gains_to_vector(self.initial_gains))])
             await self._after_generation(None)
@@ -411,6 +409,7 @@ class TuningRun:
 
     async def _finish(self, outcome: str, reason: str) -> RunEnd:
         """Leave the chosen gains on the axes and write result.json: the run's ending."""
+        self._count_motion()  # a start refused after the measurements counts them too
         final = None
         what = ''
         if self.leaves_gains:

@@ -29,6 +29,7 @@ from rclpy.action import ActionClient
 from xy_tune import outputs
 from xy_tune.graph import InProcessGraph
 from ipso_tuner.measurement_result import plant_from_result
+from ipso_tuner.run_log import default_run_dir, write_json
 from servo_axis_sim.axis_model import AxisParameters
 from servo_model.measurement import MARGIN_COHERENCE, coherent_band
 from servo_axis_sim.model_margins import model_plant_response
@@ -121,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
     params_file = args.params_file or default_config_path()
     table = outputs.check_params_file(params_file, args.namespace)
     params: AxisParameters = getattr(table, args.axis)
-    out = args.out or outputs.default_run_dir()
+    out = args.out or default_run_dir()
     outputs.check_new_run_dir(out)
     # frf brings up an axis node of its own: beside a running table it would be a second node
     # of the same name, and would measure its own default gains, not the running axis's.
@@ -144,7 +145,7 @@ def run(args: argparse.Namespace) -> int:
     coherent = coherent_band(measured, coherence)
     margins = {'measured': _margins(coherent, params), 'model': _margins(model, params)}
     out.mkdir(parents=True, exist_ok=True)
-    outputs.write_json(out / FRF_FILE, {
+    write_json(out / FRF_FILE, {
         'axis': args.axis, 'params_file': str(params_file), 'namespace': args.namespace,
         'gains': {'kpp': params.kpp, 'kvp': params.kvp, 'kvi': params.kvi},
         'amplitude_v': args.amplitude, 'periods': args.periods, 'seed': args.seed,

@@ -20,7 +20,7 @@ from typing import Any
 
 from xy_tune import outputs
 from ipso_tuner.margin_screen import MarginLimits
-from ipso_tuner.run_log import resume_header
+from ipso_tuner.run_log import default_run_dir, resume_header, write_json
 from ipso_tuner.session import TuningSession
 from ipso_tuner.swarm import GenerationRecord
 from ipso_tuner.tuner_config import TunerConfig, check_bounds_against_axes, load_tuner_config
@@ -220,7 +220,7 @@ def run(args: argparse.Namespace) -> int:
     config = load_tuner_config(params_file, args.namespace)
     check_bounds_against_axes(config, {'x': table.x, 'y': table.y})
     settings = config.settings
-    out = args.resume or args.out or outputs.default_run_dir()
+    out = args.resume or args.out or default_run_dir()
     if args.resume is None:
         outputs.check_new_run_dir(out)
     # Checked before anything starts (MarginLimits refuses a phase margin of 90 deg or more).
@@ -273,12 +273,12 @@ def _evaluation_table(args: argparse.Namespace) -> TableConfig:
 def evaluate(args: argparse.Namespace) -> int:
     """Run ``xy_tune evaluate``: one circle with fixed gains; return the exit code."""
     table = _evaluation_table(args)
-    out = args.out or outputs.default_run_dir()
+    out = args.out or default_run_dir()
     outputs.check_new_run_dir(out)
     evaluation = evaluate_gains(table, args.gains)
     out.mkdir(parents=True, exist_ok=True)
     metrics = evaluation.metrics_dict()
-    outputs.write_json(out / 'metrics.json', metrics)
+    write_json(out / 'metrics.json', metrics)
     outputs.write_samples_csv(out / 'samples.csv', *evaluation.samples())
     if not metrics['feasible']:
         print(f'xy_tune evaluate: the axis tripped: {metrics["reason"]}')

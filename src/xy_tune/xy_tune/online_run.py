@@ -36,8 +36,8 @@ from ipso_tuner.margin_screen import MarginLimits
 from xy_tune.graph import InProcessGraph, ProcessGraph, release_context
 from xy_tune.graph_description import graph_nodes
 from xy_tune_common.names import AXIS_NODES, TRAJECTORY_NODE, TUNER_NODE
-from ipso_tuner.run_log import (LAUNCH_NAME, RESULT_NAME, read_checkpoint, read_result,
-                                resume_header)
+from ipso_tuner.run_log import (LAUNCH_NAME, RESULT_NAME, default_run_dir, read_checkpoint,
+                                resume_header, with_launch, write_json)
 from ipso_tuner.tuner_config import check_bounds_against_axes, load_tuner_config
 from xy_tune_common.diagnostics import DIAGNOSTICS_TOPIC
 from xy_tune_common.goals import GOAL_ANSWER_GRACE_S, Waiter
@@ -356,14 +356,14 @@ def _write_launch_record(out: Path, args: argparse.Namespace,
     """
     namespace = args.namespace
     table = outputs.check_params_file(params_file, namespace)
+    result = json.loads((out / RESULT_NAME).read_text(encoding='utf-8'))
     launch = {'graph': 'processes' if args.processes else 'in-process',
               'real_time_factor': overrides[join_name(namespace, TRAJECTORY_NODE)][
                   'real_time_factor'],
               'command_wall_time_s': wall, 'warnings': warnings,
-              'model_margins': outputs.model_margins(json.loads(
-                  (out / RESULT_NAME).read_text(encoding='utf-8')), table)}
-    outputs.write_json(out / LAUNCH_NAME, launch)
-    return read_result(out)
+              'model_margins': outputs.model_margins(result, table)}
+    write_json(out / LAUNCH_NAME, launch)
+    return with_launch(result, launch)
 
 
 def _cancel_wait_s(params_file: Path, namespace: str) -> float:
@@ -397,7 +397,7 @@ def run(args: argparse.Namespace) -> int:
                          f'wall-clock time, which the graph in one process cannot hold on '
                          f'this machine (it lost most samples of every window): add '
                          f'--processes (each node its own process), or use --fast')
-    out = args.resume or args.out or outputs.default_run_dir()
+    out = args.resume or args.out or default_run_dir()
     if args.resume is not None:
         resume_header(args.resume)
     else:

@@ -22,7 +22,7 @@ import numpy as np
 
 from xy_tune_common.gains import gains_to_vector
 from xy_tune_common.names import AXES, GAIN_NAMES
-from ipso_tuner.run_log import default_run_dir, read_result, write_json  # noqa: F401 - the CLI's
+from ipso_tuner.run_log import read_result, write_json
 from ipso_tuner.run_log import TUNED_PARAMS_FILE
 from xy_tune.tuned_params import write_tuned_params
 from servo_axis_sim.table_config import TableConfig, load_table_config

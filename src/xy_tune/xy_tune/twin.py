@@ -297,7 +297,8 @@ class TwinTuningObjective:
     Parameters
     ----------
     objective : TwinObjective
-        The batched objective (its counts restored for a resumed run).
+        The batched objective (its noise count ``nfev`` restored for a resumed run; its
+        simulated motion counts this session's circles).
 
     """
 
@@ -305,12 +306,11 @@ class TwinTuningObjective:
 
     def __init__(self, objective: TwinObjective) -> None:
         self.objective = objective
-        self._counted_before = objective.simulated_samples
 
     @property
     def simulated_samples(self) -> int:
         """Motion of the circles simulated by this session [command samples]."""
-        return self.objective.simulated_samples - self._counted_before
+        return self.objective.simulated_samples
 
     @property
     def sample_period(self) -> float:
