@@ -41,14 +41,15 @@ from ipso_tuner.run_log import (LAUNCH_NAME, RESULT_NAME, default_run_dir, read_
 from ipso_tuner.tuner_config import check_bounds_against_axes, load_tuner_config
 from xy_tune_common.diagnostics import DIAGNOSTICS_TOPIC
 from xy_tune_common.goals import GOAL_ANSWER_GRACE_S, Waiter
+from xy_tune_common.node_runner import DISCOVERY_SETTLE_S
 from xy_tune_common.params_file import join_name
 from servo_axis_sim.table_config import default_config_path
 
 SERVER_WAIT_S = 60.0
-DISCOVERY_MIN_S, DISCOVERY_SETTLE_S, DISCOVERY_MAX_S = 5.0, 1.0, 10.0
-"""Listening for a graph already running in the table's namespace: at least, unchanged for,
-at most [s]. A running node on this host was seen 2.2-3.8 s after a new participant started
-(loopback discovery, Fast DDS from the wheels, 2026-12-22; the node runner waits as long)."""
+DISCOVERY_QUIET_S, DISCOVERY_MAX_S = 1.0, 10.0
+"""Listening for a graph already running in the table's namespace, after at least the node
+runner's discovery wait (:data:`xy_tune_common.node_runner.DISCOVERY_SETTLE_S`): the nodes
+seen unchanged for, and at most [s]."""
 WARN_LEVEL = ord(DiagnosticStatus.WARN)
 RECORDER_NODE = 'xy_tune_recorder'
 REAL_TIME_LOSSY_WINDOWS = 3
@@ -141,9 +142,9 @@ def running_graph(namespace: str) -> list[str]:
     Return the nodes of a table's graph in ``namespace`` that already run in this domain.
 
     A probe node in a context of its own listens to the graph until one of those nodes
-    shows up, or the list of nodes it sees has not changed for :data:`DISCOVERY_SETTLE_S`
-    after at least :data:`DISCOVERY_MIN_S` (DDS discovery on one host took 2-4 s here), and
-    at most :data:`DISCOVERY_MAX_S`.
+    shows up, or the list of nodes it sees has not changed for :data:`DISCOVERY_QUIET_S`
+    after at least the node runner's ``DISCOVERY_SETTLE_S`` (DDS discovery on one host took
+    2-4 s here), and at most :data:`DISCOVERY_MAX_S`.
     """
     expected = {launch.key for launch in graph_nodes(namespace)}
     context = Context()
@@ -163,7 +164,7 @@ def running_graph(namespace: str) -> list[str]:
                 if names != seen:
                     seen, changed = names, now
                 if now - start >= DISCOVERY_MAX_S or (
-                        now - start >= DISCOVERY_MIN_S and now - changed >= DISCOVERY_SETTLE_S):
+                        now - start >= DISCOVERY_SETTLE_S and now - changed >= DISCOVERY_QUIET_S):
                     return []
         finally:
             probe.destroy_node()
