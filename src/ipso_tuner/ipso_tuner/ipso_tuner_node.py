@@ -412,31 +412,33 @@ class IpsoTunerNode(Node):
 
     def _publish_feedback(self, goal_handle: ServerGoalHandle, run: GraphTuning,
                           evaluation: Evaluation) -> None:
-        best = run.log.best
-        best_gains = best.gains if best is not None else gains_to_dict(np.full(6, math.nan))
         goal_handle.publish_feedback(Tune.Feedback(
             generation=evaluation.generation, particle=evaluation.particle,
             evaluations_done=run.log.evaluations, evaluations_total=run.total,
-            last_fitness_um=evaluation.fitness_mm * UM_PER_MM,
-            best_fitness_um=best.fitness_mm * UM_PER_MM if best is not None else math.nan,
-            best_gains_x=axis_gains_message(best_gains['x']),
-            best_gains_y=axis_gains_message(best_gains['y'])))
+            last_fitness_um=evaluation.fitness_mm * UM_PER_MM, **_best_fields(run)))
 
     def _result(self, run: GraphTuning, outcome: int, message: str) -> Tune.Result:
-        nan_gains = gains_to_dict(np.full(6, math.nan))
-        initial = run.initial_gains or nan_gains
-        best = run.log.best
-        best_gains = best.gains if best is not None else nan_gains
+        initial = run.initial_gains or NAN_GAINS
         return Tune.Result(
             initial_gains_x=axis_gains_message(initial['x']),
             initial_gains_y=axis_gains_message(initial['y']),
             initial_fitness_um=run.log.initial.fitness_mm * UM_PER_MM if run.log.initial
             else math.nan,
-            best_gains_x=axis_gains_message(best_gains['x']),
-            best_gains_y=axis_gains_message(best_gains['y']),
-            best_fitness_um=best.fitness_mm * UM_PER_MM if best is not None else math.nan,
             evaluations=run.log.evaluations, outcome=outcome,
-            message=message, output_dir=str(run.log.output_dir.resolve()))
+            message=message, output_dir=str(run.log.output_dir.resolve()), **_best_fields(run))
+
+
+NAN_GAINS = gains_to_dict(np.full(6, math.nan))
+"""The gains of the Tune messages where there are none yet (no feasible evaluation)."""
+
+
+def _best_fields(run: GraphTuning) -> dict[str, Any]:
+    """Return the run's best gains and fitness [um] as the Tune feedback's and result's fields."""
+    best = run.log.best
+    gains = best.gains if best is not None else NAN_GAINS
+    return {'best_gains_x': axis_gains_message(gains['x']),
+            'best_gains_y': axis_gains_message(gains['y']),
+            'best_fitness_um': best.fitness_mm * UM_PER_MM if best is not None else math.nan}
 
 
 def main(args: list[str] | None = None) -> None:
