@@ -498,8 +498,9 @@ def tuning_section(rows: list[dict[str, Any]], figures_extra_s: float | None) ->
                      f'{r["real_time_factor"]:.1f}x | {r["simulated_per_cpu"]:.1f}x | '
                      f'{r["other_cores"]:.2f} | {r["fitness_before_mm"] * 1e3:.4g} -> '
                      f'{r["fitness_after_mm"] * 1e3:.4g} |')
-    lines += ['', 'Tuning wall = `wall_time_s` of result.json (graph start to shutdown, or the '
-              'offline optimizer loop); process wall = the whole `xy_tune` command (interpreter '
+    lines += ['', 'Tuning wall = `wall_time_s` of result.json (the tuning driver\'s, from the '
+              'start of the run to its record, online and offline alike; the graph\'s start-up '
+              'and shutdown are in launch.json\'s `command_wall_time_s`); process wall = the whole `xy_tune` command (interpreter '
               'start, imports, numba compilation/cache load, figures); CPU = user + system of '
               '`xy_tune` and every node process it started. Simulated = result.json '
               '`simulated_time_s`. Simulated / CPU = simulated seconds per CPU second, which '
