@@ -500,8 +500,9 @@ def tuning_section(rows: list[dict[str, Any]], figures_extra_s: float | None) ->
                      f'{r["fitness_after_mm"] * 1e3:.4g} |')
     lines += ['', 'Tuning wall = `wall_time_s` of result.json (the tuning driver\'s, from the '
               'start of the run to its record, online and offline alike; the graph\'s start-up '
-              'and shutdown are in launch.json\'s `command_wall_time_s`); process wall = the whole `xy_tune` command (interpreter '
-              'start, imports, numba compilation/cache load, figures); CPU = user + system of '
+              'and shutdown are in launch.json\'s `command_wall_time_s`); process wall = the '
+              'whole `xy_tune` command (interpreter start, imports, numba compilation/cache '
+              'load, figures); CPU = user + system of '
               '`xy_tune` and every node process it started. Simulated = result.json '
               '`simulated_time_s`. Simulated / CPU = simulated seconds per CPU second, which '
               'depends little on the load: roughly the ceiling of an in-process run (one '
