@@ -307,7 +307,7 @@ def real_time_json(rt: dict[str, Any]) -> dict[str, Any]:
 
 def run_xy_tune(arguments: Sequence[str], log: Path) -> dict[str, Any]:
     """
-    Run ``xy_tune`` as a child process; return its wall time, CPU time and result.json.
+    Run ``xy_tune`` as a child process; return its wall time, CPU time and record.
 
     Parameters
     ----------
@@ -320,9 +320,12 @@ def run_xy_tune(arguments: Sequence[str], log: Path) -> dict[str, Any]:
     -------
     dict
         ``command``, ``process_wall_s``, ``cpu_s`` (the child and every process it waited for),
-        ``result`` (its result.json) and ``out`` (the run directory).
+        ``result`` (its record: result.json with launch.json, ``read_result``) and ``out``
+        (the run directory).
 
     """
+    from ipso_tuner.run_log import read_result
+
     command = ['xy_tune', *arguments]
     out = Path(arguments[list(arguments).index('--out') + 1])
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -337,7 +340,7 @@ def run_xy_tune(arguments: Sequence[str], log: Path) -> dict[str, Any]:
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     return {'command': shlex.join(command), 'process_wall_s': wall, 'cpu_s': cpu,
             'machine': share.finish(cpu),
-            'result': json.loads((out / 'result.json').read_text()), 'out': out}
+            'result': read_result(out), 'out': out}
 
 
 def contour_before_after(result: dict[str, Any], params_file: Path) -> dict[str, float]:
@@ -621,7 +624,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                                         str(work / 'offline')], work / 'offline.log')
     rows = [tuning_row(name, run) for name, run in runs.items()]
     inprocess = runs.get('online, in-process')
-    figures_extra = (inprocess['process_wall_s'] - inprocess['result']['wall_time_s']
+    # The command's own run of the graph (launch.json): what is left is figures and start-up.
+    figures_extra = (inprocess['process_wall_s'] - inprocess['result']['command_wall_time_s']
                      if inprocess else None)
     tuning_lines = tuning_section(rows, figures_extra)
     print('\n'.join(tuning_lines), flush=True)
