@@ -28,7 +28,6 @@ import dataclasses
 import datetime
 import functools
 import importlib.metadata
-import json
 import logging
 import math
 import multiprocessing
@@ -896,8 +895,11 @@ def online_speed(processes: bool, generations: int, particles: int,
         if done.returncode != 0 or not result_file.is_file():
             tail = (done.stderr or done.stdout).strip().splitlines()[-1:] or ['no output']
             return 'not measured', f'{mode}: exit code {done.returncode}: {tail[0][:200]}'
-        result = json.loads(result_file.read_text())
-    wall = float(result['wall_time_s'])
+        from ipso_tuner.run_log import read_result
+
+        # The command's wall time (graph start-up included), as this figure always was.
+        result = read_result(out)
+    wall = float(result['command_wall_time_s'])
     simulated = float(result['simulated_time_s'])
     return (fmt(simulated / wall, 3),
             f'{result.get("evaluations", "?")} evaluations, {fmt(simulated, 4)} s simulated '

@@ -22,6 +22,7 @@ from pathlib import Path
 
 from xy_tune import cli
 from xy_tune.tuned_params import with_entry_values
+from ipso_tuner.run_log import read_result
 from ipso_tuner.tuner_config import hard_limit_bounds_section
 from servo_axis_sim.table_config import load_table_config
 
@@ -42,7 +43,8 @@ def _params_files(directory: Path) -> dict[str, Path]:
 
 
 def _row(mode: str, limits: bool, out: Path) -> str:
-    result = json.loads((out / 'result.json').read_text())
+    # The run's record: an online run's model margins are in its launch.json.
+    result = read_result(out)
     after = json.loads((out / 'evaluation.json').read_text())['after']
     records = [json.loads(line) for line in (out / 'evaluations.jsonl').read_text().splitlines()]
     tripped = sum(1 for r in records if r['status'] == 'infeasible')
