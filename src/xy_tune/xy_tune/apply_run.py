@@ -27,6 +27,7 @@ from xy_tune.graph import release_context
 from xy_tune.outputs import final_gains
 from ipso_tuner.run_log import read_result
 from ipso_tuner.run_log import TUNED_PARAMS_FILE
+from xy_tune_common.goals import spin_for
 from xy_tune_common.names import GAIN_NAMES
 from servo_axis_sim.axis_model import AxisParameters
 from xy_tune_common.names import AXIS_NODES
@@ -40,7 +41,7 @@ SHOWN_DIFFERENCES = 5
 def _wait(executor: SingleThreadedExecutor, future: Any, timeout_s: float) -> Any:
     deadline = time.monotonic() + timeout_s
     while not future.done() and time.monotonic() < deadline:
-        executor.spin_once(timeout_sec=0.05)
+        spin_for(executor, 0.05, future)
     return future.result() if future.done() else None
 
 

@@ -35,6 +35,7 @@ from servo_model.measurement import MARGIN_COHERENCE, coherent_band
 from servo_axis_sim.model_margins import model_plant_response
 from servo_model.loop_margins import LoopMargins, PlantResponse, loop_margins
 from servo_axis_sim.table_config import default_config_path
+from xy_tune_common.goals import spin_for
 from xy_tune_common.names import AXIS_NODES
 from xy_tune_common.params_file import join_name
 
@@ -65,7 +66,7 @@ def _measure(params_file: Path, namespace: str, axis: str,
                 if time.monotonic() > deadline:
                     raise RuntimeError(f'{node_key}/measure_frequency_response did not come up '
                                        f'within {SERVER_TIMEOUT_S} s')
-                graph.executor.spin_once(timeout_sec=0.05)
+                spin_for(graph.executor, 0.05)
             sent = client.send_goal_async(goal)
             graph.spin_until(sent)
             result = sent.result().get_result_async()

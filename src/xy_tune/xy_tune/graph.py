@@ -31,6 +31,7 @@ from rclpy.logging import LoggingSeverity
 from rclpy.node import Node
 
 from xy_tune.graph_description import NodeLaunch, graph_nodes, role_arguments
+from xy_tune_common.goals import spin_for
 from xy_tune_common.names import TUNER_NODE
 
 PR_SET_PDEATHSIG = 1  # prctl option, <linux/prctl.h>
@@ -173,7 +174,7 @@ def _spin(executor: Executor, future: rclpy.task.Future, timeout_sec: float | No
     while not done.is_set() and not (stop is not None and stop()):
         if deadline is not None and time.monotonic() >= deadline:
             return
-        executor.spin_once(timeout_sec=0.1)
+        spin_for(executor, 0.1, future)
         check()
 
 

@@ -40,7 +40,7 @@ from ipso_tuner.run_log import (LAUNCH_NAME, RESULT_NAME, default_run_dir, read_
                                 resume_header, with_launch, write_json)
 from ipso_tuner.tuner_config import check_bounds_against_axes, load_tuner_config
 from xy_tune_common.diagnostics import DIAGNOSTICS_TOPIC
-from xy_tune_common.goals import GOAL_ANSWER_GRACE_S, Waiter
+from xy_tune_common.goals import GOAL_ANSWER_GRACE_S, Waiter, spin_for
 from xy_tune_common.node_runner import DISCOVERY_SETTLE_S
 from xy_tune_common.params_file import join_name
 from servo_axis_sim.table_config import default_config_path
@@ -380,7 +380,7 @@ def _spin_until(graph: InProcessGraph | ProcessGraph, condition: Any, timeout: f
     while time.monotonic() < deadline:
         if condition():
             return True
-        graph.executor.spin_once(timeout_sec=0.1)
+        spin_for(graph.executor, 0.1)
     return bool(condition())
 
 

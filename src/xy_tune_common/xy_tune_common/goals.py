@@ -20,6 +20,7 @@ from rclpy.action import ActionClient
 from rclpy.action.client import ClientGoalHandle
 from rclpy.callback_groups import CallbackGroup
 from rclpy.clock import Clock
+from rclpy.executors import Executor
 from rclpy.node import Node
 from rclpy.task import Future
 from unique_identifier_msgs.msg import UUID
@@ -30,6 +31,27 @@ GOAL_ANSWER_GRACE_S = 2.0
 """How long a goal's answer is awaited after its first feedback before the result is asked for
 by the goal's id, and how often it is asked for by the id while there is no answer
 (:meth:`Waiter.send_goal`) [s]."""
+
+
+def spin_for(executor: Executor, timeout_s: float, until: Future | None = None) -> None:
+    """
+    Run ``executor``'s callbacks for up to ``timeout_s`` [s], or until ``until`` is done.
+
+    The one way this workspace spins an executor from a loop of its own; the caller loops.
+    On rclpy's C++ ``EventsExecutor`` a loop of ``spin_once`` busy-waits while any coroutine
+    of its nodes is suspended (an evaluator's pending window goal, a tuner's wait):
+    ``spin_once`` returns at once after resuming the task, which yields again (measured here:
+    2.9 s of CPU in 3 s with one pending task; ros2/rclpy#1405 is the same for
+    ``rclpy.spin_once``), while its ``spin_until_future_complete`` waits for events (0.02 s
+    of CPU in 3 s). rclpy's Python executors (``SingleThreadedExecutor``) do not busy-wait in
+    ``spin_once`` (0.08 s in 3 s), and their ``spin_until_future_complete`` adds a done
+    callback to ``until`` at every callback it runs, so they get ``spin_once``.
+    """
+    if isinstance(executor, Executor):
+        executor.spin_once(timeout_sec=timeout_s)
+    else:
+        executor.spin_until_future_complete(Future() if until is None else until,
+                                            timeout_sec=timeout_s)
 
 
 class WaitStopped(Exception):

@@ -16,11 +16,13 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
+from xy_tune_common.goals import spin_for
 from xy_tune_common.ros_parameters import QUOTING_HINT, unknown_start_up_parameters
 
 SHUTDOWN_POLL_PERIOD = 0.2
-"""Longest wait of one ``spin_once`` [s]: the ``EventsExecutor`` does not return from an
-unbounded wait when rclpy's SIGINT handler shuts the context down, a bounded one does."""
+"""Longest wait of one spin of the node's executor [s] before it looks at the signals received
+and the context: the ``EventsExecutor`` does not return from an unbounded wait when the context
+is shut down, a bounded one does."""
 
 
 GRACEFUL_STOP_S = 120.0
@@ -139,7 +141,7 @@ def spin_node(node_class: type[Node], args: list[str] | None = None, *,
                         logger.error('stopped before the node could finish its shutdown')
                     break
             try:
-                executor.spin_once(timeout_sec=SHUTDOWN_POLL_PERIOD)
+                spin_for(executor, SHUTDOWN_POLL_PERIOD)
             except RuntimeError:
                 # A shutdown of the context from elsewhere (rclpy.shutdown) between two calls
                 # of a running callback: the callback's next rcl call fails (an RCLError, or
