@@ -38,6 +38,7 @@ from rclpy.impl.rcutils_logger import RcutilsLogger
 
 from ipso_tuner.graph_objective import GraphObjective
 from ipso_tuner.margin_screen import MarginLimits, measurement_seed
+from ipso_tuner.stopping import StallRule
 from ipso_tuner.measurement_result import plant_from_result
 from ipso_tuner.run_log import (TUNED_PARAMS_FILE, Evaluation, Outcome, RunLog, default_run_dir,
                                 read_checkpoint, write_params_file)
@@ -382,7 +383,9 @@ def start_tuning(settings: TunerSettings, bounds: dict[str, GainBounds], options
             state={'initial_gains': None, 'safe_gains': None,
                    'margin_limits': MarginLimits(
                        settings.min_gain_margin_db, settings.min_phase_margin_deg,
-                       settings.margin_guard_db, settings.margin_guard_deg).to_dict()})
+                       settings.margin_guard_db, settings.margin_guard_deg).to_dict(),
+                   'stall_rule': StallRule(settings.stop_when_stalled,
+                                           settings.stall_tolerance).to_dict()})
     else:
         session = TuningSession.resume(checkpoint, output_dir)
         header = session.log.header

@@ -494,6 +494,23 @@ class RunLog:
         """The best feasible evaluation so far (strictly smaller fitness wins), or None."""
         return self._best
 
+    def best_by_generation(self) -> list[float]:
+        """
+        Return the run's best fitness after each generation recorded so far [mm].
+
+        Element ``g`` is the best feasible fitness of generations 0 .. g (0: the initial
+        gains); inf while none is feasible. The history a
+        :class:`~ipso_tuner.stopping.StallRule` reads.
+        """
+        last = max((e.generation for e in self._evaluations), default=-1)
+        best, bests = math.inf, []
+        for generation in range(last + 1):
+            for evaluation in self.evaluations_of(generation):
+                if evaluation.ok and evaluation.fitness_mm < best:
+                    best = evaluation.fitness_mm
+            bests.append(best)
+        return bests
+
     def add(self, evaluation: Evaluation) -> None:
         """Record one evaluation: append its line to ``evaluations.jsonl`` and flush."""
         self._track(evaluation)

@@ -220,6 +220,9 @@ class TuningSession:
                                    resumed=self.resumed)
         if 'margin_limits' in self.state:
             document['margin_limits'] = dict(self.state['margin_limits'])
+        if 'stall_rule' in self.state:
+            document['stall_rule'] = dict(self.state['stall_rule'])
+            document['stopped_stalled_after'] = self.state.get('stopped_stalled_after')
         return document
 
     def close(self) -> None:

@@ -105,6 +105,15 @@ class TunerSettings:
         'Guard band added to min_phase_margin_deg by the screen, as margin_guard_db (the '
         'measured phase margins scatter by -1.2 to +2.0 deg about the physical plant\'s)',
         'deg', 0.0, 30.0))
+    stop_when_stalled: int = dataclasses.field(default=0, metadata=spec(
+        'Stop a tuning after a generation once its best fitness improved by less than '
+        'stall_tolerance over the last this many generations (the optimizer\'s proposals are '
+        'unchanged, so the run is the first generations of the full one); 0 = off, the '
+        'paper\'s fixed budget (docs/benchmarks.md measures the machine time it saves)',
+        'generations', 0, 10000))
+    stall_tolerance: float = dataclasses.field(default=0.001, metadata=spec(
+        'Least relative improvement of the best fitness over stop_when_stalled generations '
+        'that lets a tuning go on (0.001 = 0.1 % of the best then)', '-', 1e-9, 0.5))
     max_lossy_windows: int = dataclasses.field(default=0, metadata=spec(
         'Stop a tuning (aborted, with the reason) after this many windows in a row lost '
         'setpoint or feedback samples: a graph that cannot keep up with a real-time stream '

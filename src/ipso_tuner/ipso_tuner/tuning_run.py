@@ -2,7 +2,9 @@
 The one tuning driver: every tuning, on the twin or through the graph, is a :class:`TuningRun`.
 
 A run goes ask -> screen -> evaluate -> record -> checkpoint -> tell, generation after
-generation, then sets its final gains and writes ``result.json`` (no ROS import). It drives a
+generation (until the budget is spent, or the session's stall rule,
+:class:`~ipso_tuner.stopping.StallRule`, says the run has stalled), then sets its final
+gains and writes ``result.json`` (no ROS import). It drives a
 :class:`ipso_tuner.session.TuningSession` (the optimizer, the run log and the checkpoint) over
 an objective that follows :class:`TuningObjective`:
 
@@ -31,6 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ipso_tuner.margin_screen import MarginLimits, MarginScreen, margins_to_dict
+from ipso_tuner.stopping import StallRule
 from ipso_tuner.run_log import Evaluation, Outcome, RunLog
 from ipso_tuner.session import TuningSession
 from ipso_tuner.swarm import GenerationRecord
@@ -265,6 +268,8 @@ class TuningRun:
         self.leaves_gains = leaves_gains
         # A run of an older version has no limits in its checkpoint: unconstrained.
         self.limits = MarginLimits(**session.state.get('margin_limits') or {})
+        # Likewise without a stall rule: the fixed budget.
+        self.stall = StallRule(**session.state.get('stall_rule') or {})
         self._simulated_before = session.simulated_samples
         self._last_checkpoint = -math.inf
         # Stopped inside a wait: the axes may hold an untested candidate or a trip.
@@ -293,6 +298,13 @@ class TuningRun:
             while not self.session.done:
                 if not await self._generation():
                     outcome, reason = 'canceled', self.policy.cancel_reason
+                    break
+                if self.stall.stalled(self.log.best_by_generation()):
+                    generation = self.session.solver.generation
+                    self.session.state['stopped_stalled_after'] = generation
+                    outcome, reason = 'succeeded', (
+                        f'stopped after generation {generation} of '
+                        f'{self.session.solver.generations}: {self.stall.describe()}')
                     break
             else:
                 outcome = 'succeeded'

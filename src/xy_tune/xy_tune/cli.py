@@ -106,6 +106,17 @@ def _add_tuning_options(parser: argparse.ArgumentParser) -> None:
                         metavar='DEG',
                         help='least phase margin of every loop [deg], as --min-gain-margin '
                              '(default: the tuner\'s min_phase_margin_deg, 0 = off)')
+    parser.add_argument('--stop-when-stalled', type=_nonnegative_int, default=None,
+                        metavar='G',
+                        help='stop once the best fitness improved by less than '
+                             '--stall-tolerance over the last G generations (the run is then '
+                             'the first generations of the full one; docs/benchmarks.md: the '
+                             'machine time it saves and the fitness it gives up) (default: '
+                             'the tuner\'s stop_when_stalled, 0 = off, the fixed budget)')
+    parser.add_argument('--stall-tolerance', type=_nonnegative_float, default=None,
+                        metavar='FRACTION',
+                        help='least relative improvement over G generations that goes on, '
+                             'e.g. 0.001 = 0.1 %% (default: the tuner\'s stall_tolerance)')
     parser.add_argument('--resume', type=Path, default=None, metavar='RUN_DIR',
                         help='continue the killed or interrupted run in RUN_DIR from its '
                              'checkpoint.json (algorithm, seed, N and L are the run\'s own)')
@@ -205,6 +216,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                 or getattr(args, 'min_phase_margin', None) is not None:
             parser.error('--resume keeps the run\'s margin limits; leave out --min-gain-margin '
                          'and --min-phase-margin')
+        if getattr(args, 'stop_when_stalled', None) is not None \
+                or getattr(args, 'stall_tolerance', None) is not None:
+            parser.error('--resume keeps the run\'s stall rule; leave out --stop-when-stalled '
+                         'and --stall-tolerance')
     try:
         if args.command == 'online':
             from xy_tune import online_run

@@ -20,6 +20,7 @@ from typing import Any
 
 from xy_tune import outputs
 from ipso_tuner.margin_screen import MarginLimits
+from ipso_tuner.stopping import StallRule
 from ipso_tuner.run_log import default_run_dir, resume_header, write_json
 from ipso_tuner.session import TuningSession
 from ipso_tuner.swarm import GenerationRecord
@@ -113,7 +114,8 @@ def _check_resumable(checkpoint: Mapping[str, Any], fingerprint: Mapping[str, An
 def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int, seed: int,
          params_file: Path | None, out: Path | None,
          progress: outputs.ProgressBar | None = None, resume: bool = False,
-         namespace: str = '/', limits: MarginLimits = MarginLimits()) -> dict:
+         namespace: str = '/', limits: MarginLimits = MarginLimits(),
+         stall: StallRule = StallRule()) -> dict:
     """
     Run one tuning on the twin and return its ``result.json`` document.
 
@@ -143,6 +145,9 @@ def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int
         (:func:`ipso_tuner.tuning_run.build_screen`, the measurements' motion counted in the
         simulated time) and every candidate is screened by its predicted margins before it runs
         (``unsafe`` ones never run). A resumed run takes the checkpoint's limits.
+    stall : StallRule
+        When active, the run stops after the first generation at which it has stalled
+        (``result.json``'s ``stopped_stalled_after``). A resumed run takes the checkpoint's.
 
     Returns
     -------
@@ -186,7 +191,8 @@ def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int
                                     generations=generations, particles=particles,
                                     bounds=config.bounds, options=config.options,
                                     output_dir=out, state={'objective': fingerprint,
-                                                           'margin_limits': limits.to_dict()})
+                                                           'margin_limits': limits.to_dict(),
+                                                           'stall_rule': stall.to_dict()})
         # The machine time of the measurement of both axes (a resumed run has it already).
         session.simulated_samples = measured
 
@@ -195,9 +201,9 @@ def tune(table: TableConfig, *, algorithm: str, generations: int, particles: int
             best = session.log.best.fitness_mm if session.log.best is not None else math.nan
             progress.update(session.log.evaluations, best)
 
-    def ending(outcome: str, _reason: str, _summary: str) -> str:
+    def ending(outcome: str, reason: str, _summary: str) -> str:
         if outcome == 'succeeded':
-            return ''
+            return reason  # '' after the whole budget; the stall rule's stop says so
         verb = 'interrupted' if outcome == 'canceled' else 'aborted'
         return (f'{verb} after {session.log.evaluations} evaluations; continue it with '
                 f'--resume {out}')
@@ -225,6 +231,7 @@ def run(args: argparse.Namespace) -> int:
         outputs.check_new_run_dir(out)
     # Checked before anything starts (MarginLimits refuses a phase margin of 90 deg or more).
     limits = MarginLimits.chosen(settings, args.min_gain_margin, args.min_phase_margin)
+    stall = StallRule.chosen(settings, args.stop_when_stalled, args.stall_tolerance)
     seed = settings.seed if args.seed is None else args.seed
     generations = args.generations or settings.generations
     particles = args.particles or settings.particles
@@ -247,7 +254,7 @@ def run(args: argparse.Namespace) -> int:
                                     particles=particles, seed=seed, params_file=params_file,
                                     out=run_out, progress=progress,
                                     resume=args.resume is not None and index == 0,
-                                    namespace=args.namespace, limits=limits))
+                                    namespace=args.namespace, limits=limits, stall=stall))
             finally:
                 progress.close()
         outputs.print_run_line(variant, results[-1])

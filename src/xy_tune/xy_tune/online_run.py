@@ -33,6 +33,7 @@ from interfaces_msgs.action import Tune
 from unique_identifier_msgs.msg import UUID
 from xy_tune import outputs
 from ipso_tuner.margin_screen import MarginLimits
+from ipso_tuner.stopping import StallRule
 from xy_tune.graph import InProcessGraph, ProcessGraph, release_context
 from xy_tune.graph_description import graph_nodes
 from xy_tune_common.names import AXIS_NODES, TRAJECTORY_NODE, TUNER_NODE
@@ -204,7 +205,9 @@ def _overrides(args: argparse.Namespace, out: Path) -> dict[str, dict[str, Any]]
         if value is not None:
             tuner[name] = value
     for name, parameter in (('min_gain_margin', 'min_gain_margin_db'),
-                            ('min_phase_margin', 'min_phase_margin_deg')):
+                            ('min_phase_margin', 'min_phase_margin_deg'),
+                            ('stop_when_stalled', 'stop_when_stalled'),
+                            ('stall_tolerance', 'stall_tolerance')):
         if getattr(args, name) is not None:
             tuner[parameter] = getattr(args, name)
     return {join_name(args.namespace, TRAJECTORY_NODE): trajectory,
@@ -391,6 +394,7 @@ def run(args: argparse.Namespace) -> int:
     config = load_tuner_config(params_file, args.namespace)
     check_bounds_against_axes(config, {'x': table.x, 'y': table.y})
     MarginLimits.chosen(config.settings, args.min_gain_margin, args.min_phase_margin)
+    StallRule.chosen(config.settings, args.stop_when_stalled, args.stall_tolerance)
     if args.real_time_factor and not args.processes:
         # One executor for the four nodes cannot keep a timed stream here: in a measurement it
         # lost about 3 700 of 6 283 samples of every window and ended "none feasible" after 73 s.
