@@ -50,8 +50,8 @@ def test_the_stop_generation_is_the_first_that_stalls():
     assert StallRule().stop_generation(bests) is None  # off
 
 
-@pytest.mark.parametrize('generations, tolerance', [(-1, 0.01), (2, 0.0), (2, 1.0),
-                                                     (2, math.nan), (True, 0.01), (2.0, 0.01)])
+@pytest.mark.parametrize('generations, tolerance', [
+    (-1, 0.01), (2, 0.0), (2, 1.0), (2, math.nan), (True, 0.01), (2.0, 0.01)])
 def test_a_rule_that_cannot_mean_anything_is_refused(generations, tolerance):
     with pytest.raises(ValueError):
         StallRule(generations, tolerance)
