@@ -22,10 +22,12 @@ test: setup
 lint: setup
 	$(ENV) python -m flake8 src test scripts
 
+# Prints its own wall time at the end (issue 30: within 10 minutes on a 2-core machine).
 bench: setup
-	$(ENV) python -m pip install --quiet --disable-pip-version-check -r requirements-bench.txt
-	$(ENV) python scripts/bench_axis.py
-	$(ENV) python scripts/run_benchmarks.py
+	@started=$$(date +%s); \
+	$(ENV) python -m pip install --quiet --disable-pip-version-check -r requirements-bench.txt && \
+	python scripts/bench_axis.py && python scripts/run_benchmarks.py && \
+	echo "make bench: $$(( $$(date +%s) - started )) s of wall time (setup excluded)"
 
 # Mutation testing of the pure cores (mutmut, on a copy in /tmp; not part of `make test` or CI):
 # prints the per-core kill rates and writes docs/mutation.md.

@@ -58,8 +58,11 @@ FITNESS_DIGITS = 7
 """Significant digits of fitness values in micrometres (the optimizers differ in the 5th)."""
 GAP_FLOOR_PERCENT = 1e-6
 """Smallest gap drawn in the convergence figure [%]."""
-TIME_LIMIT_S = 18 * 60.0
-"""The whole run is planned to finish in this time (issue 7: under 20 minutes)."""
+TIME_LIMIT_S = 9 * 60.0
+"""The whole run is planned to finish in this time (issue 30: ``make bench`` within 10 minutes
+on this 2-core machine)."""
+ONE_PERCENT = 0.01
+"""'Within 1 % of the best known result' (issue 30's machine-time measure)."""
 
 PAPER_AFTER_GAINS = np.array([492.368, 0.0584, 0.9546, 493.012, 0.0586, 0.9625])
 """Huang et al. (2016) Table 2, 'after IPSO' (their machine, not ours), for comparison."""
@@ -115,6 +118,7 @@ class BudgetedObjective:
         self.best_fitness = math.nan
         self.best_x: FloatArray | None = None
         self._trace = np.full(self.budget, np.nan)
+        self._ran = np.zeros(self.budget, dtype=bool)
 
     def __call__(self, candidates: ArrayLike) -> FloatArray:
         """Evaluate a batch of shape (B, d) (or one candidate, shape (d,)); return (B,)."""
@@ -124,6 +128,9 @@ class BudgetedObjective:
             raise BudgetExhausted(f'budget of {self.budget} evaluations used up')
         taken = min(len(x), remaining)
         values = np.asarray(self._fun(x[:taken]), dtype=float).reshape(taken)
+        # A screened problem says which rows it ran on the machine (the rest cost nothing).
+        ran = getattr(self._fun, 'last_ran', None)
+        self._ran[self.nfev:self.nfev + taken] = True if ran is None else ran
         feasible = np.isfinite(values)
         best_so_far = self.best_fitness
         for index in range(taken):
@@ -148,6 +155,10 @@ class BudgetedObjective:
             trace[self.nfev:] = trace[self.nfev - 1]
         return trace
 
+    def ran(self) -> NDArray[np.bool_]:
+        """Return whether each evaluation ran a circle on the machine, shape (budget,)."""
+        return self._ran.copy()
+
 
 def evaluations_to_reach(trace: ArrayLike, target: float) -> int | None:
     """Return the 1-based count of evaluations after which ``trace <= target``, or None.
@@ -171,6 +182,42 @@ def evaluations_to_reach(trace: ArrayLike, target: float) -> int | None:
 def median_evaluations(counts: Sequence[int | None]) -> float:
     """Return the median of evaluation counts, a run that never reached counting as +inf."""
     return float(np.median([math.inf if c is None else c for c in counts]))
+
+
+@dataclasses.dataclass(frozen=True)
+class MachineClock:
+    """
+    What the evaluations of a tuning problem cost in machine time.
+
+    Attributes
+    ----------
+    circle_s : float
+        One evaluation that runs: lead-in, settle time and the evaluated period [s].
+    measurement_s : float
+        Once per tuning, before its first circle: both axes' frequency-response measurements
+        (the margin screen's) [s]; 0 without a screen.
+
+    """
+
+    circle_s: float
+    measurement_s: float
+
+    def elapsed(self, ran: ArrayLike) -> FloatArray:
+        """Return the machine time after each evaluation [s], from whether each ``ran``."""
+        return self.measurement_s + self.circle_s * np.cumsum(np.asarray(ran, dtype=float))
+
+    def to_reach(self, trace: ArrayLike, ran: ArrayLike, target: float) -> float:
+        """Return the machine time until ``trace <= target`` [s]; inf when never."""
+        count = evaluations_to_reach(trace, target)
+        return math.inf if count is None else float(self.elapsed(ran)[count - 1])
+
+
+def quartiles(values: ArrayLike) -> tuple[float, float, float]:
+    """Return the 25th, 50th and 75th percentiles (inf counts as the largest value)."""
+    data = np.sort(np.asarray(values, dtype=float))
+    # numpy's interpolation between a finite value and inf gives inf or nan: take the
+    # nearest-rank quantiles instead, which an inf (never reached) enters as the largest.
+    return tuple(float(np.quantile(data, q, method='inverted_cdf')) for q in (0.25, 0.5, 0.75))
 
 
 def to_unit(x: ArrayLike, bounds: FloatArray) -> FloatArray:
@@ -341,6 +388,8 @@ OPTIMIZERS = {spec.key: spec for spec in (
                   'maxfev = budget; deterministic, so one run', math.inf),
 )}
 TWIN_OPTIMIZERS = ('ipso', 'pso', 'random', 'de', 'cma', 'pyswarms', 'nelder-mead')
+WIDE_OPTIMIZERS = ('ipso', 'pso', 'random', 'de', 'cma', 'nelder-mead')
+PROBLEM_OPTIMIZERS = {'twin': TWIN_OPTIMIZERS, 'wide': WIDE_OPTIMIZERS}
 TEST_FUNCTION_OPTIMIZERS = ('ipso', 'pso', 'pyswarms', 'random')
 
 
@@ -419,10 +468,79 @@ def before_gains() -> FloatArray:
                      for gain in ('kpp', 'kvp', 'kvi')])
 
 
+WIDE_LIMITS = (6.0, 30.0)
+"""The wide-box problem's least margins [dB, deg] (``--min-gain-margin 6 --min-phase-margin
+30``), with the screen's default guard band on top (``TunerSettings.margin_guard_db/deg``)."""
+SCREEN_SEED = 0
+"""The seed of the measurement the wide-box screen is built from (one for every run)."""
+
+
+class ScreenedTwin:
+    """
+    The constrained wide-box problem: the twin behind the tuner's margin screen.
+
+    Candidates are screened first, as ``xy_tune offline --min-gain-margin 6
+    --min-phase-margin 30`` screens them (:class:`ipso_tuner.margin_screen.MarginScreen` on
+    both axes' simulated measurements, :func:`ipso_tuner.tuning_run.build_screen`); an
+    unsafe one is never run (NaN, infeasible, to the optimizer) and costs no machine time.
+
+    Attributes
+    ----------
+    screen : MarginScreen
+    measurement_samples : int
+        Machine motion of both axes' measurements [command samples]; once per tuning.
+    last_ran : ndarray of bool, shape (B,)
+        Which rows of the last call ran a circle.
+
+    """
+
+    def __init__(self) -> None:
+        from ipso_tuner.margin_screen import MarginLimits
+        from ipso_tuner.tuner_config import load_tuner_config
+        from ipso_tuner.tuning_run import build_screen, run_to_end
+        from xy_tune.twin import TwinTuningObjective
+        self.twin = twin_objective()
+        limits = MarginLimits.chosen(load_tuner_config(None).settings, *WIDE_LIMITS)
+        self.limits = limits
+        self.screen, self.measurement_samples = run_to_end(
+            build_screen(TwinTuningObjective(self.twin), limits, SCREEN_SEED))
+        self.last_ran = np.zeros(0, dtype=bool)
+
+    def __call__(self, candidates: FloatArray) -> FloatArray:
+        """Return the fitness of the safe rows of ``candidates`` (B, 6); NaN for the rest."""
+        rows = np.atleast_2d(candidates)
+        safe = self.screen.screen(rows).safe
+        values = np.full(len(rows), math.nan)
+        if safe.any():
+            values[safe] = self.twin(rows[safe])
+        self.last_ran = safe
+        return values
+
+
+@functools.cache
+def screened_twin() -> ScreenedTwin:
+    """Return the wide-box problem's objective (one per process)."""
+    return ScreenedTwin()
+
+
+@functools.cache
+def hard_limit_bounds() -> FloatArray:
+    """Return the axes' hard-limit box (what the axis nodes admit), shape (6, 2)."""
+    from servo_axis_sim.table_config import load_table_config
+    table = load_table_config()
+    return np.vstack([table.x.gain_limits, table.y.gain_limits]).astype(float)
+
+
+TUNING_PROBLEMS = ('wide', 'twin')
+"""The two tuning problems: the constrained wide box (the headline) and the Table 1 box."""
+
+
 def problem(name: str) -> tuple[BatchFunction, FloatArray]:
-    """Return ``(batch objective, bounds)`` of ``'twin'`` or a test function's name."""
+    """Return ``(batch objective, bounds)`` of ``'twin'``, ``'wide'`` or a test function."""
     if name == 'twin':
         return twin_objective(), tuning_bounds()
+    if name == 'wide':
+        return screened_twin(), hard_limit_bounds()
     test_function = TEST_FUNCTIONS[name]
     return test_function.function, test_function.bounds(TEST_DIMENSIONS)
 
@@ -452,6 +570,7 @@ class RunResult:
     best_x: FloatArray | None
     nfev: int
     wall_s: float
+    ran: NDArray[np.bool_]
 
 
 def run_task(task: Task) -> RunResult:
@@ -484,7 +603,7 @@ def run_task(task: Task) -> RunResult:
     except BudgetExhausted:
         pass
     return RunResult(task, objective.trace(), objective.best_fitness, objective.best_x,
-                     objective.nfev, time.perf_counter() - start)
+                     objective.nfev, time.perf_counter() - start, objective.ran())
 
 
 def run_all(tasks: Sequence[Task], workers: int) -> list[RunResult]:
@@ -561,8 +680,7 @@ def one_sided_tests(ours: ArrayLike, theirs: ArrayLike, *, paired: bool) -> tupl
 
     """
     from scipy.stats import mannwhitneyu, wilcoxon
-    a = np.asarray(ours, dtype=float)
-    b = np.asarray(theirs, dtype=float)
+    a, b = rank_worst_last(np.asarray(ours, dtype=float), np.asarray(theirs, dtype=float))
     if np.all(a == b):
         return math.nan, math.nan
     if b.ndim == 0 or paired:
@@ -571,6 +689,19 @@ def one_sided_tests(ours: ArrayLike, theirs: ArrayLike, *, paired: bool) -> tupl
                 float(wilcoxon(a, b, alternative='greater').pvalue))
     return (float(mannwhitneyu(a, b, alternative='less').pvalue),
             float(mannwhitneyu(a, b, alternative='greater').pvalue))
+
+
+def rank_worst_last(*samples: FloatArray) -> list[FloatArray]:
+    """
+    Return the samples with every NaN or inf (a run with nothing feasible, a target never
+    reached) replaced by twice the largest finite value of all of them.
+
+    The rank tests use only the order (and for the signed-rank test the order of the
+    differences' sizes), so such a run ranks worst, and two of them are a tie.
+    """
+    finite = np.concatenate([s[np.isfinite(s)].ravel() for s in samples])
+    cap = 2.0 * float(np.max(np.abs(finite))) if finite.size else 1.0
+    return [np.where(np.isfinite(s), s, cap) for s in samples]
 
 
 def holm(p_values: Sequence[float]) -> list[float]:
@@ -600,12 +731,16 @@ def median_difference(ours: ArrayLike, theirs: ArrayLike, *, paired: bool) -> fl
     return float(np.median(a) - np.median(b))
 
 
-def twin_tests(results: Sequence[RunResult]) -> dict[str, tuple[float, float, float]]:
-    """Return, per twin optimizer, (median difference IPSO - it [mm], Holm p lower, higher)."""
-    ipso = by_seed(select(results, 'twin', 'ipso'))
+def twin_tests(results: Sequence[RunResult],
+               problem_name: str = 'twin') -> dict[str, tuple[float, float, float]]:
+    """Return, per optimizer of a tuning problem, (median IPSO - it [mm], Holm p lower, higher).
+
+    One Holm family per problem.
+    """
+    ipso = by_seed(select(results, problem_name, 'ipso'))
     raw = {}
-    for key in TWIN_OPTIMIZERS[1:]:
-        runs = select(results, 'twin', key)
+    for key in PROBLEM_OPTIMIZERS[problem_name][1:]:
+        runs = select(results, problem_name, key)
         theirs = runs[0].best_fitness if key == 'nelder-mead' else by_seed(runs)
         paired = key in PAIRED_WITH_IPSO
         raw[key] = (median_difference(ipso, theirs, paired=paired),
@@ -986,7 +1121,7 @@ class Plan:
     online_timeout_s: float
 
 
-FULL = Plan(seeds=30, budget=Budget(50, 6), reference_starts=4, reference_wall_s=240.0,
+FULL = Plan(seeds=30, budget=Budget(50, 6), reference_starts=2, reference_wall_s=120.0,
             reference_min_generations=10, other_sections_s=90.0,
             speed_batches=(1, 6, 60, 600), online_generations=2, online_particles=3,
             online_timeout_s=300.0)
@@ -1013,21 +1148,24 @@ def reference_generations(plan: Plan, wall_s: float, seconds_per_evaluation: flo
                           workers: int) -> int:
     """Return DE generations per reference start that fit ``wall_s``.
 
-    Sized from the measured cost of one evaluation: ``starts`` runs share ``workers`` cores.
+    Sized from the measured cost of one evaluation: ``starts`` runs of each tuning problem
+    share ``workers`` cores.
     At least ``plan.reference_min_generations``, at most 200.
     """
-    per_start = wall_s * workers / plan.reference_starts / seconds_per_evaluation
+    per_start = (wall_s * workers / (plan.reference_starts * len(TUNING_PROBLEMS))
+                 / seconds_per_evaluation)
     generations = int(per_start // (REFERENCE_POPSIZE * len(tuning_bounds())))
     return int(np.clip(generations, plan.reference_min_generations, 200))
 
 
 def build_tasks(plan: Plan, generations: int) -> list[Task]:
     """Return every run, the longest first (they are scheduled in this order)."""
-    tasks = [Task('twin', 'de-reference', 1000 + seed, plan.budget, generations)
-             for seed in range(plan.reference_starts)]
-    for key in TWIN_OPTIMIZERS:
-        seeds = 1 if key == 'nelder-mead' else plan.seeds
-        tasks += [Task('twin', key, seed, plan.budget) for seed in range(seeds)]
+    tasks = [Task(name, 'de-reference', 1000 + seed, plan.budget, generations)
+             for name in TUNING_PROBLEMS for seed in range(plan.reference_starts)]
+    for name in TUNING_PROBLEMS:
+        for key in PROBLEM_OPTIMIZERS[name]:
+            seeds = 1 if key == 'nelder-mead' else plan.seeds
+            tasks += [Task(name, key, seed, plan.budget) for seed in range(seeds)]
     for name in TEST_FUNCTIONS:
         tasks += [Task(name, key, seed, plan.budget)
                   for key in TEST_FUNCTION_OPTIMIZERS for seed in range(plan.seeds)]
@@ -1037,7 +1175,7 @@ def build_tasks(plan: Plan, generations: int) -> list[Task]:
 def comparison_section(results: Sequence[RunResult], reference: float,
                        tests: dict[str, tuple[float, float, float]]
                        ) -> tuple[str, dict[str, Summary]]:
-    """Return the markdown of sections 1-2's optimizer table and the summaries."""
+    """Return the markdown of the Table 1 box's optimizer table and the summaries."""
     rows = []
     summaries = {}
     for key in TWIN_OPTIMIZERS:
@@ -1128,6 +1266,258 @@ def median_run(runs: Sequence[RunResult]) -> RunResult:
     return ordered[(len(ordered) - 1) // 2]
 
 
+# --------------------------------------------------------------------------------------------
+# Machine time, the wide box and the stall rule (issue 30).
+
+
+def problem_clock(problem_name: str) -> MachineClock:
+    """Return the machine-time costs of a tuning problem (in this process)."""
+    twin = twin_objective()
+    before = (twin.simulated_samples, twin.nfev)
+    twin(before_gains()[None])
+    circle_samples = (twin.simulated_samples - before[0]) / (twin.nfev - before[1])
+    period = twin.table.trajectory.sample_period
+    measurement = screened_twin().measurement_samples if problem_name == 'wide' else 0
+    return MachineClock(circle_samples * period, measurement * period)
+
+
+def final_margins(runs: Sequence[RunResult]) -> tuple[float, float, int]:
+    """
+    Return the smallest gain and phase margins of the runs' final gains, and how many fail.
+
+    The margins are the modelled plant's (:func:`xy_tune.twin.table_margins`, both loops of
+    both axes), not the screen's prediction: what the physical table would have. A run fails
+    when a margin is below :data:`WIDE_LIMITS` or its closed loop is unstable.
+    """
+    from xy_tune.twin import table_margins
+    from servo_axis_sim.table_config import load_table_config
+    table = load_table_config()
+    smallest_gain, smallest_phase, failing = math.inf, math.inf, 0
+    for run in runs:
+        if run.best_x is None:
+            continue
+        margins = table_margins(table, run.best_x)
+        loops = [margins[axis][loop] for axis in ('x', 'y')
+                 for loop in ('velocity_loop', 'position_loop')]
+        gain = min(loop['gain_margin_db'] for loop in loops)
+        phase = min(loop['phase_margin_deg'] for loop in loops)
+        stable = all(margins[axis]['stable'] for axis in ('x', 'y'))
+        smallest_gain, smallest_phase = min(smallest_gain, gain), min(smallest_phase, phase)
+        failing += int(not stable or gain < WIDE_LIMITS[0] or phase < WIDE_LIMITS[1])
+    return smallest_gain, smallest_phase, failing
+
+
+def fmt_quartiles(values: ArrayLike, digits: int = 3) -> str:
+    """Format ``median (q25 - q75; reached/runs)`` of machine times (inf = never reached)."""
+    q25, median, q75 = quartiles(values)
+    finite = int(np.sum(np.isfinite(values)))
+    return (f'{fmt(median, digits)} ({fmt(q25, digits)} - {fmt(q75, digits)}; '
+            f'{finite}/{len(values)})')
+
+
+def machine_times(runs: Sequence[RunResult], clock: MachineClock, reference: float,
+                  fraction: float) -> FloatArray:
+    """Return each run's machine time to within ``fraction`` of ``reference`` [s]."""
+    return np.array([clock.to_reach(r.trace, r.ran, reference * (1 + fraction)) for r in runs])
+
+
+def wide_section(results: Sequence[RunResult], reference: float, clock: MachineClock,
+                 tests: dict[str, tuple[float, float, float]]) -> str:
+    """Return the markdown table of the constrained wide-box comparison."""
+    rows = []
+    for key in WIDE_OPTIMIZERS:
+        runs = select(results, 'wide', key)
+        # A run that found nothing the screen let run and the table held counts as worst.
+        finals = np.nan_to_num(np.array([r.best_fitness for r in runs]), nan=math.inf)
+        q25, median, q75 = quartiles(finals)
+        circles = [int(r.ran[:r.nfev].sum()) for r in runs]
+        refused = [r.nfev - c for r, c in zip(runs, circles)]
+        used = [float(clock.elapsed(r.ran)[r.nfev - 1]) for r in runs]
+        difference, p_less, p_greater = tests.get(key, (math.nan, math.nan, math.nan))
+        gain, phase, failing = final_margins(runs)
+        rows.append([
+            OPTIMIZERS[key].label, str(len(runs)), fmt_um(median),
+            f'{fmt_um(q25)} - {fmt_um(q75)}', fmt_um(float(np.max(finals))),
+            fmt(gap_percent(median, reference), 3),
+            fmt(float(np.median(circles))), fmt(float(np.median(refused))),
+            fmt_quartiles(machine_times(runs, clock, reference, ONE_PERCENT)),
+            fmt_quartiles(machine_times(runs, clock, reference, WITHIN_FRACTION)),
+            fmt(float(np.median(used)), 4), fmt(difference * 1e6, 3), fmt_p(p_less),
+            fmt_p(p_greater), f'{gain:.2f} dB / {phase:.1f} deg', f'{failing}/{len(runs)}'])
+    return table(['optimizer', 'runs', 'median [um]', 'IQR [um]', 'worst [um]',
+                  'median gap [%]', 'circles run (median)', 'refused by the screen (median)',
+                  'machine s to best + 1 %: median (IQR; runs reached)',
+                  'machine s to best + 5 %: median (IQR; runs reached)',
+                  'machine s used (median)', 'IPSO - it, median [nm]', 'p (IPSO < it), Holm',
+                  'p (IPSO > it), Holm', 'final gains: smallest model margins (all runs)',
+                  'runs below 6 dB / 30 deg'], rows)
+
+
+STALL_SETTINGS = ((5, 1e-3), (10, 1e-3), (15, 1e-3), (5, 1e-2), (10, 1e-2), (15, 1e-2))
+"""The ``(G, tolerance)`` settings of the stall rule that are measured."""
+STALL_GIVE_UP_LIMIT = 0.01
+"""The recommended stall setting gives up at most this fraction of final fitness in any run."""
+
+
+def stall_effect(run: RunResult, rule: Any, particles: int,
+                 clock: MachineClock) -> tuple[bool, float, float]:
+    """
+    Return (stopped, machine time saved, fitness given up) of ``rule`` on a full run.
+
+    The rule never changes what the optimizer proposes, so the stopped run is the full run's
+    first generations: it is read off the full run's record. The saving and the loss are
+    fractions of the full run's machine time and final fitness. The benchmark's runs have no
+    initial evaluation (a tuning's generation 0), so the history starts at generation 1.
+    """
+    generations = run.nfev // particles
+    bests = [math.inf] + [float(run.trace[g * particles - 1]) for g in range(1, generations + 1)]
+    stop = rule.stop_generation(bests)
+    if stop is None:
+        return False, 0.0, 0.0
+    elapsed = clock.elapsed(run.ran)
+    saved = 1.0 - elapsed[stop * particles - 1] / elapsed[run.nfev - 1]
+    given_up = bests[stop] / run.best_fitness - 1.0
+    return True, float(saved), float(given_up)
+
+
+def stall_section(results: Sequence[RunResult], clocks: dict[str, MachineClock],
+                  particles: int) -> tuple[str, str]:
+    """Return the stall-rule table and the recommendation, over IPSO and PSO on both problems."""
+    from ipso_tuner.stopping import StallRule
+    rows, worst_by_setting, saving_by_setting = [], {}, {}
+    for generations, tolerance in STALL_SETTINGS:
+        rule = StallRule(generations, tolerance)
+        for name in TUNING_PROBLEMS:
+            for key in ('ipso', 'pso'):
+                effects = [stall_effect(r, rule, particles, clocks[name])
+                           for r in select(results, name, key)]
+                stopped = sum(e[0] for e in effects)
+                saved = np.array([e[1] for e in effects])
+                lost = np.array([e[2] for e in effects])
+                worst_by_setting[(generations, tolerance)] = max(
+                    worst_by_setting.get((generations, tolerance), 0.0), float(lost.max()))
+                if key == 'ipso':
+                    saving_by_setting.setdefault((generations, tolerance), []).append(
+                        float(np.median(saved)))
+                rows.append([f'{generations}', fmt(tolerance), PROBLEM_LABELS[name],
+                             OPTIMIZERS[key].label, f'{stopped}/{len(effects)}',
+                             f'{fmt(100 * float(np.median(saved)), 3)} '
+                             f'({fmt(100 * float(np.quantile(saved, 0.25)), 3)} - '
+                             f'{fmt(100 * float(np.quantile(saved, 0.75)), 3)})',
+                             fmt(100 * float(np.median(lost)), 3),
+                             fmt(100 * float(lost.max()), 3)])
+    text = table(['G [generations]', 'tolerance', 'problem', 'optimizer', 'runs stopped',
+                  'machine time saved, median (IQR) [%]', 'fitness given up, median [%]',
+                  'fitness given up, worst run [%]'], rows)
+    admissible = [setting for setting in STALL_SETTINGS
+                  if worst_by_setting[setting] <= STALL_GIVE_UP_LIMIT
+                  and min(saving_by_setting[setting]) > 0.0]
+    if not admissible:
+        return text, (f'No measured setting saves IPSO machine time on both problems while '
+                      f'keeping every run within {fmt(100 * STALL_GIVE_UP_LIMIT)} % of its '
+                      f'full-budget fitness: keep the rule off (the fixed budget).')
+    best = max(admissible, key=lambda setting: min(saving_by_setting[setting]))
+    return text, (
+        f'Recommended: `--stop-when-stalled {best[0]} --stall-tolerance {fmt(best[1])}`, the '
+        f'measured setting that saves IPSO the most machine time (median '
+        f'{fmt(100 * min(saving_by_setting[best]), 3)} % on the problem where it saves less) '
+        f'while no run of IPSO or PSO on either problem gives up more than '
+        f'{fmt(100 * STALL_GIVE_UP_LIMIT)} % of its full-budget fitness (worst: '
+        f'{fmt(100 * worst_by_setting[best], 3)} %).')
+
+
+PROBLEM_LABELS = {'wide': 'wide box, 6 dB / 30 deg', 'twin': 'Table 1 box'}
+
+
+def paired_machine_test(ours: FloatArray, theirs: FloatArray) -> tuple[float, float]:
+    """
+    Return the one-sided signed-rank p-values of IPSO's machine times lower / higher.
+
+    A run that never got within the tolerance counts as longer than any that did
+    (:func:`rank_worst_last`, inside :func:`one_sided_tests`).
+    """
+    return one_sided_tests(ours, theirs, paired=True)
+
+
+def ipso_against_pso(results: Sequence[RunResult], references: dict[str, float],
+                     clocks: dict[str, MachineClock],
+                     tests: dict[str, dict[str, tuple[float, float, float]]]) -> str:
+    """Return the paper's claim answered on both problems: fitness and machine time."""
+    lines, raw = [], []
+    for name in TUNING_PROBLEMS:
+        times = {key: machine_times(select(results, name, key), clocks[name],
+                                    references[name], ONE_PERCENT) for key in ('ipso', 'pso')}
+        raw.append((name, times, *paired_machine_test(times['ipso'], times['pso'])))
+    adjusted = holm([p for *_, p_less, p_greater in raw for p in (p_less, p_greater)])
+    for index, (name, times, _, _) in enumerate(raw):
+        difference, p_less, p_greater = tests[name]['pso']
+        ipso_final, pso_final = (
+            quartiles(np.nan_to_num(by_seed(select(results, name, key)), nan=math.inf))[1]
+            for key in ('ipso', 'pso'))
+        if p_less < 0.05:
+            fitness_word = 'IPSO ends **lower** (better)'
+        elif p_greater < 0.05:
+            fitness_word = 'IPSO ends **higher** (worse)'
+        else:
+            fitness_word = 'no significant difference in final fitness'
+        t_less, t_greater = adjusted[2 * index], adjusted[2 * index + 1]
+        if t_less < 0.05:
+            time_word = 'IPSO needs **less** machine time'
+        elif t_greater < 0.05:
+            time_word = 'IPSO needs **more** machine time'
+        else:
+            time_word = 'no significant difference in machine time'
+        lines.append(
+            f'- {PROBLEM_LABELS[name]}: {fitness_word} (median {fmt_um(ipso_final)} vs '
+            f'{fmt_um(pso_final)} um, paired median difference {fmt(difference * 1e6, 3)} nm; '
+            f'Holm-adjusted p = {fmt_p(p_less)} lower, {fmt_p(p_greater)} higher); '
+            f'{time_word} to get within 1 % of the best known result (median '
+            f'{fmt(quartiles(times["ipso"])[1], 4)} s vs {fmt(quartiles(times["pso"])[1], 4)} '
+            f's; runs that got there {int(np.isfinite(times["ipso"]).sum())} vs '
+            f'{int(np.isfinite(times["pso"]).sum())} of {len(times["ipso"])}; paired '
+            f'signed-rank, Holm over the two problems: p = {fmt_p(t_less)} lower, '
+            f'{fmt_p(t_greater)} higher).')
+    return '\n'.join(lines)
+
+
+def plot_machine_convergence(groups: Sequence[tuple[str, Sequence[RunResult]]],
+                             reference: float, clock: MachineClock, path: Path,
+                             title: str) -> None:
+    """Plot the median best-so-far gap against machine seconds, IQR band, per optimizer."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(8, 5))
+    longest = max(float(clock.elapsed(r.ran)[-1]) for _, runs in groups for r in runs)
+    grid = np.linspace(clock.measurement_s, longest, 400)
+    for label, runs in groups:
+        gaps = []
+        for run in runs:
+            elapsed = clock.elapsed(run.ran)
+            # The best-so-far once the machine has run for t: the last evaluation done by t.
+            index = np.searchsorted(elapsed, grid, side='right') - 1
+            values = np.where(index >= 0, run.trace[np.maximum(index, 0)], np.nan)
+            gaps.append(np.maximum(gap_percent(values, reference), GAP_FLOOR_PERCENT))
+        with np.errstate(all='ignore'):
+            median = np.nanmedian(gaps, axis=0)
+            low, high = np.nanquantile(gaps, [0.25, 0.75], axis=0)
+        line, = ax.plot(grid, median, label=f'{label} (n={len(runs)})', lw=1.2)
+        if len(runs) > 1:
+            ax.fill_between(grid, low, high, color=line.get_color(), alpha=0.15)
+    for fraction, style in ((WITHIN_FRACTION, '--'), (ONE_PERCENT, ':')):
+        ax.axhline(100 * fraction, color='k', ls=style, lw=0.8,
+                   label=f'best known + {fmt(100 * fraction)} %')
+    ax.set_yscale('log')
+    ax.set_xlabel('machine time [s] (circles run, the screen\'s measurements included)')
+    ax.set_ylabel('best-so-far gap to the best known result [%]')
+    ax.set_title(title)
+    ax.grid(alpha=0.3, which='both')
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the benchmarks and write the report; return the exit code."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -1160,13 +1550,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     start = time.perf_counter()
     objective(calibration)
     cost = (time.perf_counter() - start) / len(calibration)
+    # The wide box's unsafe candidates cost no simulation: counted as run, a bound.
     comparison_evaluations = sum(t.budget.evaluations for t in build_tasks(plan, 0)
-                                 if t.problem == 'twin' and t.optimizer != 'de-reference')
+                                 if t.problem in TUNING_PROBLEMS
+                                 and t.optimizer != 'de-reference')
     reference_wall_s = reference_wall_time(plan, cost, args.workers, comparison_evaluations)
     generations = reference_generations(plan, reference_wall_s, cost, args.workers)
     reference_evaluations = REFERENCE_POPSIZE * len(bounds) * generations
     tasks = build_tasks(plan, generations)
-    twin_evaluations = comparison_evaluations + plan.reference_starts * reference_evaluations
+    twin_evaluations = comparison_evaluations + (plan.reference_starts * len(TUNING_PROBLEMS)
+                                                 * reference_evaluations)
     predicted_s = twin_evaluations * cost / args.workers
     print(f'  {1e3 * cost:.1f} ms per evaluation (batch {len(calibration)}); '
           f'{len(tasks)} runs, {twin_evaluations} twin evaluations, predicted '
@@ -1183,6 +1576,29 @@ def main(argv: Sequence[str] | None = None) -> int:
     reference = best_run.best_fitness
     tests = twin_tests(results)
     comparison, summaries = comparison_section(results, reference, tests)
+
+    # The constrained wide box (issue 30): machine time, the stall rule, IPSO against PSO.
+    clocks = {name: problem_clock(name) for name in TUNING_PROBLEMS}
+    wide_runs = [r for r in results if r.task.problem == 'wide']
+    wide_best = min(wide_runs, key=lambda r: r.best_fitness)
+    wide_reference = wide_best.best_fitness
+    wide_reference_runs = select(results, 'wide', 'de-reference')
+    problem_tests = {name: twin_tests(results, name) for name in TUNING_PROBLEMS}
+    wide_markdown = wide_section(results, wide_reference, clocks['wide'], problem_tests['wide'])
+    stall_markdown, stall_recommendation = stall_section(results, clocks,
+                                                         plan.budget.particles)
+    claim_markdown = ipso_against_pso(results, {'wide': wide_reference, 'twin': reference},
+                                      clocks, problem_tests)
+    plot_machine_convergence([(OPTIMIZERS[k].label, select(results, 'wide', k))
+                              for k in WIDE_OPTIMIZERS], wide_reference, clocks['wide'],
+                             out / 'bench_wide_convergence.png',
+                             f'Wide box, margins >= {fmt(WIDE_LIMITS[0])} dB / '
+                             f'{fmt(WIDE_LIMITS[1])} deg, budget {plan.budget.evaluations}')
+    wide_found_by = OPTIMIZERS.get(wide_best.task.optimizer)
+    wide_source = ('the long DE runs' if wide_found_by is None
+                   else f'a {wide_found_by.label} run (seed {wide_best.task.seed})')
+    screen = screened_twin()
+    wide_box = hard_limit_bounds()
 
     plot_convergence([(OPTIMIZERS[k].label, select(results, 'twin', k))
                       for k in TWIN_OPTIMIZERS], reference, out / 'bench_convergence.png',
@@ -1284,7 +1700,64 @@ def main(argv: Sequence[str] | None = None) -> int:
         '',
         table(['optimizer', 'settings'], settings_rows),
         '',
-        '## 1. Optimizer comparison on the tuning problem',
+        '## The problem a user has: margin-constrained tuning of the wide box',
+        '',
+        f'The axes\' hard-limit box (every gain the axis nodes admit: kpp '
+        f'{fmt(wide_box[0, 0])} .. {fmt(wide_box[0, 1])} 1/s, kvp {fmt(wide_box[1, 0])} .. '
+        f'{fmt(wide_box[1, 1])} V*s/mm, kvi {fmt(wide_box[2, 0])} .. {fmt(wide_box[2, 1])} '
+        f'V/mm on both axes; `tuner_config.hard_limit_bounds_section`), the default table, and '
+        f'the margin screen of `xy_tune offline --min-gain-margin {fmt(WIDE_LIMITS[0])} '
+        f'--min-phase-margin {fmt(WIDE_LIMITS[1])}`: every candidate\'s margins (both loops, '
+        f'both axes) are predicted on both axes\' simulated frequency-response measurements '
+        f'(seed {SCREEN_SEED}, the same screen for every run) and it runs only if they hold '
+        f'the limits plus the guard band ({fmt(screen.limits.margin_guard_db)} dB / '
+        f'{fmt(screen.limits.margin_guard_deg)} deg). A refused candidate is an evaluation '
+        f'proposed (it counts against the budget of {plan.budget.evaluations}, NaN to '
+        f'IPSO/PSO and +inf to the libraries, like a trip) but costs no machine time. pyswarms '
+        f'is left out here (it was last on the Table 1 box).',
+        '',
+        f'Machine time = the measurements ({fmt(clocks["wide"].measurement_s, 4)} s, both '
+        f'axes, once per tuning) plus {fmt(clocks["wide"].circle_s, 4)} s per circle run '
+        f'(lead-in, settle time and the evaluated period). The best known result is '
+        f'**{fmt_um(wide_reference)} um**, found by {wide_source} (gains '
+        f'{fmt_gains(wide_best.best_x)}); the long DE runs\' best: '
+        + ', '.join(f'{fmt_um(r.best_fitness)} um (seed {r.task.seed}, {r.nfev} evaluations)'
+                    for r in wide_reference_runs) + '.',
+        '',
+        '![machine-time convergence](bench_wide_convergence.png)',
+        '',
+        'Median best-so-far gap to the best known result against machine seconds; band: '
+        'interquartile range over the seeds; dashed: + 5 %; dotted: + 1 %.',
+        '',
+        wide_markdown,
+        '',
+        'Machine s to best + 1 %: the machine time after which the run\'s best-so-far is '
+        'within 1 % of the best known result (a run that never got there counts as longer '
+        'than any; the median and quartiles are nearest-rank). The final gains\' margins are '
+        'the modelled plant\'s (`xy_tune.twin.table_margins`), not the screen\'s prediction, '
+        'over all runs of the optimizer; "runs below" counts final gains below 6 dB / 30 deg '
+        'or unstable. The p-values are one Holm family for this problem (paired for PSO, '
+        'Mann-Whitney for the others, one-sample for Nelder-Mead).',
+        '',
+        '## IPSO against standard PSO, on both problems (the paper\'s claim)',
+        '',
+        claim_markdown,
+        '',
+        '## Stopping when stalled (`--stop-when-stalled G --stall-tolerance F`)',
+        '',
+        'The rule (`ipso_tuner.stopping.StallRule`) stops a run after the first generation at '
+        'which its best improved by less than the tolerance (relative) over the last G '
+        'generations; it never changes what the optimizer proposes, so each row below is read '
+        'off the full runs of the comparison (a stopped run is exactly their first '
+        'generations; `test/test_stopping.py` checks that of the real `xy_tune offline`). '
+        'Saved = the share of the full run\'s machine time not spent; given up = how much '
+        'higher the stopped run\'s best is than the full run\'s final best.',
+        '',
+        stall_markdown,
+        '',
+        stall_recommendation,
+        '',
+        '## 1. Optimizer comparison on the paper\'s problem (Table 1 box, no margin limits)',
         '',
         '![convergence](bench_convergence.png)',
         '',

@@ -86,6 +86,33 @@ def test_cliff_is_where_the_closed_loop_eigenvalues_leave_the_unit_circle(name):
     assert below < 1.0 < above
 
 
+def test_a_p_velocity_loop_is_judged_on_the_motion_not_on_its_idle_integral():
+    # kvi = 0: the velocity integral accumulates but drives nothing, an eigenvalue of exactly
+    # 1 that is no mode of the axis. The full matrix's other eigenvalues decide.
+    params = load_table_config().x
+    gains = (231.0, 0.038, 0.0)
+    a_cl = mm.closed_loop_state_space(params, gains)[0]
+    integral = a_cl.shape[0] - 3
+    column = np.zeros(a_cl.shape[0])
+    column[integral] = 1.0
+    np.testing.assert_array_equal(a_cl[:, integral], column)
+    eigenvalues = np.linalg.eigvals(a_cl)
+    motion = np.delete(eigenvalues, np.argmin(np.abs(eigenvalues - 1.0)))
+    assert np.max(np.abs(motion)) < 1.0
+    assert mm.closed_loop_spectral_radius(params, gains) == pytest.approx(
+        np.max(np.abs(motion)), rel=1e-9)
+    # The simulated axis settles after a setpoint step with these gains (not a drift of 1).
+    simulator = AxisSimulator(dataclasses.replace(params, kpp=gains[0], kvp=gains[1],
+                                                  kvi=gains[2]))
+    zeros = np.zeros(3000)
+    trace = simulator.run(np.full(3000, 0.01), zeros, zeros)
+    table = trace.table_position[0]
+    assert not trace.tripped[0]
+    # At rest within one encoder count over the last half second, near the setpoint.
+    count = params.screw_lead / params.motor_encoder_counts
+    assert abs(table[-1] - 0.01) < 0.01 and np.ptp(table[-500:]) <= count
+
+
 def test_linear_model_steps_exactly_like_the_simulator():
     for extra in ({}, dict(compliant_screw=False),
                   dict(computation_delay=False, current_loop_bandwidth=0.0),

@@ -281,8 +281,19 @@ def closed_loop_spectral_radius(params: AxisParameters, gains: ArrayLike | None 
     Returns
     -------
     float
-        Spectral radius [-].
+        Spectral radius [-] of the states that move the axis.
+
+    Notes
+    -----
+    With ``kvi = 0`` (a P velocity loop) the velocity integral drives nothing: its column of
+    the closed-loop matrix is zero but for its own 1, so the matrix is block triangular and
+    that 1 is an eigenvalue of an accumulator no physical quantity sees, not of the motion.
+    It is left out; the motion's eigenvalues are those of the other states.
 
     """
     a_cl = closed_loop_state_space(params, gains, sample_period)[0]
+    if _axis_gains(params, gains)[2] == 0.0:
+        integral = a_cl.shape[0] - 3  # the state order of closed_loop_state_space
+        keep = np.arange(a_cl.shape[0]) != integral
+        a_cl = a_cl[np.ix_(keep, keep)]
     return float(np.max(np.abs(np.linalg.eigvals(a_cl))))
