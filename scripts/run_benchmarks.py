@@ -214,7 +214,7 @@ class MachineClock:
 
 def quartiles(values: ArrayLike) -> tuple[float, float, float]:
     """Return the 25th, 50th and 75th percentiles (inf counts as the largest value)."""
-    data = np.sort(np.asarray(values, dtype=float))
+    data = np.sort(np.atleast_1d(np.asarray(values, dtype=float)))
     # numpy's interpolation between a finite value and inf gives inf or nan: take the
     # nearest-rank quantiles instead, which an inf (never reached) enters as the largest.
     return tuple(float(np.quantile(data, q, method='inverted_cdf')) for q in (0.25, 0.5, 0.75))
@@ -723,12 +723,20 @@ def holm(p_values: Sequence[float]) -> list[float]:
 
 
 def median_difference(ours: ArrayLike, theirs: ArrayLike, *, paired: bool) -> float:
-    """Return the effect size: the median of ``ours - theirs`` (paired) or of the medians."""
-    a = np.asarray(ours, dtype=float)
-    b = np.asarray(theirs, dtype=float)
+    """
+    Return the effect size: the median of ``ours - theirs`` (paired) or of the medians.
+
+    Paired, over the pairs where both runs found something feasible (NaN if none); unpaired,
+    NaN unless both medians are finite (a run with nothing feasible counts as the worst).
+    """
+    a = np.nan_to_num(np.asarray(ours, dtype=float), nan=math.inf)
+    b = np.nan_to_num(np.asarray(theirs, dtype=float), nan=math.inf)
     if paired:
-        return float(np.median(a - b))
-    return float(np.median(a) - np.median(b))
+        b = np.broadcast_to(b, a.shape)
+        both = np.isfinite(a) & np.isfinite(b)
+        return float(np.median(a[both] - b[both])) if both.any() else math.nan
+    difference = quartiles(a)[1] - quartiles(b)[1]
+    return float(difference) if math.isfinite(difference) else math.nan
 
 
 def twin_tests(results: Sequence[RunResult],
@@ -1335,6 +1343,7 @@ def wide_section(results: Sequence[RunResult], reference: float, clock: MachineC
         used = [float(clock.elapsed(r.ran)[r.nfev - 1]) for r in runs]
         difference, p_less, p_greater = tests.get(key, (math.nan, math.nan, math.nan))
         gain, phase, failing = final_margins(runs)
+        empty = int(np.sum(~np.isfinite(finals)))
         rows.append([
             OPTIMIZERS[key].label, str(len(runs)), fmt_um(median),
             f'{fmt_um(q25)} - {fmt_um(q75)}', fmt_um(float(np.max(finals))),
@@ -1342,17 +1351,24 @@ def wide_section(results: Sequence[RunResult], reference: float, clock: MachineC
             fmt(float(np.median(circles))), fmt(float(np.median(refused))),
             fmt_quartiles(machine_times(runs, clock, reference, ONE_PERCENT)),
             fmt_quartiles(machine_times(runs, clock, reference, WITHIN_FRACTION)),
-            fmt(float(np.median(used)), 4), fmt(difference * 1e6, 3), fmt_p(p_less),
-            fmt_p(p_greater), f'{gain:.2f} dB / {phase:.1f} deg', f'{failing}/{len(runs)}'])
+            fmt_quartiles(machine_times(runs, clock, reference, WIDE_LOOSE_FRACTION)),
+            f'{empty}/{len(runs)}', fmt(float(np.median(used)), 4), fmt(difference * 1e6, 3),
+            fmt_p(p_less), fmt_p(p_greater), f'{gain:.2f} dB / {phase:.1f} deg',
+            f'{failing}/{len(runs)}'])
     return table(['optimizer', 'runs', 'median [um]', 'IQR [um]', 'worst [um]',
                   'median gap [%]', 'circles run (median)', 'refused by the screen (median)',
                   'machine s to best + 1 %: median (IQR; runs reached)',
                   'machine s to best + 5 %: median (IQR; runs reached)',
+                  f'machine s to best + {fmt(100 * WIDE_LOOSE_FRACTION)} %: median (IQR; '
+                  f'runs reached)', 'runs with nothing safe and feasible',
                   'machine s used (median)', 'IPSO - it, median [nm]', 'p (IPSO < it), Holm',
                   'p (IPSO > it), Holm', 'final gains: smallest model margins (all runs)',
                   'runs below 6 dB / 30 deg'], rows)
 
 
+WIDE_LOOSE_FRACTION = 0.25
+"""A looser target on the wide box, where few runs of the budget get within 5 % of the best
+known result (found by runs 40 times as long)."""
 STALL_SETTINGS = ((5, 1e-3), (10, 1e-3), (15, 1e-3), (5, 1e-2), (10, 1e-2), (15, 1e-2))
 """The ``(G, tolerance)`` settings of the stall rule that are measured."""
 STALL_GIVE_UP_LIMIT = 0.01
@@ -1384,7 +1400,7 @@ def stall_section(results: Sequence[RunResult], clocks: dict[str, MachineClock],
                   particles: int) -> tuple[str, str]:
     """Return the stall-rule table and the recommendation, over IPSO and PSO on both problems."""
     from ipso_tuner.stopping import StallRule
-    rows, worst_by_setting, saving_by_setting = [], {}, {}
+    rows, worst, saving = [], {}, {}
     for generations, tolerance in STALL_SETTINGS:
         rule = StallRule(generations, tolerance)
         for name in TUNING_PROBLEMS:
@@ -1394,11 +1410,10 @@ def stall_section(results: Sequence[RunResult], clocks: dict[str, MachineClock],
                 stopped = sum(e[0] for e in effects)
                 saved = np.array([e[1] for e in effects])
                 lost = np.array([e[2] for e in effects])
-                worst_by_setting[(generations, tolerance)] = max(
-                    worst_by_setting.get((generations, tolerance), 0.0), float(lost.max()))
+                setting = (name, generations, tolerance)
+                worst[setting] = max(worst.get(setting, 0.0), float(lost.max()))
                 if key == 'ipso':
-                    saving_by_setting.setdefault((generations, tolerance), []).append(
-                        float(np.median(saved)))
+                    saving[setting] = float(np.median(saved))
                 rows.append([f'{generations}', fmt(tolerance), PROBLEM_LABELS[name],
                              OPTIMIZERS[key].label, f'{stopped}/{len(effects)}',
                              f'{fmt(100 * float(np.median(saved)), 3)} '
@@ -1409,21 +1424,23 @@ def stall_section(results: Sequence[RunResult], clocks: dict[str, MachineClock],
     text = table(['G [generations]', 'tolerance', 'problem', 'optimizer', 'runs stopped',
                   'machine time saved, median (IQR) [%]', 'fitness given up, median [%]',
                   'fitness given up, worst run [%]'], rows)
-    admissible = [setting for setting in STALL_SETTINGS
-                  if worst_by_setting[setting] <= STALL_GIVE_UP_LIMIT
-                  and min(saving_by_setting[setting]) > 0.0]
-    if not admissible:
-        return text, (f'No measured setting saves IPSO machine time on both problems while '
-                      f'keeping every run within {fmt(100 * STALL_GIVE_UP_LIMIT)} % of its '
-                      f'full-budget fitness: keep the rule off (the fixed budget).')
-    best = max(admissible, key=lambda setting: min(saving_by_setting[setting]))
-    return text, (
-        f'Recommended: `--stop-when-stalled {best[0]} --stall-tolerance {fmt(best[1])}`, the '
-        f'measured setting that saves IPSO the most machine time (median '
-        f'{fmt(100 * min(saving_by_setting[best]), 3)} % on the problem where it saves less) '
-        f'while no run of IPSO or PSO on either problem gives up more than '
-        f'{fmt(100 * STALL_GIVE_UP_LIMIT)} % of its full-budget fitness (worst: '
-        f'{fmt(100 * worst_by_setting[best], 3)} %).')
+    limit = fmt(100 * STALL_GIVE_UP_LIMIT)
+    words = [f'The rule for choosing: of the measured settings, the one that saves IPSO\'s '
+             f'median run the most machine time while no run of IPSO or PSO gives up more than '
+             f'{limit} % of its full-budget fitness.']
+    for name in TUNING_PROBLEMS:
+        admissible = [(g, t) for g, t in STALL_SETTINGS
+                      if worst[(name, g, t)] <= STALL_GIVE_UP_LIMIT and saving[(name, g, t)] > 0]
+        if not admissible:
+            words.append(f'- {PROBLEM_LABELS[name]}: none; keep the rule off (the fixed '
+                         f'budget).')
+            continue
+        g, t = max(admissible, key=lambda setting: saving[(name, *setting)])
+        words.append(f'- {PROBLEM_LABELS[name]}: `--stop-when-stalled {g} --stall-tolerance '
+                     f'{fmt(t)}` saves IPSO a median {fmt(100 * saving[(name, g, t)], 3)} % of '
+                     f'the machine time; worst fitness given up '
+                     f'{fmt(100 * worst[(name, g, t)], 3)} %.')
+    return text, '\n'.join(words)
 
 
 PROBLEM_LABELS = {'wide': 'wide box, 6 dB / 30 deg', 'twin': 'Table 1 box'}
@@ -1737,7 +1754,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         'the modelled plant\'s (`xy_tune.twin.table_margins`), not the screen\'s prediction, '
         'over all runs of the optimizer; "runs below" counts final gains below 6 dB / 30 deg '
         'or unstable. The p-values are one Holm family for this problem (paired for PSO, '
-        'Mann-Whitney for the others, one-sample for Nelder-Mead).',
+        'Mann-Whitney for the others, one-sample for Nelder-Mead); a run with nothing safe '
+        'and feasible ranks worst, and the effect size is over the pairs where both found '
+        'something (paired) or the difference of the medians when both are finite. CMA-ES '
+        'stops by itself (cma\'s `tolflatfitness`) when its first generations are all '
+        'refused (+inf). A tuning (`xy_tune offline` with these limits) evaluates the axes\' '
+        'own gains first and keeps them when it finds nothing better; the runs here do not, '
+        'so "nothing safe and feasible" is what the optimizer itself found in its budget.',
         '',
         '## IPSO against standard PSO, on both problems (the paper\'s claim)',
         '',
