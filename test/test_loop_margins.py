@@ -101,6 +101,10 @@ def test_a_p_velocity_loop_is_judged_on_the_motion_not_on_its_idle_integral():
     assert np.max(np.abs(motion)) < 1.0
     assert mm.closed_loop_spectral_radius(params, gains) == pytest.approx(
         np.max(np.abs(motion)), rel=1e-9)
+    # What an optimizer clipped to kvi = 0 proposes (a benchmark run's final Y gains): the
+    # integral's eigenvalue rounds to just above 1, the motion is the same P loop's.
+    assert mm.closed_loop_spectral_radius(params, (231.0, 0.038, 3.66e-15)) == pytest.approx(
+        np.max(np.abs(motion)), rel=1e-6)
     # The simulated axis settles after a setpoint step with these gains (not a drift of 1).
     simulator = AxisSimulator(dataclasses.replace(params, kpp=gains[0], kvp=gains[1],
                                                   kvi=gains[2]))

@@ -261,6 +261,11 @@ def closed_loop_state_space(params: AxisParameters, gains: ArrayLike | None = No
     return a_cl, b_cl, c_cl
 
 
+NEGLIGIBLE_KVI = 1e-9
+"""A velocity-loop integral gain below this is a P loop for the stability check [V/mm]: it
+integrates a nanovolt per millimetre of velocity error, nothing a drive's output resolves."""
+
+
 def closed_loop_spectral_radius(params: AxisParameters, gains: ArrayLike | None = None,
                                 sample_period: float = 1e-3) -> float:
     """
@@ -288,11 +293,14 @@ def closed_loop_spectral_radius(params: AxisParameters, gains: ArrayLike | None 
     With ``kvi = 0`` (a P velocity loop) the velocity integral drives nothing: its column of
     the closed-loop matrix is zero but for its own 1, so the matrix is block triangular and
     that 1 is an eigenvalue of an accumulator no physical quantity sees, not of the motion.
-    It is left out; the motion's eigenvalues are those of the other states.
+    It is left out; the motion's eigenvalues are those of the other states. The same holds
+    below :data:`NEGLIGIBLE_KVI`: there the integral's eigenvalue is 1 - O(kvi) in exact
+    arithmetic and 1 +- 1e-16 in floating point (an optimizer clipped to the box's kvi = 0
+    proposes 3.7e-15 V/mm), which would call a stable P loop unstable.
 
     """
     a_cl = closed_loop_state_space(params, gains, sample_period)[0]
-    if _axis_gains(params, gains)[2] == 0.0:
+    if _axis_gains(params, gains)[2] < NEGLIGIBLE_KVI:
         integral = a_cl.shape[0] - 3  # the state order of closed_loop_state_space
         keep = np.arange(a_cl.shape[0]) != integral
         a_cl = a_cl[np.ix_(keep, keep)]
