@@ -1368,7 +1368,7 @@ def wide_section(results: Sequence[RunResult], reference: float, clock: MachineC
 
 WIDE_LOOSE_FRACTION = 0.25
 """A looser target on the wide box, where few runs of the budget get within 5 % of the best
-known result (found by runs 40 times as long)."""
+known result (found by runs tens of times as long)."""
 STALL_SETTINGS = ((5, 1e-3), (10, 1e-3), (15, 1e-3), (5, 1e-2), (10, 1e-2), (15, 1e-2))
 """The ``(G, tolerance)`` settings of the stall rule that are measured."""
 STALL_GIVE_UP_LIMIT = 0.01

@@ -269,6 +269,34 @@ def test_bounds_set_through_the_parameter_client_are_honoured(graph):
 
 
 @pytest.mark.graph
+def test_the_stall_rule_set_on_the_node_ends_its_tuning_where_the_record_says(graph, tmp_path):
+    # A tolerance of 50 % over one generation: the run stops at the first generation whose
+    # best is not at least half the best one generation before, which the record shows.
+    g = graph()
+    assert all(r.successful for r in g.set_tuner_parameters(stop_when_stalled=1,
+                                                             stall_tolerance=0.5))
+    handle = g.send_goal(generations=4, particles=2, seed=3)
+    result = g.call(handle.get_result_async()).result
+    assert result.outcome == Tune.Result.OUTCOME_SUCCEEDED, result.message
+    document = json.loads((tmp_path / 'result.json').read_text())
+    lines = [json.loads(line) for line in
+             (tmp_path / 'evaluations.jsonl').read_text().splitlines()]
+    bests, best = [], math.inf
+    for generation in range(5):
+        for line in lines:
+            if line['generation'] == generation and line['status'] == 'ok':
+                best = min(best, line['fitness_mm'])
+        bests.append(best)
+    expected = next((g for g in range(1, 5) if bests[g - 1] - bests[g] < 0.5 * bests[g - 1]
+                     and math.isfinite(bests[g - 1])), None)
+    assert document['stopped_stalled_after'] == expected
+    assert document['stall_rule'] == {'generations': 1, 'tolerance': 0.5}
+    assert result.evaluations == 1 + 2 * (expected or 4) == len(lines)
+    if expected is not None:
+        assert result.message.startswith(f'stopped after generation {expected} of 4')
+
+
+@pytest.mark.graph
 def test_bad_bounds_are_refused_with_a_reason(graph):
     g = graph()
     g.spin_until(lambda: g.tuner.axis_limits)
