@@ -1053,6 +1053,16 @@ def online_speed(processes: bool, generations: int, particles: int,
 # Figures.
 
 
+def plot_median_band(ax: Any, x: FloatArray, curves: FloatArray, label: str) -> None:
+    """Draw the median of ``curves`` (runs, len(x)) over ``x`` with its interquartile band."""
+    with np.errstate(all='ignore'):
+        median = np.nanmedian(curves, axis=0)
+        low, high = np.nanquantile(curves, [0.25, 0.75], axis=0)
+    line, = ax.plot(x, median, label=f'{label} (n={len(curves)})', lw=1.2)
+    if len(curves) > 1:
+        ax.fill_between(x, low, high, color=line.get_color(), alpha=0.15)
+
+
 def plot_convergence(groups: Sequence[tuple[str, Sequence[RunResult]]], reference: float | None,
                      path: Path, title: str, ax: Any = None) -> None:
     """Plot the median best-so-far with an IQR band per optimizer (log axis).
@@ -1070,13 +1080,7 @@ def plot_convergence(groups: Sequence[tuple[str, Sequence[RunResult]]], referenc
         traces = np.array([r.trace for r in runs])
         if reference is not None:
             traces = np.maximum(gap_percent(traces, reference), GAP_FLOOR_PERCENT)
-        evaluations = np.arange(1, traces.shape[1] + 1)
-        with np.errstate(all='ignore'):
-            median = np.nanmedian(traces, axis=0)
-            low, high = np.nanquantile(traces, [0.25, 0.75], axis=0)
-        line, = ax.plot(evaluations, median, label=f'{label} (n={len(runs)})', lw=1.2)
-        if len(runs) > 1:
-            ax.fill_between(evaluations, low, high, color=line.get_color(), alpha=0.15)
+        plot_median_band(ax, np.arange(1, traces.shape[1] + 1), traces, label)
     if reference is not None:
         for fraction, style in ((WITHIN_FRACTION, '--'), (TIGHT_FRACTION, ':')):
             ax.axhline(100 * fraction, color='k', ls=style, lw=0.8,
@@ -1515,12 +1519,7 @@ def plot_machine_convergence(groups: Sequence[tuple[str, Sequence[RunResult]]],
             index = np.searchsorted(elapsed, grid, side='right') - 1
             values = np.where(index >= 0, run.trace[np.maximum(index, 0)], np.nan)
             gaps.append(np.maximum(gap_percent(values, reference), GAP_FLOOR_PERCENT))
-        with np.errstate(all='ignore'):
-            median = np.nanmedian(gaps, axis=0)
-            low, high = np.nanquantile(gaps, [0.25, 0.75], axis=0)
-        line, = ax.plot(grid, median, label=f'{label} (n={len(runs)})', lw=1.2)
-        if len(runs) > 1:
-            ax.fill_between(grid, low, high, color=line.get_color(), alpha=0.15)
+        plot_median_band(ax, grid, np.array(gaps), label)
     for fraction, style in ((WITHIN_FRACTION, '--'), (ONE_PERCENT, ':')):
         ax.axhline(100 * fraction, color='k', ls=style, lw=0.8,
                    label=f'best known + {fmt(100 * fraction)} %')

@@ -29,6 +29,7 @@ from ipso_tuner.tuner_config import TunerSettings  # noqa: E402
 from graph_client import (  # noqa: E402
     AXIS_SETPOINT_REMAP, closing_each, lose_goal_answers, SpinningClient)
 from servo_axis_sim.axis_sim_node import AxisSimNode  # noqa: E402
+from test_stopping import bests_by_generation  # noqa: E402
 from servo_axis_sim.trajectory_node import TrajectoryNode  # noqa: E402
 from xy_tune_common.qos import DATA_QOS  # noqa: E402
 
@@ -273,20 +274,15 @@ def test_the_stall_rule_set_on_the_node_ends_its_tuning_where_the_record_says(gr
     # A tolerance of 50 % over one generation: the run stops at the first generation whose
     # best is not at least half the best one generation before, which the record shows.
     g = graph()
-    assert all(r.successful for r in g.set_tuner_parameters(stop_when_stalled=1,
-                                                             stall_tolerance=0.5))
+    results = g.set_tuner_parameters(stop_when_stalled=1, stall_tolerance=0.5)
+    assert all(r.successful for r in results)
     handle = g.send_goal(generations=4, particles=2, seed=3)
     result = g.call(handle.get_result_async()).result
     assert result.outcome == Tune.Result.OUTCOME_SUCCEEDED, result.message
     document = json.loads((tmp_path / 'result.json').read_text())
     lines = [json.loads(line) for line in
              (tmp_path / 'evaluations.jsonl').read_text().splitlines()]
-    bests, best = [], math.inf
-    for generation in range(5):
-        for line in lines:
-            if line['generation'] == generation and line['status'] == 'ok':
-                best = min(best, line['fitness_mm'])
-        bests.append(best)
+    bests = bests_by_generation(lines, 4)
     expected = next((g for g in range(1, 5) if bests[g - 1] - bests[g] < 0.5 * bests[g - 1]
                      and math.isfinite(bests[g - 1])), None)
     assert document['stopped_stalled_after'] == expected

@@ -22,6 +22,17 @@ from test_tuning_run import START, Scripted
 from test_xy_tune import small_circle  # noqa: F401 - the module-scoped fixture
 
 
+def bests_by_generation(records, generations):
+    """Return a run's best fitness after generations 0 .. ``generations`` from its records."""
+    bests, best = [], math.inf
+    for generation in range(generations + 1):
+        for record in records:
+            if record['generation'] == generation and record['status'] == 'ok':
+                best = min(best, record['fitness_mm'])
+        bests.append(best)
+    return bests
+
+
 def test_the_rule_compares_the_best_now_with_the_best_g_generations_before():
     rule = StallRule(generations=2, tolerance=0.01)
     # g = 2: 1.0 -> 0.995 is 0.5 % < 1 %: stalled. g = 1 is too early whatever the values.
@@ -113,12 +124,7 @@ def test_an_offline_run_stopped_when_stalled_is_the_full_run_s_first_generations
     full = [json.loads(line) for line in (whole / 'evaluations.jsonl').read_text().splitlines()]
     # The stop the rule must make, worked out from the full run's own records: its best after
     # each generation, and the first g >= 3 whose best is less than 1 % below g - 3's.
-    bests, best = [], math.inf
-    for generation in range(13):
-        for record in full:
-            if record['generation'] == generation and record['status'] == 'ok':
-                best = min(best, record['fitness_mm'])
-        bests.append(best)
+    bests = bests_by_generation(full, 12)
     expected = next(g for g in range(3, 13) if bests[g - 3] - bests[g] < 0.01 * bests[g - 3])
     assert expected < 12, 'this seed must stall inside the budget for the test to mean much'
     result = json.loads((stopped / 'result.json').read_text())

@@ -29,7 +29,7 @@ from numpy.typing import ArrayLike, NDArray
 from ipso_tuner.tuner_config import TunerSettings
 from servo_model.loop_margins import LoopMargins, PlantResponse, loop_margins_batch
 from xy_tune_common.names import AXES
-from xy_tune_common.param_spec import check_value, field_specs
+from xy_tune_common.param_spec import refuse_out_of_range
 
 LOOPS = ('velocity_loop', 'position_loop')
 
@@ -89,12 +89,8 @@ class MarginLimits:
                   if min_phase_margin_deg is None else float(min_phase_margin_deg),
                   'margin_guard_db': settings.margin_guard_db,
                   'margin_guard_deg': settings.margin_guard_deg}
-        specs = field_specs(TunerSettings)
-        for name, value in values.items():
-            # The tuner node's own range: what the node would refuse is refused here first.
-            reason = check_value(name, specs[name][1], value, 0.0)
-            if reason:
-                raise ValueError(reason)
+        # The tuner node's own range: what the node would refuse is refused here first.
+        refuse_out_of_range(TunerSettings, values)
         return cls(**values)
 
     @property

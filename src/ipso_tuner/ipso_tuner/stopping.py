@@ -19,7 +19,7 @@ import math
 from collections.abc import Sequence
 
 from ipso_tuner.tuner_config import TunerSettings
-from xy_tune_common.param_spec import check_value, field_specs
+from xy_tune_common.param_spec import refuse_out_of_range
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,12 +66,7 @@ class StallRule:
                   if generations is None else int(generations),
                   'stall_tolerance': settings.stall_tolerance
                   if tolerance is None else float(tolerance)}
-        specs = field_specs(TunerSettings)
-        for name, value in values.items():
-            field, param = specs[name]
-            reason = check_value(name, param, value, field.default)
-            if reason:
-                raise ValueError(reason)
+        refuse_out_of_range(TunerSettings, values)
         return cls(values['stop_when_stalled'], values['stall_tolerance'])
 
     @property

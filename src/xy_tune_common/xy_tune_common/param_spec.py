@@ -222,3 +222,28 @@ def validate_fields(instance: Any) -> None:
 def to_mapping(instance: Any) -> dict[str, Any]:
     """Return the specified fields of a dataclass instance as plain Python values."""
     return {name: getattr(instance, name) for name in field_specs(type(instance))}
+
+
+def refuse_out_of_range(cls: type, values: Mapping[str, Any]) -> None:
+    """
+    Refuse values a node would refuse for its parameters of the same names.
+
+    Parameters
+    ----------
+    cls : type
+        The dataclass whose fields carry the parameters' specs (e.g. ``TunerSettings``).
+    values : mapping of str -> object
+        Parameter name -> proposed value.
+
+    Raises
+    ------
+    ValueError
+        With :func:`check_value`'s reason for the first value that is not admissible.
+
+    """
+    specs = field_specs(cls)
+    for name, value in values.items():
+        field, param = specs[name]
+        reason = check_value(name, param, value, field.default)
+        if reason:
+            raise ValueError(reason)
