@@ -106,6 +106,12 @@ class Core:
     test_timeout: int = 0
     """pytest-timeout's limit per test [s] (0: none): a mutant that makes a live-node test wait
     for an answer that never comes fails there instead of hanging until mutmut's timeout."""
+    fork_server: bool = False
+    """Fork each mutant's tests from mutmut's fork server (``process_isolation = forkserver``)
+    instead of from mutmut's own process, which ran every test once for its statistics: a
+    child forked after rclpy's middleware started there inherits its state without its
+    threads, and its live-node tests spin in DDS until mutmut's timeout (every ``apply_run``
+    mutant ended with SIGXCPU so, also those its tests fail at once when run alone)."""
 
     def path(self, name: str) -> str:
         """Return a file of the core relative to the copy: ``package/file`` names its package."""
@@ -162,7 +168,8 @@ CORES = {
                         sample=100),
     'tuned_params': Core('xy_tune', ('tuned_params.py', 'apply_run.py'),
                          ('test/test_tuned_params.py', 'test/test_apply_run.py',
-                          'test/test_apply_live.py'), sample=100, test_timeout=15),
+                          'test/test_apply_live.py'), sample=100, test_timeout=15,
+                         fork_server=True),
 }
 TARGETS = {'optimizer': 0.9, 'session': 0.9, 'metrics': 0.9, 'assembler': 0.9,
            'axis_model': 0.8, 'axis_kernel': 0.8, 'loop_margins': 0.9,
@@ -825,7 +832,8 @@ def prepare(core: Core, core_dir: Path, source: str) -> str:
         # The thread method: a test blocked in rclpy's C++ wait never returns to Python for
         # the signal method's exception; the thread dumps the stacks and exits the process.
         + (f'    --timeout\n    {core.test_timeout}\n    --timeout-method\n    thread\n'
-           if core.test_timeout else '') +
+           if core.test_timeout else '')
+        + ('process_isolation = forkserver\n' if core.fork_server else '') +
         'use_git_change_detection = false\n')
     return copied
 
