@@ -106,12 +106,14 @@ class Core:
     test_timeout: int = 0
     """pytest-timeout's limit per test [s] (0: none): a mutant that makes a live-node test wait
     for an answer that never comes fails there instead of hanging until mutmut's timeout."""
-    fork_server: bool = False
-    """Fork each mutant's tests from mutmut's fork server (``process_isolation = forkserver``)
-    instead of from mutmut's own process, which ran every test once for its statistics: a
-    child forked after rclpy's middleware started there inherits its state without its
-    threads, and its live-node tests spin in DDS until mutmut's timeout (every ``apply_run``
-    mutant ended with SIGXCPU so, also those its tests fail at once when run alone)."""
+    fresh_process_timeouts: bool = False
+    """Run each mutant mutmut reports as a timeout again in a fresh process of its own and take
+    that verdict. mutmut forks every mutant's tests from its own process, which has run the
+    tests once for its statistics: a child forked after rclpy's middleware started there
+    inherits its state without its threads, and its live-node tests spin in DDS until
+    mutmut's timeout (every ``apply_run`` mutant ended so, also those whose tests fail at once
+    when run alone; mutmut's fork server fails its clean run). A low ``timeout_multiplier``
+    lets mutmut give up on such a child early."""
 
     def path(self, name: str) -> str:
         """Return a file of the core relative to the copy: ``package/file`` names its package."""
@@ -169,7 +171,7 @@ CORES = {
     'tuned_params': Core('xy_tune', ('tuned_params.py', 'apply_run.py'),
                          ('test/test_tuned_params.py', 'test/test_apply_run.py',
                           'test/test_apply_live.py'), sample=100, test_timeout=15,
-                         fork_server=True),
+                         fresh_process_timeouts=True),
 }
 TARGETS = {'optimizer': 0.9, 'session': 0.9, 'metrics': 0.9, 'assembler': 0.9,
            'axis_model': 0.8, 'axis_kernel': 0.8, 'loop_margins': 0.9,
@@ -833,7 +835,7 @@ def prepare(core: Core, core_dir: Path, source: str) -> str:
         # the signal method's exception; the thread dumps the stacks and exits the process.
         + (f'    --timeout\n    {core.test_timeout}\n    --timeout-method\n    thread\n'
            if core.test_timeout else '')
-        + ('process_isolation = forkserver\n' if core.fork_server else '') +
+        + ('timeout_multiplier = 2.0\n' if core.fresh_process_timeouts else '') +
         'use_git_change_detection = false\n')
     return copied
 
@@ -972,14 +974,44 @@ def collect(core: Core, core_dir: Path,
                     continue
                 status = crash_status(code, status_by_exit_code[code])
                 mutant = {'name': key, 'status': status, 'function': _function_of(key)}
+                if core.fresh_process_timeouts and status == 'timeout':
+                    status = mutant['status'] = fresh_verdict(core, core_dir, key)
+                    mutant['verdict_from'] = 'a fresh process (mutmut: timeout)'
                 if status not in STATUS_KILLED:
                     mutant.update(_describe(core_dir, path, key, modules))
                 mutants.append(mutant)
     return mutants
 
 
+FRESH_TIMEOUT_S = 600
+"""Wall-clock limit of one mutant's test run in a fresh process [s]."""
+
+
+def fresh_verdict(core: Core, core_dir: Path, name: str) -> str:
+    """
+    Return the status of mutant ``name`` from its core's tests in a fresh process.
+
+    ``'killed'`` when a test fails (pytest-timeout's per-test limit included), ``'survived'``
+    when all pass, ``'segfault'`` when the process dies on a signal, ``'timeout'`` past
+    :data:`FRESH_TIMEOUT_S`.
+    """
+    try:
+        code, _ = _run_fresh(core, core_dir, name)
+    except subprocess.TimeoutExpired:
+        return 'timeout'
+    if code == 0:
+        return 'survived'
+    return 'segfault' if code < 0 else 'killed'
+
+
 def killing_test(core: Core, core_dir: Path, name: str) -> str:
     """Return the first test of the core's subset that fails with mutant ``name`` active."""
+    code, output = _run_fresh(core, core_dir, name)
+    return _first_failure(output) or f'(pytest exit code {code})'
+
+
+def _run_fresh(core: Core, core_dir: Path, name: str) -> tuple[int, str]:
+    """Run the core's tests with mutant ``name`` active in a new process; (exit code, output)."""
     env = _environment(core_dir, core_dir / 'numba-cache', core_dir / 'mutants' / 'src')
     env['MUTANT_UNDER_TEST'] = name
     # The test files written to kill survivors first: most newly killed mutants fail there,
@@ -990,9 +1022,11 @@ def killing_test(core: Core, core_dir: Path, name: str) -> str:
     selection = first + [arg for arg in selection if arg not in files]
     result = subprocess.run(
         [sys.executable, '-m', 'pytest', '-x', '-q', '--tb=no', '-rf', '-p', 'no:cacheprovider',
-         '--rootdir=.', *selection], cwd=core_dir / 'mutants', env=env,
-        capture_output=True, text=True, timeout=600)
-    return _first_failure(result.stdout) or f'(pytest exit code {result.returncode})'
+         '--rootdir=.', *(['--timeout', str(core.test_timeout), '--timeout-method', 'thread']
+                          if core.test_timeout else []), *selection],
+        cwd=core_dir / 'mutants', env=env,
+        capture_output=True, text=True, timeout=FRESH_TIMEOUT_S)
+    return result.returncode, result.stdout
 
 
 def _first_failure(output: str) -> str:
