@@ -741,6 +741,24 @@ _equivalent(_AXIS, 'run', [
     'the same shape whichever is taken; the message lists all three.')
 
 
+_APPLY = 'xy_tune/apply_run.py'
+_equivalent(_APPLY, '_wait', [
+    ('spin_for(executor, 0.05, future)', 'spin_for(executor, 1.05, future)')],
+    'the spin ends as soon as a callback ran (a SingleThreadedExecutor\'s spin_once), so the '
+    'wait ends at the answer either way; only a wait that gets no answer may run up to one '
+    'more second past its 10 s deadline, a time no test measures (tests assert no timings).')
+_equivalent(_APPLY, '_wait', [
+    ('while not future.done() and time.monotonic() < deadline:',
+     'while not future.done() and time.monotonic() <= deadline:')],
+    'differs only when the monotonic clock reads the deadline to the last bit.')
+_equivalent(_APPLY, 'apply', [
+    ("node = Node('xy_tune_apply', namespace=namespace, context=context)",
+     "node = Node('XXxy_tune_applyXX', namespace=namespace, context=context)")],
+    'the name of apply\'s own short-lived client node, which nothing addresses: its clients '
+    'call the axis nodes by their names, and the one-node-per-name refusal is the node '
+    'executables\' (node_runner), not this client\'s.')
+
+
 # --- the copy ------------------------------------------------------------------------------
 
 def _ignore(directory: str, names: list[str]) -> list[str]:

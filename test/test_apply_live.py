@@ -8,6 +8,7 @@ themselves.
 """
 
 import json
+import re
 import shutil
 import threading
 from pathlib import Path
@@ -124,7 +125,8 @@ def test_a_refused_second_axis_sets_the_first_back_to_its_prior_gains(tmp_path, 
     assert cli.main(['apply', str(run)]) == 1
     assert held(table) == PRIOR
     error = capsys.readouterr().err
-    assert '/y/axis_sim refused the gains' in error and 'the other axis was set back' in error
+    assert error == ('xy_tune apply: error: /y/axis_sim refused the gains (or did not answer); '
+                     'the other axis was set back\n')
 
 
 @pytest.mark.graph
@@ -135,7 +137,8 @@ def test_a_refused_first_axis_sets_nothing(tmp_path, axes, capsys):
     run = write_run(tmp_path / 'run', best={'x': (TOO_HIGH_KPP, *BEST['x'][1:]), 'y': BEST['y']})
     assert cli.main(['apply', str(run)]) == 1
     error = capsys.readouterr().err
-    assert '/x/axis_sim refused the gains' in error and 'nothing was set' in error
+    assert error == ('xy_tune apply: error: /x/axis_sim refused the gains (or did not answer); '
+                     'nothing was set\n')
     assert held(table) == PRIOR
 
 
@@ -158,6 +161,51 @@ def test_another_plant_on_either_axis_is_refused_and_nothing_set(
     assert f'{axis}.{parameter} (run ' in error and f'axis {value!r})' in error
     assert 'not the run\'s plant' in error and 'nothing was set' in error
     assert held(table) == PRIOR
+
+
+PLANT_CHANGES = {'axial_stiffness': 12.5, 'table_coulomb_friction': 31.0,
+                 'motor_coulomb_friction': 0.15, 'table_viscous_friction': 210.0,
+                 'motor_viscous_friction': 1.5e-4, 'stribeck_ratio': 1.4}
+"""Six plant parameters of the y axis set unlike the table's (each inside the node's range)."""
+
+
+@pytest.mark.graph
+@pytest.mark.parametrize('changed', [1, 5, 6])
+def test_the_plant_refusal_lists_five_differences_and_counts_the_rest(
+        tmp_path, axes, capsys, changed):
+    start, spin = axes
+    overrides = dict(list(PLANT_CHANGES.items())[:changed])
+    table = start('/', PRIOR, y=overrides)
+    spin()
+    assert cli.main(['apply', str(write_run(tmp_path / 'run'))]) == 1
+    error = capsys.readouterr().err
+    head = "xy_tune apply: error: the axes in / are not the run's plant: "
+    assert error.startswith(head) and error.endswith('; nothing was set\n'), error
+    listed = error[len(head):-len('; nothing was set\n')]
+    # Up to five named, comma-separated; the sixth only counted.
+    shown, _, rest = listed.partition(' and ')
+    items = re.findall(r'y\.\w+ \(run [^,]+, axis [^)]+\)', shown)
+    assert len(items) == min(changed, 5) and ', '.join(items) == shown, shown
+    assert rest == ('1 more' if changed == 6 else '')
+    assert held(table) == PRIOR
+
+
+@pytest.mark.graph
+def test_a_run_from_before_namespaces_were_recorded_applies_in_the_root_namespace(
+        tmp_path, axes):
+    # No 'namespace' in result.json, and a tuned_params.yaml of full node names, as the
+    # tuner node writes it: the run's plant is read as the root namespace's.
+    start, spin = axes
+    table = start('/', PRIOR)
+    spin()
+    run = write_run(tmp_path / 'run')
+    document = json.loads((run / 'result.json').read_text())
+    del document['namespace']
+    (run / 'result.json').write_text(json.dumps(document))
+    text = TABLE.read_text().replace('/**/x/axis_sim:', '/x/axis_sim:')
+    (run / 'tuned_params.yaml').write_text(text.replace('/**/y/axis_sim:', '/y/axis_sim:'))
+    assert cli.main(['apply', str(run)]) == 0
+    assert held(table) == BEST
 
 
 @pytest.mark.graph
