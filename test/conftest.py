@@ -31,19 +31,6 @@ def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
     return len(os.sched_getaffinity(0)) + 1  # the CPUs this process may use
 
 
-@pytest.fixture(autouse=True)
-def own_ros_domain_in_a_forked_process():
-    """
-    Keep every process on a domain of its own, also one forked after ``pytest_configure``.
-
-    mutmut forks each mutant's test run from a process that was configured once: without this
-    its concurrent children would share that process's domain, and two children's live nodes
-    of the same names (the apply tests' axis nodes) would answer each other's services. In a
-    process that was not forked the value is the one ``pytest_configure`` set.
-    """
-    os.environ['ROS_DOMAIN_ID'] = str(_domain_id())
-
-
 def pytest_configure(config: pytest.Config) -> None:
     """Isolate DDS for this session before anything initialises rclpy."""
     os.environ['ROS_DOMAIN_ID'] = str(_domain_id())
