@@ -39,6 +39,7 @@ Usage: ``python scripts/mutation.py [--cores optimizer,session,...] [--max-child
 from __future__ import annotations
 
 import argparse
+import collections
 import contextlib
 import dataclasses
 import datetime
@@ -106,14 +107,15 @@ class Core:
     test_timeout: int = 0
     """pytest-timeout's limit per test [s] (0: none): a mutant that makes a live-node test wait
     for an answer that never comes fails there instead of hanging until mutmut's timeout."""
-    fresh_process_timeouts: bool = False
-    """Run each mutant mutmut reports as a timeout again in a fresh process of its own and take
-    that verdict. mutmut forks every mutant's tests from its own process, which has run the
-    tests once for its statistics: a child forked after rclpy's middleware started there
-    inherits its state without its threads, and its live-node tests spin in DDS until
-    mutmut's timeout (every ``apply_run`` mutant ended so, also those whose tests fail at once
-    when run alone; mutmut's fork server fails its clean run). A low ``timeout_multiplier``
-    lets mutmut give up on such a child early."""
+    fresh_process_verdicts: bool = False
+    """Run each mutant mutmut reports as a timeout or a crash again in a fresh process of its
+    own and take that verdict. mutmut forks every mutant's tests from its own process, which
+    has run the tests once for its statistics: a child forked after rclpy's middleware started
+    there inherits its state without its threads, and its live-node tests spin in DDS until
+    mutmut's timeout or abort (SIGABRT) in it (every ``apply_run`` mutant ended so, also those
+    whose tests fail at once when run alone, and 8 of 11 aborted mutants passed every test in a
+    process of their own; mutmut's fork server fails its clean run). A low
+    ``timeout_multiplier`` lets mutmut give up on such a child early."""
 
     def path(self, name: str) -> str:
         """Return a file of the core relative to the copy: ``package/file`` names its package."""
@@ -171,7 +173,7 @@ CORES = {
     'tuned_params': Core('xy_tune', ('tuned_params.py', 'apply_run.py'),
                          ('test/test_tuned_params.py', 'test/test_apply_run.py',
                           'test/test_apply_live.py'), sample=100, test_timeout=15,
-                         fresh_process_timeouts=True),
+                         fresh_process_verdicts=True),
 }
 TARGETS = {'optimizer': 0.9, 'session': 0.9, 'metrics': 0.9, 'assembler': 0.9,
            'axis_model': 0.8, 'axis_kernel': 0.8, 'loop_margins': 0.9,
@@ -853,7 +855,7 @@ def prepare(core: Core, core_dir: Path, source: str) -> str:
         # the signal method's exception; the thread dumps the stacks and exits the process.
         + (f'    --timeout\n    {core.test_timeout}\n    --timeout-method\n    thread\n'
            if core.test_timeout else '')
-        + ('timeout_multiplier = 2.0\n' if core.fresh_process_timeouts else '') +
+        + ('timeout_multiplier = 2.0\n' if core.fresh_process_verdicts else '') +
         'use_git_change_detection = false\n')
     return copied
 
@@ -992,9 +994,9 @@ def collect(core: Core, core_dir: Path,
                     continue
                 status = crash_status(code, status_by_exit_code[code])
                 mutant = {'name': key, 'status': status, 'function': _function_of(key)}
-                if core.fresh_process_timeouts and status == 'timeout':
+                if core.fresh_process_verdicts and status in ('timeout', 'segfault'):
+                    mutant['verdict_from'] = f'a fresh process (mutmut: {status})'
                     status = mutant['status'] = fresh_verdict(core, core_dir, key)
-                    mutant['verdict_from'] = 'a fresh process (mutmut: timeout)'
                 if status not in STATUS_KILLED:
                     mutant.update(_describe(core_dir, path, key, modules))
                 mutants.append(mutant)
@@ -1236,6 +1238,18 @@ def report(results: dict[str, Any], baseline: dict[str, Any] | None) -> str:
         if name != 'axis_kernel' and core.get('sampled'):
             lines += ['', f'`{name}`: a seeded random sample (seed {core["seed"]}) of '
                       f'{core["sampled"]} of its {core["generated"]} mutants.']
+    for name, core in results['cores'].items():
+        again = collections.Counter(m['verdict_from'].split(': ')[1].rstrip(')')
+                                    for m in core['mutants'] if m.get('verdict_from'))
+        if again:
+            verdicts = collections.Counter(m['status'] for m in core['mutants']
+                                           if m.get('verdict_from'))
+            lines += ['', f'`{name}`: the verdicts of {sum(again.values())} mutants ('
+                      + ', '.join(f'{n} mutmut called {s}' for s, n in sorted(again.items()))
+                      + ') are those of a run of the core\'s tests in a fresh process each ('
+                      + ', '.join(f'{n} {s}' for s, n in sorted(verdicts.items()))
+                      + '): mutmut forks its mutants from a process whose middleware has run, '
+                      'and there a live-node test hangs or aborts whatever the mutant does.']
     kernel = results['cores'].get('axis_kernel')
     if kernel:
         lines += ['', f'`axis_kernel`: a sample of {kernel["sampled"]} of the '

@@ -96,3 +96,73 @@ def test_entry_values_are_edited_in_place_as_floats_and_a_missing_one_is_refused
     assert len(edited.splitlines()) == len(text.splitlines()) and edited.endswith('\n')
     with pytest.raises(ValueError, match='no entry /\\*\\*/trajectory with a one-line rim'):
         with_entry_values(text, '/**/trajectory', {'rim': 1.0})
+
+
+def _changed_gain_lines(before: str, after: str) -> dict[str, list[str]]:
+    """Gain name -> the values of the lines that differ, each as the text after the colon."""
+    changed: dict[str, list[str]] = {}
+    for old, new in zip(before.splitlines(), after.splitlines()):
+        if old != new:
+            name, value = new.split('#')[0].split(':')
+            changed.setdefault(name.strip(), []).append(value.strip())
+    return changed
+
+
+# GAINS in the file's order (X's section before Y's), as repr writes them.
+IN_PLACE = {'kpp': ['487.5', '455.25'], 'kvp': ['0.0512', '0.0433'], 'kvi': ['0.875', '0.6125']}
+
+
+def test_by_default_the_root_namespace_entries_are_edited_in_place_without_a_note(tmp_path):
+    # Entries of the root namespace's axis nodes only: the default namespace must be '/'.
+    source = tmp_path / 'root.yaml'
+    text = TABLE.read_text().replace('/**/x/axis_sim:', '/x/axis_sim:')
+    source.write_text(text.replace('/**/y/axis_sim:', '/y/axis_sim:'))
+    result = tuned_params_text(source, GAINS)
+    assert len(result.splitlines()) == len(source.read_text().splitlines())
+    assert result.splitlines()[0] == source.read_text().splitlines()[0]
+    assert _changed_gain_lines(source.read_text(), result) == IN_PLACE
+
+
+def test_a_file_in_a_directory_whose_name_holds_a_colon_is_still_edited_in_place(tmp_path):
+    # Where a value came from is '<file>: <entry>'; only the last ': ' separates the two.
+    source = tmp_path / 'machine: 1' / 'table.yaml'
+    source.parent.mkdir()
+    source.write_text(TABLE.read_text())
+    result = tuned_params_text(source, GAINS, '/')
+    assert 'Tuned gains' not in result
+    assert _changed_gain_lines(TABLE.read_text(), result) == IN_PLACE
+
+
+def test_axes_whose_file_sets_no_gains_get_an_entry_of_their_own(tmp_path):
+    source = tmp_path / 'no_gains.yaml'
+    kept = [line for line in TABLE.read_text().splitlines()
+            if line.split(':')[0].strip() not in ('kpp', 'kvp', 'kvi')]
+    source.write_text('\n'.join(kept) + '\n')
+    result = tuned_params_text(source, GAINS, '/')
+    appended = result.split('# Tuned gains (they override the entries above).\n')[1]
+    assert appended.splitlines() == [
+        '/x/axis_sim:', '  ros__parameters:',
+        '    kpp: 487.5', '    kvp: 0.0512', '    kvi: 0.875',
+        '/y/axis_sim:', '  ros__parameters:',
+        '    kpp: 455.25', '    kvp: 0.0433', '    kvi: 0.6125']
+    path = write_tuned_params(tmp_path / 'tuned.yaml', source, GAINS)
+    table = load_table_config(path)
+    assert _gains(table, 'x') == GAINS['x'] and _gains(table, 'y') == GAINS['y']
+
+
+def test_gains_that_a_later_wildcard_entry_would_override_are_refused_and_nothing_written(
+        tmp_path):
+    # X has an exact entry before everything: rcl merges its tuned gains into that first
+    # place, and the /**/axis_sim entry at the end would still win over them for kpp.
+    source = tmp_path / 'late_wildcard.yaml'
+    source.write_text('/x/axis_sim:\n  ros__parameters:\n    table_mass: 30.0\n'
+                      + TABLE.read_text()
+                      + '/**/axis_sim:\n  ros__parameters:\n    kpp: 400.0\n')
+    target = tmp_path / 'tuned.yaml'
+    with pytest.raises(ValueError) as refusal:
+        write_tuned_params(target, source, GAINS)
+    assert str(refusal.value) == (
+        f"{target}: the x gains read back as {{'kpp': 400.0, 'kvp': 0.0512, 'kvi': 0.875}}, "
+        f"not {{'kpp': 487.5, 'kvp': 0.0512, 'kvi': 0.875}} (a later wildcard entry of "
+        f"{source} sets them)")
+    assert not target.exists() and not (tmp_path / 'tuned.yaml.tmp').exists()
