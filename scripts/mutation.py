@@ -169,7 +169,7 @@ CORES = {
                           sample=100),
     'params_file': Core('xy_tune_common', ('params_file.py',),
                         ('test/test_params_file.py', 'test/test_params_file_live.py'),
-                        sample=100),
+                        sample=100, test_timeout=15, fresh_process_verdicts=True),
     'tuned_params': Core('xy_tune', ('tuned_params.py', 'apply_run.py'),
                          ('test/test_tuned_params.py', 'test/test_apply_run.py',
                           'test/test_apply_live.py'), sample=100, test_timeout=15,
