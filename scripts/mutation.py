@@ -760,6 +760,17 @@ _equivalent(_APPLY, 'apply', [
     'call the axis nodes by their names, and the one-node-per-name refusal is the node '
     'executables\' (node_runner), not this client\'s.')
 
+_PARAMS = 'xy_tune_common/params_file.py'
+_equivalent(_PARAMS, '_match_tokens', [
+    ('return any(_match_tokens(rest, name[skip:]) for skip in range(len(name) + 1))',
+     'return any(_match_tokens(rest, name[skip:]) for skip in range(len(name) + 2))')],
+    'the extra skip, len(name) + 1, slices past the end: name[skip:] is the same empty tail '
+    'as for skip = len(name), tried once more with the same answer.')
+_equivalent(_PARAMS, 'rcl_scalar', [
+    ("and len(text.lstrip('+-')) > 1 else 10)", "and len(text.lstrip('+-')) > 2 else 10)")],
+    'differs only for two digits after the sign that start with 0: _STRTOL admits 00 to 07 '
+    'there, whose octal and decimal values are the same.')
+
 
 # --- the copy ------------------------------------------------------------------------------
 

@@ -188,6 +188,34 @@ def test_explicit_overrides_beat_every_params_file_entry(files):
     assert live == {**EXPECTED_FIRST['/m1/x/node'], 'a': 99, 'z': 'z'}
 
 
+KEYS_AND_NUMBERS = """\
+machine:
+  y:
+    node:
+      ros__parameters:
+        on: 1
+        negative_octal: -010
+        positive_octal: +010
+        two_digit_octal: 07
+"""
+"""Names that YAML 1.1 would read as booleans (``y``, ``on``) and signed or short octals."""
+
+# By hand: rcl reads every key as text (the node /machine/y/node, a parameter called on), and
+# an integer as strtol(text, NULL, 0) does: a 0 after the sign makes it octal.
+EXPECTED_KEYS_AND_NUMBERS = {'on': 1, 'negative_octal': -8, 'positive_octal': 8,
+                             'two_digit_octal': 7}
+
+
+@pytest.mark.graph
+def test_keys_are_names_and_signed_octals_octal_as_rcl_reads_them(tmp_path):
+    path = tmp_path / 'keys.yaml'
+    path.write_text(KEYS_AND_NUMBERS)
+    read = node_parameters(read_params_file(path), '/machine/y/node')[0]
+    assert read == EXPECTED_KEYS_AND_NUMBERS
+    with _context(['--ros-args', '--params-file', str(path)]) as context:
+        assert _live_parameters(context, '/machine/y/node') == EXPECTED_KEYS_AND_NUMBERS
+
+
 BAD_FILES = {
     'not YAML': ('/**:\n  ros__parameters: {a: [1, 2\n', 'not valid YAML'),
     'a list, not node names': ('- a\n- b\n', 'expected a mapping of node names'),
@@ -195,6 +223,8 @@ BAD_FILES = {
                                      '/x: expected a mapping of node names to ros__parameters'),
     'ros__parameters not a mapping': ('/**:\n  ros__parameters: 3\n',
                                       r'/\*\*/ros__parameters: expected a mapping'),
+    'a list as a key': ('/**:\n  ros__parameters:\n    ? [a, b]\n    : 1\n',
+                        '(?s)not valid YAML: .*a key that is a list or a mapping is no name'),
 }
 
 

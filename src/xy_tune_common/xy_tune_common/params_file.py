@@ -106,8 +106,12 @@ class _RclLoader(yaml.SafeLoader):
     def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
         merged: dict[Any, Any] = {}
         for key_node, value_node in node.value:
-            key = key_node.value if isinstance(key_node, yaml.ScalarNode) \
-                else self.construct_object(key_node, deep=deep)
+            if not isinstance(key_node, yaml.ScalarNode):
+                # rcl reads every key as a node or parameter name: text, never a list or map.
+                raise yaml.constructor.ConstructorError(
+                    'while reading a mapping', node.start_mark,
+                    'a key that is a list or a mapping is no name', key_node.start_mark)
+            key = key_node.value
             value = self.construct_object(value_node, deep=True)
             if isinstance(merged.get(key), dict) and isinstance(value, dict):
                 merged[key] = _merged(merged[key], value)
