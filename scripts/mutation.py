@@ -767,6 +767,17 @@ _equivalent(_PARAMS, '_match_tokens', [
     'the extra skip, len(name) + 1, slices past the end: name[skip:] is the same empty tail '
     'as for skip = len(name), tried once more with the same answer.')
 _equivalent(_PARAMS, 'rcl_scalar', [
+    ("return int(text, 16 if 'x' in text.lower() else 8 if text.lstrip('+-')[:1] == '0'",
+     "return int(text, 16 if 'x' in text.lower() else 8 if text.lstrip('XX+-XX')[:1] == '0'")],
+    '_STRTOL admits nothing but a sign before the digits: no text it admits starts with X, so '
+    'stripping X as well strips nothing more.')
+_equivalent(_PARAMS, 'construct_mapping', [
+    ('value = self.construct_object(value_node, deep=True)',
+     'value = self.construct_object(value_node, )')],
+    'mappings are built by this method at once either way; a list constructed without deep is '
+    'filled by PyYAML before the document is returned (construct_document runs the pending '
+    'generators), the same list object, so read_params_file sees the same values.')
+_equivalent(_PARAMS, 'rcl_scalar', [
     ("and len(text.lstrip('+-')) > 1 else 10)", "and len(text.lstrip('+-')) > 2 else 10)")],
     'differs only for two digits after the sign that start with 0: _STRTOL admits 00 to 07 '
     'there, whose octal and decimal values are the same.')

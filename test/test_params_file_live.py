@@ -224,7 +224,8 @@ BAD_FILES = {
     'ros__parameters not a mapping': ('/**:\n  ros__parameters: 3\n',
                                       r'/\*\*/ros__parameters: expected a mapping'),
     'a list as a key': ('/**:\n  ros__parameters:\n    ? [a, b]\n    : 1\n',
-                        '(?s)not valid YAML: .*a key that is a list or a mapping is no name'),
+                        'not valid YAML: a key that is a list or a mapping is no name\n'
+                        '  in "<unicode string>", line 3, column 7'),
 }
 
 

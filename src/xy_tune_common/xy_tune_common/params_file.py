@@ -109,8 +109,8 @@ class _RclLoader(yaml.SafeLoader):
             if not isinstance(key_node, yaml.ScalarNode):
                 # rcl reads every key as a node or parameter name: text, never a list or map.
                 raise yaml.constructor.ConstructorError(
-                    'while reading a mapping', node.start_mark,
-                    'a key that is a list or a mapping is no name', key_node.start_mark)
+                    None, None, 'a key that is a list or a mapping is no name',
+                    key_node.start_mark)
             key = key_node.value
             value = self.construct_object(value_node, deep=True)
             if isinstance(merged.get(key), dict) and isinstance(value, dict):
