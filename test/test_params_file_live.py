@@ -216,6 +216,33 @@ def test_keys_are_names_and_signed_octals_octal_as_rcl_reads_them(tmp_path):
         assert _live_parameters(context, '/machine/y/node') == EXPECTED_KEYS_AND_NUMBERS
 
 
+REPEATED_KEYS = {
+    'a mapping, then a scalar of its name': (
+        '/**:\n  ros__parameters:\n    a:\n      b: 1\n    a: 3\n', {'a.b': 1, 'a': 3}),
+    'the same in a repeated entry': (
+        '/**:\n  ros__parameters:\n    a:\n      b: 1\n/**:\n  ros__parameters:\n    a: 3\n',
+        {'a.b': 1, 'a': 3}),
+    'a scalar, then a mapping of its name': (
+        '/**:\n  ros__parameters:\n    a: 3\n    a:\n      b: 1\n', {'a.b': 1}),
+    'two mappings': (
+        '/**:\n  ros__parameters:\n    a: {b: 1, c: 2}\n    a: {c: 4, d: 5}\n',
+        {'a.b': 1, 'a.c': 4, 'a.d': 5}),
+}
+"""A key repeated in one file with its value's kind changing; the parameters by hand, as rcl
+gives them (a YAML loader would keep the last value only)."""
+
+
+@pytest.mark.graph
+@pytest.mark.parametrize('name', sorted(REPEATED_KEYS))
+def test_a_repeated_key_whose_kind_changes_gives_what_rcl_gives(tmp_path, name):
+    text, expected = REPEATED_KEYS[name]
+    path = tmp_path / 'repeated.yaml'
+    path.write_text(text)
+    assert node_parameters(read_params_file(path), '/n')[0] == expected
+    with _context(['--ros-args', '--params-file', str(path)]) as context:
+        assert _live_parameters(context, '/n') == expected
+
+
 BAD_FILES = {
     'not YAML': ('/**:\n  ros__parameters: {a: [1, 2\n', 'not valid YAML'),
     'a list, not node names': ('- a\n- b\n', 'expected a mapping of node names'),
@@ -223,6 +250,8 @@ BAD_FILES = {
                                      '/x: expected a mapping of node names to ros__parameters'),
     'ros__parameters not a mapping': ('/**:\n  ros__parameters: 3\n',
                                       r'/\*\*/ros__parameters: expected a mapping'),
+    'a value under an empty name': ("'': 5\n",
+                                    ': /: expected a mapping of node names to ros__parameters'),
     'a list as a key': ('/**:\n  ros__parameters:\n    ? [a, b]\n    : 1\n',
                         'not valid YAML: a key that is a list or a mapping is no name\n'
                         '  in "<unicode string>", line 3, column 7'),

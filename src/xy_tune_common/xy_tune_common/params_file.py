@@ -16,7 +16,9 @@ it:
 * entries with the same name (the text of the key, as written) are one entry, merged where
   the name first appears (in a file, or in the first of several files), the later values
   winning, as rcl keeps one parameter table per name; a key repeated in one mapping merges
-  the same way (a YAML loader would keep only the last);
+  the same way (a YAML loader would keep only the last), except that a scalar after a mapping
+  of the same name is kept beside the mapping's names (``a: {b: 1}`` then ``a: 3`` is ``a.b``
+  and ``a``, as rcl has it);
 * every entry that matches applies, in that order: a later entry overrides an earlier one
   parameter by parameter;
 * a value is typed as rcl types it: a quoted scalar is a string; a plain one is a bool when
@@ -113,19 +115,30 @@ class _RclLoader(yaml.SafeLoader):
                     key_node.start_mark)
             key = key_node.value
             value = self.construct_object(value_node, deep=True)
-            if isinstance(merged.get(key), dict) and isinstance(value, dict):
-                merged[key] = _merged(merged[key], value)
-            else:
-                merged[key] = value
+            merged[key] = _combined(merged[key], value) if key in merged else value
         return merged
 
 
-def _merged(first: dict[Any, Any], second: dict[Any, Any]) -> dict[Any, Any]:
-    out = dict(first)
-    for key, value in second.items():
-        out[key] = _merged(out[key], value) if isinstance(out.get(key), dict) \
-            and isinstance(value, dict) else value
-    return out
+_ITSELF = object()
+"""The key under which a mapping keeps a later scalar of its own name (rcl keeps both)."""
+
+
+def _combined(first: Any, second: Any) -> Any:
+    """
+    Return the value of a key repeated in one file as rcl keeps it.
+
+    Two mappings merge, the later values winning; a scalar after a mapping is kept beside the
+    mapping's names (``a: {b: 1}`` then ``a: 3`` gives rcl both ``a.b`` and ``a``); anything
+    else is the later value (``a: 3`` then ``a: {b: 1}`` gives rcl ``a.b`` only).
+    """
+    if isinstance(first, dict) and isinstance(second, dict):
+        out = dict(first)
+        for key, value in second.items():
+            out[key] = _combined(out[key], value) if key in out else value
+        return out
+    if isinstance(first, dict):
+        return {**first, _ITSELF: second}
+    return second
 
 
 # Every plain scalar goes to rcl_scalar (a quoted one stays a string, as in rcl).
@@ -144,7 +157,9 @@ def is_ros_own_parameter(name: str) -> bool:
 def _flatten(values: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
     flat: dict[str, Any] = {}
     for key, value in values.items():
-        if isinstance(value, Mapping):
+        if key is _ITSELF:
+            flat[prefix.rstrip('.')] = value
+        elif isinstance(value, Mapping):
             flat.update(_flatten(value, f'{prefix}{key}.'))
         else:
             flat[f'{prefix}{key}'] = value
@@ -154,9 +169,10 @@ def _flatten(values: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
 def _collect(tree: Mapping[Any, Any], path: list[str], source: str,
              entries: list[ParamsEntry]) -> None:
     for key, value in tree.items():
-        if not isinstance(value, Mapping):
-            raise ValueError(f'{source}: {"/".join(path + [str(key)]) or "/"}: expected a '
-                             f'mapping of node names to {PARAMETERS_KEY}')
+        if not isinstance(value, Mapping) or key is _ITSELF:
+            name = '/'.join(path + ([] if key is _ITSELF else [str(key)]))
+            raise ValueError(f'{source}: {name or "/"}: expected a mapping of node names to '
+                             f'{PARAMETERS_KEY}')
         if key == PARAMETERS_KEY:
             tokens = [token for part in path for token in str(part).split('/') if token]
             entries.append(ParamsEntry('/' + '/'.join(tokens), _flatten(value), source,
