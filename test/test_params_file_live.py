@@ -198,49 +198,39 @@ machine:
         positive_octal: +010
         two_digit_octal: 07
 """
-"""Names that YAML 1.1 would read as booleans (``y``, ``on``) and signed or short octals."""
 
-# By hand: rcl reads every key as text (the node /machine/y/node, a parameter called on), and
-# an integer as strtol(text, NULL, 0) does: a 0 after the sign makes it octal.
-EXPECTED_KEYS_AND_NUMBERS = {'on': 1, 'negative_octal': -8, 'positive_octal': 8,
-                             'two_digit_octal': 7}
-
-
-@pytest.mark.graph
-def test_keys_are_names_and_signed_octals_octal_as_rcl_reads_them(tmp_path):
-    path = tmp_path / 'keys.yaml'
-    path.write_text(KEYS_AND_NUMBERS)
-    read = node_parameters(read_params_file(path), '/machine/y/node')[0]
-    assert read == EXPECTED_KEYS_AND_NUMBERS
-    with _context(['--ros-args', '--params-file', str(path)]) as context:
-        assert _live_parameters(context, '/machine/y/node') == EXPECTED_KEYS_AND_NUMBERS
-
-
-REPEATED_KEYS = {
+READ_AS_RCL = {
+    # rcl reads every key as text (the node /machine/y/node, a parameter called on; YAML 1.1
+    # would read y and on as booleans), and an integer as strtol(text, NULL, 0) does: a 0
+    # after the sign makes it octal.
+    'keys that look boolean, signed and short octals': (
+        KEYS_AND_NUMBERS, '/machine/y/node',
+        {'on': 1, 'negative_octal': -8, 'positive_octal': 8, 'two_digit_octal': 7}),
+    # A key repeated in one file with its value's kind changing (a YAML loader would keep the
+    # last value only).
     'a mapping, then a scalar of its name': (
-        '/**:\n  ros__parameters:\n    a:\n      b: 1\n    a: 3\n', {'a.b': 1, 'a': 3}),
+        '/**:\n  ros__parameters:\n    a:\n      b: 1\n    a: 3\n', '/n', {'a.b': 1, 'a': 3}),
     'the same in a repeated entry': (
         '/**:\n  ros__parameters:\n    a:\n      b: 1\n/**:\n  ros__parameters:\n    a: 3\n',
-        {'a.b': 1, 'a': 3}),
+        '/n', {'a.b': 1, 'a': 3}),
     'a scalar, then a mapping of its name': (
-        '/**:\n  ros__parameters:\n    a: 3\n    a:\n      b: 1\n', {'a.b': 1}),
+        '/**:\n  ros__parameters:\n    a: 3\n    a:\n      b: 1\n', '/n', {'a.b': 1}),
     'two mappings': (
-        '/**:\n  ros__parameters:\n    a: {b: 1, c: 2}\n    a: {c: 4, d: 5}\n',
+        '/**:\n  ros__parameters:\n    a: {b: 1, c: 2}\n    a: {c: 4, d: 5}\n', '/n',
         {'a.b': 1, 'a.c': 4, 'a.d': 5}),
 }
-"""A key repeated in one file with its value's kind changing; the parameters by hand, as rcl
-gives them (a YAML loader would keep the last value only)."""
+"""File text, node, and the node's parameters worked out by hand as rcl gives them."""
 
 
 @pytest.mark.graph
-@pytest.mark.parametrize('name', sorted(REPEATED_KEYS))
-def test_a_repeated_key_whose_kind_changes_gives_what_rcl_gives(tmp_path, name):
-    text, expected = REPEATED_KEYS[name]
-    path = tmp_path / 'repeated.yaml'
+@pytest.mark.parametrize('name', sorted(READ_AS_RCL))
+def test_the_reader_and_a_live_node_give_the_hand_worked_parameters(tmp_path, name):
+    text, node, expected = READ_AS_RCL[name]
+    path = tmp_path / 'file.yaml'
     path.write_text(text)
-    assert node_parameters(read_params_file(path), '/n')[0] == expected
+    assert node_parameters(read_params_file(path), node)[0] == expected
     with _context(['--ros-args', '--params-file', str(path)]) as context:
-        assert _live_parameters(context, '/n') == expected
+        assert _live_parameters(context, node) == expected
 
 
 BAD_FILES = {
