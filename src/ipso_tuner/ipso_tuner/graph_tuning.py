@@ -118,7 +118,10 @@ class GraphTuningObjective:
             nodes = ', '.join(objective.axis_nodes.values())
             raise RunAborted(f'the axis nodes {nodes} and {objective.evaluator_action} are '
                              f'not all available after {startup} s')
-        await objective.read_axis_limits(timeout, self._stop)
+        # The run's first requests: a node just discovered may still be starting and answer
+        # late on a loaded machine (a CI run's 2 s service_timeout missed it), so the start-up
+        # allowance applies to them too.
+        await objective.read_axis_limits(startup, self._stop)
         # The run's own bounds (a resumed run's are its checkpoint's), not the live parameters.
         reasons = [bounds_reason(f'bounds.{axis}.{gain}', pair,
                                  objective.axis_limits[axis][gain])

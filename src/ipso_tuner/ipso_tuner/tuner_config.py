@@ -60,7 +60,8 @@ class TunerSettings:
         'soon a dead node is noticed)', 's', 0.01, 3600.0))
     startup_timeout: float = dataclasses.field(default=30.0, metadata=spec(
         'Wall-clock time to wait at the start of a tuning for the axis nodes and the '
-        'evaluator to be available (nodes that are still starting)', 's', 0.01, 3600.0))
+        'evaluator to be available and for the axes\' first answer (nodes that are still '
+        'starting)', 's', 0.01, 3600.0))
     retries: int = dataclasses.field(default=2, metadata=spec(
         'Further attempts after a missing or refused window before an evaluation is failed',
         'attempts', 0, 100))
