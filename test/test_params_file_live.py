@@ -240,6 +240,9 @@ BAD_FILES = {
                                      '/x: expected a mapping of node names to ros__parameters'),
     'ros__parameters not a mapping': ('/**:\n  ros__parameters: 3\n',
                                       r'/\*\*/ros__parameters: expected a mapping'),
+    'ros__parameters, then a value of that name': (
+        '/**:\n  ros__parameters:\n    a: 1\n  ros__parameters: 5\n',
+        r'/\*\*/ros__parameters: expected a mapping'),
     'a value under an empty name': ("'': 5\n",
                                     ': /: expected a mapping of node names to ros__parameters'),
     'a list as a key': ('/**:\n  ros__parameters:\n    ? [a, b]\n    : 1\n',

@@ -169,7 +169,10 @@ def _flatten(values: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
 def _collect(tree: Mapping[Any, Any], path: list[str], source: str,
              entries: list[ParamsEntry]) -> None:
     for key, value in tree.items():
-        if not isinstance(value, Mapping) or key is _ITSELF:
+        # A scalar kept beside a mapping (_combined) is no node entry, and no parameter
+        # either where it would be ros__parameters itself: rcl refuses both files.
+        if not isinstance(value, Mapping) or key is _ITSELF \
+                or (key == PARAMETERS_KEY and _ITSELF in value):
             name = '/'.join(path + ([] if key is _ITSELF else [str(key)]))
             raise ValueError(f'{source}: {name or "/"}: expected a mapping of node names to '
                              f'{PARAMETERS_KEY}')
