@@ -23,6 +23,7 @@ Pure Python/numpy, no ROS: the tuner node and the offline twin record a run the 
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import math
 import os
@@ -503,13 +504,11 @@ class RunLog:
         :class:`~ipso_tuner.stopping.StallRule` reads.
         """
         last = max((e.generation for e in self._evaluations), default=-1)
-        best, bests = math.inf, []
-        for generation in range(last + 1):
-            for evaluation in self.evaluations_of(generation):
-                if evaluation.ok and evaluation.fitness_mm < best:
-                    best = evaluation.fitness_mm
-            bests.append(best)
-        return bests
+        per_generation = [math.inf] * (last + 1)
+        for evaluation in self._evaluations:
+            if evaluation.ok and evaluation.fitness_mm < per_generation[evaluation.generation]:
+                per_generation[evaluation.generation] = evaluation.fitness_mm
+        return list(itertools.accumulate(per_generation, min))
 
     def add(self, evaluation: Evaluation) -> None:
         """Record one evaluation: append its line to ``evaluations.jsonl`` and flush."""

@@ -299,7 +299,7 @@ class TuningRun:
                 if not await self._generation():
                     outcome, reason = 'canceled', self.policy.cancel_reason
                     break
-                if self.stall.stalled(self.log.best_by_generation()):
+                if self.stall.active and self.stall.stalled(self.log.best_by_generation()):
                     generation = self.session.solver.generation
                     self.session.state['stopped_stalled_after'] = generation
                     outcome, reason = 'succeeded', (
